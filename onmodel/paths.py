@@ -1,0 +1,23 @@
+"""Where bundled data lives and where run-time sockets go."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+#: The bundled real corpus (Live Link Face range-of-motion takes; MIT, see its LICENSE and SOURCE.md).
+CORPUS_DIR = PACKAGE_DIR / "data" / "corpus" / "livelinkface-rom"
+
+
+def bundled_takes() -> list[Path]:
+    """The bundled corpus takes, sorted by name."""
+    return sorted(CORPUS_DIR.glob("*.csv"))
+
+
+def runtime_dir() -> Path:
+    """``$XDG_RUNTIME_DIR/onmodel`` (created, mode 0700), falling back to ``/tmp/onmodel-$UID``."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    path = Path(base) / "onmodel" if base else Path(f"/tmp/onmodel-{os.getuid()}")
+    path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    return path

@@ -1,0 +1,1 @@
+"""Refinement: neighbourhood sampling, GPLVM embedding, distance maps, bookmarks, the refinement service."""

@@ -1,0 +1,1 @@
+"""Face rigs and rendering: rig import and evaluation, pyrender rendering (window and offscreen)."""
