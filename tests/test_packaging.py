@@ -1,0 +1,66 @@
+"""The distribution installs as one `onmodel` namespace: no generic top-level modules land in site-packages."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FOLDERS = ("projector", "daemon", "drivers", "viewer", "refine")
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("wheel")
+    build = tmp_path_factory.mktemp("build")
+    # Build from a copy so the build leaves nothing behind in the checkout.
+    subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(build / "src")], check=True)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+                    "-w", str(out), str(build / "src")], check=True)
+    (found,) = out.glob("onmodel-*.whl")
+    return found
+
+
+def test_wheel_has_only_the_onmodel_namespace(wheel: Path) -> None:
+    with zipfile.ZipFile(wheel) as zf:
+        tops = {name.split("/", 1)[0] for name in zf.namelist()}
+    assert tops == {"onmodel", next(t for t in tops if t.endswith(".dist-info"))}
+
+
+def test_installed_package_imports_as_onmodel_folders(wheel: Path, tmp_path: Path) -> None:
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target),
+                    str(wheel)], check=True)
+    code = (
+        "import importlib, sys\n"
+        f"for f in {FOLDERS!r}:\n"
+        "    m = importlib.import_module('onmodel.' + f)\n"
+        f"    assert m.__file__.startswith({str(target)!r}), m.__file__\n"
+        "for generic in ('daemon', 'drivers', 'viewer', 'projector', 'refine'):\n"
+        "    assert importlib.util.find_spec(generic) is None, generic\n"
+        "print('ok')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    # Run outside the checkout so the source folders cannot shadow the installed package.
+    done = subprocess.run([sys.executable, "-c", "import importlib.util\n" + code], cwd=tmp_path, env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "ok"
+
+
+def test_editable_install_maps_folders() -> None:
+    import onmodel.projector
+
+    assert Path(onmodel.projector.__file__).resolve().parent == REPO / "projector"
+
+
+def test_cli_help_lists_without_heavy_imports() -> None:
+    code = "import sys; from onmodel.cli import build_parser; build_parser(); " \
+           "print(sorted(m for m in ('torch', 'GPy', 'pyrender', 'cv2') if m in sys.modules))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
