@@ -1,0 +1,223 @@
+"""Readers and writer of recorded takes (onmodel.takes) on the real corpus and on good and bad files."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from onmodel.errors import InputFormatError
+from onmodel.paths import bundled_takes
+from onmodel.schema import ARKIT_NAMES, INDEX, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES
+from onmodel.takes import Take, read_take, read_takes, write_take
+
+
+def _livelink_text(rows: np.ndarray, timecodes: list[str] | None = None) -> str:
+    """A Live Link Face CSV in the app's own layout; ``rows`` is (n, 52) in canonical order."""
+    canon = {LIVELINK_NAMES[n]: i for i, n in enumerate(ARKIT_NAMES)}
+    header = ["Timecode", "BlendShapeCount", *LIVELINK_HEADER_ORDER, *LIVELINK_ANGLE_COLUMNS]
+    lines = [",".join(header)]
+    for k, row in enumerate(rows):
+        tc = timecodes[k] if timecodes else f"10:00:00:{2 * k:02d}.000"
+        shapes = [f"{row[canon[h]]:.10f}" for h in LIVELINK_HEADER_ORDER]
+        angles = [f"{0.01 * j:.10f}" for j in range(len(LIVELINK_ANGLE_COLUMNS))]
+        lines.append(",".join([tc, "61", *shapes, *angles]))
+    return "\n".join(lines) + "\n"
+
+
+def _arkit_text(rows: np.ndarray, header_extra: tuple[str, ...] = ("time",), order=None) -> str:
+    names = list(ARKIT_NAMES) if order is None else list(order)
+    lines = [",".join([*header_extra, *names])]
+    for k, row in enumerate(rows):
+        extra = [f"{k / 30:.6f}"] + ["note"] * (len(header_extra) - 1) if header_extra else []
+        lines.append(",".join(extra + [repr(float(row[INDEX[n]])) for n in names]))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture
+def rows() -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return rng.uniform(0, 1, size=(5, 52)).round(6)
+
+
+def _write(tmp_path: Path, text: str, name: str = "take.csv") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_real_corpus_reads_with_its_frame_counts():
+    takes = read_takes(bundled_takes())
+    assert [p.name for p in bundled_takes()] == ["alex_rom_3.csv", "alex_rom_4.csv"]
+    assert [t.n_frames for t in takes] == [4030, 3809]
+    for take in takes:
+        assert take.format == "livelink"
+        assert take.weights.dtype == np.float32 and take.weights.shape[1] == 52
+        assert take.weights.min() >= 0.0 and take.weights.max() <= 1.0
+        assert take.fps == pytest.approx(30, abs=0.1)
+        assert take.timecodes is not None and len(take.timecodes) == take.n_frames
+        assert set(take.extra_columns) == {"BlendShapeCount", *LIVELINK_ANGLE_COLUMNS}
+        assert set(take.extra_columns["BlendShapeCount"]) == {"61"}
+    assert takes[0].timecodes[0] == "13:13:04:31.652"
+    # First frame of alex_rom_3, JawRight (header position 17) is 0.0185036063 and JawLeft (18) is 0.
+    assert takes[0].weights[0, INDEX["jawRight"]] == pytest.approx(0.0185036063)
+    assert takes[0].weights[0, INDEX["jawLeft"]] == 0.0
+
+
+def test_livelink_channels_are_mapped_by_name_not_position(tmp_path, rows):
+    take = read_take(_write(tmp_path, _livelink_text(rows)))
+    np.testing.assert_allclose(take.weights, rows, atol=1e-7)
+    for name in ("jawLeft", "jawRight", "mouthLeft", "mouthRight"):
+        np.testing.assert_allclose(take.weights[:, INDEX[name]], rows[:, INDEX[name]], atol=1e-7)
+    assert take.timecodes == [f"10:00:00:{2 * k:02d}.000" for k in range(5)]
+    assert take.extra_columns["HeadYaw"] == ["0.0000000000"] * 5
+
+
+def test_arkit_csv_with_time_column_shuffled_order_and_extra_columns(tmp_path, rows):
+    order = ARKIT_NAMES[::-1]
+    take = read_take(_write(tmp_path, _arkit_text(rows, ("time", "comment"), order)))
+    assert take.format == "arkit"
+    np.testing.assert_allclose(take.weights, rows, atol=1e-7)
+    assert take.timecodes[1] == f"{1 / 30:.6f}"
+    assert take.fps == pytest.approx(30, rel=1e-3)
+    assert take.extra_columns == {"comment": ["note"] * 5}
+
+
+def test_arkit_csv_without_time_column(tmp_path, rows):
+    take = read_take(_write(tmp_path, _arkit_text(rows, ())))
+    assert take.timecodes is None and take.fps is None and take.extra_columns == {}
+    np.testing.assert_allclose(take.weights, rows, atol=1e-7)
+
+
+def test_values_are_clipped_and_counted_in_the_log(tmp_path, rows, caplog):
+    rows = rows.copy()
+    rows[0, 0], rows[1, 5], rows[2, 51] = -0.25, 1.5, 1.053
+    with caplog.at_level(logging.INFO, logger="onmodel.takes"):
+        take = read_take(_write(tmp_path, _arkit_text(rows)))
+    assert take.weights[0, 0] == 0.0 and take.weights[1, 5] == 1.0 and take.weights[2, 51] == 1.0
+    assert "clipped 3 of 260 values" in caplog.text
+
+
+def test_round_trip_is_byte_identical_for_an_unclipped_take(tmp_path, rows):
+    for name, text in (("ll.csv", _livelink_text(rows)), ("ak.csv", _arkit_text(rows, ("Time", "comment")))):
+        src = _write(tmp_path, text, name)
+        out = tmp_path / f"out_{name}"
+        write_take(out, read_take(src))
+        assert out.read_text() == text
+
+
+def test_real_take_round_trip_keeps_timecodes_columns_and_values(tmp_path):
+    src = bundled_takes()[0]
+    take = read_take(src)
+    out = tmp_path / "copy.csv"
+    write_take(out, take)
+    back = read_take(out)
+    np.testing.assert_array_equal(back.weights, take.weights)
+    assert back.timecodes == take.timecodes and back.extra_columns == take.extra_columns
+    assert back.header == take.header
+    # Only lines holding a value above 1 (now clipped) differ from the original.
+    original, written = src.read_text().splitlines(), out.read_text().splitlines()
+    assert len(original) == len(written)
+    differing = [i for i, (a, b) in enumerate(zip(original, written, strict=True)) if a != b]
+    assert 0 < len(differing) < 5
+
+
+def test_write_with_new_weights_keeps_format_and_untouched_columns(tmp_path, rows):
+    take = read_take(_write(tmp_path, _livelink_text(rows)))
+    new = take.weights.copy()
+    new[:, INDEX["jawOpen"]] = 0.5
+    out = tmp_path / "out.csv"
+    write_take(out, take, new)
+    back = read_take(out)
+    assert back.format == "livelink" and back.header == take.header
+    np.testing.assert_allclose(back.weights, new, atol=1e-9)
+    assert back.timecodes == take.timecodes and back.extra_columns == take.extra_columns
+    header, first = out.read_text().splitlines()[:2]
+    assert first.split(",")[header.split(",").index("JawOpen")] == "0.5000000000"
+
+
+def test_take_built_in_memory_writes_the_livelink_layout(tmp_path, rows):
+    take = Take(weights=rows.astype(np.float32), format="livelink",
+                timecodes=[f"00:00:00:{k:02d}.000" for k in range(5)],
+                extra_columns={"BlendShapeCount": ["61"] * 5})
+    out = tmp_path / "rec.csv"
+    write_take(out, take)
+    header = out.read_text().splitlines()[0].split(",")
+    assert header == ["Timecode", "BlendShapeCount", *LIVELINK_HEADER_ORDER]
+    np.testing.assert_allclose(read_take(out).weights, take.weights, atol=1e-9)
+
+
+def test_writer_rejects_wrong_shapes(tmp_path, rows):
+    take = read_take(_write(tmp_path, _arkit_text(rows)))
+    with pytest.raises(ValueError, match="shape"):
+        write_take(tmp_path / "o.csv", take, np.zeros((4, 52)))
+    with pytest.raises(ValueError, match="finite"):
+        write_take(tmp_path / "o.csv", take, np.full((5, 52), np.nan))
+
+
+def _lines(rows: np.ndarray) -> list[str]:
+    return _arkit_text(rows).splitlines()
+
+
+@pytest.mark.parametrize("case, line, field, message", [
+    ("empty", 1, None, "empty file"),
+    ("blank", 1, None, "empty file"),
+    ("header_only", 2, None, "no frames"),
+    ("no_names", 1, None, "names no blendshapes"),
+    ("missing", 1, "jawOpen", "lacks 1 of the 52"),
+    ("duplicate", 1, "jawOpen", "duplicate"),
+    ("nan", 3, "eyeBlinkLeft", "non-finite"),
+    ("inf", 4, "tongueOut", "non-finite"),
+    ("text", 3, "mouthClose", "not a number: 'abc'"),
+    ("empty_cell", 2, "eyeBlinkLeft", "not a number: ''"),
+    ("ragged", 4, None, "54 fields, header has 53"),
+])
+def test_bad_files_name_file_line_and_field(tmp_path, rows, case, line, field, message):
+    lines = _lines(rows)
+    cells = [ln.split(",") for ln in lines]
+    col = {n: i for i, n in enumerate(cells[0])}
+    if case == "empty":
+        text = ""
+    elif case == "blank":
+        text = "\n\n"
+    elif case == "header_only":
+        text = lines[0] + "\n"
+    elif case == "no_names":
+        text = "a,b,c\n1,2,3\n"
+    elif case in ("missing", "duplicate"):
+        cells[0][col["jawOpen"]] = "jawOpenish" if case == "missing" else "jawOpen"
+        if case == "duplicate":
+            cells[0][col["jawForward"]] = "jawOpen"
+        text = "\n".join(",".join(c) for c in cells)
+    else:
+        r, name, value = {"nan": (2, "eyeBlinkLeft", "nan"), "inf": (3, "tongueOut", "inf"),
+                          "text": (2, "mouthClose", "abc"), "empty_cell": (1, "eyeBlinkLeft", ""),
+                          "ragged": (3, None, None)}[case]
+        if name is None:
+            cells[r].append("0.5")
+        else:
+            cells[r][col[name]] = value
+        text = "\n".join(",".join(c) for c in cells)
+    path = _write(tmp_path, text)
+    with pytest.raises(InputFormatError, match=message) as info:
+        read_take(path)
+    err = info.value
+    assert err.path == path and err.line == line and err.field == field
+    assert str(path) in str(err)
+
+
+def test_missing_file_is_an_input_error(tmp_path):
+    with pytest.raises(InputFormatError, match="no such file"):
+        read_take(tmp_path / "nope.csv")
+
+
+def test_blank_lines_are_skipped_and_line_numbers_stay_physical(tmp_path, rows):
+    lines = _lines(rows)
+    cells = lines[3].split(",")
+    cells[5] = "oops"
+    text = "\n".join([lines[0], "", lines[1], "", lines[2], cells and ",".join(cells)]) + "\n\n"
+    with pytest.raises(InputFormatError) as info:
+        read_take(_write(tmp_path, text))
+    assert info.value.line == 6
