@@ -21,3 +21,13 @@ def runtime_dir() -> Path:
     path = Path(base) / "onmodel" if base else Path(f"/tmp/onmodel-{os.getuid()}")
     path.mkdir(mode=0o700, parents=True, exist_ok=True)
     return path
+
+
+def default_input_endpoint() -> str:
+    """Where drivers publish raw frames by default: the daemon's local input socket (it binds, drivers connect)."""
+    return f"ipc://{runtime_dir() / 'input'}"
+
+
+def default_control_endpoint() -> str:
+    """The daemon's local control socket (JSON requests), where drivers forward device commands by default."""
+    return f"ipc://{runtime_dir() / 'control'}"
