@@ -79,6 +79,14 @@ class Driver(abc.ABC):
         """Build the driver from parsed flags (those of :meth:`add_arguments`). The default takes no options."""
         return cls()
 
+    @classmethod
+    def run_tool(cls, args: argparse.Namespace) -> int | None:
+        """Run an interactive task that the driver's flags ask for instead of publishing (e.g. MIDI learn mode).
+
+        Returns the exit status, or None (the default) to publish as usual.
+        """
+        return None
+
     # -- lifecycle -----------------------------------------------------------------------------------------------
 
     @property

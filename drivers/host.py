@@ -1,0 +1,289 @@
+"""The driver host: runs one driver and publishes its frames on the daemon's input socket.
+
+Everything that is not particular to a device lives here, so a driver holds only its device hooks:
+
+* each :class:`~onmodel.drivers.base.DriverFrame` updates the host's copy of the driver's channels, and the host
+  publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, the host's own
+  sequence numbers) through a ZeroMQ PUB that *connects* (the daemon binds; ZeroMQ reconnects by itself, the host
+  logs when the daemon comes and goes);
+* ``max_rate_hz`` coalesces bursts: at most one frame per interval, always the latest state, never a stale one;
+* hot-plug: a ``DeviceError`` from open ("absent") or read ("unplugged") closes the driver and retries with
+  exponential backoff, logging "waiting for device…" once and "device back" when it returns;
+* ``DriverFrame.commands`` go to the daemon's control socket (REQ, JSON) from a background thread, so a slow or
+  absent daemon never stalls the frame stream;
+* :meth:`Host.run` returns when ``stop`` is set (the CLI's SIGTERM/SIGINT handlers set it) or the driver ends.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zmq
+from zmq.utils.monitor import recv_monitor_message
+
+from onmodel.drivers.base import Driver, DriverFrame
+from onmodel.errors import DeviceError
+from onmodel.schema import INDEX, N_CHANNELS, mask_of
+from onmodel.wire import SOURCE_ID_BYTES, RawFrame
+
+log = logging.getLogger(__name__)
+
+#: How long one read may block, so the host notices ``stop`` promptly even when a device is silent.
+POLL_S = 0.1
+#: Frames queued for a daemon that is slow to read; beyond this the oldest matter less than dropping new ones.
+SEND_HWM = 64
+
+
+@dataclass
+class HostConfig:
+    """How the host publishes. ``max_rate_hz`` None or 0 means no limit."""
+
+    input_endpoint: str
+    control_endpoint: str | None
+    source_id: str
+    max_rate_hz: float | None = None
+    retry_initial_s: float = 0.25
+    retry_max_s: float = 5.0
+    control_timeout_s: float = 2.0
+    reconnect_ivl_ms: int = 100
+    reconnect_ivl_max_ms: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.max_rate_hz is not None and (not math.isfinite(self.max_rate_hz) or self.max_rate_hz < 0):
+            raise ValueError(f"max rate must be a non-negative number of Hz, got {self.max_rate_hz}")
+        if not 0 < self.retry_initial_s <= self.retry_max_s:
+            raise ValueError("retry delays must satisfy 0 < initial <= max")
+        RawFrame(source=self.source_id, seq=0, weights=np.zeros(N_CHANNELS))  # the wire's rule for source ids
+
+
+@dataclass
+class HostStats:
+    """Counters of one run, logged when it ends."""
+
+    frames_read: int = 0
+    frames_sent: int = 0
+    frames_coalesced: int = 0  # merged into a later frame by the rate limit
+    frames_dropped: int = 0  # the send queue was full
+    commands_sent: int = 0
+    device_losses: int = 0
+    last_error: str | None = field(default=None, repr=False)
+
+
+def default_source_id(driver_name: str, pid: int) -> str:
+    """``<driver>-<pid>``, shortened to fit the wire's source field."""
+    suffix = f"-{pid}"
+    return driver_name.encode("utf-8")[: SOURCE_ID_BYTES - len(suffix)].decode("utf-8", "ignore") + suffix
+
+
+def control_request(command: str) -> dict[str, object]:
+    """The JSON control request for a device command such as ``"mode:toggle"`` (docs/protocol.md)."""
+    return {"cmd": command}
+
+
+class ControlForwarder:
+    """Sends device commands to the daemon's control socket (REQ/JSON) from its own thread.
+
+    A REQ socket is lock-step: when a reply does not come within the timeout the socket is dropped and a fresh one
+    made, and that command is logged as lost (a button press is not worth replaying late).
+    """
+
+    def __init__(self, ctx: zmq.Context, endpoint: str, timeout_s: float, stats: HostStats) -> None:
+        self._ctx, self._endpoint, self._timeout_ms = ctx, endpoint, int(timeout_s * 1000)
+        self._stats = stats
+        self._queue: queue.Queue[str | None] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="onmodel-control", daemon=True)
+        self._thread.start()
+
+    def send(self, command: str) -> None:
+        self._queue.put(command)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=self._timeout_ms / 1000 + 1)
+
+    def _socket(self) -> zmq.Socket:
+        sock = self._ctx.socket(zmq.REQ)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(self._endpoint)
+        return sock
+
+    def _run(self) -> None:
+        sock = self._socket()
+        try:
+            while (command := self._queue.get()) is not None:
+                sock.send_json(control_request(command))
+                if sock.poll(self._timeout_ms, zmq.POLLIN):
+                    try:
+                        reply = sock.recv_json()
+                    except ValueError:
+                        log.warning("control: reply to %r is not JSON", command)
+                        continue
+                    self._stats.commands_sent += 1
+                    if isinstance(reply, dict) and reply.get("ok") is False:
+                        log.warning("control: daemon refused %r: %s", command, reply.get("error", reply))
+                    else:
+                        log.info("control: %r -> %s", command, reply)
+                else:
+                    log.warning("control: no reply from %s within %d ms; command %r lost", self._endpoint,
+                                self._timeout_ms, command)
+                    sock.close()
+                    sock = self._socket()
+        finally:
+            sock.close()
+
+
+class Host:
+    """Runs one driver: reads it, publishes RawFrames, survives unplugging, forwards commands."""
+
+    def __init__(self, driver: Driver, config: HostConfig, context: zmq.Context | None = None) -> None:
+        self.driver, self.config = driver, config
+        self.stats = HostStats()
+        self._ctx = context or zmq.Context.instance()
+        self._weights = np.zeros(N_CHANNELS, np.float32)
+        self._seq = 0
+        self._mask_for: tuple[tuple[str, ...], int] = ((), 0)
+
+    # -- the loop ------------------------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> HostStats:
+        """Publish until ``stop`` is set or the driver ends. Returns the run's counters."""
+        pub = self._ctx.socket(zmq.PUB)
+        pub.setsockopt(zmq.SNDHWM, SEND_HWM)
+        pub.setsockopt(zmq.XPUB_NODROP, 1)  # a full queue raises Again, so the drop is counted, not silent
+        pub.setsockopt(zmq.IMMEDIATE, 1)  # no queueing for a daemon that is not there: those frames would be stale
+        pub.setsockopt(zmq.RECONNECT_IVL, self.config.reconnect_ivl_ms)
+        pub.setsockopt(zmq.RECONNECT_IVL_MAX, self.config.reconnect_ivl_max_ms)
+        pub.setsockopt(zmq.LINGER, 500)  # let the last frames out on a clean exit, but never hang on one
+        monitor = pub.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        pub.connect(self.config.input_endpoint)
+        log.info("publishing %s as %r to %s", self.driver.name or type(self.driver).__name__, self.config.source_id,
+                 self.config.input_endpoint)
+        control = (ControlForwarder(self._ctx, self.config.control_endpoint, self.config.control_timeout_s,
+                                    self.stats) if self.config.control_endpoint else None)
+        try:
+            self._serve(pub, monitor, control, stop)
+        finally:
+            self.driver.close()
+            if control is not None:
+                control.close()
+            pub.disable_monitor()
+            monitor.close(linger=0)
+            pub.close()
+            log.info("host stopped: %s", self.stats)
+        return self.stats
+
+    def _serve(self, pub: zmq.Socket, monitor: zmq.Socket, control: ControlForwarder | None,
+               stop: threading.Event) -> None:
+        delay = self.config.retry_initial_s
+        outage_since: float | None = None
+        interval = 1.0 / self.config.max_rate_hz if self.config.max_rate_hz else 0.0
+        while not stop.is_set():
+            try:
+                self.driver.open()
+            except DeviceError as err:
+                if outage_since is None:
+                    outage_since = time.monotonic()
+                    log.warning("waiting for device… (%s)", err)
+                else:
+                    log.debug("device still absent, retrying in %.2f s (%s)", delay, err)
+                self.stats.last_error = str(err)
+                stop.wait(delay)
+                delay = min(delay * 2, self.config.retry_max_s)
+                continue
+            if outage_since is not None:
+                log.warning("device back after %.1f s", time.monotonic() - outage_since)
+                outage_since = None
+            else:
+                log.info("device open")
+            delay = self.config.retry_initial_s
+            try:
+                ended = self._pump(pub, monitor, control, stop, interval)
+            except DeviceError as err:
+                self.stats.device_losses += 1
+                self.stats.last_error = str(err)
+                log.warning("device lost: %s; waiting for device…", err)
+                outage_since = time.monotonic()
+                self.driver.close()
+                stop.wait(delay)
+                continue
+            if ended:
+                log.info("driver ended")
+                return
+
+    def _pump(self, pub: zmq.Socket, monitor: zmq.Socket, control: ControlForwarder | None,
+              stop: threading.Event, interval: float) -> bool:
+        """Read and publish until stop (False) or the driver's end (True). DeviceError when it is unplugged."""
+        pending: DriverFrame | None = None  # read but not yet published (rate limit)
+        next_send = 0.0
+        while not stop.is_set():
+            if monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                self._log_connection(monitor)
+            timeout = POLL_S
+            if pending is not None:
+                timeout = min(timeout, max(0.0, next_send - time.monotonic()))
+            try:
+                frame = self.driver.read(timeout)
+            except EOFError:
+                if pending is not None:
+                    self._publish(pub, pending)
+                return True
+            if frame is not None:
+                self.stats.frames_read += 1
+                self._apply(frame)
+                if control is not None:
+                    for command in frame.commands:
+                        control.send(command)
+                if frame.values:
+                    if pending is not None:
+                        self.stats.frames_coalesced += 1
+                    pending = frame
+            if pending is not None and time.monotonic() >= next_send:
+                self._publish(pub, pending)
+                pending = None
+                next_send = time.monotonic() + interval
+        return False
+
+    # -- frames --------------------------------------------------------------------------------------------------
+
+    def _apply(self, frame: DriverFrame) -> None:
+        for name, value in frame.values.items():
+            self._weights[INDEX[name]] = value
+        np.clip(self._weights, 0.0, 1.0, out=self._weights)
+
+    def _mask(self) -> int:
+        channels = self.driver.channels
+        if self._mask_for[0] is not channels:  # a driver may change its channels (a reloaded mapping)
+            self._mask_for = (channels, mask_of(channels))
+        return self._mask_for[1]
+
+    def encode(self, frame: DriverFrame) -> bytes:
+        """The wire bytes of the current state, stamped with ``frame``'s capture time; advances the sequence."""
+        data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=self._mask(),
+                        t_capture_ns=frame.t_capture_ns).to_bytes()
+        self._seq += 1
+        return data
+
+    def _publish(self, pub: zmq.Socket, frame: DriverFrame) -> None:
+        data = self.encode(frame)
+        try:
+            pub.send(data, zmq.NOBLOCK)
+        except zmq.Again:
+            self.stats.frames_dropped += 1
+            return
+        self.stats.frames_sent += 1
+
+    def _log_connection(self, monitor: zmq.Socket) -> None:
+        while monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            event = recv_monitor_message(monitor)
+            endpoint = event.get("endpoint", b"")
+            where = endpoint.decode() if isinstance(endpoint, bytes) else str(endpoint)
+            if event["event"] == zmq.EVENT_CONNECTED:
+                log.info("connected to daemon at %s", where)
+            elif event["event"] == zmq.EVENT_DISCONNECTED:
+                log.warning("daemon at %s went away; reconnecting", where)

@@ -1,0 +1,98 @@
+"""Take replay: play a recorded Live Link Face or ARKit CSV as if it were a device, for demos, tests and benchmarks.
+
+``onmodel drive replay TAKE.csv [--rate R] [--loop] [--noise σ] [--dropout p] [--seed S]`` paces frames at the take's
+frame rate times ``R`` (``--rate 0``: flat out), and can corrupt them like a noisy device: Gaussian noise of standard
+deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from onmodel.drivers.base import Driver, DriverFrame
+from onmodel.errors import ConfigError
+from onmodel.schema import ARKIT_NAMES
+from onmodel.takes import read_take
+
+#: Frame rate assumed for a take without a usable time column (Live Link Face records at 60 fps).
+DEFAULT_FPS = 60.0
+
+
+class ReplayDriver(Driver):
+    """Plays ``weights`` (n_frames, 52) in ARKit order at ``fps * rate`` frames per second."""
+
+    name = "replay"
+    description = "play a recorded Live Link Face / ARKit CSV take at its frame rate, optionally noisy"
+    channels = ARKIT_NAMES
+
+    def __init__(self, weights: np.ndarray, fps: float = DEFAULT_FPS, *, rate: float = 1.0, loop: bool = False,
+                 noise: float = 0.0, dropout: float = 0.0, seed: int | None = None) -> None:
+        weights = np.asarray(weights, np.float32)
+        if weights.ndim != 2 or weights.shape[1] != len(ARKIT_NAMES) or weights.shape[0] == 0:
+            raise ValueError(f"weights must have shape (n_frames>0, {len(ARKIT_NAMES)}), got {weights.shape}")
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        if not rate >= 0:
+            raise ValueError(f"rate must be >= 0 (0 = as fast as possible), got {rate}")
+        if not noise >= 0:
+            raise ValueError(f"noise sigma must be >= 0, got {noise}")
+        if not 0 <= dropout < 1:
+            raise ValueError(f"dropout must be a probability in [0, 1), got {dropout}")
+        self.weights, self.fps, self.rate, self.loop = weights, float(fps), float(rate), loop
+        self.noise, self.dropout, self.seed = float(noise), float(dropout), seed
+        self.rate_hz = self.fps * self.rate if self.rate > 0 else None
+
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
+        g = parser.add_argument_group("replay")
+        g.add_argument("take", metavar="TAKE.csv", type=Path, help="a Live Link Face or ARKit CSV take")
+        g.add_argument("--rate", type=float, default=1.0,
+                       help="speed factor over the take's frame rate; 0 plays as fast as possible (default: 1)")
+        g.add_argument("--fps", type=float, default=None,
+                       help=f"the take's frame rate when its time column is absent or wrong (default: from the "
+                            f"timecodes, else {DEFAULT_FPS:g})")
+        g.add_argument("--loop", action="store_true", help="start again at the end instead of stopping")
+        g.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+                       help="Gaussian noise with this standard deviation on every weight, clipped to [0, 1]")
+        g.add_argument("--dropout", type=float, default=0.0, metavar="P",
+                       help="probability that a frame is lost, like a flaky device (default: 0)")
+        g.add_argument("--seed", type=int, default=None, help="random seed for noise and dropout")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ReplayDriver:
+        take = read_take(args.take)  # InputFormatError names the file, line and field
+        try:
+            return cls(take.weights, args.fps or take.fps or DEFAULT_FPS, rate=args.rate, loop=args.loop,
+                       noise=args.noise, dropout=args.dropout, seed=args.seed)
+        except ValueError as err:
+            raise ConfigError(f"replay: {err}") from err
+
+    # -- hooks ---------------------------------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._index = 0  # frames played (dropped ones included): frame i is due at _t0 + i / (fps * rate)
+        self._t0 = time.monotonic()
+
+    def _read(self, timeout: float | None) -> DriverFrame | None:
+        while True:
+            if self._index >= len(self.weights) and not self.loop:
+                raise EOFError("end of take")
+            if self.rate > 0:
+                wait = self._t0 + self._index / (self.fps * self.rate) - time.monotonic()
+                if wait > 0:
+                    if timeout is not None and wait > timeout:
+                        time.sleep(timeout)
+                        return None
+                    time.sleep(wait)
+            row = self.weights[self._index % len(self.weights)]
+            self._index += 1
+            if self.dropout and self._rng.random() < self.dropout:
+                continue  # lost: its time slot passes without a frame
+            if self.noise:
+                row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
+            return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist())), t_capture_ns=time.time_ns())
