@@ -18,6 +18,7 @@ import argparse
 import hashlib
 import json
 import re
+import sys
 from pathlib import Path
 
 import cv2
@@ -29,19 +30,8 @@ from mediapipe.tasks.python.vision import FaceLandmarker, FaceLandmarkerOptions,
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "drivers" / "data"
 MODEL = ROOT / "drivers" / "models" / "face_landmarker.task"
-
-#: Variant name -> in-plane rotation in degrees (counter-clockwise, cv2.getRotationMatrix2D about the centre).
-#: The tests build the same images with the same call.
-VARIANTS: dict[str, float] = {"upright": 0.0, "rotated_20": 20.0}
-
-
-def rotated(image: np.ndarray, degrees: float) -> np.ndarray:
-    """The image turned about its centre, edges replicated; the tests call cv2 the same way."""
-    if degrees == 0.0:
-        return image
-    h, w = image.shape[:2]
-    m = cv2.getRotationMatrix2D((w / 2, h / 2), degrees, 1.0)
-    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+sys.path.insert(0, str(ROOT / "tests" / "drivers"))
+from facs_helpers import VARIANTS, rotated  # noqa: E402 - the tests' own image variants
 
 
 def main() -> None:
