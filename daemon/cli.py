@@ -1,9 +1,256 @@
-"""Subcommands of onmodel.daemon (filled in by the daemon work)."""
+"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...`` and ``onmodel up``."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from contextlib import contextmanager
+from dataclasses import replace
+from typing import Any
+from collections.abc import Iterator
+
+from onmodel.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
-def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
+    _register_daemon(sub)
+    _register_ctl(sub)
+    from onmodel.daemon.up import register as register_up
+
+    register_up(sub)
+
+
+# --- onmodel daemon
+def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "daemon", help="run the projection daemon (drivers in, corrected faces out over ZeroMQ and OSC/VMC)",
+        description="Merge the frames drivers publish, project them onto the manifold of natural faces and publish "
+                    "the corrected faces over ZeroMQ and OSC (VMC). Runs in the foreground and logs to stderr; "
+                    "SIGTERM/SIGINT stop it cleanly, SIGHUP reloads the model. Flags override the config file.")
+    p.add_argument("--config", metavar="FILE", help="TOML config file (see docs/protocol.md for its sections)")
+    p.add_argument("--model", metavar="DIR", help="model bundle directory (default: the bundled model)")
+    g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path and a tcp 127.0.0.1 port)")
+    for role, what in (("input", "drivers publish raw frames here"), ("output", "corrected frames are published "
+                       "here"), ("control", "JSON requests (onmodel ctl)")):
+        g.add_argument(f"--{role}", action="append", metavar="ENDPOINT", help=what)
+    g.add_argument("--allow-remote", action="store_true", default=None,
+                   help="allow non-loopback binds; needs CURVE keys, plaintext remote binds are refused")
+    g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
+    g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in")
+    g = p.add_argument_group("filtering")
+    g.add_argument("--mode", choices=("off", "project", "blend", "pinned"), help="projection mode (default: project)")
+    g.add_argument("--alpha", type=float, help="blend factor for --mode blend, in [0, 1]")
+    g.add_argument("--pin", action="append", metavar="NAME=VALUE", help="pin a channel (used by --mode pinned)")
+    g.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=None,
+                   help="One Euro smoothing per channel")
+    g.add_argument("--smooth-stage", choices=("before", "after"), help="smooth before or after projection")
+    g.add_argument("--min-cutoff", type=float, help="One Euro minimum cutoff (Hz)")
+    g.add_argument("--beta", type=float, help="One Euro speed coefficient")
+    g.add_argument("--d-cutoff", type=float, help="One Euro derivative cutoff (Hz)")
+    g = p.add_argument_group("merging")
+    g.add_argument("--stale-timeout", type=float, metavar="S", help="a source silent this long is stale")
+    g.add_argument("--stale-policy", choices=("hold", "ease"), help="stale channels hold or ease to neutral")
+    g.add_argument("--ease", type=float, metavar="S", help="seconds to ease a stale source to neutral")
+    g.add_argument("--priority", action="append", metavar="SOURCE=N", help="per-source priority (higher wins)")
+    g.add_argument("--max-sources", type=int, help="cap on tracked sources")
+    g = p.add_argument_group("output")
+    g.add_argument("--osc", action="append", metavar="HOST:PORT",
+                   help="OSC/VMC target (repeatable; replaces the config's; default 127.0.0.1:39539)")
+    g.add_argument("--no-osc", action="store_true", help="no OSC output")
+    g.add_argument("--record", metavar="FILE.csv", help="record corrected frames (Live Link Face CSV)")
+    g.add_argument("--record-raw", metavar="FILE.csv", help="record the raw input frames too")
+    g.add_argument("--stream", help="source name of the corrected frames (default: face)")
+    p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
+                   help="daemon log level on stderr (default: info)")
+    p.set_defaults(func=_daemon)
+
+
+def _pairs(items: list[str] | None, what: str, cast: Any) -> dict[str, Any]:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"{what} {item!r}: expected NAME=VALUE")
+        try:
+            out[name] = cast(value)
+        except ValueError:
+            raise ConfigError(f"{what} {item!r}: {value!r} is not a {cast.__name__}") from None
+    return out
+
+
+def host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ConfigError(f"OSC target {text!r}: expected HOST:PORT, e.g. 127.0.0.1:39539")
+    return host, int(port)
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    """The daemon config: defaults, then the TOML file, then the flags that were given."""
+    from onmodel.daemon.config import OscTarget, load_config
+
+    c = load_config(args.config)
+    if args.model:
+        c.model = args.model
+    ep = c.endpoints
+    for role in ("input", "output", "control"):
+        if getattr(args, role):
+            setattr(ep, role, getattr(args, role))
+    if args.allow_remote:
+        ep.allow_remote = True
+    ep.curve_secret_key = args.curve_secret_key or ep.curve_secret_key
+    ep.curve_clients_dir = args.curve_clients or ep.curve_clients_dir
+    f = c.filter
+    f.mode = args.mode or f.mode
+    f.alpha = f.alpha if args.alpha is None else args.alpha
+    f.pins.update(_pairs(args.pin, "--pin", float))
+    s = c.smoothing
+    s.enabled = s.enabled if args.smooth is None else args.smooth
+    s.stage = args.smooth_stage or s.stage
+    for name in ("min_cutoff", "beta", "d_cutoff"):
+        if getattr(args, name) is not None:
+            setattr(s, name, getattr(args, name))
+    m = c.merge
+    if args.stale_timeout is not None:
+        m.stale_timeout_s = args.stale_timeout
+    m.stale_policy = args.stale_policy or m.stale_policy
+    if args.ease is not None:
+        m.ease_s = args.ease
+    m.priorities.update(_pairs(args.priority, "--priority", int))
+    if args.max_sources is not None:
+        m.max_sources = args.max_sources
+    if args.osc:
+        c.osc = [OscTarget(host=h, port=p) for h, p in map(host_port, args.osc)]
+    if args.no_osc:
+        c.osc = []
+    c.record = replace(c.record, corrected=args.record or c.record.corrected, raw=args.record_raw or c.record.raw)
+    c.stream = args.stream or c.stream
+    return c.validate()
+
+
+@contextmanager
+def signals_to(stop: threading.Event, reload: threading.Event | None = None) -> Iterator[None]:
+    """SIGTERM/SIGINT set ``stop``, SIGHUP sets ``reload``; handlers do nothing else. Restored afterwards."""
+    wanted = {signal.SIGTERM: stop, signal.SIGINT: stop}
+    if reload is not None:
+        wanted[signal.SIGHUP] = reload
+    previous = {sig: signal.signal(sig, lambda *_, e=event: e.set()) for sig, event in wanted.items()}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _daemon(args: argparse.Namespace) -> int:
+    from onmodel.daemon.service import DaemonService
+
+    logging.getLogger("onmodel").setLevel(args.log_level.upper())
+    config = config_from_args(args)
+    service = DaemonService(config)
+    with signals_to(service.stop, service.reload):
+        service.open()
+        try:
+            service.run()
+        finally:
+            service.close()
+    return 0
+
+
+# --- onmodel ctl
+def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("ctl", help="control a running daemon (mode, pins, smoothing, reload, stats)",
+                       description="Send one request to a running daemon's control channel and print the reply.")
+    p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for the reply")
+    p.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
+    c.add_parser("ping", help="is the daemon there? (its version and model)")
+    c.add_parser("get", help="the current mode, alpha, pins, smoothing, model and endpoints")
+    c.add_parser("stats", help="frames in/out per source with rates, drops by reason, latency, queue depth")
+    m = c.add_parser("mode", help="set the projection mode")
+    m.add_argument("mode", choices=("off", "project", "blend", "pinned", "toggle"))
+    m.add_argument("--alpha", type=float, help="blend factor in [0, 1] (for blend)")
+    pin = c.add_parser("pin", help="set the pinned channels (used in pinned mode); none given clears them")
+    pin.add_argument("pins", nargs="*", metavar="NAME=VALUE")
+    s = c.add_parser("smoothing", help="change One Euro smoothing")
+    s.add_argument("--on", dest="enabled", action="store_true", default=None)
+    s.add_argument("--off", dest="enabled", action="store_false")
+    s.add_argument("--stage", choices=("before", "after"))
+    s.add_argument("--min-cutoff", type=float)
+    s.add_argument("--beta", type=float)
+    s.add_argument("--d-cutoff", type=float)
+    r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
+    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
+    raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"cmd\": \"mode:toggle\"}'")
+    raw.add_argument("request")
+    p.set_defaults(func=_ctl)
+
+
+def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
+    """The JSON request that ``onmodel ctl`` arguments stand for."""
+    cmd = args.ctl_command
+    if cmd in ("ping", "get", "stats"):
+        return {"cmd": cmd}
+    if cmd == "mode":
+        if args.mode == "toggle":
+            return {"cmd": "mode:toggle"}
+        return {"cmd": "set_mode", "mode": args.mode, **({} if args.alpha is None else {"alpha": args.alpha})}
+    if cmd == "pin":
+        return {"cmd": "set_pins", "pins": _pairs(args.pins, "pin", float)}
+    if cmd == "smoothing":
+        fields = {k: getattr(args, k) for k in ("enabled", "stage", "min_cutoff", "beta", "d_cutoff")}
+        return {"cmd": "set_smoothing", **{k: v for k, v in fields.items() if v is not None}}
+    if cmd == "reload":
+        return {"cmd": "reload", **({"model": args.model} if args.model else {})}
+    try:
+        request = json.loads(args.request)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"not JSON: {err}") from None
+    if not isinstance(request, dict) or "cmd" not in request:
+        raise ConfigError('a request is a JSON object with "cmd"')
+    return request
+
+
+def _ctl(args: argparse.Namespace) -> int:
+    from onmodel.daemon.client import ControlClient
+    from onmodel.paths import default_control_endpoint
+
+    request = ctl_request(args)
+    with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout) as client:
+        reply = client.request(request.pop("cmd"), **request)
+    if args.json:
+        print(json.dumps(reply, indent=2))
+    elif not reply.get("ok"):
+        print(f"error: {reply.get('error')}", file=sys.stderr)
+    elif args.ctl_command == "stats":
+        print(format_stats(reply))
+    else:
+        print(json.dumps({k: v for k, v in reply.items() if k != "ok"}, indent=2))
+    return 0 if reply.get("ok") else 1
+
+
+def format_stats(s: dict[str, Any]) -> str:
+    """A human reading of a stats reply."""
+    lines = [f"model {s['model']}  up {s['uptime_s']:.0f} s  in {s['frames_in']} ({s['rate_in_hz']:.0f}/s)  "
+             f"out {s['frames_out']} ({s['rate_out_hz']:.0f}/s)  queue {s['queue_depth']} (max "
+             f"{s['queue_depth_max']})"]
+    for name, src in s["sources"].items():
+        lines.append(f"  source {name}: {src['frames_in']} in ({src['rate_hz']:.0f}/s), {src['channels']} channels, "
+                     f"priority {src['priority']}, lost {src['lost']}, superseded {src['superseded']}"
+                     f"{', STALE' if src['stale'] else ''}")
+    drops = ", ".join(f"{k} {v}" for k, v in sorted(s["drops"].items())) or "none"
+    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}")
+    for key in ("latency_processing", "latency_end_to_end"):
+        lat = s[key]
+        if lat.get("n"):
+            lines.append(f"  {key[8:].replace('_', '-')} latency: median {lat['p50_us']} us, p99 {lat['p99_us']} us,"
+                         f" max {lat['max_us']} us (last {lat['n']})")
+    return "\n".join(lines)

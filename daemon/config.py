@@ -1,0 +1,254 @@
+"""The daemon's configuration: typed dataclasses, read from TOML, flags over file over defaults.
+
+A config file mirrors the dataclasses section by section (see ``docs/protocol.md`` and ``systemd/README.md``)::
+
+    model = "/path/to/bundle"          # omitted: the bundled default model
+
+    [endpoints]
+    input = ["ipc:///run/user/1000/onmodel/input", "tcp://127.0.0.1:5560"]
+    allow_remote = false
+
+    [merge]
+    stale_timeout_s = 0.5
+    stale_policy = "ease"              # or "hold"
+    priorities = { webcam = 0, gamepad = 10 }
+
+    [filter]
+    mode = "project"                   # off | project | blend | pinned
+    alpha = 1.0
+    pins = { jawOpen = 0.2 }
+
+    [smoothing]
+    enabled = false
+    stage = "after"                    # before | after projection
+    min_cutoff = 1.0
+    beta = 0.05
+    d_cutoff = 1.0
+
+    [[osc]]
+    host = "127.0.0.1"
+    port = 39539
+
+    [record]
+    corrected = "take.csv"
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from onmodel.errors import ConfigError
+from onmodel.schema import INDEX
+
+FilterMode = Literal["off", "project", "blend", "pinned"]
+StalePolicy = Literal["hold", "ease"]
+SmoothingStage = Literal["before", "after"]
+
+#: Default TCP ports (loopback). Drivers, the viewer and ``onmodel ctl`` use the same numbers by default.
+DEFAULT_INPUT_PORT = 5560
+DEFAULT_OUTPUT_PORT = 5561
+DEFAULT_CONTROL_PORT = 5562
+
+
+@dataclass
+class EndpointsConfig:
+    """ZeroMQ endpoints the daemon binds. Empty lists mean the defaults of :mod:`onmodel.daemon.endpoints`."""
+
+    input: list[str] = field(default_factory=list)
+    output: list[str] = field(default_factory=list)
+    control: list[str] = field(default_factory=list)
+    #: Binding a non-loopback address needs this flag *and* CURVE keys; plaintext remote binds are refused.
+    allow_remote: bool = False
+    #: A ZeroMQ certificate file holding the server's secret key (``zmq.auth.create_certificates``).
+    curve_secret_key: str | None = None
+    #: A directory of client public-key certificates allowed to connect.
+    curve_clients_dir: str | None = None
+    #: ZeroMQ high-water marks: messages queued per peer before ZeroMQ drops (PUB) or stops reading (SUB).
+    input_hwm: int = 1000
+    output_hwm: int = 1000
+
+
+@dataclass
+class MergeConfig:
+    """How frames from several sources become one face."""
+
+    #: A source silent this long is stale.
+    stale_timeout_s: float = 0.5
+    #: ``hold`` keeps a stale source's last values; ``ease`` ramps them to neutral (0) over ``ease_s``.
+    stale_policy: StalePolicy = "ease"
+    ease_s: float = 0.5
+    #: Higher wins a channel two live sources both drive; sources not listed have priority 0.
+    priorities: dict[str, int] = field(default_factory=dict)
+    #: At most this many sources are tracked; frames from further new sources are dropped (``source_cap``).
+    max_sources: int = 32
+
+
+@dataclass
+class FilterConfig:
+    """Projection onto the manifold."""
+
+    mode: FilterMode = "project"
+    alpha: float = 1.0
+    #: ``{arkit_name: value}``: used in ``pinned`` mode.
+    pins: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class SmoothingConfig:
+    """One Euro filter per channel (Casiez, Roussel, Vogel, CHI 2012)."""
+
+    enabled: bool = False
+    stage: SmoothingStage = "after"
+    min_cutoff: float = 1.0
+    beta: float = 0.05
+    d_cutoff: float = 1.0
+
+
+@dataclass
+class OscTarget:
+    """One UDP destination. ``vmc``: the VMC blendshape bundle; ``face``: the compact ``/onmodel/face`` message."""
+
+    host: str = "127.0.0.1"
+    port: int = 39539
+    vmc: bool = True
+    face: bool = True
+
+
+@dataclass
+class RecordConfig:
+    """Live Link Face CSV recordings (None: off)."""
+
+    corrected: str | None = None
+    raw: str | None = None
+
+
+@dataclass
+class DaemonConfig:
+    model: str | None = None
+    endpoints: EndpointsConfig = field(default_factory=EndpointsConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    osc: list[OscTarget] = field(default_factory=lambda: [OscTarget()])
+    record: RecordConfig = field(default_factory=RecordConfig)
+    #: Name of the merged output stream (the ``source`` of every corrected frame).
+    stream: str = "face"
+
+    def validate(self) -> DaemonConfig:
+        """Check values that types alone do not; ConfigError naming the field otherwise. Returns self."""
+        validate_filter(self.filter.mode, self.filter.alpha, self.filter.pins)
+        validate_smoothing(self.smoothing)
+        m = self.merge
+        if not m.stale_timeout_s > 0:
+            raise ConfigError(f"merge.stale_timeout_s must be > 0, got {m.stale_timeout_s}")
+        if not m.ease_s >= 0:
+            raise ConfigError(f"merge.ease_s must be >= 0, got {m.ease_s}")
+        if m.stale_policy not in get_args(StalePolicy):
+            raise ConfigError(f"merge.stale_policy must be one of {get_args(StalePolicy)}, got {m.stale_policy!r}")
+        if m.max_sources < 1:
+            raise ConfigError(f"merge.max_sources must be >= 1, got {m.max_sources}")
+        for t in self.osc:
+            if not 0 < t.port < 65536:
+                raise ConfigError(f"osc target {t.host}:{t.port}: port out of range")
+        for name in ("input_hwm", "output_hwm"):
+            if getattr(self.endpoints, name) < 1:
+                raise ConfigError(f"endpoints.{name} must be >= 1")
+        if not self.stream or len(self.stream.encode()) > 32:
+            raise ConfigError(f"stream name must be 1..32 bytes, got {self.stream!r}")
+        return self
+
+
+def validate_filter(mode: str, alpha: float, pins: dict[str, float]) -> None:
+    """ConfigError unless mode, alpha and pins make sense (shared by the config file and the control channel)."""
+    if mode not in get_args(FilterMode):
+        raise ConfigError(f"mode must be one of {', '.join(get_args(FilterMode))}, got {mode!r}")
+    if not (isinstance(alpha, int | float) and 0.0 <= alpha <= 1.0):
+        raise ConfigError(f"alpha must be a number in [0, 1], got {alpha!r}")
+    for name, value in pins.items():
+        if name not in INDEX:
+            raise ConfigError(f"pin {name!r} is not an ARKit blendshape name (e.g. 'jawOpen')")
+        if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+            raise ConfigError(f"pin {name}: value must be a number in [0, 1], got {value!r}")
+
+
+def validate_smoothing(s: SmoothingConfig) -> None:
+    if not isinstance(s.enabled, bool):
+        raise ConfigError(f"smoothing.enabled must be true or false, got {s.enabled!r}")
+    for name in ("min_cutoff", "d_cutoff", "beta"):
+        value = getattr(s, name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"smoothing.{name} must be a number, got {value!r}")
+    if s.stage not in get_args(SmoothingStage):
+        raise ConfigError(f"smoothing.stage must be 'before' or 'after', got {s.stage!r}")
+    for name in ("min_cutoff", "d_cutoff"):
+        if not getattr(s, name) > 0:
+            raise ConfigError(f"smoothing.{name} must be > 0, got {getattr(s, name)}")
+    if not s.beta >= 0:
+        raise ConfigError(f"smoothing.beta must be >= 0, got {s.beta}")
+
+
+def load_config(path: str | Path | None) -> DaemonConfig:
+    """The defaults, overridden by the TOML file at ``path`` when given. ConfigError names the file and key."""
+    config = DaemonConfig()
+    if path is None:
+        return config
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError as err:
+        raise ConfigError(f"{path}: no such config file") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    try:
+        return _merge(config, data, "").validate()
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
+
+
+def _merge(obj: Any, data: dict[str, Any], prefix: str) -> Any:
+    """A copy of dataclass ``obj`` with the keys of ``data`` set, recursing into sections; unknown keys refused."""
+    known = {f.name: f for f in fields(obj)}
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        where = f"{prefix}{key}"
+        if key not in known:
+            raise ConfigError(f"unknown setting {where!r} (known: {', '.join(sorted(known))})")
+        current = getattr(obj, key)
+        if is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where} must be a table")
+            changes[key] = _merge(current, value, f"{where}.")
+        elif key == "osc":
+            if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+                raise ConfigError("osc must be an array of tables ([[osc]])")
+            changes[key] = [_merge(OscTarget(), v, f"osc[{i}].") for i, v in enumerate(value)]
+        else:
+            changes[key] = _coerce(value, current, where)
+    return replace(obj, **changes)
+
+
+def _coerce(value: Any, current: Any, where: str) -> Any:
+    """Check ``value`` against the type of the default it replaces (TOML gives ints where floats are meant)."""
+    if isinstance(current, bool) or isinstance(value, bool):
+        if not isinstance(value, bool) or not isinstance(current, bool):
+            raise ConfigError(f"{where} must be {'true or false' if isinstance(current, bool) else 'a number'}")
+        return value
+    if isinstance(current, float):
+        if not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(current, int) and not isinstance(value, int):
+        raise ConfigError(f"{where} must be an integer, got {value!r}")
+    if isinstance(current, list) and not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+        raise ConfigError(f"{where} must be a list of strings")
+    if isinstance(current, dict) and not isinstance(value, dict):
+        raise ConfigError(f"{where} must be a table")
+    if isinstance(current, str) and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string")
+    if current is None and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string")
+    return value

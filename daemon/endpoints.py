@@ -1,0 +1,160 @@
+"""Where the daemon's sockets live, and the rule that keeps them local unless the user asks otherwise.
+
+Defaults: each socket binds an ``ipc://`` path under :func:`onmodel.paths.runtime_dir` and a ``tcp://127.0.0.1``
+port. A non-loopback bind (``tcp://0.0.0.0``, ``tcp://*``, a LAN address, any other transport) is refused with
+:class:`~onmodel.errors.SecurityError` unless ``allow_remote`` is set *and* CURVE keys are configured: a plaintext
+face stream on the network is never the default, and never an accident.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+import zmq
+import zmq.auth
+from zmq.auth.thread import ThreadAuthenticator
+
+from onmodel.daemon.config import (
+    DEFAULT_CONTROL_PORT,
+    DEFAULT_INPUT_PORT,
+    DEFAULT_OUTPUT_PORT,
+    EndpointsConfig,
+)
+from onmodel.errors import ConfigError, SecurityError
+from onmodel.paths import runtime_dir
+
+log = logging.getLogger(__name__)
+
+_PORTS = {"input": DEFAULT_INPUT_PORT, "output": DEFAULT_OUTPUT_PORT, "control": DEFAULT_CONTROL_PORT}
+
+
+def default_endpoints(role: str) -> list[str]:
+    """The default bind list of one socket role (``input``, ``output``, ``control``): an ipc path and a tcp port."""
+    return [f"ipc://{runtime_dir() / role}", f"tcp://127.0.0.1:{_PORTS[role]}"]
+
+
+def default_connect(role: str) -> str:
+    """The endpoint a local client connects to by default (the ipc path: no TCP stack on the way)."""
+    return default_endpoints(role)[0]
+
+
+def resolved(config: EndpointsConfig, role: str) -> list[str]:
+    """The configured endpoints of ``role``, or its defaults when none are configured."""
+    return list(getattr(config, role)) or default_endpoints(role)
+
+
+def is_local(endpoint: str) -> bool:
+    """True for ipc/inproc endpoints and tcp endpoints on a loopback address."""
+    scheme, sep, rest = endpoint.partition("://")
+    if not sep:
+        raise ConfigError(f"endpoint {endpoint!r} lacks a transport (e.g. 'tcp://127.0.0.1:5560' or 'ipc:///path')")
+    if scheme in ("ipc", "inproc"):
+        return True
+    if scheme != "tcp":
+        return False  # udp, pgm, ws...: network transports
+    host = rest.rsplit(":", 1)[0].strip("[]")
+    if ";" in host:  # "source;destination" syntax: judge the address bound to
+        host = host.split(";")[-1]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    if host in ("*", "") or not host.replace("-", "").replace(".", "").isalnum():
+        return False
+    try:  # a host or interface name: local only if every address it resolves to is loopback
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
+@dataclass
+class Curve:
+    """The server's CURVE keys and the authenticator thread that checks client keys."""
+
+    public: bytes
+    secret: bytes
+    auth: ThreadAuthenticator
+
+    def apply(self, sock: zmq.Socket) -> None:
+        sock.curve_secretkey = self.secret
+        sock.curve_publickey = self.public
+        sock.curve_server = True
+
+    def stop(self) -> None:
+        self.auth.stop()
+
+
+def check_binds(config: EndpointsConfig) -> bool:
+    """SecurityError unless every bind is local or remote binds are allowed *and* keyed. True when CURVE is needed."""
+    remote = [ep for role in _PORTS for ep in resolved(config, role) if not is_local(ep)]
+    if not remote:
+        return False
+    if not config.allow_remote:
+        raise SecurityError(
+            f"refusing to bind {', '.join(remote)}: not a loopback address. The face stream would be readable and "
+            "writable by anyone on the network. Bind 127.0.0.1 or ipc://, or pass --allow-remote together with "
+            "CURVE keys (--curve-secret-key SERVER.key_secret --curve-clients DIR).")
+    if not (config.curve_secret_key and config.curve_clients_dir):
+        raise SecurityError(
+            f"refusing plaintext remote bind of {', '.join(remote)}: --allow-remote needs CURVE keys "
+            "(--curve-secret-key SERVER.key_secret and --curve-clients DIR of allowed client .key files; "
+            "make them with zmq.auth.create_certificates).")
+    return True
+
+
+def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
+    """Load the server keys and start a ZAP authenticator allowing the client keys in ``curve_clients_dir``."""
+    assert config.curve_secret_key and config.curve_clients_dir
+    secret_file, clients = Path(config.curve_secret_key), Path(config.curve_clients_dir)
+    if not clients.is_dir():
+        raise ConfigError(f"{clients}: CURVE clients directory does not exist")
+    try:
+        public, secret = zmq.auth.load_certificate(secret_file)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{secret_file}: cannot load CURVE certificate: {err}") from err
+    if not secret:
+        raise ConfigError(f"{secret_file}: holds no secret key (use the .key_secret file)")
+    auth = ThreadAuthenticator(ctx)
+    auth.start()
+    auth.configure_curve(domain="*", location=str(clients))
+    log.info("CURVE on: clients allowed from %s", clients)
+    return Curve(public=public, secret=secret, auth=auth)
+
+
+def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:
+    """Bind every endpoint; ConfigError naming the one that failed (in use, bad path...). Returns the bound names."""
+    bound = []
+    # TCP first: a port in use fails loudly, before an ipc bind could unlink a live daemon's socket file.
+    for ep in sorted(endpoints, key=lambda e: not e.startswith("tcp://")):
+        if ep.startswith("ipc://"):
+            path = Path(ep[len("ipc://"):])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if _ipc_in_use(path):
+                raise ConfigError(f"cannot bind {ep}: another process is listening there (a daemon already running?)")
+        try:
+            sock.bind(ep)
+        except zmq.ZMQError as err:
+            raise ConfigError(f"cannot bind {ep}: {err.strerror}") from err
+        bound.append(sock.getsockopt_string(zmq.LAST_ENDPOINT))
+    return bound
+
+
+def _ipc_in_use(path: Path) -> bool:
+    """True when a process accepts connections on the Unix socket at ``path`` (ZeroMQ would silently steal it)."""
+    if not path.exists():
+        return False
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        return False  # a stale file left by a process that died: safe to rebind
+    finally:
+        probe.close()
+    return True

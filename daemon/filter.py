@@ -1,0 +1,92 @@
+"""The per-frame correction: optional One Euro smoothing, projection onto the manifold, distances before and after.
+
+The model is swapped whole (:meth:`FrameFilter.swap_model`) between two frames, so a hot reload never drops or
+half-processes one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from onmodel.daemon.config import FilterConfig, SmoothingConfig, validate_filter, validate_smoothing
+from onmodel.daemon.smoothing import OneEuroFilter
+from onmodel.projector.manifold import Manifold
+from onmodel.wire import MAX_REGIONS, Mode
+
+_WIRE_MODE = {"off": Mode.OFF, "project": Mode.PROJECT, "blend": Mode.BLEND, "pinned": Mode.PINNED}
+
+
+@dataclass(frozen=True)
+class Corrected:
+    """One filtered frame. Arrays: ``raw``/``corrected`` (52,) float32, distances (n_regions,) float32."""
+
+    raw: np.ndarray
+    corrected: np.ndarray
+    distance_raw: np.ndarray
+    distance_corrected: np.ndarray
+    mode: Mode
+    alpha: float
+
+
+class FrameFilter:
+    """Holds the model, the projection mode and the smoothing state of the output stream."""
+
+    def __init__(self, manifold: Manifold, config: FilterConfig, smoothing: SmoothingConfig) -> None:
+        if len(manifold.regions) > MAX_REGIONS:
+            raise ValueError(f"model has {len(manifold.regions)} regions; the wire carries at most {MAX_REGIONS}")
+        self.manifold = manifold
+        self.config = FilterConfig(**asdict(config))
+        self.smoothing = SmoothingConfig(**asdict(smoothing))
+        self._euro = self._make_euro()
+
+    # --- run-time settings (the control channel's "set" commands); each validates before it changes anything
+    def set_mode(self, mode: str, alpha: float | None = None) -> None:
+        alpha = self.config.alpha if alpha is None else alpha
+        validate_filter(mode, alpha, self.config.pins)
+        self.config.mode, self.config.alpha = mode, float(alpha)  # type: ignore[assignment]
+
+    def set_pins(self, pins: dict[str, float]) -> None:
+        validate_filter(self.config.mode, self.config.alpha, pins)
+        self.config.pins = {k: float(v) for k, v in pins.items()}
+
+    def set_smoothing(self, **changes: object) -> None:
+        unknown = set(changes) - set(asdict(self.smoothing))
+        if unknown:
+            raise ValueError(f"unknown smoothing setting(s): {', '.join(sorted(unknown))}")
+        candidate = SmoothingConfig(**{**asdict(self.smoothing), **changes})  # type: ignore[arg-type]
+        validate_smoothing(candidate)
+        self.smoothing = candidate
+        self._euro = self._make_euro()
+
+    def swap_model(self, manifold: Manifold) -> None:
+        if len(manifold.regions) > MAX_REGIONS:
+            raise ValueError(f"model has {len(manifold.regions)} regions; the wire carries at most {MAX_REGIONS}")
+        self.manifold = manifold
+
+    def state(self) -> dict[str, object]:
+        return {"mode": self.config.mode, "alpha": self.config.alpha, "pins": dict(self.config.pins),
+                "smoothing": asdict(self.smoothing), "model": self.manifold.version,
+                "regions": list(self.manifold.regions)}
+
+    # --- the frame path
+    def __call__(self, x: np.ndarray, t_s: float) -> Corrected:
+        """Correct the merged face ``x`` (52,) float32 observed at ``t_s`` seconds."""
+        euro, stage = self._euro, self.smoothing.stage
+        if euro is not None and stage == "before":
+            x = euro(x, t_s)
+        cfg = self.config
+        pins = cfg.pins if cfg.mode == "pinned" and cfg.pins else None
+        manifold_mode = "project" if cfg.mode == "pinned" else cfg.mode
+        corrected, d_raw, d_corr = self.manifold.project_with_distance(x, mode=manifold_mode, alpha=cfg.alpha,
+                                                                       pins=pins)
+        if euro is not None and stage == "after":
+            corrected = euro(corrected, t_s)
+            d_corr = self.manifold.distance(corrected)  # what goes out is the smoothed face: measure that
+        return Corrected(raw=x, corrected=corrected, distance_raw=d_raw, distance_corrected=d_corr,
+                         mode=_WIRE_MODE[cfg.mode], alpha=cfg.alpha)
+
+    def _make_euro(self) -> OneEuroFilter | None:
+        s = self.smoothing
+        return OneEuroFilter(s.min_cutoff, s.beta, s.d_cutoff) if s.enabled else None

@@ -1,0 +1,153 @@
+"""Merge the frames of several sources into one face.
+
+Each source drives the channels in its mask. Per channel the winner is, in order: a live source over a stale one,
+then the higher priority, then the source heard from most recently (latest wins). A source silent past
+``stale_timeout_s`` is stale: its channels ``hold`` their last values, or ``ease`` linearly back to neutral (0) over
+``ease_s`` and the source is then forgotten. Channels nobody drives are neutral.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onmodel.daemon.config import MergeConfig
+from onmodel.daemon.stats import RateMeter
+from onmodel.schema import ALL_CHANNELS_MASK, N_CHANNELS
+
+log = logging.getLogger(__name__)
+
+_BITS = np.uint64(1) << np.arange(N_CHANNELS, dtype=np.uint64)
+
+
+def mask_to_bool(mask: int) -> np.ndarray:
+    """(52,) bool of the channels set in ``mask``."""
+    return (np.uint64(mask) & _BITS) != 0
+
+
+@dataclass
+class Source:
+    """What the merger knows of one source. ``values`` (52,) float32; only ``mask`` channels count."""
+
+    name: str
+    values: np.ndarray
+    mask: int
+    channels: np.ndarray  # (52,) bool, from mask
+    priority: int
+    t_last_ns: int
+    t_capture_ns: int
+    last_seq: int
+    rate: RateMeter = field(default_factory=RateMeter)
+    #: Frames missing from the sequence (lost in transport or at a high-water mark).
+    lost: int = 0
+    #: Frames received but replaced by a newer one from the same source before they were used (latest wins).
+    superseded: int = 0
+
+    def report(self, now_ns: int, stale: bool) -> dict[str, object]:
+        return {"frames_in": self.rate.total, "rate_hz": round(self.rate.rate(now_ns), 1), "lost": self.lost,
+                "superseded": self.superseded, "priority": self.priority, "stale": stale,
+                "channels": int(self.channels.sum()), "age_s": round((now_ns - self.t_last_ns) / 1e9, 3)}
+
+
+class Merger:
+    """Per-source latest values and the rule that turns them into one face."""
+
+    def __init__(self, config: MergeConfig) -> None:
+        self.config = config
+        self._sources: dict[str, Source] = {}
+        self._timeout_ns = int(config.stale_timeout_s * 1e9)
+        self._ease_ns = int(config.ease_s * 1e9)
+
+    def __len__(self) -> int:
+        return len(self._sources)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._sources
+
+    def has_room(self, now_ns: int) -> bool:
+        """Whether a new source can be tracked (counting stale sources that would be evicted for it)."""
+        return len(self._sources) < self.config.max_sources or any(
+            self._is_stale(s, now_ns) for s in self._sources.values())
+
+    def update(self, name: str, weights: np.ndarray, mask: int, seq: int, t_capture_ns: int, now_ns: int,
+               received: int = 1) -> bool:
+        """Take the newest frame of ``name``; ``received`` counts it and the frames it superseded this tick.
+
+        False (frame dropped) when the source is new and ``max_sources`` sources are live.
+        """
+        src = self._sources.get(name)
+        if src is None:
+            if len(self._sources) >= self.config.max_sources and not self._evict_stale(now_ns):
+                return False
+            src = Source(name=name, values=weights, mask=mask, channels=mask_to_bool(mask),
+                         priority=int(self.config.priorities.get(name, 0)), t_last_ns=now_ns,
+                         t_capture_ns=t_capture_ns, last_seq=seq - received)
+            self._sources[name] = src
+            log.info("source %r appeared, driving %d channels", name, int(src.channels.sum()))
+        elif self._is_stale(src, now_ns):
+            log.info("source %r is back", name)
+        gap = seq - src.last_seq - received
+        if gap > 0:
+            src.lost += gap
+        # seq going backwards is a restarted driver, not an error: it simply continues from there
+        if mask != src.mask:
+            src.mask, src.channels = mask, mask_to_bool(mask)
+        src.values, src.last_seq, src.t_last_ns, src.t_capture_ns = weights, seq, now_ns, t_capture_ns
+        src.superseded += received - 1
+        src.rate.add(received, now_ns)
+        return True
+
+    def merged(self, now_ns: int) -> tuple[np.ndarray, int]:
+        """The face now: (52,) float32 and the mask of channels some source drives. Forgets eased-out sources."""
+        out = np.zeros(N_CHANNELS, np.float32)
+        mask = 0
+        ranked = sorted(self._sources.values(),
+                        key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns))
+        for src in ranked:  # lowest precedence first: later sources overwrite
+            gain = self._gain(src, now_ns)
+            if gain <= 0.0:
+                log.info("source %r stale for %.1f s: eased to neutral, forgotten", src.name,
+                         (now_ns - src.t_last_ns) / 1e9)
+                del self._sources[src.name]
+                continue
+            np.copyto(out, src.values if gain == 1.0 else src.values * np.float32(gain), where=src.channels)
+            mask |= src.mask
+        return out, mask & ALL_CHANNELS_MASK
+
+    def easing(self, now_ns: int) -> bool:
+        """True while some stale source is still easing to neutral (the face changes without input)."""
+        return self.config.stale_policy == "ease" and any(self._is_stale(s, now_ns) for s in self._sources.values())
+
+    def next_stale_ns(self) -> int | None:
+        """When the next live source turns stale if it stays silent (None without live sources)."""
+        if not self._sources:
+            return None
+        return min(s.t_last_ns for s in self._sources.values()) + self._timeout_ns
+
+    def report(self, now_ns: int) -> dict[str, dict[str, object]]:
+        return {name: s.report(now_ns, self._is_stale(s, now_ns)) for name, s in sorted(self._sources.items())}
+
+    def newest_capture_ns(self) -> int:
+        return max((s.t_capture_ns for s in self._sources.values()), default=0)
+
+    def _is_stale(self, src: Source, now_ns: int) -> bool:
+        return now_ns - src.t_last_ns > self._timeout_ns
+
+    def _gain(self, src: Source, now_ns: int) -> float:
+        silent = now_ns - src.t_last_ns - self._timeout_ns
+        if silent <= 0 or self.config.stale_policy == "hold":
+            return 1.0
+        if self._ease_ns == 0:
+            return 0.0
+        return max(0.0, 1.0 - silent / self._ease_ns)
+
+    def _evict_stale(self, now_ns: int) -> bool:
+        stale = [s for s in self._sources.values() if self._is_stale(s, now_ns)]
+        if not stale:
+            return False
+        oldest = min(stale, key=lambda s: s.t_last_ns)
+        log.info("source %r evicted (stale) to make room for a new source", oldest.name)
+        del self._sources[oldest.name]
+        return True

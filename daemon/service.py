@@ -1,0 +1,344 @@
+"""The daemon's loop: drain the input socket, merge the newest frame of each source, correct it, publish it.
+
+One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
+
+1. drain up to ``input_hwm`` messages without blocking, keeping only the newest frame of each source (latest wins:
+   older ones are counted as ``superseded``), so at any overload the work per tick is bounded and latency with it;
+2. merge, filter and send one corrected frame (ZeroMQ PUB, then OSC, then the recorders);
+3. answer at most one control request.
+
+Malformed input is counted by reason and dropped, with a rate-limited log line; the loop never dies of input.
+Signal handlers (installed by the CLI) only set :attr:`DaemonService.stop` or :attr:`DaemonService.reload`.
+A model reload loads in a background thread and is swapped in between two frames, so no frame is dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zmq
+
+from onmodel.daemon.config import DaemonConfig
+from onmodel.daemon.control import ControlHandler, encode_reply
+from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
+from onmodel.daemon.filter import FrameFilter
+from onmodel.daemon.merge import Merger
+from onmodel.daemon.osc_out import OscSender
+from onmodel.daemon.recorder import TakeRecorder
+from onmodel.daemon.stats import DaemonStats, RateMeter
+from onmodel.errors import ProtocolError
+from onmodel.projector.manifold import Manifold
+from onmodel.wire import (
+    MAGIC,
+    RAW_BYTES,
+    SOURCE_ID_BYTES,
+    VERSION,
+    CorrectedFrame,
+    Kind,
+    RawFrame,
+)
+
+log = logging.getLogger(__name__)
+
+#: Messages larger than this make ZeroMQ drop the sending peer's connection (bounded memory); messages between
+#: wire.MAX_MESSAGE_BYTES and this are received, counted as ``oversized`` and dropped.
+SOCKET_MAX_MESSAGE_BYTES = 64 * 1024
+#: Poll timeout when idle: how soon a stop request is noticed at the latest.
+IDLE_POLL_MS = 50
+#: Output rate while a stale source eases to neutral without input.
+EASE_TICK_HZ = 60.0
+_RAW_PREFIX = MAGIC + bytes([VERSION, Kind.RAW])
+
+
+class RateLimitedLog:
+    """Logs a warning per reason at most once per ``interval_s``, with the count of those it held back."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self._interval_ns = int(interval_s * 1e9)
+        self._last: dict[str, int] = {}
+        self._held: dict[str, int] = {}
+
+    def warn(self, reason: str, message: str, now_ns: int) -> None:
+        if now_ns - self._last.get(reason, -self._interval_ns) >= self._interval_ns:
+            held = self._held.pop(reason, 0)
+            log.warning("dropped input (%s): %s%s", reason, message, f" (+{held} more like it)" if held else "")
+            self._last[reason] = now_ns
+        else:
+            self._held[reason] = self._held.get(reason, 0) + 1
+
+
+class DaemonService:
+    """The projection daemon. ``open()`` binds, ``run()`` serves until :attr:`stop` is set, ``close()`` cleans up."""
+
+    def __init__(self, config: DaemonConfig, manifold: Manifold | None = None) -> None:
+        self.config = config.validate()
+        manifold = manifold if manifold is not None else Manifold.load(config.model)
+        self.filter = FrameFilter(manifold, config.filter, config.smoothing)
+        self.merger = Merger(config.merge)
+        self.counters = DaemonStats()
+        self.received = RateMeter()
+        self.osc = OscSender(config.osc, len(manifold.regions))
+        self.recorders = {kind: TakeRecorder(path) for kind, path in
+                          (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
+        self.stop = threading.Event()
+        self.reload = threading.Event()
+        self.control = ControlHandler(self)
+        self.bound: dict[str, list[str]] = {}
+        self._ctx: zmq.Context | None = None
+        self._curve: Curve | None = None
+        self._sockets: dict[str, zmq.Socket] = {}
+        self._poller = zmq.Poller()
+        self._seq = 0
+        self._started_ns = time.time_ns()
+        self._drop_log = RateLimitedLog()
+        self._loading: threading.Thread | None = None
+        self._loaded: Manifold | Exception | None = None
+        self._reply_pending = False
+        self._stream = config.stream
+
+    # --- lifecycle
+    def open(self) -> None:
+        """Bind the three sockets (SecurityError for a plaintext non-loopback bind, ConfigError if one fails)."""
+        needs_curve = check_binds(self.config.endpoints)
+        self._ctx = zmq.Context()
+        try:
+            if needs_curve:
+                self._curve = start_curve(self._ctx, self.config.endpoints)
+            ep = self.config.endpoints
+            self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
+            self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
+            self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
+            self._sockets["control"] = self._socket(zmq.REP)
+            for role, sock in self._sockets.items():
+                self.bound[role] = bind_all(sock, resolved(ep, role))
+        except BaseException:
+            self.close()
+            raise
+        self._poller.register(self._sockets["input"], zmq.POLLIN)
+        self._poller.register(self._sockets["control"], zmq.POLLIN)
+        log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
+                 self.bound["input"], self.bound["output"], self.bound["control"])
+
+    def _socket(self, kind: int, rcvhwm: int | None = None, sndhwm: int | None = None) -> zmq.Socket:
+        assert self._ctx is not None
+        sock = self._ctx.socket(kind)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, SOCKET_MAX_MESSAGE_BYTES)
+        if rcvhwm is not None:
+            sock.setsockopt(zmq.RCVHWM, rcvhwm)
+        if sndhwm is not None:
+            sock.setsockopt(zmq.SNDHWM, sndhwm)
+        if self._curve is not None:
+            self._curve.apply(sock)
+        return sock
+
+    def close(self) -> None:
+        """Close sockets, then the context (never the other way round), the OSC socket and the recorders."""
+        for sock in self._sockets.values():
+            sock.close(linger=0)
+        self._sockets.clear()
+        if self._curve is not None:
+            self._curve.stop()
+            self._curve = None
+        if self._ctx is not None:
+            self._ctx.term()
+            self._ctx = None
+        for endpoints in self.bound.values():
+            for ep in endpoints:  # ZeroMQ leaves ipc socket files behind; a restart would find them stale anyway
+                if ep.startswith("ipc://"):
+                    Path(ep[len("ipc://"):]).unlink(missing_ok=True)
+        self.bound.clear()
+        self.osc.close()
+        for rec in self.recorders.values():
+            rec.close()
+
+    def __enter__(self) -> DaemonService:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- the loop
+    def run(self) -> None:
+        """Serve until :attr:`stop` is set."""
+        inp, ctl = self._sockets["input"], self._sockets["control"]
+        while not self.stop.is_set():
+            if self.reload.is_set():
+                self.reload.clear()
+                if self._loading is None:
+                    self.request_reload(None)
+                else:
+                    log.warning("reload requested while one is in progress: ignored")
+            if self._loading is not None and not self._loading.is_alive():
+                self._finish_reload()
+            events = dict(self._poller.poll(self._poll_timeout_ms()))
+            now = time.time_ns()
+            if inp in events:
+                self._tick(now)
+            elif self.merger.easing(now):
+                self._emit(now, now, now)
+            if ctl in events and not self._reply_pending:
+                self._serve_control(ctl)
+        log.info("stopping: %d frames in, %d out", self.received.total, self.counters.frames_out.total)
+
+    def _poll_timeout_ms(self) -> float:
+        now = time.time_ns()
+        timeout = float(IDLE_POLL_MS)
+        if self._loading is not None:
+            timeout = 5.0
+        if self.merger.easing(now):
+            timeout = min(timeout, 1000.0 / EASE_TICK_HZ)
+        elif self.config.merge.stale_policy == "ease" and (t := self.merger.next_stale_ns()) is not None:
+            timeout = min(timeout, max(0.0, (t - now) / 1e6) + 1.0)
+        return timeout
+
+    def _tick(self, now: int) -> None:
+        """Drain the input socket and send one frame for what it held."""
+        sock = self._sockets["input"]
+        newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
+        n = 0
+        while n < self.config.endpoints.input_hwm:
+            try:
+                msg = sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            n += 1
+            if sock.getsockopt(zmq.RCVMORE):
+                while sock.getsockopt(zmq.RCVMORE):
+                    sock.recv()
+                self._drop("multipart", "multipart message: a frame is one single-part message", now)
+                continue
+            if len(msg) != RAW_BYTES or not msg.startswith(_RAW_PREFIX):
+                self._decode(msg, now)  # not a well-formed raw frame: decoding names the reason
+                continue
+            key = msg[8:8 + SOURCE_ID_BYTES]
+            seen = newest.get(key)
+            if seen is None and key not in newest and len(newest) >= self.config.merge.max_sources:
+                self._drop("source_cap", "more sources in one tick than merge.max_sources", now)
+                continue
+            newest[key] = (msg, seen[1] + 1 if seen else 1)
+        self.received.add(n, now)
+        self.counters.drained(n)
+        t_capture = 0
+        for msg, count in newest.values():
+            if count > 1:
+                self.counters.drops["superseded"] += count - 1
+            frame = self._decode(msg, now)
+            if frame is None:
+                continue
+            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, frame.t_capture_ns, now,
+                                      received=count):
+                self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
+                                         "(merge.max_sources)", now)
+                continue
+            t_capture = max(t_capture, frame.t_capture_ns)
+            if "raw" in self.recorders:
+                self.recorders["raw"].write(frame.weights, frame.t_capture_ns)
+        if t_capture:
+            self._emit(now, now, t_capture)
+
+    def _decode(self, msg: bytes, now: int) -> RawFrame | None:
+        try:
+            frame = RawFrame.from_bytes(msg)
+        except ProtocolError as err:
+            self._drop(err.reason, str(err), now)
+            return None
+        w = frame.weights
+        if w.min() < 0.0 or w.max() > 1.0:  # finite but out of range: clamp, keep the frame, count it
+            np.clip(w, 0.0, 1.0, out=w)
+            self.counters.clamped_frames += 1
+        return frame
+
+    def _drop(self, reason: str, message: str, now: int, n: int = 1) -> None:
+        self.counters.drops[reason] += n
+        self._drop_log.warn(reason, message, now)
+
+    def _emit(self, now: int, t_in: int, t_capture: int) -> None:
+        x, mask = self.merger.merged(now)
+        c = self.filter(x, now / 1e9)
+        self._seq += 1
+        t_out = time.time_ns()
+        frame = CorrectedFrame(source=self._stream, seq=self._seq, raw=c.raw, corrected=c.corrected,
+                               distance_raw=c.distance_raw, distance_corrected=c.distance_corrected, mode=c.mode,
+                               alpha=c.alpha, mask=mask, t_capture_ns=t_capture, t_in_ns=t_in, t_out_ns=t_out)
+        self._sockets["output"].send(frame.to_bytes(), zmq.NOBLOCK, copy=False)
+        if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected):
+            self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)
+        if "corrected" in self.recorders:
+            self.recorders["corrected"].write(c.corrected, t_capture)
+        self.counters.frames_out.add(1, t_out)
+        self.counters.processing.add(t_out - t_in)
+        self.counters.end_to_end.add(t_out - t_capture)
+
+    def _serve_control(self, sock: zmq.Socket) -> None:
+        try:
+            data = sock.recv(zmq.NOBLOCK)
+        except zmq.Again:
+            return
+        while sock.getsockopt(zmq.RCVMORE):  # REP must still answer once: ignore extra parts
+            sock.recv()
+        reply = self.control.handle_bytes(data)
+        if reply is None:
+            self._reply_pending = True
+            self._poller.unregister(sock)  # no new request until the deferred reply is sent
+        else:
+            sock.send(reply)
+
+    # --- reload
+    def request_reload(self, model: str | None) -> None:
+        """Load ``model`` (default: the configured one) in a background thread; swapped in between frames."""
+        if self._loading is not None:
+            raise ValueError("a reload is already in progress")
+        path = model if model is not None else self.config.model
+
+        def load() -> None:
+            try:
+                self._loaded = Manifold.load(path)
+            except Exception as err:  # reported to the requester, the old model keeps serving
+                self._loaded = err
+
+        self._loaded = None
+        self._loading = threading.Thread(target=load, name="onmodel-reload", daemon=True)
+        self._loading.start()
+        log.info("reloading model from %s", path or "the bundled default")
+
+    def _finish_reload(self) -> None:
+        self._loading = None
+        loaded, self._loaded = self._loaded, None
+        old = self.filter.manifold.version
+        if isinstance(loaded, Manifold):
+            try:
+                self.filter.swap_model(loaded)
+            except ValueError as err:
+                loaded = err
+        if isinstance(loaded, Manifold):
+            self.osc.set_regions(len(loaded.regions))
+            log.info("model reloaded: %s -> %s", old, loaded.version)
+            reply: dict[str, Any] = {"ok": True, "model": loaded.version, "previous": old}
+        else:
+            log.error("model reload failed, still serving %s: %s", old, loaded)
+            reply = {"ok": False, "error": f"reload failed: {loaded}", "model": old}
+        if self._reply_pending:
+            ctl = self._sockets["control"]
+            ctl.send(encode_reply(reply))
+            self._reply_pending = False
+            self._poller.register(ctl, zmq.POLLIN)
+
+    # --- what the control channel reports
+    def stats(self) -> dict[str, Any]:
+        now = time.time_ns()
+        return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
+                "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
+                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version}
+
+    def info(self) -> dict[str, Any]:
+        return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
+                "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "record": {k: str(r.path) for k, r in self.recorders.items()}}

@@ -1,0 +1,213 @@
+"""``onmodel up``: the daemon on the bundled model, a driver, VMC output, and a live one-line status.
+
+The driver is the webcam when a camera is present (``/dev/video*``), else a looped replay of a bundled take with
+device-like noise. Both run as child processes in their own sessions, so Ctrl-C reaches ``up`` alone and it stops
+them in order (driver, then daemon) with SIGTERM. The status line comes from subscribing to the daemon's output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import logging
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
+from onmodel.daemon.endpoints import default_connect
+from onmodel.errors import ConfigError, DeviceError
+from onmodel.paths import bundled_takes
+
+log = logging.getLogger(__name__)
+
+#: Standard deviation of the noise added to the replayed take: about what a phone's face tracker jitters.
+REPLAY_NOISE = 0.02
+STATUS_INTERVAL_S = 0.5
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "up", help="start everything: daemon + a driver (webcam, else a take replay) + VMC output, with live status",
+        description="Start the projection daemon on the bundled model with a driver — the webcam when a camera is "
+                    "present, else a looped replay of a bundled take with device-like noise — and VMC output to "
+                    "127.0.0.1:39539, then show a live status line. Ctrl-C stops everything.")
+    p.add_argument("--model", metavar="DIR", help="model bundle (default: the bundled model)")
+    p.add_argument("--driver", choices=("auto", "webcam", "replay"), default="auto",
+                   help="which driver (default: webcam if /dev/video* exists, else replay)")
+    p.add_argument("--take", metavar="FILE.csv", help="take to replay (default: the first bundled take)")
+    p.add_argument("--osc", action="append", metavar="HOST:PORT", help="OSC/VMC target (default 127.0.0.1:39539)")
+    p.add_argument("--no-osc", action="store_true", help="no OSC output")
+    p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
+                   "come up (default: %(default)s)")
+    p.set_defaults(func=_up)
+
+
+def choose_driver(choice: str, take: str | None) -> list[str]:
+    """The ``onmodel drive ...`` arguments for the chosen driver."""
+    if choice == "webcam" or (choice == "auto" and glob.glob("/dev/video*")):
+        return ["webcam"]
+    if take is None:
+        takes = bundled_takes()
+        if not takes:
+            raise ConfigError("no bundled take to replay (the package data is missing); pass --take FILE.csv")
+        take = str(takes[0])
+    return ["replay", take, "--loop", "--noise", str(REPLAY_NOISE)]
+
+
+@dataclass
+class StatusWindow:
+    """What the subscriber saw: frame count, summed distances (over regions, Euclidean), recent latencies."""
+
+    frames: int = 0
+    d_raw: float = 0.0
+    d_corr: float = 0.0
+    latency_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+
+    def add(self, frame: Any, t_recv_ns: int) -> None:
+        self.frames += 1
+        n = frame.n_regions
+        self.d_raw += float(np.sqrt(np.sum(frame.distance_raw[:n] ** 2)))
+        self.d_corr += float(np.sqrt(np.sum(frame.distance_corrected[:n] ** 2)))
+        if frame.t_capture_ns:
+            self.latency_us.append((t_recv_ns - frame.t_capture_ns) / 1e3)
+
+    def distances(self) -> str:
+        return f"distance {self.d_raw / self.frames:.3f} -> {self.d_corr / self.frames:.3f}"
+
+    def latency(self) -> str:
+        if not self.latency_us:
+            return "latency n/a"
+        p50, p99 = np.percentile(np.fromiter(self.latency_us, float), [50, 99])
+        return f"latency median {p50:.0f} us p99 {p99:.0f} us"
+
+    def line(self, seconds: float, rate_in: float) -> str:
+        rate_out = self.frames / seconds if seconds > 0 else 0.0
+        if not self.frames:
+            return f"in {rate_in:6.1f}/s  out {rate_out:6.1f}/s  (waiting for frames)"
+        return f"in {rate_in:6.1f}/s  out {rate_out:6.1f}/s  {self.distances()}  {self.latency()}"
+
+
+def _spawn(args: list[str]) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen[bytes], name: str) -> int:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop within 5 s of SIGTERM: killing it", name)
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
+
+
+def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if daemon.poll() is not None:
+            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
+        try:
+            return client.request("ping", timeout_s=0.5)
+        except DaemonUnreachable:
+            continue
+    raise DeviceError(f"the daemon did not answer within {timeout_s:g} s")
+
+
+def _up(args: argparse.Namespace) -> int:
+    from onmodel.daemon.cli import signals_to
+
+    control = default_connect("control")
+    with ControlClient(control, timeout_s=0.3) as probe:
+        try:
+            probe.request("ping")
+        except DaemonUnreachable:
+            pass
+        else:
+            raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
+                              "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
+    driver_args = choose_driver(args.driver, args.take)
+    daemon_args = ["daemon", "--log-level", "warning"]
+    if args.model:
+        daemon_args += ["--model", args.model]
+    for target in args.osc or []:
+        daemon_args += ["--osc", target]
+    if args.no_osc:
+        daemon_args.append("--no-osc")
+
+    stop = threading.Event()
+    with signals_to(stop):
+        daemon = _spawn(daemon_args)
+        driver: subprocess.Popen[bytes] | None = None
+        client = ControlClient(control, timeout_s=2.0)
+        try:
+            pong = _wait_for_daemon(client, daemon, args.start_timeout)
+            print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
+                  f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
+                  "Ctrl-C stops", flush=True)
+            driver = _spawn(["drive", *driver_args])
+            summary = _status_loop(client, stop, daemon, driver, args.duration)
+        finally:
+            codes = [_stop(driver, "driver")] if driver is not None else []
+            try:
+                final = client.request("stats", timeout_s=1.0) if daemon.poll() is None else None
+            except DaemonUnreachable:
+                final = None
+            client.close()
+            codes.append(_stop(daemon, "daemon"))
+    print(_summary(summary, final, codes), flush=True)
+    return 0 if all(c in (0, -15) for c in codes) else 1
+
+
+def _status_loop(client: ControlClient, stop: threading.Event, daemon: subprocess.Popen[bytes],
+                 driver: subprocess.Popen[bytes], duration: float | None) -> StatusWindow:
+    """Show the status line until stopped, the duration is up, or a child dies. Returns the whole run's window."""
+    tty = sys.stdout.isatty()
+    started = last = time.monotonic()
+    window, total = StatusWindow(), StatusWindow()
+    with FrameSubscriber(default_connect("output")) as sub:
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration is not None and now - started >= duration:
+                break
+            if daemon.poll() is not None or driver.poll() is not None:
+                which = "daemon" if daemon.poll() is not None else "driver"
+                print(f"\nonmodel up: the {which} exited unexpectedly", file=sys.stderr)
+                break
+            frame = sub.recv(timeout_s=0.05)
+            if frame is not None:
+                t = time.time_ns()
+                window.add(frame, t)
+                total.add(frame, t)
+            if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
+                try:
+                    rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
+                except DaemonUnreachable:
+                    rate_in = float("nan")
+                text = window.line(now - last, rate_in)
+                print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)
+                window, last = StatusWindow(), now
+    if tty:
+        print()
+    return total
+
+
+def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]) -> str:
+    parts = ["onmodel up: stopped"]
+    if stats is not None:
+        parts.append(f"{stats['frames_in']} frames in, {stats['frames_out']} out in {stats['uptime_s']:.1f} s")
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(stats["drops"].items())) or "none"
+        parts.append(f"drops: {drops}")
+    if total.frames:
+        parts.append(f"{total.frames} frames seen by the status subscriber, {total.distances()}, {total.latency()}")
+    parts.append(f"exit codes {codes}")
+    return "; ".join(parts)
