@@ -1,0 +1,211 @@
+"""A blendshape rig loaded from a bundle (see :mod:`onmodel.viewer.rig_import`), evaluated for ARKit frames.
+
+Evaluation is f = b0 + Σ_k w_k (b_k − b0): the deltas of all shapes live in one dense (3·n_moving, n_shapes) float32
+matrix over the vertices that any shape moves, so a frame is one matrix-vector product plus a scatter. Identities
+(other faces on the same topology) change the base: b0' = b0 + Σ_i c_i (identity_i − b0); expressions then add on top.
+Normals are area-weighted face normals summed per vertex (``np.bincount``), recomputed for every frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import zipfile
+from pathlib import Path
+
+import numpy as np
+from onmodel.viewer.name_map import mapping_matrix, unmapped_channels
+from onmodel.viewer.rig_import import BUNDLE_KEYS, FORMAT, VERSION
+
+from onmodel.errors import BundleError
+from onmodel.schema import N_CHANNELS
+
+log = logging.getLogger(__name__)
+
+#: The committed default rig: ICT-FaceKit (MIT), built by ``onmodel rig import``.
+DEFAULT_RIG = Path(__file__).resolve().parent / "rigs" / "ict" / "ict-facekit.npz"
+
+
+def _str_list(arr: np.ndarray) -> tuple[str, ...]:
+    return tuple(str(s) for s in arr.reshape(-1))
+
+
+def _check_sparse(arrays: dict[str, np.ndarray], prefix: str, n_vertices: int) -> None:
+    names, offsets = arrays[f"{prefix}_names"], arrays[f"{prefix}_offsets"]
+    vertices, deltas = arrays[f"{prefix}_vertices"], arrays[f"{prefix}_deltas"]
+    if offsets.shape != (len(names) + 1,) or offsets[0] != 0 or (np.diff(offsets) < 0).any():
+        raise BundleError(f"{prefix}_offsets must rise from 0 with one entry per shape plus one")
+    if vertices.shape != (offsets[-1],) or deltas.shape != (offsets[-1], 3):
+        raise BundleError(f"{prefix}_vertices/{prefix}_deltas do not match {prefix}_offsets")
+    if vertices.size and (vertices.min() < 0 or vertices.max() >= n_vertices):
+        raise BundleError(f"{prefix}_vertices refer to vertices outside the mesh")
+    if not np.isfinite(deltas).all():
+        raise BundleError(f"{prefix}_deltas hold NaN or Inf")
+
+
+def validate(arrays: dict[str, np.ndarray]) -> None:
+    """Raise :class:`BundleError` unless ``arrays`` is a consistent rig bundle."""
+    missing = [k for k in BUNDLE_KEYS if k not in arrays]
+    if missing:
+        raise BundleError(f"not a rig bundle: missing {', '.join(missing)}")
+    if str(arrays["format"]) != FORMAT or int(arrays["version"]) != VERSION:
+        raise BundleError(f"unsupported rig bundle {arrays['format']} v{arrays['version']} (expected {FORMAT} "
+                          f"v{VERSION})")
+    neutral, triangles = arrays["neutral"], arrays["triangles"]
+    if neutral.ndim != 2 or neutral.shape[1] != 3 or not np.isfinite(neutral).all():
+        raise BundleError("neutral must be finite (n_vertices, 3)")
+    n = len(neutral)
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or triangles.min() < 0 or triangles.max() >= n:
+        raise BundleError("triangles must be (n_triangles, 3) vertex indices")
+    ranges = arrays["part_triangle_ranges"]
+    if ranges.shape != (len(arrays["part_names"]), 2) or (ranges < 0).any() or (ranges > len(triangles)).any():
+        raise BundleError("part_triangle_ranges must give one [start, end) triangle range per part")
+    _check_sparse(arrays, "shape", n)
+    _check_sparse(arrays, "identity", n)
+    channels, shapes = arrays["map_channels"], arrays["map_shapes"]
+    if channels.shape != shapes.shape or (channels.size and (
+            channels.min() < 0 or channels.max() >= N_CHANNELS or shapes.min() < 0
+            or shapes.max() >= len(arrays["shape_names"]))):
+        raise BundleError("map_channels/map_shapes must pair ARKit channels with rig shapes")
+    landmarks = arrays["landmarks"]
+    if landmarks.size and (landmarks.min() < 0 or landmarks.max() >= n):
+        raise BundleError("landmarks refer to vertices outside the mesh")
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit vertex normals (n_vertices, 3) float32: area-weighted face normals summed per vertex."""
+    v0, v1, v2 = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
+    face = np.cross(v1 - v0, v2 - v0)
+    corners = triangles.ravel()
+    n = len(vertices)
+    normals = np.empty((n, 3), np.float32)
+    for axis in range(3):
+        normals[:, axis] = np.bincount(corners, weights=np.repeat(face[:, axis], 3), minlength=n)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals /= np.maximum(length, 1e-12)
+    return normals
+
+
+class Rig:
+    """A loaded rig. Arrays: ``neutral`` (n_vertices, 3) float32, ``triangles`` (n_triangles, 3) int32, parts as
+    ``part_names`` with [start, end) rows of ``part_triangle_ranges``; ``shape_names`` (n_shapes); identities."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], path: Path | None = None) -> None:
+        validate(arrays)
+        self.path = path
+        self.source = str(arrays["source"])
+        self.neutral = arrays["neutral"].astype(np.float32)
+        self.triangles = arrays["triangles"].astype(np.int32)
+        self.part_names = _str_list(arrays["part_names"])
+        self.part_triangle_ranges = arrays["part_triangle_ranges"].astype(np.int64)
+        self.shape_names = _str_list(arrays["shape_names"])
+        self.identity_names = _str_list(arrays["identity_names"])
+        self.landmarks = arrays["landmarks"].astype(np.int64)
+        self.max_error_cm = float(arrays["max_error_cm"])
+        self.map_channels = arrays["map_channels"].astype(np.int64)
+        self.map_shapes = arrays["map_shapes"].astype(np.int64)
+        #: (n_shapes, 52): rig weights = arkit_to_shapes @ ARKit weights.
+        self.arkit_to_shapes = mapping_matrix(self.map_channels, self.map_shapes, len(self.shape_names))
+        self.moving, self.basis = self._dense_basis(arrays, "shape")
+        self.identity_moving, self.identity_basis = self._dense_basis(arrays, "identity")
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> Rig:
+        """Load and validate a bundle (the default ICT rig when ``path`` is None)."""
+        path = Path(path) if path is not None else DEFAULT_RIG
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except FileNotFoundError:
+            raise BundleError(f"{path}: no such rig bundle") from None
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+            raise BundleError(f"{path}: not a readable rig bundle ({err})") from err
+        try:
+            return cls(arrays, path)
+        except BundleError as err:
+            raise BundleError(f"{path}: {err}") from err
+
+    @staticmethod
+    def _dense_basis(arrays: dict[str, np.ndarray], prefix: str) -> tuple[np.ndarray, np.ndarray]:
+        """(moving vertices (n_moving,), basis (3·n_moving, n_shapes) float32) with rows x0, y0, z0, x1, ..."""
+        offsets, vertices = arrays[f"{prefix}_offsets"], arrays[f"{prefix}_vertices"].astype(np.int64)
+        deltas = arrays[f"{prefix}_deltas"].astype(np.float32)
+        moving, row = np.unique(vertices, return_inverse=True)
+        shape = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+        basis = np.zeros((len(moving), 3, len(offsets) - 1), np.float32)
+        basis[row, :, shape] = deltas
+        return moving, basis.reshape(len(moving) * 3, -1)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.neutral)
+
+    @property
+    def n_shapes(self) -> int:
+        return len(self.shape_names)
+
+    def unmapped(self) -> list[str]:
+        """ARKit channels this rig has no shape for."""
+        return unmapped_channels(self.map_channels)
+
+    def shape_weights(self, arkit: np.ndarray) -> np.ndarray:
+        """Rig shape weights (…, n_shapes) for ARKit weights (…, 52)."""
+        arkit = np.asarray(arkit, np.float32)
+        if arkit.shape[-1] != N_CHANNELS:
+            raise ValueError(f"ARKit weights must have {N_CHANNELS} channels, got shape {arkit.shape}")
+        return arkit @ self.arkit_to_shapes.T
+
+    def identity_base(self, coefficients: np.ndarray | None) -> np.ndarray:
+        """The base face b0 + Σ c_i (identity_i − b0), (n_vertices, 3) float32; the neutral for None."""
+        base = self.neutral.copy()
+        if coefficients is None:
+            return base
+        c = np.asarray(coefficients, np.float32).ravel()
+        if c.shape != (len(self.identity_names),):
+            raise ValueError(f"this rig has {len(self.identity_names)} identity shapes, got {c.size} coefficients")
+        base[self.identity_moving] += (self.identity_basis @ c).reshape(-1, 3)
+        return base
+
+    def evaluate_shapes(self, weights: np.ndarray, base: np.ndarray | None = None,
+                        out: np.ndarray | None = None) -> np.ndarray:
+        """Vertices (n_vertices, 3) float32 for rig shape weights (n_shapes,), on ``base`` (default: neutral).
+
+        ``out`` (n_vertices, 3) float32 is reused when given; only the moving vertices are rewritten when it already
+        holds ``base`` elsewhere, which is how the renderer calls it.
+        """
+        w = np.asarray(weights, np.float32)
+        if w.shape != (self.n_shapes,):
+            raise ValueError(f"expected {self.n_shapes} shape weights, got shape {w.shape}")
+        base = self.neutral if base is None else base
+        if out is None:
+            out = base.copy()
+        out[self.moving] = base[self.moving] + (self.basis @ w).reshape(-1, 3)
+        return out
+
+    def evaluate(self, arkit: np.ndarray, base: np.ndarray | None = None, out: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """Vertices (n_vertices, 3) float32 for ARKit weights (52,) through the name map."""
+        return self.evaluate_shapes(self.shape_weights(arkit), base=base, out=out)
+
+    def shape_delta(self, k: int) -> np.ndarray:
+        """The dense delta (n_vertices, 3) float32 of shape ``k`` (b_k − b0)."""
+        delta = np.zeros_like(self.neutral)
+        delta[self.moving] = self.basis[:, k].reshape(-1, 3)
+        return delta
+
+    def part_triangles(self, name: str) -> np.ndarray:
+        """The triangles (n, 3) of one part."""
+        try:
+            start, end = self.part_triangle_ranges[self.part_names.index(name)]
+        except ValueError:
+            raise KeyError(f"rig has no part {name!r} (parts: {', '.join(self.part_names)})") from None
+        return self.triangles[start:end]
+
+
+def identity_preset(n: int, n_identities: int, scale: float = 2.5) -> np.ndarray | None:
+    """Identity coefficients for face number ``n``: None (the generic neutral) for 0, else a reproducible mix of the
+    identity shapes with coefficients in ±``scale`` (the range where ICT's faces differ visibly)."""
+    if n < 0:
+        raise ValueError(f"identity number must be >= 0, got {n}")
+    if n == 0 or n_identities == 0:
+        return None
+    return np.random.default_rng(n).uniform(-scale, scale, n_identities).astype(np.float32)
