@@ -1,0 +1,324 @@
+"""Training of the face manifold (paper, section Manifold learning): one denoising autoencoder per region.
+
+Reads top to bottom: the config, the model, then ``train`` = split the corpus by time blocks -> per region, balance
+the training part -> for each hidden-width candidate, fit a denoising autoencoder and score it on the held-out
+blocks -> keep the best -> export the weights as numpy (in, out) matrices for the run-time ``x @ W + b``.
+torch is imported here only; the run time never needs it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from onmodel.projector.balance import DEFAULT_CLUSTERS, DEFAULT_SAMPLES, balance
+from onmodel.projector.bundle import RegionSpec, save_bundle
+from onmodel.projector.split import Block, SplitConfig, holdout_blocks, split_frames
+from torch import nn
+from tqdm import tqdm
+
+from onmodel.errors import ConfigError
+from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS, PASSTHROUGH_REGIONS
+from onmodel.takes import Take
+
+log = logging.getLogger(__name__)
+
+Widths = tuple[int, ...]
+#: Hidden-width candidates per region (paper: top 7-4-7 for its 10 inputs, bottom 12-7-12 for 21; ours are 15 and 29).
+DEFAULT_GRID: Mapping[str, tuple[Widths, ...]] = {
+    "top": ((7, 4, 7), (10, 5, 10), (12, 6, 12)),
+    "bottom": ((12, 7, 12), (16, 8, 16), (20, 10, 20)),
+}
+#: The latent code is the activation after this many layers (the middle hidden layer).
+ENCODER_LAYERS = 2
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 150
+    samples: int = DEFAULT_SAMPLES  # balanced training samples per region
+    clusters: int = DEFAULT_CLUSTERS
+    batch_size: int = 256  # large batches keep the Python loop short: 40 steps an epoch
+    learning_rate: float = 3e-3
+    noise_std: float = 0.2  # Gaussian input corruption, then clipped to [0, 1] as every real face is
+    dropout: float = 0.2
+    # Where dropout acts: "input" (masking corruption of the input, on top of the Gaussian one) or "hidden" (after
+    # every hidden ReLU). On the bundled corpus "input" denoises better (eval, sigma 0.25: 0.61 vs 0.68 mean L2;
+    # conflicting channels: 0.66 vs 0.69): on hidden layers a 4-unit bottleneck loses a fifth of its code each step.
+    dropout_at: Literal["input", "hidden"] = "input"
+    lambda_l1: float = 0.1  # weight of the L1 norm of the output (sparse faces)
+    seed: int = 0
+    threads: int = 1  # tiny matmuls: more threads only add synchronisation
+    split: SplitConfig = field(default_factory=SplitConfig)
+    grid: Mapping[str, tuple[Widths, ...]] = field(default_factory=lambda: dict(DEFAULT_GRID))
+    extra_share: float = 0.1  # share of the balanced set given to extra (bookmarked) faces, when there are any
+
+
+# --- the model -------------------------------------------------------------------------------------------------------
+
+class RegionDAE(nn.Module):
+    """Denoising autoencoder of one region: dropout, ``len(hidden)`` ReLU layers, a sigmoid output.
+
+    forward: (batch, n_in) -> (batch, n_in) in (0, 1).
+    """
+
+    def __init__(self, n_in: int, hidden: Widths, dropout: float, dropout_at: str = "input") -> None:
+        super().__init__()
+        if dropout_at not in ("input", "hidden"):
+            raise ValueError(f"dropout_at must be 'input' or 'hidden', got {dropout_at!r}")
+        self.dropout_at = dropout_at
+        widths = (n_in, *hidden)
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
+        self.out = nn.Linear(widths[-1], n_in)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.dropout_at == "input":
+            x = self.dropout(x)
+        for layer in self.hidden:
+            x = torch.relu(layer(x))
+            if self.dropout_at == "hidden":
+                x = self.dropout(x)
+        return torch.sigmoid(self.out(x))
+
+    def export(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """[(W (in, out) float32, b (out,) float32)] per layer, so the run time computes ``x @ W + b``."""
+        return [(layer.weight.detach().T.contiguous().numpy().copy(), layer.bias.detach().numpy().copy())
+                for layer in (*self.hidden, self.out)]
+
+
+def objective(y: torch.Tensor, target: torch.Tensor, lambda_l1: float) -> torch.Tensor:
+    """Mean squared reconstruction error + lambda * mean L1 norm of the output (paper's loss, per element)."""
+    return torch.mean((y - target) ** 2) + lambda_l1 * torch.mean(torch.abs(y))
+
+
+def corrupt(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
+    """Gaussian corruption of (n, d) faces, clipped back to the valid range [0, 1]."""
+    return (x + std * torch.randn(x.shape, generator=gen)).clamp_(0.0, 1.0)
+
+
+# --- one fit ---------------------------------------------------------------------------------------------------------
+
+@dataclass
+class Fit:
+    """One trained candidate: the model, its per-epoch losses and its final validation loss."""
+
+    hidden: Widths
+    model: RegionDAE
+    train_loss: list[float]
+    val_loss: list[float]
+    seconds: float
+
+    @property
+    def label(self) -> str:
+        return width_label(self.hidden)
+
+
+def width_label(hidden: Widths) -> str:
+    return "-".join(str(w) for w in hidden)
+
+
+def estimate_loss(model: RegionDAE, noisy: torch.Tensor, clean: torch.Tensor, lambda_l1: float) -> float:
+    """The objective on fixed corrupted validation faces, dropout off."""
+    model.eval()
+    with torch.no_grad():
+        loss = float(objective(model(noisy), clean, lambda_l1))
+    model.train()
+    return loss
+
+
+def fit_region(x_train: torch.Tensor, val_noisy: torch.Tensor, val_clean: torch.Tensor, hidden: Widths,
+               config: TrainConfig, progress: tqdm | None = None) -> Fit:
+    """Fit one autoencoder on balanced training faces (n, d); seeded from ``config.seed`` alone, so each candidate
+    is reproducible whatever was trained before it."""
+    torch.manual_seed(config.seed)  # initial weights and dropout masks
+    gen = torch.Generator().manual_seed(config.seed)  # epoch order and input corruption
+    model = RegionDAE(x_train.shape[1], hidden, config.dropout, config.dropout_at)
+    opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    n, bs = len(x_train), config.batch_size
+    train_curve, val_curve = [], []
+    start = time.perf_counter()
+    for _ in range(config.epochs):
+        order = torch.randperm(n, generator=gen)
+        clean = x_train[order]
+        noisy = corrupt(clean, config.noise_std, gen)
+        total = torch.zeros(())
+        for i in range(0, n, bs):
+            loss = objective(model(noisy[i:i + bs]), clean[i:i + bs], config.lambda_l1)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.detach() * len(clean[i:i + bs])
+        train_curve.append(float(total) / n)
+        val_curve.append(estimate_loss(model, val_noisy, val_clean, config.lambda_l1))
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(val=f"{val_curve[-1]:.4f}")
+    model.eval()
+    return Fit(hidden, model, train_curve, val_curve, time.perf_counter() - start)
+
+
+# --- the whole training ----------------------------------------------------------------------------------------------
+
+@dataclass
+class RegionResult:
+    name: str
+    channels: tuple[str, ...]
+    fits: list[Fit]  # one per grid point, in grid order
+    best: Fit
+    cluster_sizes: list[int]
+    balance_seconds: float
+
+
+@dataclass
+class TrainResult:
+    config: TrainConfig
+    regions: list[RegionResult]
+    passthrough: tuple[str, ...]
+    holdout: list[Block]
+    train_frames: int
+    val_frames: int
+    extra_frames: int
+    corpus: list[dict]
+
+    @property
+    def weights(self) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+        return {r.name: r.best.model.export() for r in self.regions}
+
+    def training_section(self) -> dict:
+        """The manifest's ``training`` record: settings, the split, the grid with every point's loss, the choice."""
+        c = self.config
+        return {
+            "seed": c.seed, "epochs": c.epochs, "samples": c.samples, "clusters": c.clusters,
+            "batch_size": c.batch_size, "learning_rate": c.learning_rate, "optimizer": "adam",
+            "noise_std": c.noise_std, "dropout": c.dropout, "dropout_at": c.dropout_at, "lambda_l1": c.lambda_l1,
+            "loss": "mean squared error + lambda_l1 * mean |output|",
+            "split": {**asdict(c.split), "train_frames": self.train_frames, "validation_frames": self.val_frames},
+            "holdout": [b.to_json() for b in self.holdout],
+            "extra_frames": self.extra_frames, "extra_share": c.extra_share if self.extra_frames else 0.0,
+            "width_grid": {r.name: [list(f.hidden) for f in r.fits] for r in self.regions},
+            "validation_loss": {r.name: {f.label: round(f.val_loss[-1], 6) for f in r.fits} for r in self.regions},
+            "chosen": {r.name: list(r.best.hidden) for r in self.regions},
+            "cluster_sizes": {r.name: r.cluster_sizes for r in self.regions},
+            "seconds": {r.name: {"balance": round(r.balance_seconds, 2),
+                                 **{f.label: round(f.seconds, 2) for f in r.fits}} for r in self.regions},
+        }
+
+
+def projected_regions() -> dict[str, tuple[str, ...]]:
+    """The default regions that get an autoencoder (gaze passes through)."""
+    return {k: v for k, v in DEFAULT_REGIONS.items() if k not in PASSTHROUGH_REGIONS}
+
+
+def passthrough_channels() -> tuple[str, ...]:
+    return tuple(n for k in DEFAULT_REGIONS if k in PASSTHROUGH_REGIONS for n in DEFAULT_REGIONS[k])
+
+
+def take_name(take: Take, i: int) -> str:
+    return take.path.name if take.path is not None else f"take{i}"
+
+
+def corpus_record(takes: Sequence[Take]) -> list[dict]:
+    """The manifest's ``corpus`` list: file name, sha256 of the file (None for in-memory takes), frame count."""
+    return [{"file": take_name(t, i), "sha256": file_sha256(t.path) if t.path is not None else None,
+             "frames": t.n_frames} for i, t in enumerate(takes)]
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def train(takes: Sequence[Take], config: TrainConfig = TrainConfig(), extra: np.ndarray | None = None,
+          progress: bool = True) -> TrainResult:
+    """Train the manifold on ``takes`` (their ``weights`` (n_t, 52) float32).
+
+    ``extra`` (m, 52): hand-picked faces (bookmarks) added to the training set with ``config.extra_share`` of every
+    region's balanced samples, however few they are. Deterministic for a given config.
+    """
+    torch.set_num_threads(config.threads)
+    torch.use_deterministic_algorithms(True)
+    frames = [np.asarray(t.weights, dtype=np.float32) for t in takes]
+    names = [take_name(t, i) for i, t in enumerate(takes)]
+    blocks = holdout_blocks([len(x) for x in frames], names, config.split)
+    x_train, x_val = split_frames(frames, blocks, config.split.guard_frames)
+    log.info("split: %d training frames, %d held out in %d blocks", len(x_train), len(x_val), len(blocks))
+    regions = projected_regions()
+    for name in regions:
+        if name not in config.grid or not config.grid[name]:
+            raise ConfigError(f"no hidden-width candidates for region {name!r}")
+    if extra is not None and (extra.ndim != 2 or extra.shape[1] != N_CHANNELS):
+        raise ValueError(f"extra faces must be (m, {N_CHANNELS}), got {extra.shape}")
+    total = config.epochs * sum(len(config.grid[r]) for r in regions)
+    with tqdm(total=total, desc="training", unit="epoch", disable=not progress) as bar:
+        results = [train_one_region(name, channels, x_train, x_val, extra, config, bar)
+                   for name, channels in regions.items()]
+    return TrainResult(config, results, passthrough_channels(), blocks, len(x_train), len(x_val),
+                       0 if extra is None else len(extra), corpus_record(takes))
+
+
+def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, x_val: np.ndarray,
+                     extra: np.ndarray | None, config: TrainConfig, bar: tqdm) -> RegionResult:
+    """Balance the region's training frames, fit every grid candidate, keep the lowest validation loss."""
+    idx = [INDEX[n] for n in channels]
+    start = time.perf_counter()
+    balanced = balance(x_train[:, idx], config.samples, config.clusters, config.seed,
+                       extra=None if extra is None else extra[:, idx], extra_share=config.extra_share)
+    balance_seconds = time.perf_counter() - start
+    xb = torch.from_numpy(balanced.x)
+    val_clean = torch.from_numpy(np.ascontiguousarray(x_val[:, idx]))
+    val_noisy = corrupt(val_clean, config.noise_std, torch.Generator().manual_seed(config.seed + 1))
+    fits = []
+    for hidden in config.grid[name]:
+        bar.set_description(f"{name} {width_label(hidden)}")
+        fits.append(fit_region(xb, val_noisy, val_clean, tuple(hidden), config, bar))
+    best = min(fits, key=lambda f: f.val_loss[-1])
+    log.info("%s: chose %s (validation loss %.5f)", name, best.label, best.val_loss[-1])
+    return RegionResult(name, channels, fits, best, balanced.cluster_sizes.tolist(), balance_seconds)
+
+
+# --- saving ----------------------------------------------------------------------------------------------------------
+
+CURVE_FILE = "training_curve.png"
+
+
+def validation_metrics(result: TrainResult) -> dict:
+    """The manifest's ``metrics``: per region, the chosen model's final validation loss (corrupted held-out input)."""
+    return {"validation_loss": {r.name: round(r.best.val_loss[-1], 6) for r in result.regions}}
+
+
+def save_model(result: TrainResult, out_dir: str | Path) -> Path:
+    """Write the bundle (manifest.json, weights.npz) and the training-curve PNG into ``out_dir``."""
+    specs = [RegionSpec(r.name, r.channels, r.best.hidden, encoder_layers=ENCODER_LAYERS) for r in result.regions]
+    path = save_bundle(out_dir, specs, result.weights, result.passthrough, result.corpus,
+                       result.training_section(), validation_metrics(result))
+    plot_curves(result, path / CURVE_FILE)
+    return path
+
+
+def plot_curves(result: TrainResult, path: Path) -> None:
+    """Training (dashed) and validation (solid) loss per epoch, one panel per region, every grid candidate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    fig, axes = plt.subplots(1, len(result.regions), figsize=(5 * len(result.regions), 3.6), squeeze=False)
+    for ax, r in zip(axes[0], result.regions, strict=True):
+        for f in r.fits:
+            chosen = f is r.best
+            line, = ax.plot(f.val_loss, lw=2.0 if chosen else 1.0,
+                            label=f"{f.label} val {f.val_loss[-1]:.4f}" + (" (chosen)" if chosen else ""))
+            ax.plot(f.train_loss, ls="--", lw=0.8, color=line.get_color())
+        ax.set(title=f"{r.name} ({len(r.channels)} channels)", xlabel="epoch", ylabel="MSE + λ·L1", yscale="log")
+        ax.legend(fontsize=7)
+    fig.suptitle("denoising autoencoder: training (dashed) and held-out validation (solid) loss", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
