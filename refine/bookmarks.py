@@ -63,7 +63,19 @@ DEFAULT_DB: Path = default_db_path()
 
 
 class BookmarkError(OnmodelError, LookupError):
-    """No bookmark has that id or name, or the name is taken or unusable."""
+    """A bookmark operation the store refuses (one of the three kinds below)."""
+
+
+class UnknownBookmark(BookmarkError):
+    """No bookmark has that id or name."""
+
+
+class NameTaken(BookmarkError):
+    """Another bookmark has that name already."""
+
+
+class BadName(BookmarkError):
+    """The name is empty, too long, more than one line, or a bare number."""
 
 
 @dataclass(frozen=True)
@@ -94,11 +106,11 @@ def _unblob(blob: bytes | None) -> np.ndarray | None:
 def _check_name(name: str) -> str:
     clean = str(name).strip()
     if not clean:
-        raise BookmarkError("a bookmark name must not be empty")
+        raise BadName("a bookmark name must not be empty")
     if len(clean) > MAX_NAME or any(ch in clean for ch in "\r\n\t"):
-        raise BookmarkError(f"a bookmark name is one line of at most {MAX_NAME} characters")
+        raise BadName(f"a bookmark name is one line of at most {MAX_NAME} characters")
     if clean.isdigit():
-        raise BookmarkError(f"a bookmark name must not be a bare number ({clean!r} reads as an id)")
+        raise BadName(f"a bookmark name must not be a bare number ({clean!r} reads as an id)")
     return clean
 
 
@@ -159,7 +171,7 @@ class BookmarkStore:
         else:
             row = self._db.execute("SELECT * FROM bookmarks WHERE name = ?", (str(ref).strip(),)).fetchone()
         if row is None:
-            raise BookmarkError(f"no bookmark {ref!r} in {self.path}")
+            raise UnknownBookmark(f"no bookmark {ref!r} in {self.path}")
         return row
 
     # -- the store's operations -----------------------------------------------------------------------------------
@@ -177,7 +189,7 @@ class BookmarkStore:
                     (clean if clean is not None else f"pending {uuid.uuid4().hex}", _blob(face),
                      None if src is None else _blob(src), model_version, created))
             except sqlite3.IntegrityError as err:
-                raise BookmarkError(f"a bookmark named {clean!r} exists already") from err
+                raise NameTaken(f"a bookmark named {clean!r} exists already") from err
             new_id = int(cur.lastrowid or 0)
             if clean is None:
                 self._db.execute("UPDATE bookmarks SET name = ? WHERE id = ?", (f"bookmark {new_id}", new_id))
@@ -203,7 +215,7 @@ class BookmarkStore:
             try:
                 self._db.execute("UPDATE bookmarks SET name = ? WHERE id = ?", (clean, row[0]))
             except sqlite3.IntegrityError as err:
-                raise BookmarkError(f"a bookmark named {clean!r} exists already") from err
+                raise NameTaken(f"a bookmark named {clean!r} exists already") from err
         return self.get(int(row[0]))
 
     def delete(self, ref: int | str) -> Bookmark:

@@ -29,6 +29,8 @@ GRID = 64
 MAX_ITERS = 200
 #: Room left around the samples in the map, as a fraction of their latent extent on each side.
 MARGIN = 0.15
+#: Where the GP's posterior variance is below this share of its prior variance, the embedding "has data".
+MIN_CONFIDENCE = 0.5
 
 
 class ManifoldLike(Protocol):
@@ -74,7 +76,8 @@ class Embedding:
     ``latent`` (n, 2): the latent point of each face of ``neighbourhood`` (row 0 is x0). ``extent``
     (u_min, u_max, v_min, v_max): the square the map covers. ``distance_map`` (grid, grid) float32: total distance to
     the manifold (L2 over the per-region distances) of the face decoded at each cell centre, row i at ``v[i]``,
-    column j at ``u[j]``; ``region_maps`` (grid, grid, n_regions) the same per region.
+    column j at ``u[j]``; ``region_maps`` (grid, grid, n_regions) the same per region; ``confidence_map`` (grid, grid)
+    the same for :meth:`confidence`.
     """
 
     neighbourhood: Neighbourhood
@@ -85,11 +88,13 @@ class Embedding:
     regions: tuple[str, ...]
     model_version: str
     timings: Timings
+    confidence_map: np.ndarray
     _mean: np.ndarray = field(repr=False)
     _inducing: np.ndarray = field(repr=False)
     _alpha: np.ndarray = field(repr=False)
     _variance: float = field(repr=False)
     _lengthscale: float = field(repr=False)
+    _kinv: np.ndarray = field(repr=False)
 
     @property
     def x0(self) -> np.ndarray:
@@ -111,16 +116,26 @@ class Embedding:
 
     def decode(self, z: Any) -> np.ndarray:
         """Weights (52,) / (n, 52) at latent point(s) ``z`` (2,) / (n, 2): the GP posterior mean, clipped to [0, 1]."""
-        pts = np.asarray(z, dtype=np.float64)
-        single = pts.ndim == 1
-        pts = pts.reshape(-1, 2)
+        single = np.ndim(z) == 1
+        # The GP mean k(z, X) @ K^-1 Y with GPy's fitted RBF kernel, written out: one small matmul, no GPy overhead.
+        out = np.clip(self._k(z) @ self._alpha + self._mean, 0.0, 1.0).astype(np.float32)
+        return out[0] if single else out
+
+    def confidence(self, z: Any) -> np.ndarray:
+        """1 - posterior variance / prior variance of the GP at latent point(s) ``z`` (2,) / (n, 2): near 1 among
+        the samples, 0 far from them (where every decoded face falls back to the neighbourhood's mean face)."""
+        k = self._k(z)
+        var = self._variance - np.einsum("ij,jk,ik->i", k, self._kinv, k)
+        out = np.clip(1.0 - var / self._variance, 0.0, 1.0)
+        return out[0] if np.ndim(z) == 1 else out
+
+    def _k(self, z: Any) -> np.ndarray:
+        """(n, n_samples) kernel between latent points ``z`` and the samples' latent points."""
+        pts = np.asarray(z, dtype=np.float64).reshape(-1, 2)
         if not np.all(np.isfinite(pts)):
             raise ValueError("latent point must be finite")
-        # The GP mean k(z, X) @ K^-1 Y with GPy's fitted RBF kernel, written out: one small matmul, no GPy overhead.
         sq = ((pts[:, None, :] - self._inducing[None, :, :]) ** 2).sum(-1)
-        k = self._variance * np.exp(-0.5 * sq / self._lengthscale**2)
-        out = np.clip(k @ self._alpha + self._mean, 0.0, 1.0).astype(np.float32)
-        return out[0] if single else out
+        return self._variance * np.exp(-0.5 * sq / self._lengthscale**2)
 
     def map_at(self, z: Any) -> np.ndarray:
         """Distance-map value of the cell holding each latent point ``z`` (2,) or (n, 2); points outside clamp."""
@@ -164,7 +179,8 @@ def pca_init(faces: np.ndarray, dim: int = 2) -> np.ndarray:
 def fit_gplvm(faces: np.ndarray, max_iters: int = MAX_ITERS) -> tuple[np.ndarray, dict[str, Any]]:
     """Fit a 2D GPLVM to ``faces`` (n, 52); returns the latent points (n, 2) and the decoder's arrays.
 
-    The decoder dict holds ``mean`` (52,), ``inducing`` (n, 2), ``alpha`` (n, 52), ``variance``, ``lengthscale``.
+    The decoder dict holds ``mean`` (52,), ``inducing`` (n, 2), ``alpha`` (n, 52), ``variance``, ``lengthscale``
+    and ``kinv`` (n, n), the inverse of the noisy kernel matrix (for the posterior variance).
     """
     import GPy  # heavy (3 s to import): only where a fit happens
 
@@ -183,9 +199,10 @@ def fit_gplvm(faces: np.ndarray, max_iters: int = MAX_ITERS) -> tuple[np.ndarray
         model.optimize(max_iters=max_iters, messages=False)
         latent = np.array(model.X.values, dtype=np.float64)
         alpha = np.array(model.posterior.woodbury_vector, dtype=np.float64) * scale
+        kinv = np.array(model.posterior.woodbury_inv, dtype=np.float64)
     decoder = {"mean": mean, "inducing": latent.copy(), "alpha": alpha,
                "variance": float(model.kern.variance.values[0]),
-               "lengthscale": float(model.kern.lengthscale.values[0])}
+               "lengthscale": float(model.kern.lengthscale.values[0]), "kinv": kinv}
     log.debug("GPLVM fit: %d faces, log-likelihood %.2f, lengthscale %.3f, noise %.2e", len(y),
               float(model.log_likelihood()), decoder["lengthscale"], float(model.Gaussian_noise.variance.values[0]))
     return latent, decoder
@@ -224,13 +241,16 @@ def embed_neighbourhood(neighbourhood: Neighbourhood, manifold: ManifoldLike,
                     distance_map=np.zeros((config.grid, config.grid), np.float32),
                     region_maps=np.zeros((config.grid, config.grid, len(manifold.regions)), np.float32),
                     regions=tuple(manifold.regions), model_version=str(manifold.version), timings=timings,
+                    confidence_map=np.zeros((config.grid, config.grid), np.float32),
                     _mean=dec["mean"], _inducing=dec["inducing"], _alpha=dec["alpha"], _variance=dec["variance"],
-                    _lengthscale=dec["lengthscale"])
+                    _lengthscale=dec["lengthscale"], _kinv=dec["kinv"])
     u, v = emb.axes()
     uu, vv = np.meshgrid(u, v)  # row i at v[i], column j at u[j]
+    cells = np.column_stack([uu.ravel(), vv.ravel()])
     with threadpool_limits(limits=1):
-        faces = emb.decode(np.column_stack([uu.ravel(), vv.ravel()]))
+        faces = emb.decode(cells)
         total, per = distances(manifold, faces)
+        emb.confidence_map = emb.confidence(cells).reshape(config.grid, config.grid).astype(np.float32)
     emb.distance_map = total.reshape(config.grid, config.grid)
     emb.region_maps = per.reshape(config.grid, config.grid, -1)
     timings.fit, timings.map = t1 - t0, time.perf_counter() - t1

@@ -1,8 +1,10 @@
 """Previews in five directions from the current point of an embedding, labelled with the muscles that change most.
 
 From a latent point p, five rays leave at 72° apart (the first straight up the map); each preview is the farthest point
-along its ray that is still inside the map, the face decoded there, and the blendshapes whose weights change most
-between p and that face, ranked, with signed amounts (the paper's users asked for more than the top one).
+along its ray that is still inside the map *and* where the embedding has data (GP confidence at least
+:data:`~onmodel.refine.embedding.MIN_CONFIDENCE`: farther out every decoded face is the neighbourhood's mean face, so
+previews there would all look alike), the face decoded there, and the blendshapes whose weights change most between p
+and that face, ranked, with signed amounts (the paper's users asked for more than the top one).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from onmodel.refine.embedding import Embedding
+from onmodel.refine.embedding import MIN_CONFIDENCE, Embedding
 
 from onmodel.schema import ARKIT_NAMES
 
@@ -20,6 +22,8 @@ N_DIRECTIONS = 5
 TOP_CHANGES = 5
 #: Changes smaller than this are not worth naming.
 MIN_CHANGE = 0.01
+#: Points tried along each ray.
+RAY_STEPS = 64
 
 
 @dataclass(frozen=True)
@@ -75,9 +79,17 @@ def previews(embedding: Embedding, point: Any = None, n: int = N_DIRECTIONS,
     p = np.clip(p, [u0, v0], [u1, v1])
     angles = 90.0 + 360.0 / n * np.arange(n)
     dirs = np.column_stack([np.cos(np.radians(angles)), np.sin(np.radians(angles))])
-    ends = np.array([ray_to_edge(p, d, embedding.extent) for d in dirs])
+    ends = np.array([_farthest_supported(embedding, p, ray_to_edge(p, d, embedding.extent)) for d in dirs])
     faces = embedding.decode(np.vstack([p[None, :], ends]))
     dist = embedding.map_at(ends)
     return [Preview(angle=float(a % 360.0), point=e, weights=f, distance=float(d),
                     changes=ranked_changes(faces[0], f, top))
             for a, e, f, d in zip(angles, ends, faces[1:], dist, strict=True)]
+
+
+def _farthest_supported(embedding: Embedding, start: np.ndarray, edge: np.ndarray) -> np.ndarray:
+    """The farthest point (2,) on the segment start→edge with confidence ≥ MIN_CONFIDENCE (the edge if none is)."""
+    steps = np.linspace(0.0, 1.0, RAY_STEPS + 1)[:, None]
+    line = start[None, :] + steps * (edge - start)[None, :]
+    ok = np.flatnonzero(embedding.confidence(line) >= MIN_CONFIDENCE)
+    return line[ok[-1]] if ok.size and ok[-1] > 0 else edge

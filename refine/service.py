@@ -1,0 +1,425 @@
+"""The refinement service (``onmodel refine serve``): embeddings, decoding, previews and bookmarks over ZeroMQ REQ/REP.
+
+Every request is one JSON object ``{"op": ..., ...}``; every reply is one JSON object, ``{"ok": true, ...}`` or
+``{"ok": false, "error": {"code": ..., "message": ...}}``. docs/protocol.md ("Refinement service") lists the
+operations. :class:`RefineService` maps a request dict to a reply dict and knows nothing of sockets; :func:`serve`
+is the thin ZeroMQ loop around it. No request can kill the service: bad input gets a structured error, and an
+unexpected exception is logged and answered with ``internal``.
+
+State: at most ``max_embeddings`` live embeddings (least recently used dropped first), each with its "current"
+face (the last point decoded), its "original" face (where the chain of re-embeddings started) and which of the
+two the "compare with the original" toggle shows.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import threading
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
+from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
+from onmodel.refine.previews import previews
+from onmodel.refine.sampling import MIN_SIZE, Kind, check_face
+from onmodel.refine.thumbnails import THUMB_SIZE, Thumbnailer, png_base64
+
+from onmodel.errors import OnmodelError
+from onmodel.schema import ARKIT_NAMES
+
+log = logging.getLogger(__name__)
+
+PROTOCOL = "onmodel-refine"
+PROTOCOL_VERSION = 1
+#: Requests larger than this are answered with ``too_large`` without being parsed.
+MAX_REQUEST_BYTES = 1 << 20
+#: Live embeddings kept by default.
+MAX_EMBEDDINGS = 16
+#: Bounds on the request options, so one request cannot stall the service for long.
+MAX_SIZE = 240
+GRID_RANGE = (8, 128)
+MAX_POINTS = 16384
+THUMB_RANGE = (16, 512)
+
+#: Error codes of the protocol.
+ERROR_CODES = ("bad_json", "too_large", "unknown_op", "bad_face", "bad_argument", "unknown_embedding",
+               "unknown_bookmark", "bookmark_exists", "internal")
+
+
+class RequestError(OnmodelError, ValueError):
+    """A request the service refuses; ``code`` is one of :data:`ERROR_CODES`."""
+
+    def __init__(self, code: str, message: str, field: str | None = None) -> None:
+        self.code, self.field = code, field
+        super().__init__(message)
+
+    def reply(self) -> dict[str, Any]:
+        err: dict[str, Any] = {"code": self.code, "message": str(self)}
+        if self.field is not None:
+            err["field"] = self.field
+        return {"ok": False, "error": err}
+
+
+@dataclass
+class Session:
+    """One live embedding and what the person has done with it."""
+
+    id: str
+    embedding: Embedding
+    config: EmbedConfig
+    original: np.ndarray  # (52,) where this chain of re-embeddings started
+    parent: str | None
+    current_point: np.ndarray  # (2,)
+    current: np.ndarray  # (52,)
+    showing: str = "current"
+
+
+def _floats(a: Any, digits: int = 6) -> Any:
+    """Nested lists of rounded Python floats (JSON-friendly, and short on the wire)."""
+    return np.round(np.asarray(a, dtype=np.float64), digits).tolist()
+
+
+# -- request fields ----------------------------------------------------------------------------------------------
+def _face(req: dict[str, Any], key: str) -> np.ndarray:
+    if key not in req:
+        raise RequestError("bad_face", f"missing {key!r}: 52 weights in ARKit order", key)
+    try:
+        return check_face(req[key], key)
+    except ValueError as err:
+        raise RequestError("bad_face", str(err), key) from None
+
+
+def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
+    try:
+        p = np.asarray(req[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RequestError("bad_argument", f"{key!r} must be a latent point [u, v]", key) from None
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise RequestError("bad_argument", f"{key!r} must be two finite numbers [u, v]", key)
+    return p
+
+
+def _points(req: dict[str, Any]) -> np.ndarray:
+    try:
+        p = np.asarray(req["points"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RequestError("bad_argument", "'points' must be a list of [u, v]", "points") from None
+    if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS or not np.all(np.isfinite(p)):
+        raise RequestError("bad_argument", f"'points' must be 1 to {MAX_POINTS} finite [u, v] pairs", "points")
+    return p
+
+
+def _int(req: dict[str, Any], key: str, default: int, lo: int, hi: int) -> int:
+    v = req.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or int(v) != v \
+            or not lo <= v <= hi:
+        raise RequestError("bad_argument", f"{key!r} must be an integer in [{lo}, {hi}]", key)
+    return int(v)
+
+
+def _str(req: dict[str, Any], key: str, default: str | None = None) -> str:
+    v = req.get(key, default)
+    if not isinstance(v, str):
+        raise RequestError("bad_argument", f"{key!r} must be a string", key)
+    return v
+
+
+def _bookmark_ref(req: dict[str, Any]) -> int | str:
+    v = req.get("bookmark")
+    if isinstance(v, bool) or not isinstance(v, (int, str)):
+        raise RequestError("bad_argument", "'bookmark' must be a bookmark id or name", "bookmark")
+    return v
+
+
+@contextmanager
+def _bookmark_errors() -> Iterator[None]:
+    """The store's refusals as protocol errors."""
+    try:
+        yield
+    except UnknownBookmark as err:
+        raise RequestError("unknown_bookmark", str(err), "bookmark") from None
+    except NameTaken as err:
+        raise RequestError("bookmark_exists", str(err), "name") from None
+    except BookmarkError as err:
+        raise RequestError("bad_argument", str(err), "name") from None
+
+
+class RefineService:
+    """The refinement service's state and operations, without transport. ``handle(request) -> reply``."""
+
+    def __init__(self, manifold: ManifoldLike, store: BookmarkStore, *, max_embeddings: int = MAX_EMBEDDINGS,
+                 defaults: EmbedConfig | None = None, thumbnailer: Thumbnailer | None = None) -> None:
+        self.manifold = manifold
+        self.store = store
+        self.max_embeddings = max(1, int(max_embeddings))
+        self.defaults = defaults or EmbedConfig()
+        self.thumbnailer = thumbnailer or Thumbnailer()
+        self._sessions: OrderedDict[str, Session] = OrderedDict()
+        self._ids = itertools.count(1)
+        self.requests: Counter[str] = Counter()
+        self.errors: Counter[str] = Counter()
+        self._ops: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
+            "ping": self.op_ping, "stats": self.op_stats,
+            "embed": self.op_embed, "reembed": self.op_reembed, "close": self.op_close,
+            "decode": self.op_decode, "previews": self.op_previews, "compare": self.op_compare,
+            "bookmark.add": self.op_bookmark_add, "bookmark.list": self.op_bookmark_list,
+            "bookmark.rename": self.op_bookmark_rename, "bookmark.delete": self.op_bookmark_delete,
+        }
+
+    # -- dispatch ------------------------------------------------------------------------------------------------
+    def handle_bytes(self, data: bytes) -> bytes:
+        """One raw request message to one raw reply message; never raises."""
+        if len(data) > MAX_REQUEST_BYTES:
+            reply = self._error(RequestError("too_large", f"request is {len(data)} bytes, the limit is "
+                                                          f"{MAX_REQUEST_BYTES}"))
+        else:
+            try:
+                req = json.loads(data)
+            except (UnicodeDecodeError, ValueError, RecursionError) as err:
+                reply = self._error(RequestError("bad_json", f"request is not JSON: {err}"))
+            else:
+                reply = self.handle(req)
+        try:
+            return json.dumps(reply, allow_nan=False, separators=(",", ":")).encode()
+        except (TypeError, ValueError) as err:  # a NaN of ours: say so rather than send invalid JSON
+            log.exception("reply could not be encoded")
+            return json.dumps(self._error(RequestError("internal", f"reply could not be encoded: {err}"))).encode()
+
+    def handle(self, req: Any) -> dict[str, Any]:
+        """One decoded request to its reply; never raises."""
+        if not isinstance(req, dict):
+            return self._error(RequestError("bad_json", "a request is a JSON object with an 'op'"))
+        op = req.get("op")
+        fn = self._ops.get(op) if isinstance(op, str) else None
+        try:
+            if fn is None:
+                raise RequestError("unknown_op", f"unknown op {op!r}; known: {', '.join(self._ops)}", "op")
+            self.requests[str(op)] += 1
+            reply = fn(req)
+            reply["ok"] = True
+        except RequestError as err:
+            reply = self._error(err)
+        except Exception as err:  # noqa: BLE001 - the service outlives any request
+            log.exception("op %s failed", op)
+            reply = self._error(RequestError("internal", f"{type(err).__name__}: {err}"))
+        if "id" in req:  # the caller's tag, echoed so it can match replies to requests
+            reply["id"] = req["id"]
+        return reply
+
+    def _error(self, err: RequestError) -> dict[str, Any]:
+        self.errors[err.code] += 1
+        log.info("refused request: %s: %s", err.code, err)
+        return err.reply()
+
+    def close(self) -> None:
+        self.thumbnailer.close()
+
+    # -- embeddings ----------------------------------------------------------------------------------------------
+    def _config(self, req: dict[str, Any], base: EmbedConfig) -> EmbedConfig:
+        return replace(base, size=_int(req, "size", base.size, MIN_SIZE, MAX_SIZE),
+                       seed=_int(req, "seed", base.seed, 0, 2**32 - 1),
+                       grid=_int(req, "grid", base.grid, *GRID_RANGE))
+
+    def _session(self, req: dict[str, Any]) -> Session:
+        sid = req.get("embedding")
+        session = self._sessions.get(sid) if isinstance(sid, str) else None
+        if session is None:
+            raise RequestError("unknown_embedding", f"no live embedding {sid!r} (closed, never made, or dropped "
+                                                    f"as the oldest of {self.max_embeddings})", "embedding")
+        self._sessions.move_to_end(session.id)
+        return session
+
+    def _new_session(self, x0: np.ndarray, config: EmbedConfig, original: np.ndarray, parent: str | None,
+                     use_bookmarks: bool) -> Session:
+        marks = self.store.frames() if use_bookmarks else None
+        emb = embed(x0, self.manifold, config, bookmarks=marks)
+        sid = f"e{next(self._ids)}"
+        session = Session(id=sid, embedding=emb, config=config, original=original, parent=parent,
+                          current_point=emb.x0_point, current=emb.x0.copy())
+        self._sessions[sid] = session
+        while len(self._sessions) > self.max_embeddings:
+            old, _ = self._sessions.popitem(last=False)
+            log.info("dropped embedding %s (more than %d live)", old, self.max_embeddings)
+        return session
+
+    def _describe(self, s: Session, with_map: bool) -> dict[str, Any]:
+        emb, hood = s.embedding, s.embedding.neighbourhood
+        out: dict[str, Any] = {
+            "embedding": s.id, "parent": s.parent, "model_version": emb.model_version,
+            "x0": _floats(emb.x0), "x0_point": _floats(emb.x0_point), "original": _floats(s.original),
+            "extent": _floats(emb.extent), "grid": emb.grid, "regions": list(emb.regions),
+            "active": [ARKIT_NAMES[i] for i in hood.active],
+            "samples": [{"point": _floats(emb.latent[j]), "kind": Kind(int(hood.kind[j])).name,
+                         "projected": bool(hood.projected[j]), "origin": int(hood.origin[j]),
+                         "axis": ARKIT_NAMES[hood.axis[j]] if hood.axis[j] >= 0 else None,
+                         "weights": _floats(hood.faces[j])} for j in range(len(hood))],
+            "timings": {"sample": emb.timings.sample, "fit": emb.timings.fit, "map": emb.timings.map},
+        }
+        if with_map:
+            out["map"] = {"distance": _floats(emb.distance_map, 5), "min": float(emb.distance_map.min()),
+                          "max": float(emb.distance_map.max()), "rows": "v", "columns": "u"}
+        return out
+
+    def op_embed(self, req: dict[str, Any]) -> dict[str, Any]:
+        face = _face(req, "face")
+        config = self._config(req, self.defaults)
+        s = self._new_session(face, config, original=face, parent=None,
+                              use_bookmarks=bool(req.get("bookmarks", True)))
+        return self._describe(s, bool(req.get("map", True)))
+
+    def op_reembed(self, req: dict[str, Any]) -> dict[str, Any]:
+        parent = self._session(req)
+        point = _point(req) if "point" in req else parent.current_point
+        x0 = parent.embedding.decode(point)
+        s = self._new_session(x0, self._config(req, parent.config), original=parent.original, parent=parent.id,
+                              use_bookmarks=bool(req.get("bookmarks", True)))
+        return self._describe(s, bool(req.get("map", True)))
+
+    def op_close(self, req: dict[str, Any]) -> dict[str, Any]:
+        s = self._session(req)
+        del self._sessions[s.id]
+        return {"embedding": s.id, "closed": True}
+
+    def op_decode(self, req: dict[str, Any]) -> dict[str, Any]:
+        s = self._session(req)
+        if "points" in req:
+            faces = s.embedding.decode(_points(req))
+            total, _ = distances(self.manifold, faces)
+            return {"embedding": s.id, "weights": _floats(faces), "distance": _floats(total)}
+        point = _point(req)
+        face = s.embedding.decode(point)
+        total, per = distances(self.manifold, face[None, :])
+        s.current_point, s.current, s.showing = point, face, "current"
+        return {"embedding": s.id, "point": _floats(point), "weights": _floats(face), "distance": float(total[0]),
+                "regions": {r: float(d) for r, d in zip(s.embedding.regions, per[0], strict=True)},
+                "inside": s.embedding.contains(point)}
+
+    def op_previews(self, req: dict[str, Any]) -> dict[str, Any]:
+        s = self._session(req)
+        point = _point(req) if "point" in req else s.current_point
+        top = _int(req, "top", 5, 1, 52)
+        found = previews(s.embedding, point, top=top)
+        items = [{"angle": p.angle, "point": _floats(p.point), "weights": _floats(p.weights),
+                  "distance": p.distance, "changes": [{"name": c.name, "delta": round(c.delta, 6)}
+                                                      for c in p.changes], "label": p.label()} for p in found]
+        out: dict[str, Any] = {"embedding": s.id, "point": _floats(point), "previews": items}
+        if req.get("thumbnails", False):
+            size = _int(req, "thumb_size", THUMB_SIZE, *THUMB_RANGE)
+            if size != self.thumbnailer.size:
+                self.thumbnailer.close()
+                self.thumbnailer = Thumbnailer(size)
+            images = self.thumbnailer.images(np.stack([p.weights for p in found]))
+            for item, img in zip(items, images, strict=True):
+                item["thumbnail"] = png_base64(img)
+            out["thumbnail_kind"] = self.thumbnailer.kind
+        return out
+
+    def op_compare(self, req: dict[str, Any]) -> dict[str, Any]:
+        s = self._session(req)
+        show = _str(req, "show", "toggle")
+        if show not in ("toggle", "original", "current"):
+            raise RequestError("bad_argument", "'show' is 'toggle', 'original' or 'current'", "show")
+        s.showing = ("original" if s.showing == "current" else "current") if show == "toggle" else show
+        face = s.original if s.showing == "original" else s.current
+        return {"embedding": s.id, "showing": s.showing, "weights": _floats(face)}
+
+    # -- bookmarks -----------------------------------------------------------------------------------------------
+    def _bookmark_json(self, b: Bookmark) -> dict[str, Any]:
+        return {**b.to_json(), "weights": _floats(b.weights),
+                "source": None if b.source is None else _floats(b.source)}
+
+    def op_bookmark_add(self, req: dict[str, Any]) -> dict[str, Any]:
+        name = None if req.get("name") is None else _str(req, "name")
+        if "weights" in req:
+            weights = _face(req, "weights")
+            source = _face(req, "source") if req.get("source") is not None else None
+        else:
+            s = self._session(req)
+            weights = s.embedding.decode(_point(req)) if "point" in req else s.current
+            source = s.original
+        with _bookmark_errors():
+            b = self.store.add(weights, name, source=source, model_version=str(self.manifold.version))
+        return {"bookmark": self._bookmark_json(b)}
+
+    def op_bookmark_list(self, req: dict[str, Any]) -> dict[str, Any]:
+        return {"bookmarks": [self._bookmark_json(b) for b in self.store.list()]}
+
+    def op_bookmark_rename(self, req: dict[str, Any]) -> dict[str, Any]:
+        ref, name = _bookmark_ref(req), _str(req, "name")
+        with _bookmark_errors():
+            return {"bookmark": self._bookmark_json(self.store.rename(ref, name))}
+
+    def op_bookmark_delete(self, req: dict[str, Any]) -> dict[str, Any]:
+        ref = _bookmark_ref(req)
+        with _bookmark_errors():
+            return {"bookmark": self._bookmark_json(self.store.delete(ref))}
+
+    # -- introspection -------------------------------------------------------------------------------------------
+    def op_ping(self, req: dict[str, Any]) -> dict[str, Any]:
+        return {"protocol": PROTOCOL, "version": PROTOCOL_VERSION, "model_version": str(self.manifold.version),
+                "bookmarks_db": str(self.store.path)}
+
+    def op_stats(self, req: dict[str, Any]) -> dict[str, Any]:
+        return {"requests": dict(self.requests), "errors": dict(self.errors),
+                "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings}
+
+
+def default_endpoint() -> str:
+    """The service's local socket: ``ipc://$XDG_RUNTIME_DIR/onmodel/refine``."""
+    from onmodel.paths import runtime_dir
+
+    return f"ipc://{runtime_dir() / 'refine'}"
+
+
+def serve(service: RefineService, endpoint: str, stop: threading.Event | None = None,
+          ready: Callable[[str], None] | None = None, poll_ms: int = 200) -> None:
+    """Answer requests on a REP socket bound at ``endpoint`` until ``stop`` is set.
+
+    ``ready(endpoint)`` is called once the socket is bound (with the port filled in for ``tcp://...:*``).
+    """
+    import zmq
+
+    stop = stop or threading.Event()
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.MAXMSGSIZE, 16 * MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
+    try:
+        sock.bind(endpoint)
+        bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        log.info("refinement service on %s (model %s)", bound, service.manifold.version)
+        if ready is not None:
+            ready(bound)
+        while not stop.is_set():
+            if not sock.poll(poll_ms):
+                continue
+            parts = sock.recv_multipart()
+            t0 = time.perf_counter()
+            if len(parts) != 1:
+                reply = json.dumps(service._error(RequestError("bad_json", "a request is one message part"))).encode()
+            else:
+                reply = service.handle_bytes(parts[0])
+            sock.send(reply)
+            log.debug("request answered in %.1f ms", 1e3 * (time.perf_counter() - t0))
+    finally:
+        sock.close()
+        ctx.term()
+        service.close()
+
+
+def open_service(model: str | Path | None = None, db: str | Path | None = None,
+                 max_embeddings: int = MAX_EMBEDDINGS) -> RefineService:
+    """The service on the model bundle at ``model`` (default: the bundled one) and the bookmark database ``db``."""
+    import GPy  # noqa: F401 - imported now (3 s) so the first embed request is as quick as the others
+    from onmodel.projector.manifold import Manifold
+
+    return RefineService(Manifold.load(model), BookmarkStore(db), max_embeddings=max_embeddings)
