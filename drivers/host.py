@@ -222,7 +222,7 @@ class Host:
         pending: DriverFrame | None = None  # read but not yet published (rate limit)
         next_send = 0.0
         while not stop.is_set():
-            if monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            if monitor.poll(0):
                 self._log_connection(monitor)
             timeout = POLL_S
             if pending is not None:
@@ -230,8 +230,8 @@ class Host:
             try:
                 frame = self.driver.read(timeout)
             except EOFError:
-                if pending is not None:
-                    self._publish(pub, pending)
+                if pending is not None and not stop.wait(max(0.0, next_send - time.monotonic())):
+                    self._publish(pub, pending)  # the end's state goes out too, when the rate limit allows
                 return True
             if frame is not None:
                 self.stats.frames_read += 1
@@ -279,7 +279,7 @@ class Host:
         self.stats.frames_sent += 1
 
     def _log_connection(self, monitor: zmq.Socket) -> None:
-        while monitor.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        while monitor.poll(0):
             event = recv_monitor_message(monitor)
             endpoint = event.get("endpoint", b"")
             where = endpoint.decode() if isinstance(endpoint, bytes) else str(endpoint)

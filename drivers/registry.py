@@ -43,7 +43,7 @@ class DriverInfo:
 
 
 def _load(ep: importlib.metadata.EntryPoint) -> DriverInfo:
-    dist = ep.dist.name if ep.dist is not None else None
+    dist = _dist(ep)
     try:
         obj = ep.load()
     except ImportError as err:
@@ -60,14 +60,23 @@ def _load(ep: importlib.metadata.EntryPoint) -> DriverInfo:
 
 
 def entry_points() -> list[importlib.metadata.EntryPoint]:
-    """The registered entry points, one per name (the first wins when a name is registered twice), sorted."""
+    """The registered entry points, one per name, sorted. A name registered twice keeps onmodel's own (a plugin
+    cannot take over a built-in driver's name), else the first found on sys.path."""
     seen: dict[str, importlib.metadata.EntryPoint] = {}
     for ep in importlib.metadata.entry_points(group=GROUP):
         first = seen.setdefault(ep.name, ep)
-        if first.value != ep.value:
-            log.warning("driver %r registered twice (%s and %s); using %s", ep.name, first.value, ep.value,
-                        first.value)
+        if first.value == ep.value:
+            continue
+        keep = ep if _dist(ep) == "onmodel" and _dist(first) != "onmodel" else first
+        drop = ep if keep is first else first
+        log.warning("driver %r registered twice (%s by %s, %s by %s); using %s", ep.name, keep.value, _dist(keep),
+                    drop.value, _dist(drop), keep.value)
+        seen[ep.name] = keep
     return [seen[name] for name in sorted(seen)]
+
+
+def _dist(ep: importlib.metadata.EntryPoint) -> str | None:
+    return ep.dist.name if ep.dist is not None else None
 
 
 def discover() -> list[DriverInfo]:
