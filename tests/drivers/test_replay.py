@@ -1,0 +1,120 @@
+"""Take replay: the frames of a real take in order, pacing, looping, noise and dropout, and the CLI's errors."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from driver_helpers import ONMODEL, host_env
+
+from onmodel.drivers.replay import DEFAULT_FPS, ReplayDriver
+from onmodel.paths import bundled_takes
+from onmodel.schema import ARKIT_NAMES, INDEX
+from onmodel.takes import Take, read_take, write_take
+
+
+@pytest.fixture(scope="module")
+def take() -> Take:
+    return read_take(bundled_takes()[0])
+
+
+def _weights(frames) -> np.ndarray:
+    return np.array([[f.values[n] for n in ARKIT_NAMES] for f in frames], np.float32)
+
+
+def test_plays_a_real_take_frame_for_frame(take):
+    with ReplayDriver(take.weights, take.fps, rate=0) as d:
+        played = _weights(d)
+    np.testing.assert_array_equal(played, take.weights)
+    assert set(ReplayDriver.channels) == set(ARKIT_NAMES)
+
+
+def test_loop_wraps_around(take):
+    with ReplayDriver(take.weights[:10], rate=0, loop=True) as d:
+        frames = [d.read() for _ in range(25)]
+    np.testing.assert_array_equal(_weights(frames), np.concatenate([take.weights[:10]] * 3)[:25])
+
+
+def test_paced_at_fps_times_rate_never_faster(take):
+    d = ReplayDriver(take.weights[:31], fps=60, rate=5)  # 300 frames per second
+    assert d.rate_hz == 300
+    with d:
+        t0 = time.monotonic()
+        frames = list(d)
+        elapsed = time.monotonic() - t0
+    assert len(frames) == 31
+    assert elapsed >= 30 / 300 * 0.95
+    stamps = np.diff([f.t_capture_ns for f in frames]) / 1e9
+    assert stamps.mean() >= 1 / 300 * 0.9
+
+
+def test_read_timeout_returns_none_before_the_next_frame_is_due(take):
+    with ReplayDriver(take.weights[:5], fps=2) as d:
+        assert d.read(timeout=0) is not None  # frame 0 is due at once
+        assert d.read(timeout=0.01) is None  # frame 1 in half a second
+        assert d.poll() is None
+
+
+def test_noise_is_gaussian_clipped_and_seeded(take):
+    n = 2000
+    flat = np.full((n, 52), 0.5, np.float32)
+    with ReplayDriver(flat, rate=0, noise=0.05, seed=7) as d:
+        noisy = _weights(d)
+    with ReplayDriver(flat, rate=0, noise=0.05, seed=7) as d:
+        again = _weights(d)
+    np.testing.assert_array_equal(noisy, again)
+    assert abs((noisy - 0.5).std() - 0.05) < 0.003 and abs((noisy - 0.5).mean()) < 0.003
+    with ReplayDriver(take.weights, rate=0, noise=0.3, seed=1) as d:
+        wild = _weights(d)
+    assert wild.min() == 0.0 and wild.max() == 1.0  # clipped, not wrapped or dropped
+    assert np.abs(wild - take.weights).mean() > 0.1
+
+
+def test_dropout_loses_about_p_of_the_frames_in_order(take):
+    n = len(take.weights)
+    with ReplayDriver(take.weights, rate=0, dropout=0.25, seed=3) as d:
+        kept = _weights(d)
+    # binomial(4030, 0.75): mean 3022, sd 27; 6 sd either way
+    assert abs(len(kept) - 0.75 * n) < 6 * np.sqrt(n * 0.25 * 0.75)
+    # what survives is a subsequence of the take: each kept frame is a later take frame
+    pos = -1
+    for row in kept:
+        pos = next((i for i in range(pos + 1, n) if np.array_equal(take.weights[i], row)), n)
+        assert pos < n, "a kept frame is not a later frame of the take"
+
+
+def test_bad_options_are_refused():
+    w = np.zeros((3, 52))
+    for kwargs in ({"rate": -1}, {"noise": -0.1}, {"dropout": 1.0}, {"fps": 0}):
+        with pytest.raises(ValueError):
+            ReplayDriver(w, **kwargs)
+    with pytest.raises(ValueError, match="shape"):
+        ReplayDriver(np.zeros((3, 51)))
+
+
+def test_plain_arkit_take_without_time_uses_the_default_rate(tmp_path, take):
+    path = tmp_path / "plain.csv"
+    write_take(path, Take(weights=take.weights[:20], format="arkit"))
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    ReplayDriver.add_arguments(parser)
+    d = ReplayDriver.from_args(parser.parse_args([str(path)]))
+    assert d.fps == DEFAULT_FPS
+    d = ReplayDriver.from_args(parser.parse_args([str(path), "--fps", "25", "--rate", "2"]))
+    assert d.rate_hz == 50
+    with d:
+        assert d.poll().values["jawOpen"] == pytest.approx(float(take.weights[0, INDEX["jawOpen"]]))
+
+
+def test_cli_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("jawOpen,eyeBlinkLeft\n0.1,zero\n")
+    for args, needle in ((["nosuch.csv"], "nosuch.csv"), ([str(bad)], "bad.csv"),
+                         ([str(bundled_takes()[0]), "--dropout", "2"], "dropout")):
+        out = subprocess.run([ONMODEL, "drive", "replay", *args, "--control", ""], capture_output=True, text=True,
+                             timeout=60, env=host_env())
+        assert out.returncode == 2, out.stderr
+        assert needle in out.stderr and "Traceback" not in out.stderr
