@@ -250,6 +250,9 @@ class DaemonService:
         except ProtocolError as err:
             self._drop(err.reason, str(err), now)
             return None
+        except ValueError as err:  # a check the decoder missed: still the input's fault, never the daemon's end
+            self._drop("malformed", str(err), now)
+            return None
         w = frame.weights
         if w.min() < 0.0 or w.max() > 1.0:  # finite but out of range: clamp, keep the frame, count it
             np.clip(w, 0.0, 1.0, out=w)

@@ -232,6 +232,8 @@ def _decode_source(rec: np.ndarray) -> str:
         raise ProtocolError("source id is not UTF-8", reason="bad_source") from None
     if not source:
         raise ProtocolError("empty source id", reason="bad_source")
+    if "\x00" in source:  # numpy strips trailing NULs only: one inside the id is padding gone wrong
+        raise ProtocolError("source id holds a NUL byte before its end", reason="bad_source")
     return source
 
 

@@ -1,13 +1,23 @@
-"""Small model bundles for the daemon tests: real bundles written by projector.bundle, with seeded random weights."""
+"""Helpers of the daemon tests: small real model bundles, and the daemon and a stand-in driver as real processes."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from onmodel.daemon.client import ControlClient, DaemonUnreachable
 from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.schema import DEFAULT_REGIONS
+
+PUBLISHER = Path(__file__).with_name("daemon_publisher.py")
 
 HIDDEN = {"top": (7, 4, 7), "bottom": (12, 7, 12)}
 
@@ -23,3 +33,107 @@ def make_bundle(path: Path, seed: int) -> Path:
         weights[name] = [(rng.normal(0, 0.5, (a, b)), rng.normal(0, 0.1, b)) for a, b in zip(sizes, sizes[1:])]
     return save_bundle(path, specs, weights, passthrough=DEFAULT_REGIONS["gaze"], corpus=[],
                        training={"seed": seed}, metrics={})
+
+
+from onmodel.daemon.client import ControlClient, DaemonUnreachable  # noqa: E402
+
+
+def child_env(runtime_dir: Path) -> dict[str, str]:
+    """Environment of child processes: one BLAS thread, and a private runtime dir (default endpoints go there)."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               XDG_RUNTIME_DIR=str(runtime_dir), PYTHONUNBUFFERED="1")
+    return env
+
+
+def short_dir() -> Path:
+    """A fresh short directory for ipc sockets (a Unix socket path must stay under ~107 bytes)."""
+    return Path(tempfile.mkdtemp(prefix="omd", dir="/tmp"))
+
+
+class Daemon:
+    """``onmodel daemon`` as a real child process on private ipc endpoints; a context manager that SIGTERMs it."""
+
+    def __init__(self, model: Path, *extra: str, osc: str | None = None, sock_dir: Path | None = None,
+                 log: Path | None = None) -> None:
+        self.dir = sock_dir or short_dir()
+        self.input, self.output, self.control = (f"ipc://{self.dir}/{n}" for n in ("in", "out", "ctl"))
+        self.log = log or self.dir / "daemon.log"
+        self.cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--model", str(model), "--input", self.input,
+                    "--output", self.output, "--control", self.control, "--log-level", "debug",
+                    *(["--osc", osc] if osc else ["--no-osc"]), *extra]
+        self.env = child_env(self.dir)
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.client = ControlClient(self.control, timeout_s=5.0)
+
+    def start(self, timeout_s: float = 30.0) -> Daemon:
+        with self.log.open("ab") as log:
+            self.proc = subprocess.Popen(self.cmd, stdout=log, stderr=log, env=self.env)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"daemon exited with {self.proc.returncode}:\n{self.log_text()}")
+            try:
+                self.client.request("ping", timeout_s=0.3)
+                return self
+            except DaemonUnreachable:
+                continue
+        raise RuntimeError(f"daemon did not answer within {timeout_s} s:\n{self.log_text()}")
+
+    def ctl(self, cmd: str, **fields: Any) -> dict[str, Any]:
+        return self.client.request(cmd, **fields)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def terminate(self, timeout_s: float = 15.0) -> int:
+        assert self.proc is not None
+        self.client.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        return self.proc.wait(timeout=timeout_s)
+
+    def log_text(self) -> str:
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+    def __enter__(self) -> Daemon:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.terminate()
+
+
+class Publisher:
+    """tests/daemon/daemon_publisher.py as a real child process (a stand-in driver with a chosen mask)."""
+
+    def __init__(self, endpoint: str, source: str, *args: str, env: dict[str, str] | None = None) -> None:
+        self.proc = subprocess.Popen([sys.executable, str(PUBLISHER), endpoint, "--source", source, *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if line.strip() != "connected":
+            raise RuntimeError(f"publisher failed: {line}{self.proc.stdout.read()}")
+
+    def wait(self, timeout_s: float = 60.0) -> int:
+        """Frames sent, once the publisher ends by itself (--count)."""
+        out, _ = self.proc.communicate(timeout=timeout_s)
+        return int(out.split()[-1])
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        return self.wait()
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+def wait_for(predicate: Any, timeout_s: float = 10.0, interval_s: float = 0.05) -> Any:
+    """Poll ``predicate`` until it returns something truthy (returned) or the timeout passes (AssertionError)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval_s)
+    raise AssertionError(f"condition not met within {timeout_s} s")
