@@ -148,13 +148,16 @@ class WebcamDriver(Driver):
 
     def _open(self) -> None:
         cv2.setNumThreads(self._threads)
+        # OpenCV warns on stderr at every failed open; the host's retry loop says it once, in our words.
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         if self.tracker is None:  # the networks outlive a replug
             self.tracker = FaceTracker(load_face_models(self._task or DEFAULT_TASK))
         self.tracker.reset()
         cap = self._capture()
         if not cap.isOpened():
             cap.release()
-            raise DeviceError(f"webcam: cannot open {self.source.kind} {self.source.target!r}")
+            raise DeviceError(f"webcam: cannot open {self.source.kind} {self.source.target!r}"
+                              + (" (no camera there?)" if self.source.kind == "device" else ""))
         if self.source.live:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.size[0])
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.size[1])

@@ -182,3 +182,11 @@ def test_cli_says_what_is_wrong_with_a_bad_source(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "no such video file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_live_source_that_stops_is_unplugged_not_ended(video):
+    # A stream (here the file read as one) that stops delivering frames is a DeviceError, so the host retries it.
+    with WebcamDriver(Source("stream", str(video))) as driver:
+        with pytest.raises(DeviceError, match="stopped delivering frames"):
+            for _ in range(20):
+                driver.read()
