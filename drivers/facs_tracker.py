@@ -23,16 +23,13 @@ log = logging.getLogger(__name__)
 
 #: MediaPipe's default ``min_face_presence_confidence`` / ``min_tracking_confidence``.
 MIN_PRESENCE = 0.5
-STAGES = ("detect", "landmarks", "blendshapes")
 
 
 @dataclass(frozen=True)
 class FaceEstimate:
-    """One frame's result: ARKit weights float32[52] (tongueOut 0), MediaPipe's 52 raw scores, the mesh, and
-    whether the detector ran for it."""
+    """One frame's result: ARKit weights float32[52] (tongueOut 0), the mesh, and whether the detector ran for it."""
 
     weights: np.ndarray
-    scores: np.ndarray
     mesh: FaceMesh
     detected: bool
 
@@ -91,7 +88,7 @@ class FaceTracker:
         t0 = time.perf_counter()
         scores = self.blendshapes.run(mesh.points)
         times.blendshapes = time.perf_counter() - t0
-        return FaceEstimate(to_arkit(scores), scores, mesh, detected)
+        return FaceEstimate(to_arkit(scores), mesh, detected)
 
     def _detect(self, bgr: np.ndarray) -> Roi | None:
         t0 = time.perf_counter()
