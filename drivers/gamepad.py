@@ -81,6 +81,11 @@ class GamepadDriver(Driver):
         self._last_values: dict[str, float] | None = None
         self._last_emit = 0.0
 
+    @property
+    def source(self) -> PadSource | None:
+        """The open pad (its description and counters), None while closed."""
+        return self._source
+
     # -- configuration -------------------------------------------------------------------------------------------
 
     @classmethod
@@ -192,8 +197,12 @@ class GamepadDriver(Driver):
         assert self._source is not None
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-            state = self._source.read_state(remaining)
+            now = time.monotonic()
+            wait = None if deadline is None else max(0.0, deadline - now)
+            if self.keepalive_s > 0 and self._last_values is not None:  # wake up in time for the next keep-alive
+                due = max(0.0, self._last_emit + self.keepalive_s - now)
+                wait = due if wait is None else min(wait, due)
+            state = self._source.read_state(wait)
             now = time.monotonic()
             if state is not None:
                 t_ns = time.time_ns()

@@ -117,7 +117,7 @@ def find_usb_pads(usb_core: Any = None) -> list[UsbPadInfo]:
     usb_core = usb_core or _pyusb_core()
     try:
         devices = list(usb_core.find(find_all=True))
-    except Exception as err:  # usb.core.NoBackendError and friends: no libusb on this system
+    except (ValueError, OSError) as err:  # usb.core.NoBackendError (a ValueError): no libusb on this system
         log.debug("pyusb: cannot list USB devices: %s", err)
         return []
     pads = []
