@@ -162,6 +162,8 @@ class WebcamDriver(Driver):
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.size[0])
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.size[1])
             cap.set(cv2.CAP_PROP_FPS, self.fps)
+            cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued behind a slow frame
+            self.rate_hz = cap.get(cv2.CAP_PROP_FPS) or self.fps
             self._period = 0.0  # a camera paces itself
         else:
             file_fps = cap.get(cv2.CAP_PROP_FPS)
