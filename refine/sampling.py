@@ -84,7 +84,7 @@ def check_face(x: object, name: str = "face") -> np.ndarray:
     """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers."""
     try:
         arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise ValueError(f"{name} must be {N_CHANNELS} numbers") from err
     if arr.shape != (N_CHANNELS,):
         raise ValueError(f"{name} must have {N_CHANNELS} values, got shape {arr.shape}")

@@ -16,7 +16,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import math
 import threading
 import time
 from collections import Counter, OrderedDict
@@ -101,7 +100,7 @@ def _face(req: dict[str, Any], key: str) -> np.ndarray:
 def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
     try:
         p = np.asarray(req[key], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise RequestError("bad_argument", f"{key!r} must be a latent point [u, v]", key) from None
     if p.shape != (2,) or not np.all(np.isfinite(p)):
         raise RequestError("bad_argument", f"{key!r} must be two finite numbers [u, v]", key)
@@ -111,7 +110,7 @@ def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
 def _points(req: dict[str, Any]) -> np.ndarray:
     try:
         p = np.asarray(req["points"], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise RequestError("bad_argument", "'points' must be a list of [u, v]", "points") from None
     if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS or not np.all(np.isfinite(p)):
         raise RequestError("bad_argument", f"'points' must be 1 to {MAX_POINTS} finite [u, v] pairs", "points")
@@ -120,10 +119,11 @@ def _points(req: dict[str, Any]) -> np.ndarray:
 
 def _int(req: dict[str, Any], key: str, default: int, lo: int, hi: int) -> int:
     v = req.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or int(v) != v \
-            or not lo <= v <= hi:
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise RequestError("bad_argument", f"{key!r} must be an integer in [{lo}, {hi}]", key)
-    return int(v)
+    return v
 
 
 def _str(req: dict[str, Any], key: str, default: str | None = None) -> str:
@@ -211,7 +211,7 @@ class RefineService:
         except Exception as err:  # noqa: BLE001 - the service outlives any request
             log.exception("op %s failed", op)
             reply = self._error(RequestError("internal", f"{type(err).__name__}: {err}"))
-        if "id" in req:  # the caller's tag, echoed so it can match replies to requests
+        if isinstance(req.get("id"), (str, int)):  # the caller's tag, echoed so it can match replies to requests
             reply["id"] = req["id"]
         return reply
 
