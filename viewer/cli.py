@@ -1,9 +1,151 @@
-"""Subcommands of onmodel.viewer (filled in by the viewer work)."""
+"""Subcommands of onmodel.viewer: ``onmodel rig import|info`` and ``onmodel view``."""
 
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+
+from onmodel.errors import ConfigError
 
 
-def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
+    rig = sub.add_parser("rig", help="import a blendshape rig from OBJs, or describe a rig bundle",
+                         description="Face rigs: build a compact rig bundle from a folder of blendshape OBJs that "
+                                     "share one topology (ICT-FaceKit layout), or show what a bundle holds.")
+    rig_sub = rig.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
+
+    imp = rig_sub.add_parser("import", help="build a rig bundle (.npz) from a folder of OBJs",
+                             description="Read the neutral mesh and every other OBJ in DIR as a blendshape target "
+                                         "(identityNNN.obj as identity shapes) and write a compact bundle: deltas "
+                                         "of moving vertices only, float16 where the error stays small.")
+    imp.add_argument("folder", metavar="DIR", type=Path, help="folder of OBJs sharing one topology")
+    imp.add_argument("-o", "--output", metavar="RIG.npz", type=Path, required=True, help="bundle to write")
+    imp.add_argument("--neutral", metavar="FILE", help="the neutral mesh, relative to DIR (default: "
+                                                       "generic_neutral_mesh.obj or neutral.obj)")
+    imp.add_argument("--map", metavar="TABLE", type=Path, dest="map_table",
+                     help="TOML table overriding the ARKit name rules: [map] arkitName = [\"shape\", ...]")
+    imp.add_argument("--tolerance", type=float, default=None, metavar="CM",
+                     help="deltas at or below this are OBJ rounding noise and dropped (default: 1e-4 cm)")
+    imp.set_defaults(func=_rig_import)
+
+    info = rig_sub.add_parser("info", help="show a rig bundle: sizes, parts, error, the ARKit name map",
+                              description="Describe a rig bundle, including which ARKit channels drive which "
+                                          "shapes and which channels are unmapped.")
+    info.add_argument("bundle", metavar="RIG.npz", type=Path, nargs="?", help="bundle (default: the ICT rig)")
+    info.set_defaults(func=_rig_info)
+
+    view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
+                          description="Subscribe to the daemon's corrected frames and render the face live: in a "
+                                      "window when a display is there, else offscreen into --snapshot/--record.")
+    view.add_argument("--stream", metavar="ENDPOINT", default=None,
+                      help="the daemon's output endpoint (default: its ipc path under the runtime dir)")
+    view.add_argument("--side-by-side", action="store_true",
+                      help="raw | corrected, each with its distance to the manifold")
+    view.add_argument("--snapshot", metavar="OUT.png", type=Path, help="write the last frame as a PNG on exit")
+    view.add_argument("--record", metavar="OUT.mp4", type=Path, help="record the frames (needs imageio-ffmpeg)")
+    view.add_argument("--record-fps", type=float, default=30.0, help="frame rate of the recording (default: 30)")
+    who = view.add_mutually_exclusive_group()
+    who.add_argument("--identity", type=int, metavar="N", default=0,
+                     help="face number N from the rig's identity shapes (0: the generic neutral; default: 0)")
+    who.add_argument("--identity-weights", metavar="C0,C1,...",
+                     help="identity coefficients, one per identity shape (values of ±2-3 differ visibly)")
+    view.add_argument("--frames", type=int, metavar="N", default=None,
+                      help="stop after N frames (default: 1 with only --snapshot, else until interrupted)")
+    view.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                      help="stop when no frame arrives for S seconds; an error if none came (default: 10)")
+    view.add_argument("--size", metavar="WxH", default="512x512", help="render size per face (default: 512x512)")
+    view.add_argument("--rig", metavar="RIG.npz", type=Path, help="rig bundle (default: the ICT rig)")
+    view.add_argument("--no-window", action="store_true", help="never open a window, even with a display")
+    view.set_defaults(func=_view)
+
+
+def _rig_import(args: argparse.Namespace) -> int:
+    from onmodel.viewer.rig_import import import_rig
+
+    options: dict[str, object] = {"neutral": args.neutral, "override_table": args.map_table, "progress": True}
+    if args.tolerance is not None:
+        options["tolerance"] = args.tolerance
+    bundle = import_rig(args.folder, args.output, **options)
+    size = args.output.stat().st_size / 1e6
+    print(f"wrote {args.output} ({size:.1f} MB): {len(bundle['neutral'])} vertices, {len(bundle['triangles'])} "
+          f"triangles, {len(bundle['shape_names'])} shapes, {len(bundle['identity_names'])} identities, "
+          f"max error {float(bundle['max_error_cm']):.2g} cm ({bundle['shape_deltas'].dtype} deltas)")
+    return 0
+
+
+def _rig_info(args: argparse.Namespace) -> int:
+    from onmodel.viewer.rig import Rig
+
+    from onmodel.schema import ARKIT_NAMES
+
+    rig = Rig.load(args.bundle)
+    print(f"rig {rig.path} (from {rig.source})")
+    print(f"  {rig.n_vertices} vertices, {len(rig.triangles)} triangles, {rig.n_shapes} shapes "
+          f"({len(rig.moving)} moving vertices), {len(rig.identity_names)} identities")
+    print(f"  max error against the source OBJs: {rig.max_error_cm:.2g} cm")
+    print("  parts: " + ", ".join(f"{name} ({end - start})" for name, (start, end)
+                                  in zip(rig.part_names, rig.part_triangle_ranges, strict=True)))
+    print("ARKit name map:")
+    for c, name in enumerate(ARKIT_NAMES):
+        shapes = [rig.shape_names[s] for ch, s in zip(rig.map_channels, rig.map_shapes, strict=True) if ch == c]
+        print(f"  {name:20s} -> {', '.join(shapes) if shapes else '(unmapped)'}")
+    driven = set(int(s) for s in rig.map_shapes)
+    undriven = [n for i, n in enumerate(rig.shape_names) if i not in driven]
+    print(f"unmapped ARKit channels: {', '.join(rig.unmapped()) or 'none'}")
+    print(f"rig shapes no channel drives: {', '.join(undriven) or 'none'}")
+    return 0
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must look like 512x512, got {text!r}") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise ConfigError(f"--size must be between 16 and 4096 pixels a side, got {text!r}")
+    return w, h
+
+
+def _identity(args: argparse.Namespace, n_identities: int) -> np.ndarray | None:
+    from onmodel.viewer.rig import identity_preset
+
+    if args.identity_weights:
+        try:
+            c = np.array([float(x) for x in args.identity_weights.split(",")], np.float32)
+        except ValueError:
+            raise ConfigError(f"--identity-weights must be numbers separated by commas, got "
+                              f"{args.identity_weights!r}") from None
+        if c.size != n_identities:
+            raise ConfigError(f"--identity-weights: the rig has {n_identities} identity shapes, got {c.size} values")
+        return c
+    if args.identity < 0:
+        raise ConfigError(f"--identity must be >= 0, got {args.identity}")
+    return identity_preset(args.identity, n_identities)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from onmodel.viewer.rig import Rig
+    from onmodel.viewer.view import ViewOptions, default_stream, run_view
+
+    width, height = _parse_size(args.size)
+    window = bool(os.environ.get("DISPLAY")) and not args.no_window
+    frames = args.frames
+    if frames is None and args.snapshot and not args.record and not window:
+        frames = 1
+    if frames is not None and frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {frames}")
+    rig = Rig.load(args.rig)
+    options = ViewOptions(stream=args.stream or default_stream(), side_by_side=args.side_by_side,
+                          snapshot=args.snapshot, record=args.record, record_fps=args.record_fps, window=window,
+                          identity=_identity(args, len(rig.identity_names)), frames=frames, timeout_s=args.timeout,
+                          width=width, height=height, rig=args.rig)
+    stats = run_view(options, rig=rig)
+    ms = np.median(stats.render_ms) if stats.render_ms else float("nan")
+    print(f"view: {stats.rendered} frames rendered ({ms:.1f} ms median), {stats.skipped} skipped as stale, "
+          f"{stats.malformed} malformed" + (f"; snapshot {args.snapshot}" if args.snapshot else "")
+          + (f"; recording {args.record}" if args.record else ""))
+    return 0

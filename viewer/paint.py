@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from onmodel.viewer.rig import Rig
+from onmodel.viewer.rig import Rig, vertex_normals
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class PartStyle:
     specular: float = 0.05
     shininess: float = 16.0
     painted: bool = False
+    blend: bool = False  # alpha-blended (drawn after the opaque parts)
 
 
 SKIN = (0.87, 0.68, 0.58)
@@ -31,6 +32,9 @@ BROW = (0.22, 0.15, 0.11)
 LIP = (0.72, 0.40, 0.40)
 IRIS = (0.36, 0.47, 0.58)
 PUPIL = (0.03, 0.03, 0.03)
+LASH_ROOT_ALPHA = 0.9
+#: Lashes fade out over this distance (cm) from the lid.
+LASH_FADE_CM = 0.4
 
 _STYLES = {
     "skin": PartStyle("skin", (1.0, 1.0, 1.0), specular=0.06, shininess=12.0, painted=True),
@@ -40,7 +44,7 @@ _STYLES = {
     "teeth": PartStyle("teeth", (0.92, 0.89, 0.80), specular=0.15, shininess=30.0),
     "sclera": PartStyle("sclera", (0.93, 0.91, 0.88), specular=0.3, shininess=60.0),
     "iris": PartStyle("iris", (1.0, 1.0, 1.0), specular=0.4, shininess=80.0, painted=True),
-    "lashes": PartStyle("lashes", (0.06, 0.05, 0.04), specular=0.0),
+    "lashes": PartStyle("lashes", (0.10, 0.07, 0.05), specular=0.0, blend=True),
 }
 _PART_GROUP = {
     "face": "skin", "head": "skin", "mouth_socket": "mouth_socket", "eye_socket_left": "eye_socket",
@@ -98,14 +102,21 @@ def _inside_polygon(xy: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return inside
 
 
-def lip_strength(vertices: np.ndarray, outer_lip: np.ndarray) -> np.ndarray:
-    """0..1 per vertex inside the outer lip contour (seen from the front, near the lips' depth)."""
-    centre = outer_lip.mean(axis=0)
-    # Push the contour out a little from its centre so the lip colour reaches the lip line.
-    grown = centre[:2] + (outer_lip[:, :2] - centre[:2]) * 1.04
-    inside = _inside_polygon(vertices[:, :2], grown)
+def lip_strength(vertices: np.ndarray, normals: np.ndarray, outer_lip: np.ndarray) -> np.ndarray:
+    """0..1 per vertex: inside the outer lip contour seen from the front, with an edge that fades over 0.12 cm (the
+    mesh is coarse around the lips; a hard edge shows its triangles), on surfaces facing forward (the inner lips and
+    the mouth's inside keep their own colours)."""
+    xy, contour = vertices[:, :2], outer_lip[:, :2]
+    edge = np.full(len(vertices), np.inf)
+    closed = np.vstack([outer_lip, outer_lip[:1]])
+    for a, b in zip(closed[:-1], closed[1:], strict=True):
+        a2, b2 = np.r_[a[:2], 0.0], np.r_[b[:2], 0.0]
+        dist, _ = _segment_distance(np.c_[xy, np.zeros(len(xy))], a2, b2)
+        edge = np.minimum(edge, dist)
+    signed = np.where(_inside_polygon(xy, contour), edge, -edge)
     near = vertices[:, 2] > outer_lip[:, 2].min() - 1.0
-    return (inside & near).astype(np.float64)
+    facing = _smoothstep(-0.1, 0.3, normals[:, 2])
+    return _smoothstep(-0.04, 0.08, signed) * near * facing
 
 
 def pupil_strength(vertices: np.ndarray, iris: np.ndarray, eyeball: np.ndarray) -> np.ndarray:
@@ -119,6 +130,20 @@ def pupil_strength(vertices: np.ndarray, iris: np.ndarray, eyeball: np.ndarray) 
     return 1.0 - _smoothstep(iris_radius * 0.36, iris_radius * 0.42, radial)
 
 
+def vertex_alpha(rig: Rig, base: np.ndarray) -> np.ndarray:
+    """Opacity (n_vertices,) in 0..1: 1 except on the lashes, which are cards (alpha-textured in the kit) and fade
+    from their root on the lid to their tip, so they read as lashes instead of black bands."""
+    alpha = np.ones(rig.n_vertices)
+    if "lashes" in rig.part_names and "face" in rig.part_names:
+        from scipy.spatial import cKDTree
+
+        lashes = np.unique(rig.part_triangles("lashes"))
+        skin = np.unique(rig.part_triangles("face"))
+        root_distance, _ = cKDTree(base[skin]).query(base[lashes])
+        alpha[lashes] = LASH_ROOT_ALPHA * (1.0 - _smoothstep(0.0, LASH_FADE_CM, root_distance))
+    return alpha
+
+
 def vertex_colours(rig: Rig, base: np.ndarray) -> np.ndarray:
     """sRGB colours (n_vertices, 3) in 0..1 for the painted parts: skin with brows and lips, irises with pupils."""
     colours = np.tile(np.array(SKIN), (rig.n_vertices, 1))
@@ -126,7 +151,7 @@ def vertex_colours(rig: Rig, base: np.ndarray) -> np.ndarray:
         lm = base[rig.landmarks]
         skin = np.unique(np.concatenate([rig.part_triangles(p).ravel() for p in ("face",) if p in rig.part_names]))
         v = base[skin]
-        lips = lip_strength(v, lm[48:60])
+        lips = lip_strength(v, vertex_normals(base, rig.triangles)[skin], lm[48:60])
         colours[skin] += lips[:, None] * (np.array(LIP) - colours[skin])
         # Landmarks 17-21 run from the face's right outer end inwards, 22-26 from the left inner end outwards.
         brows = np.maximum(brow_strength(v, lm[17:22], inner_first=False), brow_strength(v, lm[22:27],

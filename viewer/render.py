@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from onmodel.viewer.paint import PartStyle, part_style, vertex_colours
-from onmodel.viewer.rig import Rig, vertex_normals
+from onmodel.viewer.paint import PartStyle, part_style, vertex_alpha, vertex_colours
+from onmodel.viewer.rig import Rig, VertexNormals
 from onmodel.viewer.shading import shade, srgb_to_linear
 
 log = logging.getLogger(__name__)
@@ -61,6 +61,7 @@ class _Primitive:
     primitive: Any
     interleaved: np.ndarray  # (n, 7) float32: position 3, colour 4 — pyrender's buffer layout without normals
     rows: slice  # this primitive's rows in the renderer's concatenated vertex arrays
+    blend: bool
 
 
 def _look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -112,15 +113,20 @@ class Renderer:
     def _build_scene(self, yfov_deg: float) -> None:
         pr, rig = self._pr, self.rig
         painted = srgb_to_linear(vertex_colours(rig, self.base))
+        alpha = vertex_alpha(rig, self.base)
         groups: dict[PartStyle, list[np.ndarray]] = {}
         for name in rig.part_names:
             style = part_style(name)
             if style is not None:
                 groups.setdefault(style, []).append(rig.part_triangles(name))
         self._triangles = np.concatenate([t for g in groups.values() for t in g])
+        self._normals = VertexNormals(self._triangles, rig.n_vertices)
         self._prims: list[_Primitive] = []
         draw, albedo, specular, shininess = [], [], [], []
-        flat_white = pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), metallicFactor=0.0)
+        # The flat shader multiplies the vertex colours by the base colour: white, opaque or alpha-blended.
+        flat_white = {blend: pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0), metallicFactor=0.0,
+                                                          alphaMode="BLEND" if blend else "OPAQUE")
+                      for blend in (False, True)}
         row = 0
         for style, tris in groups.items():
             verts, local = np.unique(np.concatenate(tris), return_inverse=True)
@@ -131,17 +137,22 @@ class Renderer:
             shininess.append(np.full(len(verts), style.shininess))
             interleaved = np.ones((len(verts), 7), np.float32)
             interleaved[:, :3] = self.base[verts]
+            interleaved[:, 6] = alpha[verts]  # pyrender blends a primitive whose colours have alpha < 1
             prim = pr.Primitive(positions=self.base[verts], color_0=interleaved[:, 3:],
-                                indices=local.reshape(-1, 3).astype(np.uint32), material=flat_white)
+                                indices=local.reshape(-1, 3).astype(np.uint32), material=flat_white[style.blend])
             self._prims.append(_Primitive(vertices=verts, primitive=prim, interleaved=interleaved,
-                                          rows=slice(row, row + len(verts))))
+                                          rows=slice(row, row + len(verts)), blend=style.blend))
             row += len(verts)
         self._draw = np.concatenate(draw)
         self._albedo = np.concatenate(albedo).astype(np.float32)
         self._specular = np.concatenate(specular).astype(np.float32)
         self._shininess = np.concatenate(shininess).astype(np.float32)
         self.scene = pr.Scene(bg_color=(*BACKGROUND, 1.0))
-        self.scene.add(pr.Mesh(primitives=[p.primitive for p in self._prims]))
+        # Blended parts go in a mesh of their own: pyrender draws transparent meshes after the opaque ones.
+        for blend in (False, True):
+            prims = [p.primitive for p in self._prims if p.blend == blend]
+            if prims:
+                self.scene.add(pr.Mesh(primitives=prims))
         centre, height = face_frame(rig)
         yfov = np.radians(yfov_deg)
         distance = height / 2 / np.tan(yfov / 2)
@@ -173,7 +184,7 @@ class Renderer:
         from OpenGL import GL
 
         vertices = self.rig.evaluate(weights, base=self.base, out=self._vertices)
-        normals = vertex_normals(vertices, self._triangles)
+        normals = self._normals(vertices)
         positions = vertices[self._draw]
         colours = shade(positions, normals[self._draw], self._albedo, self._specular, self._shininess, self.eye)
         if not self._ready:

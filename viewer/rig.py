@@ -3,7 +3,7 @@
 Evaluation is f = b0 + Σ_k w_k (b_k − b0): the deltas of all shapes live in one dense (3·n_moving, n_shapes) float32
 matrix over the vertices that any shape moves, so a frame is one matrix-vector product plus a scatter. Identities
 (other faces on the same topology) change the base: b0' = b0 + Σ_i c_i (identity_i − b0); expressions then add on top.
-Normals are area-weighted face normals summed per vertex (``np.bincount``), recomputed for every frame.
+Normals are area-weighted face normals summed per vertex (a sparse incidence product), recomputed every frame.
 """
 
 from __future__ import annotations
@@ -71,18 +71,31 @@ def validate(arrays: dict[str, np.ndarray]) -> None:
         raise BundleError("landmarks refer to vertices outside the mesh")
 
 
+class VertexNormals:
+    """Vertex normals of one triangle mesh: area-weighted face normals summed per vertex through a precomputed sparse
+    (n_vertices, n_triangles) incidence matrix, so a frame is one gather, one cross product and one sparse product."""
+
+    def __init__(self, triangles: np.ndarray, n_vertices: int) -> None:
+        from scipy import sparse
+
+        self.triangles = np.asarray(triangles, np.int64)
+        m = len(self.triangles)
+        self._incidence = sparse.csr_matrix(
+            (np.ones(3 * m, np.float32), (self.triangles.ravel(), np.repeat(np.arange(m), 3))),
+            shape=(n_vertices, m))
+
+    def __call__(self, vertices: np.ndarray) -> np.ndarray:
+        """Unit normals (n_vertices, 3) float32 of ``vertices`` (n_vertices, 3); zero where no triangle touches."""
+        corners = vertices[self.triangles]  # (n_triangles, 3, 3)
+        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        normals = np.asarray(self._incidence @ face, np.float32)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        return normals
+
+
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Unit vertex normals (n_vertices, 3) float32: area-weighted face normals summed per vertex."""
-    v0, v1, v2 = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
-    face = np.cross(v1 - v0, v2 - v0)
-    corners = triangles.ravel()
-    n = len(vertices)
-    normals = np.empty((n, 3), np.float32)
-    for axis in range(3):
-        normals[:, axis] = np.bincount(corners, weights=np.repeat(face[:, axis], 3), minlength=n)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    normals /= np.maximum(length, 1e-12)
-    return normals
+    """Unit vertex normals (n_vertices, 3) float32 (see :class:`VertexNormals`; reuse one of those per mesh)."""
+    return VertexNormals(triangles, len(vertices))(vertices)
 
 
 class Rig:
