@@ -42,7 +42,9 @@ STAGES = ("capture", "detect", "landmarks", "blendshapes", "publish")
 def make_video(path: Path, n: int) -> None:
     """The photo drifting to and fro across a grey 640×480 frame, MJPG at 30 fps."""
     photo = cv2.imread(str(ASTRONAUT), cv2.IMREAD_COLOR)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, SIZE)
+    if photo is None:
+        raise SystemExit(f"cannot read {ASTRONAUT}")
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, SIZE)
     for i in range(n):
         frame = np.full((SIZE[1], SIZE[0], 3), 90, np.uint8)
         dx = 64 + int(40 * np.sin(i / 15))

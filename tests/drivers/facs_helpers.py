@@ -69,7 +69,7 @@ def on_canvas(image: np.ndarray, dx: int = 64, dy: int = 0, size: tuple[int, int
 def write_video(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:
     """Write BGR frames as an MJPG AVI (the codec every OpenCV FFmpeg build has); returns ``path``."""
     h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), fps, (w, h))
     assert writer.isOpened(), "OpenCV cannot write MJPG video"
     for frame in frames:
         writer.write(frame)
