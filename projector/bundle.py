@@ -263,6 +263,7 @@ def _atomic_write(path: Path, write: Any) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a model is meant to be shared and committed
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)

@@ -6,13 +6,15 @@ import argparse
 from pathlib import Path
 
 
-def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
     _register_train(sub)
     _register_eval(sub)
+    _register_project(sub)
+    _register_export(sub)
 
 
-def _register_train(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "train", help="train the face manifold (one denoising autoencoder per region) on takes",
         description="Train the manifold of natural faces: split the takes by time blocks, balance each region "
@@ -42,7 +44,7 @@ def _train(args: argparse.Namespace) -> int:
     return train_cli.run_train(args)
 
 
-def _register_eval(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "eval", help="evaluate a model on its held-out corpus blocks: markdown report and figures",
         description="Evaluate a manifold on the corpus blocks its training held out: reconstruction of natural "
@@ -61,3 +63,100 @@ def _eval(args: argparse.Namespace) -> int:
     from onmodel.projector import train_cli
 
     return train_cli.run_eval(args)
+
+
+def _register_project(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "project", help="clean up a recorded take: project every frame onto the manifold",
+        description="Batch clean-up of a recorded take (the paper's post-projective step for capture data). Reads a "
+                    "Live Link Face CSV or an ARKit-named CSV, writes the same format with its timecodes and the "
+                    "columns it does not touch, and prints the frame count and the mean distance to the manifold "
+                    "before and after.")
+    p.add_argument("input", type=Path, metavar="IN.csv", help="take to clean up")
+    p.add_argument("-o", "--output", required=True, type=Path, metavar="OUT.csv", help="where to write the result")
+    p.add_argument("--mode", choices=("project", "off", "blend"), default="project",
+                   help="project onto the manifold (default), off (raw, clipped), or blend with --alpha")
+    p.add_argument("--alpha", type=float, default=None, metavar="A",
+                   help="blend weight in [0, 1]: 0 = raw, 1 = projected (with --mode blend; default 0.5)")
+    p.add_argument("--pin", action="append", default=[], metavar="NAME=VALUE",
+                   help="hold a channel at a value in [0, 1] in every frame; the rest of its region follows the "
+                        "closest natural face (repeatable; ARKit or Live Link names, e.g. jawOpen=0.3)")
+    p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
+    p.set_defaults(func=_project)
+
+
+def _project(args: argparse.Namespace) -> int:
+    import numpy as np
+    from onmodel.projector.manifold import Manifold
+
+    from onmodel.errors import ConfigError
+    from onmodel.takes import read_take, write_take
+
+    pins = parse_pins(args.pin)
+    if args.alpha is not None and args.mode != "blend":
+        raise ConfigError("--alpha only applies with --mode blend")
+    alpha = 0.5 if args.alpha is None else args.alpha
+    if not 0.0 <= alpha <= 1.0:
+        raise ConfigError(f"--alpha must be in [0, 1], got {args.alpha}")
+    if args.output.resolve() == args.input.resolve():
+        raise ConfigError(f"refusing to overwrite the input {args.input}: choose another -o")
+    take = read_take(args.input)
+    manifold = Manifold.load(args.model)
+    corrected, before, after = manifold.project_with_distance(take.weights, args.mode, alpha, pins)
+    try:
+        write_take(args.output, take, corrected)
+    except OSError as err:
+        raise ConfigError(f"cannot write {args.output}: {err.strerror}") from err
+    per_region = ", ".join(f"{r} {b:.3f} -> {a:.3f}" for r, b, a in
+                           zip(manifold.regions, before.mean(axis=0), after.mean(axis=0), strict=True))
+    print(f"{args.input.name}: {take.n_frames} frames ({take.format}), mode {args.mode}"
+          f"{f' alpha {alpha:g}' if args.mode == 'blend' else ''}{f', {len(pins)} pinned' if pins else ''}, "
+          f"model {manifold.version}; mean distance to the manifold {np.mean(before):.3f} -> {np.mean(after):.3f} "
+          f"({per_region}); wrote {args.output}")
+    return 0
+
+
+def parse_pins(specs: list[str]) -> dict[str, float]:
+    """``["jawOpen=0.3", ...]`` -> {ARKit name: value}; Live Link (PascalCase) names are accepted too."""
+    from onmodel.errors import ConfigError
+    from onmodel.schema import INDEX, LIVELINK_NAMES
+
+    from_livelink = {v: k for k, v in LIVELINK_NAMES.items()}
+    pins: dict[str, float] = {}
+    for spec in specs:
+        name, sep, text = spec.partition("=")
+        name = from_livelink.get(name.strip(), name.strip())
+        if not sep or name not in INDEX:
+            raise ConfigError(f"--pin {spec!r}: expected NAME=VALUE with an ARKit name, e.g. jawOpen=0.3")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"--pin {spec!r}: {text.strip()!r} is not a number") from None
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"--pin {spec!r}: value must be in [0, 1]")
+        if name in pins:
+            raise ConfigError(f"--pin {spec!r}: {name} is pinned twice")
+        pins[name] = value
+    return pins
+
+
+def _register_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "export", help="export the projection for engines (ONNX)",
+        description="Export the projection as an ONNX graph for engines that run ONNX in-process (Unity Sentis, "
+                    "Unreal NNE, onnxruntime). Input 'weights' float32 (N, 52) in ARKit order; outputs 'corrected' "
+                    "(N, 52) and 'distance' (N, regions).")
+    p.add_argument("--onnx", required=True, type=Path, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
+    p.set_defaults(func=_export)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from onmodel.projector.manifold import Manifold
+    from onmodel.projector.onnx_export import export_onnx
+
+    manifold = Manifold.load(args.model)
+    path = export_onnx(manifold, args.onnx)
+    print(f"wrote {path}: projection of model {manifold.version} ({', '.join(manifold.regions)} projected), "
+          f"input 'weights' (N, 52), outputs 'corrected' (N, 52) and 'distance' (N, {len(manifold.regions)})")
+    return 0

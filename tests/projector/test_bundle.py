@@ -149,3 +149,9 @@ def test_regions_of_any_depth_and_encoder_split(tmp_path):
     manifest, weights = load_bundle(path)
     assert [len(weights[r]) for r in ("top", "bottom")] == [2, 6]
     assert manifest["regions"][1]["encoder_layers"] == 3
+
+
+def test_bundle_files_are_readable_by_others(bundle_dir):
+    # Written through temporary files (mkstemp makes 0600): a model is meant to be shared and committed.
+    for name in (MANIFEST_FILE, WEIGHTS_FILE):
+        assert (bundle_dir / name).stat().st_mode & 0o644 == 0o644

@@ -1,4 +1,5 @@
-"""The run-time projection (onmodel.projector.manifold) on bundles of known weights."""
+"""The run-time projection (onmodel.projector.manifold): properties on bundles of known weights, then the
+committed default model on the held-out blocks of the real corpus."""
 
 from __future__ import annotations
 
@@ -7,12 +8,14 @@ import threading
 import numpy as np
 import pytest
 from onmodel.projector import manifold as manifold_module
-from onmodel.projector.bundle import RegionSpec, load_bundle
+from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
 from onmodel.projector.manifold import PIN_WEIGHT, Manifold
 from projector_helpers import write_bundle
 
 from onmodel.errors import BundleError
+from onmodel.paths import bundled_takes
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
+from onmodel.takes import read_takes
 
 GAZE = np.array([INDEX[n] for n in DEFAULT_REGIONS["gaze"]])
 
@@ -249,3 +252,81 @@ def test_missing_default_model_is_a_clear_bundle_error(tmp_path, monkeypatch):
     monkeypatch.setattr(manifold_module, "DEFAULT_MODEL_DIR", tmp_path / "nowhere")
     with pytest.raises(BundleError, match="default model is missing"):
         Manifold.load()
+
+
+# --- the committed default model ---------------------------------------------------------------------------------
+
+needs_default = pytest.mark.skipif(not (DEFAULT_MODEL_DIR / "manifest.json").exists(),
+                                   reason="the default model is not committed yet")
+
+
+@pytest.fixture(scope="module")
+def default_model() -> Manifold:
+    return Manifold.load()
+
+
+@pytest.fixture(scope="module")
+def held_out(default_model) -> np.ndarray:
+    """Natural frames the default model did not train on: the held-out blocks its manifest records."""
+    takes = {t.path.name: t for t in read_takes(bundled_takes())}
+    blocks = default_model.manifest["training"]["holdout"]
+    return np.concatenate([takes[b["file"]].weights[b["start"]:b["stop"]] for b in blocks])
+
+
+def _mean_norm(a: np.ndarray) -> float:
+    return float(np.linalg.norm(a, axis=-1).mean())
+
+
+@needs_default
+def test_default_model_loads_without_a_path(default_model):
+    assert default_model.path == DEFAULT_MODEL_DIR and default_model.regions == ("top", "bottom")
+    assert default_model.manifest["passthrough"] == list(DEFAULT_REGIONS["gaze"])
+
+
+@needs_default
+def test_default_model_natural_frames_move_little(default_model, held_out):
+    random_faces = np.random.default_rng(0).uniform(0, 1, held_out.shape).astype(np.float32)
+    natural = _mean_norm(default_model.project(held_out) - held_out)
+    random = _mean_norm(default_model.project(random_faces) - random_faces)
+    assert natural < 0.25 * random
+    assert np.all(default_model.distance(held_out).mean(axis=0) < 0.25 * default_model.distance(random_faces).mean(0))
+
+
+@needs_default
+def test_default_model_project_twice_is_close_to_project_once(default_model, held_out):
+    random_faces = np.random.default_rng(1).uniform(0, 1, held_out.shape).astype(np.float32)
+    moves = {}
+    for name, faces in (("natural", held_out), ("random", random_faces)):
+        once = default_model.project(faces)
+        moves[name] = _mean_norm(once - faces), _mean_norm(default_model.project(once) - once)
+    # A second projection moves a face much less than the first: projected faces are (nearly) fixed points.
+    assert moves["natural"][1] < 0.5 * moves["natural"][0]
+    assert moves["random"][1] < 0.25 * moves["random"][0]
+
+
+@needs_default
+def test_default_model_moves_corrupted_frames_toward_their_originals(default_model, held_out):
+    rng = np.random.default_rng(2)
+    noisy = np.clip(held_out + rng.normal(0, 0.25, held_out.shape), 0, 1).astype(np.float32)
+    conflicting = held_out.copy()
+    projected = np.concatenate([default_model.region_indices(r) for r in default_model.regions])
+    for row in conflicting:
+        k = rng.integers(2, 5)
+        row[rng.choice(projected, k, replace=False)] = rng.uniform(0.5, 1.0, k)
+    for corrupted in (noisy, conflicting):
+        raw_error = np.linalg.norm(corrupted - held_out, axis=1)
+        fixed_error = np.linalg.norm(default_model.project(corrupted) - held_out, axis=1)
+        assert fixed_error.mean() < 0.75 * raw_error.mean()
+        assert np.mean(fixed_error < raw_error) > 0.8
+
+
+@needs_default
+def test_default_model_pins_on_real_frames(default_model, held_out):
+    frames = held_out[::40]
+    pins = {"jawOpen": 0.6, "browInnerUp": 0.4}
+    y = default_model.project(frames, pins=pins)
+    assert np.all(y[:, INDEX["jawOpen"]] == np.float32(0.6)) and np.all(y[:, INDEX["browInnerUp"]] == np.float32(0.4))
+    # Pinning a channel to the value the frame already has changes the frame less than projecting it does.
+    own = {"jawOpen": float(frames[0, INDEX["jawOpen"]])}
+    assert _mean_norm(default_model.project(frames[0], pins=own) - frames[0]) <= \
+        _mean_norm(default_model.project(frames[0]) - frames[0]) + 0.05

@@ -1,0 +1,66 @@
+"""The ONNX export of the projection, run in onnxruntime against the numpy path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from onmodel.projector.bundle import RegionSpec
+from onmodel.projector.manifold import Manifold
+from onmodel.projector.onnx_export import OPSET, build_graph, export_onnx
+from projector_helpers import write_bundle
+
+from onmodel.schema import DEFAULT_REGIONS
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+
+def _session(path):
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def _faces(n: int, seed: int = 0) -> np.ndarray:
+    x = np.random.default_rng(seed).uniform(-0.2, 1.2, size=(n, 52)).astype(np.float32)
+    x[0, :3] = [np.nan, np.inf, -np.inf]
+    return x
+
+
+@pytest.mark.parametrize("which", ["random", "mixed"])
+def test_onnx_matches_numpy(tmp_path, bundle_dir, which):
+    if which == "mixed":
+        specs = [RegionSpec("top", DEFAULT_REGIONS["top"], (9, 3, 9, 5), encoder_layers=2),
+                 RegionSpec("bottom", DEFAULT_REGIONS["bottom"], (6,))]
+        bundle_dir = write_bundle(tmp_path / "mixed", specs, seed=4)
+    model = Manifold.load(bundle_dir)
+    path = export_onnx(model, tmp_path / "p.onnx")
+    session = _session(path)
+    for n in (1, 7, 256):
+        x = _faces(n, seed=n)
+        corrected, distance = session.run(["corrected", "distance"], {"weights": x})
+        expected, d_expected, _ = model.project_with_distance(x)
+        assert corrected.dtype == np.float32 and corrected.shape == (n, 52) and distance.shape == (n, 2)
+        assert np.abs(corrected - expected).max() < 1e-5
+        assert np.abs(distance - d_expected).max() < 1e-5
+
+
+def test_graph_interface_and_metadata(bundle_dir):
+    model = Manifold.load(bundle_dir)
+    proto = build_graph(model)
+    onnx.checker.check_model(proto, full_check=True)
+    graph = proto.graph
+    assert [i.name for i in graph.input] == ["weights"]
+    assert [o.name for o in graph.output] == ["corrected", "distance"]
+    dims = [d.dim_param or d.dim_value for d in graph.input[0].type.tensor_type.shape.dim]
+    assert dims == ["N", 52]
+    assert proto.opset_import[0].version == OPSET
+    props = {p.key: p.value for p in proto.metadata_props}
+    assert props["onmodel.model_version"] == model.version and props["onmodel.regions"] == "top,bottom"
+    assert {n.op_type for n in graph.node} <= {"IsNaN", "Where", "Clip", "Gather", "Gemm", "Relu", "Sigmoid", "Sub",
+                                              "Mul", "ReduceSum", "Sqrt", "Concat"}
+
+
+def test_unwritable_path_is_a_clear_error(tmp_path, bundle_dir):
+    from onmodel.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="cannot write"):
+        export_onnx(Manifold.load(bundle_dir), tmp_path / "missing" / "p.onnx")
