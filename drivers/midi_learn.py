@@ -9,6 +9,7 @@ a button command.
 from __future__ import annotations
 
 import logging
+import select
 import time
 from collections import Counter
 from pathlib import Path
@@ -81,9 +82,21 @@ def _describe(found: tuple[str, int | None, int, int]) -> str:
     return f"{what} on MIDI channel {channel + 1}"
 
 
+def _ended(stdin: TextIO) -> bool:
+    """True at end of input (Ctrl-D) while waiting for a control; lines typed meanwhile are ignored."""
+    try:
+        ready, _, _ = select.select([stdin], [], [], 0)
+    except (ValueError, OSError, TypeError):  # not a selectable stream: end of input shows at the next answer
+        return False
+    return bool(ready) and not stdin.readline()
+
+
 def learn_interactively(inp: MidiInput, mapping: MidiMapping, path: Path, *, stdin: TextIO,
                         stdout: TextIO) -> MidiMapping:
-    """Ask for one control after another until end of input (Ctrl-D); saves ``path`` after every answer."""
+    """Ask for one control after another until end of input (Ctrl-D); saves ``path`` after every answer.
+
+    ``stdin`` should be selectable (a terminal or a pipe) so that Ctrl-D is noticed while waiting for a control.
+    """
     def say(text: str) -> None:
         stdout.write(text + "\n")
         stdout.flush()
@@ -93,6 +106,9 @@ def learn_interactively(inp: MidiInput, mapping: MidiMapping, path: Path, *, std
         say("Move a fader or knob, or press a button (Ctrl-D to finish)...")
         found = None
         while found is None:
+            if _ended(stdin):
+                say(f"done: {len(mapping.faders)} faders, {len(mapping.buttons)} buttons in {path}")
+                return mapping
             found = detect_control(inp)
         while True:
             stdout.write(f"{_describe(found)}: ARKit channel(s), comma-separated, or a command like mode:toggle "
