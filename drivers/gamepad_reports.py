@@ -28,6 +28,7 @@ it); a report that carries no controller state (battery, audio, heartbeat) parse
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -104,6 +105,10 @@ class GamepadState:
             x, y = self.dpad
             return {"dpad_up": y > 0, "dpad_down": y < 0, "dpad_left": x < 0, "dpad_right": x > 0}.get(name, False)
         return self.buttons.get(canonical_button(name), False)
+
+    def with_buttons(self, **held: bool) -> GamepadState:
+        """This state with some buttons set (for buttons a protocol reports in a message of their own)."""
+        return dataclasses.replace(self, buttons={**self.buttons, **held})
 
 
 class ReportParser(Protocol):
@@ -185,7 +190,7 @@ class XboxHidParser:
             return None
         if report[0] == 0x02 and len(report) >= 2:  # the Windows-mode guide button, a report of its own
             self._guide = bool(report[1] & 0x01)
-            return self._with_guide(self._last) if self._last is not None else None
+            return self._last.with_buttons(guide=self._guide) if self._last is not None else None
         if report[0] != 0x01:
             return None  # battery (0x04) and the like
         _need(report, _XBOX_BT.size, self.layout)
@@ -199,12 +204,7 @@ class XboxHidParser:
             buttons=buttons, dpad=hat_to_dpad((hat & 0x0F) - 1),
         )
         self._last = state
-        return self._with_guide(state) if self._table is _XBOX_BUTTONS_10 else state
-
-    def _with_guide(self, state: GamepadState) -> GamepadState:
-        buttons = dict(state.buttons, guide=self._guide)
-        return GamepadState(state.left_x, state.left_y, state.right_x, state.right_y,
-                            state.left_trigger, state.right_trigger, buttons, state.dpad)
+        return state.with_buttons(guide=self._guide) if self._table is _XBOX_BUTTONS_10 else state
 
 
 # -- Sony DualShock 4 and DualSense --------------------------------------------------------------------------------
@@ -318,7 +318,7 @@ class GipParser:
         if report[0] == GIP_GUIDE:
             _need(report, 5, self.layout)
             self._guide = bool(report[4] & 0x01)
-            return self._stamp(self._last) if self._last is not None else None
+            return self._last.with_buttons(guide=self._guide) if self._last is not None else None
         if report[0] != GIP_INPUT:
             return None  # announce, status, heartbeat …
         _need(report, _GIP_INPUT.size, self.layout)
@@ -330,12 +330,7 @@ class GipParser:
             left_trigger=axis_unit(lt & 0x3FF, 0, 1023), right_trigger=axis_unit(rt & 0x3FF, 0, 1023),
             buttons=buttons, dpad=_dpad_from_bits(bool(hi & 1), bool(hi & 2), bool(hi & 4), bool(hi & 8)),
         )
-        return self._stamp(self._last)
-
-    def _stamp(self, state: GamepadState) -> GamepadState:
-        buttons = dict(state.buttons, guide=self._guide)
-        return GamepadState(state.left_x, state.left_y, state.right_x, state.right_y,
-                            state.left_trigger, state.right_trigger, buttons, state.dpad)
+        return self._last.with_buttons(guide=self._guide)
 
 
 # -- any HID gamepad, through its report descriptor ----------------------------------------------------------------

@@ -127,7 +127,9 @@ def parse_report_descriptor(data: bytes | bytearray | list[int]) -> ReportDescri
     out = ReportDescriptor()
     g = _Globals()
     stack: list[_Globals] = []
-    usages: list[tuple[int, int]] = []  # (page, usage); a 4-byte Usage item carries its own page
+    # (page, usage); a 4-byte Usage item carries its own page, a shorter one (page None) takes the usage page in
+    # force at the main item, as Linux does, since some devices declare the page after the usages.
+    usages: list[tuple[int | None, int]] = []
     usage_min: int | None = None
     usage_max: int | None = None
     depth = 0
@@ -173,7 +175,7 @@ def parse_report_descriptor(data: bytes | bytearray | list[int]) -> ReportDescri
         if kind == _LOCAL:
             if tag == _USAGE:
                 value = _unsigned(payload)
-                usages.append((value >> 16, value & 0xFFFF) if size == 4 else (g.usage_page, value))
+                usages.append((value >> 16, value & 0xFFFF) if size == 4 else (None, value))
             elif tag == _USAGE_MIN:
                 usage_min = _unsigned(payload)
             elif tag == _USAGE_MAX:
@@ -184,7 +186,8 @@ def parse_report_descriptor(data: bytes | bytearray | list[int]) -> ReportDescri
 
         if tag == _COLLECTION:
             if depth == 0 and _unsigned(payload) == _COLLECTION_APPLICATION and usages:
-                out.applications.append(usages[0])
+                page, usage = usages[0]
+                out.applications.append((g.usage_page if page is None else page, usage))
             depth += 1
         elif tag == _END_COLLECTION:
             if depth == 0:
@@ -194,7 +197,7 @@ def parse_report_descriptor(data: bytes | bytearray | list[int]) -> ReportDescri
             flags = _unsigned(payload)
             start = bit_offsets.get(g.report_id, 0)
             if not flags & _CONSTANT and flags & _VARIABLE:
-                listed = list(usages)
+                listed = [(g.usage_page if page is None else page, u) for page, u in usages]
                 if usage_min is not None and usage_max is not None:
                     listed += [(g.usage_page, u) for u in range(usage_min, usage_max + 1)]
                 # A maximum written without room for its sign bit (0x25 0xFF for 255 over a minimum of 0) reads

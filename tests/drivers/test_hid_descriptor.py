@@ -81,6 +81,14 @@ def test_four_byte_usage_carries_its_own_page_and_push_pop_restore_globals() -> 
     assert (y.usage_page, y.usage, y.bit_offset, y.bit_size, y.logical_max) == (1, 0x31, 1, 16, 1023)
 
 
+def test_a_usage_page_given_after_its_usages_applies_to_them() -> None:
+    d = parse_report_descriptor(bytes([
+        0x09, 0x05, 0x05, 0x01, 0xA1, 0x01,      # Usage (Gamepad) before Usage Page (Generic Desktop)
+        0x09, 0x30, 0x05, 0x01,                  # Usage (X), then the page again
+        0x15, 0x00, 0x26, 0xFF, 0x00, 0x75, 0x08, 0x95, 0x01, 0x81, 0x02, 0xC0]))
+    assert d.is_gamepad() and (d.fields[0].usage_page, d.fields[0].usage) == (PAGE_GENERIC_DESKTOP, USAGE_X)
+
+
 def test_long_items_are_skipped() -> None:
     d = parse_report_descriptor(bytes([0xFE, 0x02, 0x10, 0xAA, 0xBB]) + GENERIC_DESCRIPTOR)
     assert len(d.fields) == 17
