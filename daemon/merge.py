@@ -37,7 +37,6 @@ class Source:
     channels: np.ndarray  # (52,) bool, from mask
     priority: int
     t_last_ns: int
-    t_capture_ns: int
     last_seq: int
     rate: RateMeter = field(default_factory=RateMeter)
     #: Frames missing from the sequence (lost in transport or at a high-water mark).
@@ -66,13 +65,7 @@ class Merger:
     def __contains__(self, name: str) -> bool:
         return name in self._sources
 
-    def has_room(self, now_ns: int) -> bool:
-        """Whether a new source can be tracked (counting stale sources that would be evicted for it)."""
-        return len(self._sources) < self.config.max_sources or any(
-            self._is_stale(s, now_ns) for s in self._sources.values())
-
-    def update(self, name: str, weights: np.ndarray, mask: int, seq: int, t_capture_ns: int, now_ns: int,
-               received: int = 1) -> bool:
+    def update(self, name: str, weights: np.ndarray, mask: int, seq: int, now_ns: int, received: int = 1) -> bool:
         """Take the newest frame of ``name``; ``received`` counts it and the frames it superseded this tick.
 
         False (frame dropped) when the source is new and ``max_sources`` sources are live.
@@ -83,7 +76,7 @@ class Merger:
                 return False
             src = Source(name=name, values=weights, mask=mask, channels=mask_to_bool(mask),
                          priority=int(self.config.priorities.get(name, 0)), t_last_ns=now_ns,
-                         t_capture_ns=t_capture_ns, last_seq=seq - received)
+                         last_seq=seq - received)
             self._sources[name] = src
             log.info("source %r appeared, driving %d channels", name, int(src.channels.sum()))
         elif self._is_stale(src, now_ns):
@@ -94,7 +87,7 @@ class Merger:
         # seq going backwards is a restarted driver, not an error: it simply continues from there
         if mask != src.mask:
             src.mask, src.channels = mask, mask_to_bool(mask)
-        src.values, src.last_seq, src.t_last_ns, src.t_capture_ns = weights, seq, now_ns, t_capture_ns
+        src.values, src.last_seq, src.t_last_ns = weights, seq, now_ns
         src.superseded += received - 1
         src.rate.add(received, now_ns)
         return True
@@ -128,9 +121,6 @@ class Merger:
 
     def report(self, now_ns: int) -> dict[str, dict[str, object]]:
         return {name: s.report(now_ns, self._is_stale(s, now_ns)) for name, s in sorted(self._sources.items())}
-
-    def newest_capture_ns(self) -> int:
-        return max((s.t_capture_ns for s in self._sources.values()), default=0)
 
     def _is_stale(self, src: Source, now_ns: int) -> bool:
         return now_ns - src.t_last_ns > self._timeout_ns

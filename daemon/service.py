@@ -51,6 +51,9 @@ log = logging.getLogger(__name__)
 SOCKET_MAX_MESSAGE_BYTES = 64 * 1024
 #: Poll timeout when idle: how soon a stop request is noticed at the latest.
 IDLE_POLL_MS = 50
+#: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
+#: receive time stands in for them, and they are counted as ``bad_timestamps``.
+CLOCK_TOLERANCE_NS = 3600 * 10**9
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
 _RAW_PREFIX = MAGIC + bytes([VERSION, Kind.RAW])
@@ -233,14 +236,14 @@ class DaemonService:
             frame = self._decode(msg, now)
             if frame is None:
                 continue
-            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, frame.t_capture_ns, now,
-                                      received=count):
+            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
                                          "(merge.max_sources)", now)
                 continue
-            t_capture = max(t_capture, frame.t_capture_ns)
+            captured = self._believable(frame.t_capture_ns, now)
+            t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
-                self.recorders["raw"].write(frame.weights, frame.t_capture_ns)
+                self.recorders["raw"].write(frame.weights, captured)
         if t_capture:
             self._emit(now, now, t_capture)
 
@@ -258,6 +261,12 @@ class DaemonService:
             np.clip(w, 0.0, 1.0, out=w)
             self.counters.clamped_frames += 1
         return frame
+
+    def _believable(self, t_capture: int, now: int) -> int:
+        if abs(t_capture - now) <= CLOCK_TOLERANCE_NS:
+            return t_capture
+        self.counters.bad_timestamps += 1
+        return now
 
     def _drop(self, reason: str, message: str, now: int, n: int = 1) -> None:
         self.counters.drops[reason] += n

@@ -58,6 +58,8 @@ class DaemonStats:
         self.frames_out = RateMeter()
         self.drops: Counter[str] = Counter()
         self.clamped_frames = 0
+        #: Frames whose capture time was too far from the daemon's clock to use (the receive time stood in).
+        self.bad_timestamps = 0
         #: Daemon's own time per frame: receipt to send (t_out - t_in).
         self.processing = LatencyWindow()
         #: Capture (at the driver) to send.
@@ -76,6 +78,7 @@ class DaemonStats:
             "rate_out_hz": round(self.frames_out.rate(now_ns), 1),
             "drops": dict(self.drops),
             "clamped_frames": self.clamped_frames,
+            "bad_timestamps": self.bad_timestamps,
             "latency_processing": self.processing.summary(),
             "latency_end_to_end": self.end_to_end.summary(),
             "queue_depth": self.queue_depth,

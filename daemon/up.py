@@ -208,7 +208,7 @@ def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]
         drops = ", ".join(f"{k} {v}" for k, v in sorted(stats["drops"].items())) or "none"
         parts.append(f"drops: {drops}")
     if total.frames:
-        parts.append(f"{total.frames} frames seen, {total.distances().replace('distance', 'distance to the manifold')}, "
-                     f"{total.latency()}")
+        seen = total.distances().replace("distance", "distance to the manifold")
+        parts.append(f"{total.frames} frames seen, {seen}, {total.latency()}")
     parts.append(f"exit codes {codes}")
     return "; ".join(parts)

@@ -30,12 +30,12 @@ def make_bundle(path: Path, seed: int) -> Path:
         channels = DEFAULT_REGIONS[name]
         specs.append(RegionSpec(name=name, channels=channels, hidden=hidden))
         sizes = (len(channels), *hidden, len(channels))
-        weights[name] = [(rng.normal(0, 0.5, (a, b)), rng.normal(0, 0.1, b)) for a, b in zip(sizes, sizes[1:])]
+        weights[name] = [(rng.normal(0, 0.5, (a, b)), rng.normal(0, 0.1, b))
+                         for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
     return save_bundle(path, specs, weights, passthrough=DEFAULT_REGIONS["gaze"], corpus=[],
                        training={"seed": seed}, metrics={})
 
 
-from onmodel.daemon.client import ControlClient, DaemonUnreachable  # noqa: E402
 
 
 def child_env(runtime_dir: Path) -> dict[str, str]:
