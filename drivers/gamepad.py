@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.drivers.gamepad_evdev import EvdevSource, find_evdev_pads
+from onmodel.drivers.gamepad_evdev import find_evdev_pads, open_evdev_pad
 from onmodel.drivers.gamepad_hid import find_hid_pads, open_hid_pad
 from onmodel.drivers.gamepad_mapping import GamepadMapping, load_mapping
 from onmodel.drivers.gamepad_reports import GamepadState
@@ -153,13 +153,8 @@ class GamepadDriver(Driver):
     def _evdev_candidates(self) -> list[PadCandidate]:
         if self._evdev_api is None and not sys.platform.startswith("linux"):
             return []
-        out = []
-        for dev in find_evdev_pads(self._evdev_api):
-            info = getattr(dev, "info", None)
-            ids = f"{getattr(info, 'vendor', 0):04x}:{getattr(info, 'product', 0):04x}"
-            out.append(PadCandidate("evdev", ids, str(getattr(dev, "name", "")), str(getattr(dev, "path", "")),
-                                    functools.partial(EvdevSource, dev)))
-        return out
+        return [PadCandidate("evdev", p.ids, p.name, p.path, functools.partial(open_evdev_pad, p, self._evdev_api))
+                for p in find_evdev_pads(self._evdev_api)]
 
     def _library(self, module: str, package: str) -> Any:
         """The backend's library, or None in auto mode when it is not installed."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import select
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from onmodel.drivers.gamepad_reports import GamepadState, axis_centered, axis_unit
@@ -163,13 +164,35 @@ class EvdevSource:
             log.debug("%s: close: %s", self.description, err)
 
 
-def find_evdev_pads(evdev_api: Any = None) -> list[Any]:
-    """Open evdev gamepad devices (the caller closes the ones it does not keep); empty without evdev."""
+@dataclass(frozen=True)
+class EvdevPadInfo:
+    """An evdev gamepad node, as discovery saw it."""
+
+    path: str
+    name: str
+    vendor_id: int
+    product_id: int
+
+    @property
+    def ids(self) -> str:
+        return f"{self.vendor_id:04x}:{self.product_id:04x}"
+
+
+def _evdev(evdev_api: Any) -> Any:
+    if evdev_api is not None:
+        return evdev_api
+    try:
+        import evdev
+    except ImportError:
+        return None
+    return evdev
+
+
+def find_evdev_pads(evdev_api: Any = None) -> list[EvdevPadInfo]:
+    """The evdev gamepad nodes (each opened to look at it, then closed); empty without the evdev package."""
+    evdev_api = _evdev(evdev_api)
     if evdev_api is None:
-        try:
-            import evdev as evdev_api
-        except ImportError:
-            return []
+        return []
     pads = []
     for path in evdev_api.list_devices():
         try:
@@ -177,8 +200,20 @@ def find_evdev_pads(evdev_api: Any = None) -> list[Any]:
         except OSError as err:
             log.debug("evdev: cannot open %s: %s", path, err)
             continue
-        if is_gamepad(dev.capabilities()):
-            pads.append(dev)
-        else:
+        try:
+            if is_gamepad(dev.capabilities()):
+                pads.append(EvdevPadInfo(str(path), str(dev.name), dev.info.vendor, dev.info.product))
+        finally:
             dev.close()
     return pads
+
+
+def open_evdev_pad(info: EvdevPadInfo, evdev_api: Any = None) -> EvdevSource:
+    """Open a pad's node for reading. DeviceError when it is gone or unreadable."""
+    evdev_api = _evdev(evdev_api)
+    if evdev_api is None:
+        raise DeviceError("the evdev package is not installed")
+    try:
+        return EvdevSource(evdev_api.InputDevice(info.path))
+    except OSError as err:
+        raise DeviceError(f"cannot open {info.name} ({info.ids}) at {info.path}: {err}") from err

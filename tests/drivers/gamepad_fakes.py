@@ -332,3 +332,20 @@ class FakeEvdevDevice:
             self.closed = True
             os.close(self._r)
             os.close(self._w)
+
+
+class FakeEvdev:
+    """The ``evdev`` module: ``list_devices()`` and ``InputDevice(path)``, each open a fresh node from ``nodes``."""
+
+    def __init__(self, nodes: dict[str, Any]) -> None:
+        self.nodes = nodes  # path -> a callable making a FakeEvdevDevice
+        self.opened: list[FakeEvdevDevice] = []
+
+    def list_devices(self) -> list[str]:
+        return list(self.nodes)
+
+    def InputDevice(self, path: str) -> FakeEvdevDevice:  # noqa: N802 - evdev's name
+        dev = self.nodes[path]()
+        dev.path = path
+        self.opened.append(dev)
+        return dev

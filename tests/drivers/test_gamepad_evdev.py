@@ -7,8 +7,9 @@ import errno
 import pytest
 from evdev import InputEvent
 from evdev import ecodes as e
-from gamepad_fakes import FakeAbsInfo, FakeEvdevDevice
+from gamepad_fakes import FakeAbsInfo, FakeEvdev, FakeEvdevDevice
 
+from onmodel.drivers.gamepad import GamepadDriver
 from onmodel.drivers.gamepad_evdev import EvdevSource, is_gamepad
 from onmodel.errors import DeviceError
 
@@ -83,3 +84,21 @@ def test_is_gamepad() -> None:
     mouse = {e.EV_KEY: [e.BTN_LEFT], e.EV_REL: [e.REL_X, e.REL_Y]}
     assert not is_gamepad(mouse)
     pad.close()
+
+
+def test_the_driver_finds_the_pad_among_evdev_nodes_and_closes_the_rest() -> None:
+    def mouse() -> FakeEvdevDevice:
+        return FakeEvdevDevice("mouse", 0x046D, 0xC077, {}, [e.BTN_LEFT], [])
+
+    def xpad() -> FakeEvdevDevice:
+        events = [ev(e.EV_ABS, e.ABS_Y, 32767), ev(e.EV_KEY, e.BTN_SOUTH, 1), ev(*SYN)]
+        return FakeEvdevDevice("Microsoft X-Box 360 pad", 0x045E, 0x028E, xpad_axes(), XPAD_KEYS, events)
+
+    api = FakeEvdev({"/dev/input/event3": mouse, "/dev/input/event7": xpad})
+    driver = GamepadDriver(backend="evdev", evdev_api=api, keepalive_s=0)
+    assert [(c.ids, c.where) for c in driver.candidates()] == [("045e:028e", "/dev/input/event7")]
+    with driver:
+        frame = driver.read(1.0)
+        assert "via evdev /dev/input/event7" in driver.source.description
+    assert frame is not None and frame.values["jawOpen"] == 1.0 and frame.commands == ("mode:toggle",)
+    assert all(dev.closed for dev in api.opened)  # discovery closes what it looked at; close() the pad
