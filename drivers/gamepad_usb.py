@@ -86,7 +86,11 @@ class UsbSource(PacketSource):
         self._transport = transport
         self._seq = 0
         if info.protocol == "gip":
-            self._send(gip_power_on)
+            try:
+                self._send(gip_power_on)
+            except DeviceError:
+                transport.close()
+                raise
 
     def _send(self, build: Any) -> None:
         self._transport.write(build(self._seq))
@@ -167,12 +171,16 @@ class PyUsbTransport:
                 dev.set_configuration()
                 cfg = dev.get_active_configuration()
             usb.util.claim_interface(dev, info.interface)
-            intf = cfg[(info.interface, 0)]
-            self._in = self._endpoint(intf, usb.util.ENDPOINT_IN)
-            self._out = self._endpoint(intf, usb.util.ENDPOINT_OUT)
         except usb_core.USBError as err:
             raise DeviceError(f"cannot claim {info.model} ({info.ids}): {err} "
                               "(on Linux: udev permissions on /dev/bus/usb, or the xpad driver holds it)") from err
+        try:
+            intf = cfg[(info.interface, 0)]
+            self._in = self._endpoint(intf, usb.util.ENDPOINT_IN)
+            self._out = self._endpoint(intf, usb.util.ENDPOINT_OUT)
+        except (DeviceError, usb_core.USBError, KeyError) as err:
+            self.close()
+            raise DeviceError(f"{info.model} ({info.ids}): no usable interrupt endpoints: {err}") from err
 
     def _endpoint(self, intf: Any, direction: int) -> Any:
         util = self._util
