@@ -148,6 +148,7 @@ class Host:
         self._weights = np.zeros(N_CHANNELS, np.float32)
         self._seq = 0
         self._mask_for: tuple[tuple[str, ...], int] = ((), 0)
+        self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
 
     # -- the loop ------------------------------------------------------------------------------------------------
 
@@ -220,10 +221,11 @@ class Host:
               stop: threading.Event, interval: float) -> bool:
         """Read and publish until stop (False) or the driver's end (True). DeviceError when it is unplugged."""
         pending: DriverFrame | None = None  # read but not yet published (rate limit)
-        next_send = 0.0
+        next_send = next_monitor = 0.0
         while not stop.is_set():
-            if monitor.poll(0):
+            if time.monotonic() >= next_monitor:  # connection news is for the log: no need to look every frame
                 self._log_connection(monitor)
+                next_monitor = time.monotonic() + POLL_S
             timeout = POLL_S
             if pending is not None:
                 timeout = min(timeout, max(0.0, next_send - time.monotonic()))
@@ -252,9 +254,18 @@ class Host:
     # -- frames --------------------------------------------------------------------------------------------------
 
     def _apply(self, frame: DriverFrame) -> None:
-        for name, value in frame.values.items():
-            self._weights[INDEX[name]] = value
-        np.clip(self._weights, 0.0, 1.0, out=self._weights)
+        values = frame.values
+        if not values:
+            return
+        keys = tuple(values)
+        index = self._index_cache.get(keys)
+        if index is None:  # a device sends the same channels frame after frame: look their indices up once
+            index = self._index_cache[keys] = np.array([INDEX[k] for k in keys], np.intp)
+            if len(self._index_cache) > 1024:  # a driver that sends ever new key sets: bound the cache
+                self._index_cache.clear()
+        got = np.fromiter(values.values(), np.float32, len(keys))
+        np.maximum(got, 0.0, out=got)  # two ufuncs cost less than np.clip's dispatch on 52 values
+        self._weights[index] = np.minimum(got, 1.0, out=got)
 
     def _mask(self) -> int:
         channels = self.driver.channels

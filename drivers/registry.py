@@ -54,9 +54,10 @@ def _load(ep: importlib.metadata.EntryPoint) -> DriverInfo:
         return DriverInfo(ep.name, ep.value, dist, error=f"import failed: {type(err).__name__}: {err}")
     if not (isinstance(obj, type) and issubclass(obj, Driver)):
         return DriverInfo(ep.name, ep.value, dist, error=f"{ep.value} is not an onmodel.drivers.base.Driver subclass")
-    if obj.name != ep.name:
-        log.debug("driver class %s names itself %r but is registered as %r", ep.value, obj.name, ep.name)
-    return DriverInfo(ep.name, ep.value, dist, driver=obj)
+    driver: type[Driver] = obj
+    if driver.name != ep.name:
+        log.debug("driver class %s names itself %r but is registered as %r", ep.value, driver.name, ep.name)
+    return DriverInfo(ep.name, ep.value, dist, driver=driver)
 
 
 def entry_points() -> list[importlib.metadata.EntryPoint]:

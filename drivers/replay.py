@@ -95,4 +95,4 @@ class ReplayDriver(Driver):
                 continue  # lost: its time slot passes without a frame
             if self.noise:
                 row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
-            return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist())), t_capture_ns=time.time_ns())
+            return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns())

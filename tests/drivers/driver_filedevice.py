@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 from onmodel.drivers.base import Driver, DriverFrame
-
 from onmodel.errors import DeviceError
 
 

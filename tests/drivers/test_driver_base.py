@@ -8,8 +8,8 @@ import threading
 import time
 
 import pytest
-from onmodel.drivers.base import Driver, DriverFrame
 
+from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.errors import DeviceError
 
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import zmq
 from driver_helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write_plugin
+
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.host import Host, HostConfig, default_source_id
-
 from onmodel.errors import DeviceError
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import Take, write_take

@@ -8,9 +8,9 @@ import textwrap
 
 import pytest
 from driver_helpers import ONMODEL, host_env, write_plugin
+
 from onmodel.drivers import registry
 from onmodel.drivers.replay import ReplayDriver
-
 from onmodel.errors import ConfigError, DeviceError
 
 
