@@ -32,9 +32,9 @@ def timecode(t_ns: int, fps: int = TIMECODE_FPS) -> str:
     """``HH:MM:SS:FF.mmm`` of a Unix time in ns: time of day (UTC), frame at ``fps``, and the frame's fraction."""
     day_ns = t_ns % (86400 * 10**9)
     seconds, rest = divmod(day_ns, 10**9)
-    frames = rest * fps / 1e9
+    frame, milli = divmod(rest * fps * 1000 // 10**9, 1000)  # integers: no float rounding at frame boundaries
     hh, mm, ss = seconds // 3600, seconds // 60 % 60, seconds % 60
-    return f"{hh:02d}:{mm:02d}:{ss:02d}:{int(frames):02d}.{int((frames % 1) * 1000):03d}"
+    return f"{hh:02d}:{mm:02d}:{ss:02d}:{frame:02d}.{milli:03d}"
 
 
 class TakeRecorder:

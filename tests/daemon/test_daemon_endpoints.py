@@ -1,0 +1,64 @@
+"""Endpoints: loopback-only by default; a plaintext non-loopback bind is refused with a clear message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import zmq
+import zmq.auth
+
+from onmodel.daemon.config import EndpointsConfig
+from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints, is_local
+from onmodel.errors import ConfigError, SecurityError
+from onmodel.paths import default_control_endpoint, default_input_endpoint
+
+
+@pytest.mark.parametrize("ep", ["ipc:///tmp/x", "inproc://x", "tcp://127.0.0.1:5560", "tcp://127.3.2.1:1",
+                                "tcp://[::1]:5560", "tcp://localhost:5560"])
+def test_local(ep: str) -> None:
+    assert is_local(ep)
+
+
+@pytest.mark.parametrize("ep", ["tcp://0.0.0.0:5560", "tcp://*:5560", "tcp://192.168.1.4:5560", "tcp://[::]:1",
+                                "tcp://eth0:5560", "udp://127.0.0.1:5560", "ws://127.0.0.1:5560",
+                                "tcp://127.0.0.1;10.0.0.1:5560"])
+def test_not_local(ep: str) -> None:
+    assert not is_local(ep)
+
+
+def test_defaults_are_local_and_agree_with_the_drivers_defaults() -> None:
+    for role in ("input", "output", "control"):
+        assert all(is_local(ep) for ep in default_endpoints(role))
+    assert default_endpoints("input")[0] == default_input_endpoint()
+    assert default_endpoints("control")[0] == default_control_endpoint()
+    assert check_binds(EndpointsConfig()) is False
+
+
+def test_plaintext_remote_bind_refused_even_with_the_flag(tmp_path: Path) -> None:
+    with pytest.raises(SecurityError, match="refusing to bind tcp://0.0.0.0:5560.*--allow-remote"):
+        check_binds(EndpointsConfig(output=["tcp://0.0.0.0:5560"]))
+    with pytest.raises(SecurityError, match="plaintext remote bind.*CURVE"):
+        check_binds(EndpointsConfig(output=["tcp://0.0.0.0:5560"], allow_remote=True))
+    assert check_binds(EndpointsConfig(output=["tcp://0.0.0.0:5560"], allow_remote=True,
+                                       curve_secret_key=str(tmp_path / "s.key_secret"),
+                                       curve_clients_dir=str(tmp_path))) is True
+    with pytest.raises(ConfigError, match="lacks a transport"):
+        is_local("127.0.0.1:5560")
+
+
+def test_bind_all_names_the_failing_endpoint_and_never_steals_a_live_ipc_socket(tmp_path: Path) -> None:
+    ctx = zmq.Context()
+    a, b = ctx.socket(zmq.PUB), ctx.socket(zmq.PUB)
+    try:
+        ep = f"ipc://{tmp_path}/s"
+        assert bind_all(a, [ep]) == [ep]
+        with pytest.raises(ConfigError, match="another process is listening"):
+            bind_all(b, [ep])
+        port = a.bind_to_random_port("tcp://127.0.0.1")
+        with pytest.raises(ConfigError, match=f"cannot bind tcp://127.0.0.1:{port}"):
+            bind_all(b, [f"tcp://127.0.0.1:{port}"])
+    finally:
+        a.close(0)
+        b.close(0)
+        ctx.term()

@@ -1,0 +1,55 @@
+"""OSC output: the patched packets equal python-osc's own encoding, and a real python-osc server decodes them."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_server import BlockingOSCUDPServer
+
+from onmodel.daemon.config import OscTarget
+from onmodel.daemon.osc_out import FaceEncoder, OscSender, VmcEncoder, build_face_message, build_vmc_bundle
+from onmodel.schema import ARKIT_NAMES
+
+
+def test_patched_packets_equal_python_osc_encoding() -> None:
+    rng = np.random.default_rng(0)
+    vmc, face = VmcEncoder(), FaceEncoder(2)
+    for _ in range(20):
+        x = rng.random(52).astype(np.float32)
+        d1, d2 = rng.random(2).astype(np.float32), rng.random(2).astype(np.float32)
+        assert vmc.encode(x) == build_vmc_bundle(x)
+        assert face.encode(x, d1, d2) == build_face_message(x, d1, d2)
+
+
+def test_a_real_osc_server_receives_vmc_names_values_then_apply() -> None:
+    got: list[tuple] = []
+    d = Dispatcher()
+    d.set_default_handler(lambda addr, *args: got.append((addr, *args)))
+    server = BlockingOSCUDPServer(("127.0.0.1", 0), d)
+    port = server.server_address[1]
+    thread = threading.Thread(target=lambda: [server.handle_request() for _ in range(2)], daemon=True)
+    thread.start()
+    x = np.linspace(0, 1, 52, dtype=np.float32)
+    sender = OscSender([OscTarget("127.0.0.1", port)], n_regions=2)
+    assert sender.send(x, np.array([0.1, 0.2], np.float32), np.array([0.01, 0.02], np.float32)) == 0
+    thread.join(5)
+    sender.close()
+    server.server_close()
+    vals = [m for m in got if m[0] == "/VMC/Ext/Blend/Val"]
+    assert [m[1] for m in vals] == list(ARKIT_NAMES)
+    np.testing.assert_allclose([m[2] for m in vals], x, atol=1e-7)
+    assert got.index(("/VMC/Ext/Blend/Apply",)) == 52  # Apply closes the bundle, after every value
+    face = next(m for m in got if m[0] == "/onmodel/face")
+    np.testing.assert_allclose(face[1:], np.concatenate([x, [0.1, 0.2, 0.01, 0.02]]), atol=1e-7)
+
+
+def test_send_to_nobody_counts_errors_and_never_raises() -> None:
+    sender = OscSender([OscTarget("127.0.0.1", 9, vmc=True, face=False), OscTarget("256.0.0.1", 9)], n_regions=2)
+    for _ in range(3):
+        sender.send(np.zeros(52, np.float32), np.zeros(2, np.float32), np.zeros(2, np.float32))
+    assert sender.errors >= 6  # the bad address fails both packets each time
+    sender.set_regions(3)
+    sender.send(np.zeros(52, np.float32), np.zeros(3, np.float32), np.zeros(3, np.float32))
+    sender.close()
