@@ -78,9 +78,8 @@ def _rig_import(args: argparse.Namespace) -> int:
 
 
 def _rig_info(args: argparse.Namespace) -> int:
-    from onmodel.viewer.rig import Rig
-
     from onmodel.schema import ARKIT_NAMES
+    from onmodel.viewer.rig import Rig
 
     rig = Rig.load(args.bundle)
     print(f"rig {rig.path} (from {rig.source})")

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from onmodel.viewer.rig import Rig, vertex_normals
 
 
@@ -33,6 +34,9 @@ LIP = (0.72, 0.40, 0.40)
 IRIS = (0.36, 0.47, 0.58)
 PUPIL = (0.03, 0.03, 0.03)
 LASH_ROOT_ALPHA = 0.9
+#: Inside the mouth, light falls from full at MOUTH_SHADOW_CM[0] behind the lips to MOUTH_DEPTH_LIGHT at [1].
+MOUTH_SHADOW_CM = (0.6, 2.5)
+MOUTH_DEPTH_LIGHT = 0.15
 #: Lashes fade out over this distance (cm) from the lid.
 LASH_FADE_CM = 0.4
 
@@ -128,6 +132,23 @@ def pupil_strength(vertices: np.ndarray, iris: np.ndarray, eyeball: np.ndarray) 
     radial = np.linalg.norm(rel - (rel @ axis)[:, None] * axis, axis=1)
     iris_radius = np.linalg.norm((iris - centre) - ((iris - centre) @ axis)[:, None] * axis, axis=1).max()
     return 1.0 - _smoothstep(iris_radius * 0.36, iris_radius * 0.42, radial)
+
+
+def vertex_occlusion(rig: Rig, base: np.ndarray) -> np.ndarray:
+    """Light reaching each vertex (n_vertices,) in 0..1: 1 outside, less the deeper a vertex lies inside the mouth
+    (teeth, gums, tongue and the mouth socket), a cheap stand-in for the shadow of the lips and cheeks."""
+    light = np.ones(rig.n_vertices)
+    inside = [p for p in ("mouth_socket", "gums_tongue", "teeth") if p in rig.part_names]
+    if not inside or rig.landmarks.size < 68:
+        return light
+    lips_front = base[rig.landmarks[48:60], 2].max()
+    for part in inside:
+        verts = np.unique(rig.part_triangles(part))
+        depth = lips_front - base[verts, 2]
+        shadow = (1.0 - MOUTH_DEPTH_LIGHT) * _smoothstep(MOUTH_SHADOW_CM[0], MOUTH_SHADOW_CM[1], depth)
+        # Teeth catch more light than the soft tissue around them (they stand forward of the gums).
+        light[verts] = 1.0 - shadow * (0.5 if part == "teeth" else 1.0)
+    return light
 
 
 def vertex_alpha(rig: Rig, base: np.ndarray) -> np.ndarray:

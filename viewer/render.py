@@ -25,7 +25,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from onmodel.viewer.paint import PartStyle, part_style, vertex_alpha, vertex_colours
+
+from onmodel.viewer.paint import PartStyle, part_style, vertex_alpha, vertex_colours, vertex_occlusion
 from onmodel.viewer.rig import Rig, VertexNormals
 from onmodel.viewer.shading import shade, srgb_to_linear
 
@@ -114,6 +115,7 @@ class Renderer:
         pr, rig = self._pr, self.rig
         painted = srgb_to_linear(vertex_colours(rig, self.base))
         alpha = vertex_alpha(rig, self.base)
+        occlusion = vertex_occlusion(rig, self.base)[:, None]
         groups: dict[PartStyle, list[np.ndarray]] = {}
         for name in rig.part_names:
             style = part_style(name)
@@ -130,7 +132,7 @@ class Renderer:
         row = 0
         for style, tris in groups.items():
             verts, local = np.unique(np.concatenate(tris), return_inverse=True)
-            colour = srgb_to_linear(style.colour) * (painted[verts] if style.painted else 1.0)
+            colour = srgb_to_linear(style.colour) * (painted[verts] if style.painted else 1.0) * occlusion[verts]
             draw.append(verts)
             albedo.append(np.broadcast_to(colour, (len(verts), 3)))
             specular.append(np.full(len(verts), style.specular))
@@ -159,7 +161,17 @@ class Renderer:
         self.eye = centre + np.array([0.0, 0.0, distance])
         camera = pr.PerspectiveCamera(yfov=float(yfov), aspectRatio=self.width / self.height, znear=1.0,
                                       zfar=float(distance * 3))
-        self.scene.add(camera, pose=_look_at_pose(self.eye, centre))
+        self._camera_pose = _look_at_pose(self.eye, centre)
+        self._camera = camera
+        self.scene.add(camera, pose=self._camera_pose)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (n, 2) as (column, row) of world ``points`` (n, 3) in the rendered image."""
+        p = np.c_[np.asarray(points, np.float64), np.ones(len(points))]
+        view = np.linalg.inv(self._camera_pose)
+        clip = p @ (self._camera.get_projection_matrix(self.width, self.height) @ view).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        return np.c_[(ndc[:, 0] + 1) / 2 * self.width, (1 - ndc[:, 1]) / 2 * self.height]
 
     def _first_draw(self) -> None:
         """Draw once so pyrender creates its buffers, then set the multisample count of its framebuffer."""

@@ -13,11 +13,11 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-from onmodel.viewer.name_map import mapping_matrix, unmapped_channels
-from onmodel.viewer.rig_import import BUNDLE_KEYS, FORMAT, VERSION
 
 from onmodel.errors import BundleError
 from onmodel.schema import N_CHANNELS
+from onmodel.viewer.name_map import mapping_matrix, unmapped_channels
+from onmodel.viewer.rig_import import BUNDLE_KEYS, FORMAT, VERSION
 
 log = logging.getLogger(__name__)
 

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from onmodel.viewer.name_map import build_name_map, read_override_table
-from onmodel.viewer.obj import ObjMesh, read_obj, read_obj_vertices
 
 from onmodel.errors import InputFormatError
+from onmodel.viewer.name_map import build_name_map, read_override_table
+from onmodel.viewer.obj import ObjMesh, read_obj, read_obj_vertices
 
 log = logging.getLogger(__name__)
 
