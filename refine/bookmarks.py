@@ -23,9 +23,9 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-from onmodel.refine.sampling import check_face
 
 from onmodel.errors import InputFormatError, OnmodelError
+from onmodel.refine.sampling import check_face
 from onmodel.schema import N_CHANNELS
 from onmodel.takes import Take, write_take
 

@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from onmodel.refine.sampling import DEFAULT_SIZE, TAU, Neighbourhood, check_face, sample_neighbourhood
 from threadpoolctl import threadpool_limits
+
+from onmodel.refine.sampling import DEFAULT_SIZE, TAU, Neighbourhood, check_face, sample_neighbourhood
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from onmodel.refine.embedding import MIN_CONFIDENCE, Embedding
 
+from onmodel.refine.embedding import MIN_CONFIDENCE, Embedding
 from onmodel.schema import ARKIT_NAMES
 
 N_DIRECTIONS = 5

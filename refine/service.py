@@ -26,13 +26,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from onmodel.errors import OnmodelError
 from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
 from onmodel.refine.previews import previews
 from onmodel.refine.sampling import MIN_SIZE, Kind, check_face
 from onmodel.refine.thumbnails import THUMB_SIZE, Thumbnailer, png_base64
-
-from onmodel.errors import OnmodelError
 from onmodel.schema import ARKIT_NAMES
 
 log = logging.getLogger(__name__)
@@ -420,6 +420,7 @@ def open_service(model: str | Path | None = None, db: str | Path | None = None,
                  max_embeddings: int = MAX_EMBEDDINGS) -> RefineService:
     """The service on the model bundle at ``model`` (default: the bundled one) and the bookmark database ``db``."""
     import GPy  # noqa: F401 - imported now (3 s) so the first embed request is as quick as the others
+
     from onmodel.projector.manifold import Manifold
 
     return RefineService(Manifold.load(model), BookmarkStore(db), max_embeddings=max_embeddings)

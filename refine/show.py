@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from onmodel.errors import InputFormatError
 from onmodel.refine.embedding import MIN_CONFIDENCE, Embedding
 from onmodel.refine.previews import Preview
 from onmodel.refine.sampling import Kind
-
-from onmodel.errors import InputFormatError
 from onmodel.schema import ARKIT_NAMES
 from onmodel.takes import read_take
 

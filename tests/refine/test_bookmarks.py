@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from onmodel.errors import InputFormatError
 from onmodel.refine.bookmarks import (
     EXPORT_NAME_COLUMN,
     BookmarkError,
@@ -19,8 +21,6 @@ from onmodel.refine.bookmarks import (
     default_db_path,
     load_bookmark_frames,
 )
-
-from onmodel.errors import InputFormatError
 from onmodel.takes import read_take
 
 

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import stats
+
 from onmodel.refine.embedding import EmbedConfig, Embedding, distances, embed, pca_init
 from onmodel.refine.sampling import Kind
-from scipy import stats
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from onmodel.refine.embedding import MIN_CONFIDENCE, EmbedConfig, Embedding, embed
 from onmodel.refine.previews import previews, ranked_changes, ray_to_edge
-
 from onmodel.schema import INDEX
 
 

@@ -20,12 +20,13 @@ import pytest
 import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from PIL import Image
+
 from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.refine.client import RefineClient, RefineServiceError
 from onmodel.refine.embedding import EmbedConfig
 from onmodel.refine.service import ERROR_CODES, MAX_REQUEST_BYTES, RefineService
 from onmodel.refine.thumbnails import Thumbnailer
-from PIL import Image
 
 
 class Server:

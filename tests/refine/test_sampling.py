@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import stats
+
 from onmodel.refine.sampling import (
     DEFAULT_CHANNELS,
     TAU,
@@ -15,8 +17,6 @@ from onmodel.refine.sampling import (
     sample_s2,
     select_bookmarks,
 )
-from scipy import stats
-
 from onmodel.schema import INDEX
 
 
