@@ -25,7 +25,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 _EPILOG = """\
-host flags (after NAME): --input ENDPOINT, --control ENDPOINT, --source-id ID, --max-rate HZ, --retry-max S, -v.
+host flags (after NAME): --input ENDPOINT, --control ENDPOINT, --source-id ID, --max-rate HZ, --retry-max S,
+--curve-server-key FILE --curve-key FILE (a daemon on another host), -v.
 `onmodel drive NAME --help` lists them with the driver's own flags. Examples:
   onmodel drive --list
   onmodel drive replay take.csv --rate 2 --loop --noise 0.02
@@ -61,6 +62,11 @@ def add_host_arguments(parser: argparse.ArgumentParser) -> None:
                    help="publish at most this many frames per second, coalescing bursts (default: no limit)")
     g.add_argument("--retry-max", metavar="S", type=float, default=5.0,
                    help="longest wait between attempts to reopen an absent device (default: %(default)s)")
+    g.add_argument("--curve-server-key", metavar="FILE",
+                   help="a remote daemon's public CURVE certificate (server.key); needs --curve-key")
+    g.add_argument("--curve-key", metavar="FILE",
+                   help="this driver's CURVE certificate with its secret key (client.key_secret), whose public half "
+                        "is in the daemon's --curve-clients directory")
     g.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
 
 
@@ -86,12 +92,15 @@ def _drive(args: argparse.Namespace) -> int:
 
 
 def _host(name: str, driver: Driver, opts: argparse.Namespace) -> int:
-    from onmodel.drivers.host import Host, HostConfig, default_source_id
+    from onmodel.drivers.host import CurveKeys, Host, HostConfig, default_source_id
 
+    if bool(opts.curve_server_key) != bool(opts.curve_key):
+        raise ConfigError("CURVE needs both --curve-server-key (the daemon's) and --curve-key (this driver's)")
+    curve = CurveKeys.load(opts.curve_server_key, opts.curve_key) if opts.curve_key else None
     try:
         config = HostConfig(input_endpoint=opts.input, control_endpoint=opts.control or None,
                             source_id=opts.source_id or default_source_id(name, os.getpid()),
-                            max_rate_hz=opts.max_rate, retry_max_s=max(opts.retry_max, 0.25))
+                            max_rate_hz=opts.max_rate, retry_max_s=max(opts.retry_max, 0.25), curve=curve)
     except ValueError as err:
         raise ConfigError(str(err)) from err
     stop = threading.Event()

@@ -22,13 +22,15 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import zmq
+import zmq.auth
 from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.errors import DeviceError
+from onmodel.errors import ConfigError, DeviceError
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
 from onmodel.wire import SOURCE_ID_BYTES, RawFrame
 
@@ -36,8 +38,41 @@ log = logging.getLogger(__name__)
 
 #: How long one read may block, so the host notices ``stop`` promptly even when a device is silent.
 POLL_S = 0.1
+_HANDSHAKE_FAILED = (zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+                     | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
 #: Frames queued for a daemon that is slow to read; beyond this the oldest matter less than dropping new ones.
 SEND_HWM = 64
+
+
+@dataclass(frozen=True)
+class CurveKeys:
+    """CURVE keys for a daemon on another host: its public key, and this driver's own key pair (which the daemon's
+    ``--curve-clients`` directory must hold the public half of). Files as ``zmq.auth.create_certificates`` makes."""
+
+    server_public: bytes
+    public: bytes
+    secret: bytes = field(repr=False)
+
+    @classmethod
+    def load(cls, server_key: str | Path, client_key: str | Path) -> CurveKeys:
+        """ConfigError naming the file when one cannot be read or the client file lacks its secret key."""
+        server_public, _ = _certificate(server_key)
+        public, secret = _certificate(client_key)
+        if not secret:
+            raise ConfigError(f"{client_key}: holds no secret key (give this driver's .key_secret file)")
+        return cls(server_public=server_public, public=public, secret=secret)
+
+    def apply(self, sock: zmq.Socket) -> None:
+        sock.curve_serverkey = self.server_public
+        sock.curve_publickey = self.public
+        sock.curve_secretkey = self.secret
+
+
+def _certificate(path: str | Path) -> tuple[bytes, bytes | None]:
+    try:
+        return zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{path}: cannot load CURVE certificate: {err}") from err
 
 
 @dataclass
@@ -53,6 +88,7 @@ class HostConfig:
     control_timeout_s: float = 2.0
     reconnect_ivl_ms: int = 100
     reconnect_ivl_max_ms: int = 2000
+    curve: CurveKeys | None = None
 
     def __post_init__(self) -> None:
         if self.max_rate_hz is not None and (not math.isfinite(self.max_rate_hz) or self.max_rate_hz < 0):
@@ -93,8 +129,10 @@ class ControlForwarder:
     made, and that command is logged as lost (a button press is not worth replaying late).
     """
 
-    def __init__(self, ctx: zmq.Context, endpoint: str, timeout_s: float, stats: HostStats) -> None:
+    def __init__(self, ctx: zmq.Context, endpoint: str, timeout_s: float, stats: HostStats,
+                 curve: CurveKeys | None = None) -> None:
         self._ctx, self._endpoint, self._timeout_ms = ctx, endpoint, int(timeout_s * 1000)
+        self._curve = curve
         self._stats = stats
         self._queue: queue.Queue[str | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="onmodel-control", daemon=True)
@@ -110,6 +148,8 @@ class ControlForwarder:
     def _socket(self) -> zmq.Socket:
         sock = self._ctx.socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
+        if self._curve is not None:
+            self._curve.apply(sock)
         sock.connect(self._endpoint)
         return sock
 
@@ -161,12 +201,14 @@ class Host:
         pub.setsockopt(zmq.RECONNECT_IVL, self.config.reconnect_ivl_ms)
         pub.setsockopt(zmq.RECONNECT_IVL_MAX, self.config.reconnect_ivl_max_ms)
         pub.setsockopt(zmq.LINGER, 500)  # let the last frames out on a clean exit, but never hang on one
-        monitor = pub.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        if self.config.curve is not None:
+            self.config.curve.apply(pub)
+        monitor = pub.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED | _HANDSHAKE_FAILED)
         pub.connect(self.config.input_endpoint)
         log.info("publishing %s as %r to %s", self.driver.name or type(self.driver).__name__, self.config.source_id,
                  self.config.input_endpoint)
         control = (ControlForwarder(self._ctx, self.config.control_endpoint, self.config.control_timeout_s,
-                                    self.stats) if self.config.control_endpoint else None)
+                                    self.stats, self.config.curve) if self.config.control_endpoint else None)
         try:
             self._serve(pub, monitor, control, stop)
         finally:
@@ -298,3 +340,6 @@ class Host:
                 log.info("connected to daemon at %s", where)
             elif event["event"] == zmq.EVENT_DISCONNECTED:
                 log.warning("daemon at %s went away; reconnecting", where)
+            elif event["event"] & _HANDSHAKE_FAILED:
+                log.warning("daemon at %s refused the connection handshake (CURVE keys missing or not allowed?)",
+                            where)

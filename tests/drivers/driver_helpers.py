@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import zmq
+import zmq.auth
 
 from onmodel.wire import RawFrame
 
@@ -27,9 +28,20 @@ class Subscriber:
     send its subscription, and the PUB drops everything meanwhile).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, curve_server: Path | None = None, curve_clients: Path | None = None) -> None:
+        """``curve_server`` (a .key_secret file) and ``curve_clients`` (a directory of allowed public keys) make it
+        a CURVE server, as the daemon is on a remote bind."""
         self._ctx = zmq.Context()
+        self._auth = None
         self._sock = self._ctx.socket(zmq.SUB)
+        if curve_server is not None:
+            from zmq.auth.thread import ThreadAuthenticator
+
+            self._auth = ThreadAuthenticator(self._ctx)
+            self._auth.start()
+            self._auth.configure_curve(domain="*", location=str(curve_clients))
+            self._sock.curve_publickey, self._sock.curve_secretkey = zmq.auth.load_certificate(curve_server)
+            self._sock.curve_server = True
         self._sock.subscribe(b"")
         port = self._sock.bind_to_random_port("tcp://127.0.0.1")
         self.endpoint = f"tcp://127.0.0.1:{port}"
@@ -67,6 +79,8 @@ class Subscriber:
         self._stop.set()
         self._thread.join()
         self._sock.close(linger=0)
+        if self._auth is not None:
+            self._auth.stop()
         self._ctx.term()
 
 

@@ -227,6 +227,41 @@ def test_the_host_publishes_through_daemon_restarts(tmp_path):
     assert log.text().count("connected to daemon") >= 2
 
 
+def test_curve_keys_reach_a_curve_daemon_and_a_stranger_is_refused(tmp_path):
+    import zmq.auth
+
+    keys, allowed = tmp_path / "keys", tmp_path / "allowed"
+    keys.mkdir()
+    allowed.mkdir()
+    server_public, server_secret = zmq.auth.create_certificates(keys, "server")
+    client_public, client_secret = zmq.auth.create_certificates(keys, "client")
+    _, stranger_secret = zmq.auth.create_certificates(keys, "stranger")
+    (allowed / "client.key").write_bytes(Path(client_public).read_bytes())
+    take = tmp_path / "take.csv"
+    _short_take(take, 100)
+    daemon = Subscriber(curve_server=Path(server_secret), curve_clients=allowed)
+    try:
+        for secret, welcome in ((client_secret, True), (stranger_secret, False)):
+            before = len(daemon.snapshot())
+            proc = subprocess.Popen([ONMODEL, "-v", "drive", "replay", str(take), "--loop", "--input", daemon.endpoint,
+                                     "--control", "", "--curve-server-key", server_public, "--curve-key", secret],
+                                    stderr=subprocess.PIPE, text=True, env=host_env())
+            log = LogReader(proc)
+            try:
+                if welcome:
+                    daemon.wait_for(lambda fs, n=before: len(fs) > n + 10, timeout=30)
+                else:
+                    log.wait_for("refused the connection handshake", timeout=30)
+                    assert len(daemon.snapshot()) == before
+            finally:
+                assert _stop(proc) == 0, log.text()
+    finally:
+        daemon.close()
+    out = subprocess.run([ONMODEL, "drive", "replay", str(take), "--curve-key", client_secret], capture_output=True,
+                         text=True, timeout=60, env=host_env())
+    assert out.returncode == 2 and "--curve-server-key" in out.stderr
+
+
 def test_sigint_stops_cleanly(tmp_path, sub):
     take = tmp_path / "take.csv"
     _short_take(take, 100)
