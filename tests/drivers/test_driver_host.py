@@ -262,6 +262,52 @@ def test_curve_keys_reach_a_curve_daemon_and_a_stranger_is_refused(tmp_path):
     assert out.returncode == 2 and "--curve-server-key" in out.stderr
 
 
+def _request(ctx: zmq.Context, endpoint: str, request: dict[str, object]) -> dict[str, object]:
+    req = ctx.socket(zmq.REQ)
+    req.connect(endpoint)
+    try:
+        req.send_json(request)
+        assert req.poll(10_000), f"no reply to {request}"
+        return req.recv_json()  # type: ignore[return-value]
+    finally:
+        req.close(linger=0)
+
+
+def test_a_real_daemon_takes_the_frames_and_the_commands(tmp_path):
+    """The whole path with the daemon process itself: replay -> host -> daemon input; a device command -> control."""
+    ep = {role: f"ipc://{tmp_path / role}" for role in ("input", "output", "control")}
+    daemon = subprocess.Popen([ONMODEL, "daemon", "--no-osc", "--input", ep["input"], "--output", ep["output"],
+                               "--control", ep["control"]], stderr=subprocess.PIPE, text=True, env=host_env())
+    daemon_log = LogReader(daemon)
+    take = tmp_path / "take.csv"
+    _short_take(take, 100)
+    ctx = zmq.Context()
+    driver = None
+    try:
+        daemon_log.wait_for("serving model", timeout=60)
+        driver = subprocess.Popen([ONMODEL, "drive", "replay", str(take), "--loop", "--source-id", "take-1",
+                                   "--input", ep["input"], "--control", ep["control"]],
+                                  stderr=subprocess.PIPE, text=True, env=host_env())
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            stats = json.dumps(_request(ctx, ep["control"], {"cmd": "stats"}))
+            if "take-1" in stats:
+                break
+            time.sleep(0.2)
+        assert "take-1" in stats, daemon_log.lines
+        before = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        host = _run_host(ScriptDriver([DriverFrame(values={}, commands=("mode:toggle",))]), ep["input"],
+                         control=ep["control"])
+        assert host.stats.commands_sent == 1
+        after = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        assert before != after and "off" in (before, after)
+    finally:
+        for proc in (driver, daemon):
+            if proc is not None:
+                assert _stop(proc) == 0
+        ctx.term()
+
+
 def test_sigint_stops_cleanly(tmp_path, sub):
     take = tmp_path / "take.csv"
     _short_take(take, 100)
