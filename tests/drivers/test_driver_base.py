@@ -117,13 +117,20 @@ def test_unknown_declared_channels_fail_at_open():
         d.open()
 
 
-def test_os_errors_become_device_errors_with_their_cause():
-    class Absent(QueueDriver):
-        def _open(self) -> None:
-            raise FileNotFoundError("/dev/hidraw9")
+class Absent(QueueDriver):
+    """A device that is not there: opening raises ``error``."""
 
+    def __init__(self, error: OSError) -> None:
+        super().__init__()
+        self.error = error
+
+    def _open(self) -> None:
+        raise self.error
+
+
+def test_os_errors_become_device_errors_with_their_cause():
     with pytest.raises(DeviceError) as info:
-        Absent().open()
+        Absent(FileNotFoundError("/dev/hidraw9")).open()
     assert isinstance(info.value.__cause__, FileNotFoundError)
     assert isinstance(info.value, OSError)
 
@@ -137,12 +144,8 @@ def test_os_errors_become_device_errors_with_their_cause():
 
 
 def test_a_failed_open_leaves_the_driver_closed_and_close_safe():
-    class Absent(QueueDriver):
-        def _open(self) -> None:
-            raise DeviceError("absent")
-
-    d = Absent()
-    with pytest.raises(DeviceError):
+    d = Absent(DeviceError("absent"))
+    with pytest.raises(DeviceError, match="absent"):
         d.open()
     assert d.closed
     d.close()
