@@ -128,7 +128,9 @@ class BookmarkStore:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             # isolation_level=None: we issue BEGIN/COMMIT ourselves, so each change is exactly one transaction.
-            self._db = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+            # check_same_thread=False: a service may open the store in one thread and serve from another; it is
+            # used by one thread at a time (a store is not for concurrent threads).
+            self._db = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             version = self._db.execute("PRAGMA user_version").fetchone()[0]
