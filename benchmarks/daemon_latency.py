@@ -1,0 +1,174 @@
+"""End-to-end latency driver -> daemon -> subscriber, against the bare pyzmq two-hop floor measured in the same run.
+
+Three real processes each way, on ipc sockets:
+
+* floor:  publisher -> forwarder (SUB recv, PUB send, no work) -> this process (SUB)
+* daemon: publisher -> ``onmodel daemon`` (bundled model, VMC output on) -> this process (SUB)
+
+at 60 Hz, 1 kHz and flat out. Latency is receive time minus the publisher's capture time (one clock: one machine).
+Then throughput with several sources publishing flat out at once, from the daemon's own stats.
+
+    python benchmarks/daemon_latency.py [--quick]
+
+Targets (issue 3): added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def publish(endpoint: str, rate: float, count: int, source: str) -> None:
+    """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``."""
+    from onmodel.wire import RawFrame
+
+    ctx = zmq.Context()
+    pub = ctx.socket(zmq.PUB)
+    pub.setsockopt(zmq.SNDHWM, 100_000)
+    pub.connect(endpoint)
+    time.sleep(0.5)
+    rng = np.random.default_rng(0)
+    faces = rng.random((256, 52)).astype(np.float32)
+    period = 1.0 / rate if rate > 0 else 0.0
+    next_t = time.perf_counter()
+    for seq in range(count):
+        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns()).to_bytes())
+        if period:
+            next_t += period
+            while (delay := next_t - time.perf_counter()) > 0:
+                if delay > 0.002:
+                    time.sleep(delay - 0.001)  # sleep most of the wait, spin the last millisecond for accuracy
+    time.sleep(0.5)
+    pub.close()
+    ctx.term()
+
+
+def forward(inp: str, out: str) -> None:
+    """Role: the floor. recv on a bound SUB, send on a bound PUB, no work at all."""
+    ctx = zmq.Context()
+    sub, pub = ctx.socket(zmq.SUB), ctx.socket(zmq.PUB)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.bind(inp)
+    pub.bind(out)
+    while True:
+        pub.send(sub.recv())
+
+
+def _spawn(*args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, __file__, *args])
+
+
+def _collect(sub: zmq.Socket, expect: int, t_offset: int, timeout_s: float) -> np.ndarray:
+    """Latencies (us) of the frames received until ``expect`` arrived or the stream went quiet for ``timeout_s``."""
+    lat = []
+    while len(lat) < expect and sub.poll(int(timeout_s * 1000)):
+        data = sub.recv()
+        t = time.time_ns()
+        lat.append((t - int.from_bytes(data[t_offset:t_offset + 8], "little")) / 1e3)
+    return np.array(lat)
+
+
+def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -> dict[str, float]:
+    inp, out, ctl = (f"ipc://{tmp}/{kind}-{n}" for n in ("in", "out", "ctl"))
+    if kind == "floor":
+        server = _spawn("--role", "forward", inp, out)
+    else:
+        udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a VMC receiver that never reads: the send is real
+        udp.bind(("127.0.0.1", 0))
+        cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
+               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "--log-level", "warning"]
+        server = subprocess.Popen(cmd + (["--model", model] if model else []))
+    ctx = zmq.Context.instance()
+    sub = ctx.socket(zmq.SUB)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.setsockopt(zmq.RCVHWM, 100_000)
+    sub.connect(out)
+    time.sleep(1.5 if kind == "daemon" else 0.5)
+    pub = _spawn("--role", "publish", inp, str(rate), str(count), "bench")
+    # the floor forwards raw frames (t_capture at byte 48); corrected frames carry it at the same offset
+    lat = _collect(sub, count, 48, timeout_s=3.0)
+    pub.wait()
+    stats = _daemon_stats(ctl) if kind == "daemon" else {}
+    server.terminate()
+    server.wait()
+    sub.close()
+    return {"n": lat.size, "p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+            "dropped": count - lat.size, "superseded": stats.get("drops", {}).get("superseded", 0)}
+
+
+def _daemon_stats(ctl: str) -> dict:
+    from onmodel.daemon.client import ControlClient
+
+    with ControlClient(ctl, timeout_s=3.0) as c:
+        return c.request("stats")
+
+
+def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> tuple[float, float]:
+    """Frames/s the daemon takes in and sends out with ``n_sources`` publishing flat out."""
+    from onmodel.daemon.client import ControlClient
+
+    inp, out, ctl = (f"ipc://{tmp}/tp-{n}" for n in ("in", "out", "ctl"))
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
+           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    daemon = subprocess.Popen(cmd)
+    time.sleep(1.5)
+    pubs = [_spawn("--role", "publish", inp, "0", "100000000", f"src{i}") for i in range(n_sources)]
+    with ControlClient(ctl, timeout_s=5.0) as c:
+        time.sleep(1.5)
+        a = c.request("stats")
+        time.sleep(seconds)
+        b = c.request("stats")
+    for p in pubs:
+        p.terminate()
+        p.wait()
+    daemon.terminate()
+    daemon.wait()
+    dt = b["uptime_s"] - a["uptime_s"]
+    return (b["frames_in"] - a["frames_in"]) / dt, (b["frames_out"] - a["frames_out"]) / dt
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--role", choices=("publish", "forward"))
+    p.add_argument("args", nargs="*")
+    p.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
+    p.add_argument("--model", help="model bundle (default: the bundled model)")
+    a = p.parse_args()
+    if a.role == "publish":
+        return publish(a.args[0], float(a.args[1]), int(a.args[2]), a.args[3])
+    if a.role == "forward":
+        return forward(a.args[0], a.args[1])
+    scale = 0.2 if a.quick else 1.0
+    cases = [("60 Hz", 60.0, int(600 * scale)), ("1 kHz", 1000.0, int(5000 * scale)),
+             ("flat out", 0.0, int(20000 * scale))]
+    tmp = Path(tempfile.mkdtemp(prefix="ombench", dir="/tmp"))
+    print(f"{'case':<9} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
+          f"{'added p50':>10} {'ratio p50':>9}   frames (floor / daemon received, daemon superseded)")
+    for label, rate, count in cases:
+        floor = run_case("floor", rate, count, tmp, a.model)
+        daemon = run_case("daemon", rate, count, tmp, a.model)
+        print(f"{label:<9} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
+              f"{daemon['p99']:>9.0f}us {daemon['p50'] - floor['p50']:>8.0f}us {daemon['p50'] / floor['p50']:>8.2f}x"
+              f"   {floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}", flush=True)
+    for n in (1, 4):
+        fin, fout = throughput(n, 2.0 if a.quick else 4.0, tmp, a.model)
+        print(f"throughput, {n} source(s) flat out: {fin:,.0f} frames/s in, {fout:,.0f} frames/s out "
+              f"(latest wins per source: out <= in)", flush=True)
+    print("targets: added p50 <= 100 us over the floor; daemon p99 <= 1000 us at 1 kHz")
+
+
+if __name__ == "__main__":
+    main()
