@@ -7,7 +7,8 @@ descriptor, wired Xbox 360 XInput, Xbox One GIP) it times, on the same recorded 
 - parse: the layout's parser (bytes -> normalised state);
 - parse+map: parse, then the default mapping (state -> channel weights, press edges -> commands).
 
-Median of 7 runs of N calls each, single thread. The reports are the tests' byte-by-byte builds.
+Best of 7 runs of N calls each (the least disturbed by other processes on a shared machine), single thread.
+The reports are the tests' byte-by-byte builds.
 
     python benchmarks/gamepad_parse.py [--calls 20000]
 """
@@ -15,7 +16,6 @@ Median of 7 runs of N calls each, single thread. The reports are the tests' byte
 from __future__ import annotations
 
 import argparse
-import statistics
 import struct
 import sys
 import timeit
@@ -57,8 +57,7 @@ CASES = [
 
 
 def per_call_us(stmt, calls: int) -> float:
-    runs = timeit.repeat(stmt, number=calls, repeat=7)
-    return statistics.median(runs) / calls * 1e6
+    return min(timeit.repeat(stmt, number=calls, repeat=7)) / calls * 1e6
 
 
 def main() -> int:
@@ -66,7 +65,7 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=20000, help="calls per timing run (default: %(default)s)")
     calls = ap.parse_args().calls
     mapping = load_mapping()
-    print(f"gamepad parse+map, µs per report (median of 7 x {calls} calls); default mapping, "
+    print(f"gamepad parse+map, µs per report (best of 7 x {calls} calls); default mapping, "
           f"{len(mapping.channels)} channels")
     print(f"{'layout':<26} {'baseline':>9} {'parse':>8} {'parse+map':>10} {'ratio':>7}")
     for name, parser, report, fmt in CASES:

@@ -22,6 +22,7 @@ A bad file raises :class:`~onmodel.errors.ConfigError` naming the file and the k
 from __future__ import annotations
 
 import difflib
+import functools
 import re
 import tomllib
 from collections.abc import Callable, Mapping
@@ -89,6 +90,10 @@ class ButtonBinding:
     channels: tuple[tuple[str, float], ...] = ()
     command: str | None = None
 
+    def held(self, state: GamepadState) -> bool:
+        # A canonical name is a plain lookup; only the d-pad's names need GamepadState.pressed.
+        return state.pressed(self.button) if self.button in DPAD_BUTTONS else state.buttons.get(self.button, False)
+
 
 @dataclass(frozen=True)
 class GamepadMapping:
@@ -98,7 +103,7 @@ class GamepadMapping:
     buttons: tuple[ButtonBinding, ...]
     origin: str = "<mapping>"
 
-    @property
+    @functools.cached_property
     def channels(self) -> tuple[str, ...]:
         names = {n for b in self.axes for n, _ in b.channels} | {n for b in self.buttons for n, _ in b.channels}
         return tuple(n for n in ARKIT_NAMES if n in names)
@@ -114,7 +119,7 @@ class GamepadMapping:
                     if v > out[name]:
                         out[name] = v
         for button in self.buttons:
-            if button.channels and state.pressed(button.button):
+            if button.channels and button.held(state):
                 for name, gain in button.channels:
                     v = min(gain, 1.0)
                     if v > out[name]:
@@ -124,8 +129,7 @@ class GamepadMapping:
     def commands(self, previous: GamepadState | None, state: GamepadState) -> tuple[str, ...]:
         """Commands of the buttons pressed in ``state`` that were not pressed in ``previous`` (press edges)."""
         return tuple(b.command for b in self.buttons
-                     if b.command is not None and state.pressed(b.button)
-                     and not (previous is not None and previous.pressed(b.button)))
+                     if b.command is not None and b.held(state) and not (previous is not None and b.held(previous)))
 
 
 # -- loading -------------------------------------------------------------------------------------------------------

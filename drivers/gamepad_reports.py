@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Protocol
@@ -77,6 +77,12 @@ BUTTON_ALIASES: Mapping[str, str] = MappingProxyType({
 })
 
 
+_DPAD_TESTS: Mapping[str, Callable[[tuple[int, int]], bool]] = MappingProxyType({
+    "dpad_up": lambda d: d[1] > 0, "dpad_down": lambda d: d[1] < 0,
+    "dpad_left": lambda d: d[0] < 0, "dpad_right": lambda d: d[0] > 0,
+})
+
+
 def canonical_button(name: str) -> str:
     """The canonical name of a button given by any of its names ("cross" -> "a"); unknown names pass through."""
     return BUTTON_ALIASES.get(name, name)
@@ -101,9 +107,9 @@ class GamepadState:
 
     def pressed(self, name: str) -> bool:
         """Whether a button (any of its names, or ``dpad_up`` …) is held."""
-        if name.startswith("dpad_"):
-            x, y = self.dpad
-            return {"dpad_up": y > 0, "dpad_down": y < 0, "dpad_left": x < 0, "dpad_right": x > 0}.get(name, False)
+        test = _DPAD_TESTS.get(name)
+        if test is not None:
+            return test(self.dpad)
         return self.buttons.get(canonical_button(name), False)
 
     def with_buttons(self, **held: bool) -> GamepadState:
@@ -209,22 +215,22 @@ class XboxHidParser:
 
 # -- Sony DualShock 4 and DualSense --------------------------------------------------------------------------------
 
-_PS_FACE = (("x", 0x10), ("a", 0x20), ("b", 0x40), ("y", 0x80))  # square, cross, circle, triangle (hat nibble below)
-_PS_SHOULDERS = (("lb", 0x01), ("rb", 0x02), ("back", 0x10), ("start", 0x20), ("ls", 0x40), ("rs", 0x80))
-_PS_SYSTEM = (("guide", 0x01), ("touchpad", 0x02), ("mute", 0x04))
+# The three button bytes read as one little-endian number: face (high nibble of the hat byte), shoulders, system.
+_PS_BUTTONS = (("x", 0x10), ("a", 0x20), ("b", 0x40), ("y", 0x80),  # square, cross, circle, triangle
+               ("lb", 0x01 << 8), ("rb", 0x02 << 8), ("back", 0x10 << 8), ("start", 0x20 << 8), ("ls", 0x40 << 8),
+               ("rs", 0x80 << 8), ("guide", 0x01 << 16), ("touchpad", 0x02 << 16))
+_PS_BUTTONS_MUTE = _PS_BUTTONS + (("mute", 0x04 << 16),)
 
 
 def _sony_state(report: bytes, sticks: int, triggers: int, buttons: int, *, mute: bool) -> GamepadState:
     """Fields at the given offsets: 4 uint8 sticks; 2 uint8 triggers; 3 button bytes (hat + face, shoulders, system)."""
-    face, shoulders, system = report[buttons], report[buttons + 1], report[buttons + 2]
-    pressed = _bits(face, _PS_FACE)
-    pressed.update(_bits(shoulders, _PS_SHOULDERS))
-    pressed.update(_bits(system, _PS_SYSTEM if mute else _PS_SYSTEM[:2]))
+    bits = report[buttons] | report[buttons + 1] << 8 | report[buttons + 2] << 16
+    pressed = _bits(bits, _PS_BUTTONS_MUTE if mute else _PS_BUTTONS)
     return GamepadState(
         left_x=axis_centered(report[sticks], 0, 255), left_y=-axis_centered(report[sticks + 1], 0, 255),
         right_x=axis_centered(report[sticks + 2], 0, 255), right_y=-axis_centered(report[sticks + 3], 0, 255),
         left_trigger=report[triggers] / 255.0, right_trigger=report[triggers + 1] / 255.0,
-        buttons=pressed, dpad=hat_to_dpad(face & 0x0F),
+        buttons=pressed, dpad=hat_to_dpad(bits & 0x0F),
     )
 
 
@@ -364,15 +370,15 @@ class GenericHidParser:
         brake, accel = by_usage.get((PAGE_SIMULATION, USAGE_BRAKE)), by_usage.get((PAGE_SIMULATION, USAGE_ACCELERATOR))
         self._lt, self._rt = (brake, accel) if brake or accel else spare
         self._hat = axis(USAGE_HAT)
-        self._buttons = tuple((f"button{f.usage}", f) for f in fields if f.usage_page == PAGE_BUTTON)
-        # The Xbox Series share button and other consumer-page keys, by usage id, for completeness.
-        self._consumer = tuple((f"consumer{f.usage:x}", f) for f in fields if f.usage_page == PAGE_CONSUMER)
         self._min_size = max((f.end_byte(descriptor.uses_report_ids) for f in fields), default=0)
         self._prefix = 1 if descriptor.uses_report_ids else 0
-
-    @property
-    def button_names(self) -> tuple[str, ...]:
-        return tuple(name for name, _ in self._buttons)
+        # Buttons, and the Xbox Series share button and other consumer-page keys by usage id. One-bit fields (all
+        # of them, in practice) are read as bits of the whole report taken as one number.
+        keys = [(f"button{f.usage}", f) for f in fields if f.usage_page == PAGE_BUTTON]
+        keys += [(f"consumer{f.usage:x}", f) for f in fields if f.usage_page == PAGE_CONSUMER]
+        self.button_names = tuple(name for name, _ in keys)
+        self._bit_keys = tuple((name, 8 * self._prefix + f.bit_offset) for name, f in keys if f.bit_size == 1)
+        self._wide_keys = tuple((name, f) for name, f in keys if f.bit_size != 1)
 
     def parse(self, report: bytes) -> GamepadState | None:
         if self._prefix and (not report or report[0] != self.report_id):
@@ -388,7 +394,9 @@ class GenericHidParser:
         def trigger(f: InputField | None) -> float:
             return 0.0 if f is None else axis_unit(f.extract(report, self._prefix), f.logical_min, f.logical_max)
 
-        buttons = {name: bool(f.extract(report, self._prefix)) for name, f in self._buttons + self._consumer}
+        whole = int.from_bytes(report, "little")
+        buttons = {name: bool(whole >> bit & 1) for name, bit in self._bit_keys}
+        buttons.update((name, bool(f.extract(report, self._prefix))) for name, f in self._wide_keys)
         dpad = (0, 0)
         if self._hat is not None:
             span = self._hat.logical_max - self._hat.logical_min + 1

@@ -147,6 +147,7 @@ def test_generic_pad_through_its_descriptor() -> None:
     assert (state.left_x, state.left_y, state.right_x, state.right_y) == (-1.0, -1.0, 1.0, 1.0)
     assert state.dpad == (1, 0)
     assert parser.button_names == tuple(f"button{i}" for i in range(1, 13))
+    assert list(state.buttons) == list(parser.button_names)
     assert {n for n, d in state.buttons.items() if d} == {"button1", "button12"}
     assert parser.parse(generic_report(hat=0x0F)).dpad == (0, 0)  # outside 0..7: the null state
 
