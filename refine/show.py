@@ -123,6 +123,8 @@ def _x0_text(x0: np.ndarray, top: int = 5) -> str:
 def show(face: np.ndarray, out: str | Path, manifold: Any, *, title: str, size: int = 30, seed: int = 0,
          bookmarks: np.ndarray | None = None, thumb_size: int = 160, use_renderer: bool = True) -> Path:
     """Embed the neighbourhood of ``face`` (52,) and write the picture to ``out`` (PNG)."""
+    import GPy  # noqa: F401 - imported before the embedding, so the time in the title is the embedding's own
+
     from onmodel.refine.embedding import EmbedConfig, embed
     from onmodel.refine.previews import previews
     from onmodel.refine.thumbnails import Thumbnailer
