@@ -52,7 +52,7 @@ def test_default_commands_on_press_edges(default) -> None:
     assert default.commands(a_down, idle) == ()
     assert default.commands(idle, y_down) == ("preset:next",)
     assert default.commands(idle, pad(buttons=["x"])) == ("preset:prev",)
-    assert default.commands(idle, pad(buttons=["circle"])) == ("smoothing:toggle",)
+    assert default.commands(idle, pad(buttons=["b"])) == ("smoothing:toggle",)
 
 
 def test_dead_zone_and_rescaling(default) -> None:
