@@ -87,9 +87,9 @@ def _register_project(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def _project(args: argparse.Namespace) -> int:
     import numpy as np
-    from onmodel.projector.manifold import Manifold
 
     from onmodel.errors import ConfigError
+    from onmodel.projector.manifold import Manifold
     from onmodel.takes import read_take, write_take
 
     pins = parse_pins(args.pin)

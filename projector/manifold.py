@@ -34,9 +34,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from onmodel.projector.bundle import DEFAULT_MODEL_DIR, load_bundle
 
 from onmodel.errors import BundleError
+from onmodel.projector.bundle import DEFAULT_MODEL_DIR, load_bundle
 from onmodel.schema import INDEX, N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -93,7 +93,7 @@ class _Workspace:
             pre = np.empty(lead + (g.last.shape[1],), _F32)
             steps.append((np.dot, (h, g.last, pre)))
             steps.append((np.tanh, (pre, self.buf[..., g.slot])))
-        self.steps = tuple(steps)
+        self.run = _runner(tuple(steps), self.x, self.buf, manifold._out)
 
 
 class Manifold:
@@ -173,8 +173,11 @@ class Manifold:
         becomes the closest on-manifold face to ``x`` that agrees (module docstring). Gaze passes through.
         """
         if mode == "project" and not pins:
-            if type(x) is np.ndarray and x.shape == (N_CHANNELS,):  # the daemon's case: skip all generality
-                return self._forward(self._workspace(x), x)
+            if type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case: skip all generality
+                try:
+                    return self._local.ws.run(x)
+                except AttributeError:  # first frame of this thread
+                    return self._forward(self._workspace(x), x)
             x = _as_faces(x)
             return self._forward(self._workspace(x), x)
         return self._correct(_as_faces(x), mode, alpha, pins)[0]
@@ -270,12 +273,7 @@ class Manifold:
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
-        # fmax/fmin, unlike np.clip, send NaN to the bound, and cost one cheap ufunc call each.
-        np.fmax(x, _ZEROS52, ws.x)
-        np.fmin(ws.x, _ONES52, ws.x)
-        for step, args in ws.steps:
-            step(*args)
-        return np.dot(ws.buf, self._out)
+        return ws.run(x)
 
     def _distance(self, ws: _Workspace, y: np.ndarray) -> np.ndarray:
         """Per-region ‖ws.x − y‖ (ws.x holds the clipped input of the last forward)."""
@@ -339,6 +337,22 @@ class Manifold:
 
 _ZEROS52 = np.zeros(N_CHANNELS, _F32)
 _ONES52 = np.ones(N_CHANNELS, _F32)
+_FRAME = (N_CHANNELS,)
+_fmax, _fmin, _dot = np.fmax, np.fmin, np.dot  # module globals: a little cheaper than np.<name> per call
+
+
+def _runner(steps: tuple[tuple[Any, tuple[np.ndarray, ...]], ...], x_buf: np.ndarray, buf: np.ndarray,
+            out: np.ndarray) -> Any:
+    """The forward pass over one workspace as a closure (its arrays are cell variables: the cheapest lookups)."""
+    def run(x: np.ndarray) -> np.ndarray:
+        # fmax/fmin, unlike np.clip, send NaN to the bound, and cost one cheap ufunc call each.
+        _fmax(x, _ZEROS52, x_buf)
+        _fmin(x_buf, _ONES52, x_buf)
+        for step, args in steps:
+            step(*args)
+        return _dot(buf, out)
+
+    return run
 
 
 def _as_faces(x: Any) -> np.ndarray:

@@ -15,9 +15,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from onmodel.projector.manifold import Manifold
 
 from onmodel import __version__
+from onmodel.projector.manifold import Manifold
 from onmodel.schema import N_CHANNELS
 
 #: Opset 17 (ONNX 1.12, 2022): old enough for every engine listed above, and it has all the operators used here.

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from onmodel.projector.bundle import RegionSpec, save_bundle
 
+from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.schema import DEFAULT_REGIONS
 
 

@@ -7,6 +7,9 @@ import shutil
 
 import numpy as np
 import pytest
+from projector_helpers import default_specs, random_weights, write_bundle
+
+from onmodel.errors import BundleError
 from onmodel.projector.bundle import (
     DEFAULT_MODEL_DIR,
     MANIFEST_FILE,
@@ -16,9 +19,6 @@ from onmodel.projector.bundle import (
     region_specs,
     save_bundle,
 )
-from projector_helpers import default_specs, random_weights, write_bundle
-
-from onmodel.errors import BundleError
 from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS
 
 

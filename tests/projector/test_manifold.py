@@ -7,13 +7,13 @@ import threading
 
 import numpy as np
 import pytest
-from onmodel.projector import manifold as manifold_module
-from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
-from onmodel.projector.manifold import PIN_WEIGHT, Manifold
 from projector_helpers import write_bundle
 
 from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes
+from onmodel.projector import manifold as manifold_module
+from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
+from onmodel.projector.manifold import PIN_WEIGHT, Manifold
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
 from onmodel.takes import read_takes
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from projector_helpers import write_bundle
+
 from onmodel.projector.bundle import RegionSpec
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.onnx_export import OPSET, build_graph, export_onnx
-from projector_helpers import write_bundle
-
 from onmodel.schema import DEFAULT_REGIONS
 
 onnx = pytest.importorskip("onnx")

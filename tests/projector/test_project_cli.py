@@ -8,10 +8,10 @@ import sys
 
 import numpy as np
 import pytest
-from onmodel.projector.cli import parse_pins
-from onmodel.projector.manifold import Manifold
 
 from onmodel.paths import bundled_takes
+from onmodel.projector.cli import parse_pins
+from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import read_take
 
