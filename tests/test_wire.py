@@ -119,11 +119,14 @@ def test_encoding_refuses_bad_frames() -> None:
             bad()
 
 
+_SPLICE = st.binary(min_size=1, max_size=16)
+
+
 @settings(max_examples=500, deadline=None)
 @given(st.one_of(st.binary(max_size=2 * MAX_MESSAGE_BYTES),
-                 st.builds(lambda i, b: _patched(GOOD, i % RAW_BYTES, b), st.integers(0, RAW_BYTES), st.binary(min_size=1, max_size=16)),
+                 st.builds(lambda i, b: _patched(GOOD, i % RAW_BYTES, b), st.integers(0, RAW_BYTES), _SPLICE),
                  st.builds(lambda i, b: _patched(corrected().to_bytes(), i % CORRECTED_BYTES, b),
-                           st.integers(0, CORRECTED_BYTES), st.binary(min_size=1, max_size=16))))
+                           st.integers(0, CORRECTED_BYTES), _SPLICE)))
 def test_decoding_garbage_raises_only_protocol_errors(data: bytes) -> None:
     for decode in (RawFrame.from_bytes, CorrectedFrame.from_bytes):
         try:
@@ -133,3 +136,28 @@ def test_decoding_garbage_raises_only_protocol_errors(data: bytes) -> None:
         else:
             again = frame.to_bytes()  # whatever decodes re-encodes to a frame that decodes the same
             assert decode(again).to_bytes() == again
+
+
+def _doc_table(text: str, heading: str) -> list[tuple[int, int, str]]:
+    """(offset, size, field) rows of the table under ``heading`` in docs/protocol.md."""
+    section = text.split(heading, 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    rows = []
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].isdigit():
+            rows.append((int(cells[0]), int(cells[1]), cells[2]))
+    return rows
+
+
+def test_protocol_doc_matches_the_dtypes() -> None:
+    from pathlib import Path
+
+    from onmodel.wire import CORRECTED_DTYPE, RAW_DTYPE
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    header = _doc_table(text, "### Header")
+    for heading, dtype in (("### Raw frame", RAW_DTYPE), ("### Corrected frame", CORRECTED_DTYPE)):
+        documented = header + _doc_table(text, heading)
+        actual = [(dtype.fields[n][1], dtype.fields[n][0].itemsize, n) for n in dtype.names]
+        assert documented == actual
+        assert f"{dtype.itemsize} bytes" in heading + text.split(heading, 1)[1].split("\n", 1)[0]
