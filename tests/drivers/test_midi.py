@@ -15,6 +15,8 @@ import tomllib
 import mido
 import pytest
 import zmq
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from driver_helpers import ONMODEL, JackServer, LogReader, Subscriber, host_env
 
 from onmodel.drivers.midi import MidiDriver
@@ -30,7 +32,7 @@ from onmodel.drivers.midi_mapping import (
     save_mapping,
 )
 from onmodel.errors import ConfigError, DeviceError
-from onmodel.schema import INDEX
+from onmodel.schema import ARKIT_NAMES, INDEX
 
 # -- the mapping file ------------------------------------------------------------------------------------------------
 
@@ -50,6 +52,27 @@ def test_written_mapping_reads_back(tmp_path):
     save_mapping(tmp_path / "m.toml", m)
     assert load_mapping(tmp_path / "m.toml") == m
     assert "midi_channel = 2" in (tmp_path / "m.toml").read_text()  # 1-based in the file
+
+
+_channel_names = st.lists(st.sampled_from(ARKIT_NAMES), min_size=1, max_size=3, unique=True).map(tuple)
+_midi_channel = st.none() | st.integers(0, 15)
+_faders = st.one_of(
+    st.builds(Fader, _channel_names, cc=st.integers(0, 127), midi_channel=_midi_channel, bits=st.just(7),
+              invert=st.booleans()),
+    st.builds(Fader, _channel_names, cc=st.integers(0, 31), midi_channel=_midi_channel, bits=st.just(14)),
+    st.builds(Fader, _channel_names, cc=st.none(), midi_channel=_midi_channel, invert=st.booleans()))
+_buttons = st.one_of(
+    st.builds(Button, st.text(min_size=1, max_size=20), cc=st.integers(0, 127), midi_channel=_midi_channel),
+    st.builds(Button, st.text(min_size=1, max_size=20), note=st.integers(0, 127), midi_channel=_midi_channel))
+
+
+@settings(max_examples=60, deadline=None)
+@given(port=st.text(max_size=20), soft=st.booleans(), controls=st.lists(st.one_of(_faders, _buttons), max_size=8))
+def test_any_mapping_round_trips_through_toml(port, soft, controls):
+    m = MidiMapping(port=port, soft_takeover=soft)
+    for control in controls:  # with_control keeps the mapping free of clashes, as learn mode does
+        m = m.with_control(control)
+    assert parse_mapping(tomllib.loads(dump_mapping(m))) == m
 
 
 @pytest.mark.parametrize("text, needle", [
