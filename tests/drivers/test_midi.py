@@ -15,9 +15,9 @@ import tomllib
 import mido
 import pytest
 import zmq
+from driver_helpers import ONMODEL, JackServer, LogReader, Subscriber, host_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from driver_helpers import ONMODEL, JackServer, LogReader, Subscriber, host_env
 
 from onmodel.drivers.midi import MidiDriver
 from onmodel.drivers.midi_mapper import MidiMapper
