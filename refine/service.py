@@ -175,6 +175,11 @@ class RefineService:
             "bookmark.rename": self.op_bookmark_rename, "bookmark.delete": self.op_bookmark_delete,
         }
 
+    @property
+    def operations(self) -> tuple[str, ...]:
+        """The ``op`` names this service answers."""
+        return tuple(self._ops)
+
     # -- dispatch ------------------------------------------------------------------------------------------------
     def handle_bytes(self, data: bytes) -> bytes:
         """One raw request message to one raw reply message; never raises."""

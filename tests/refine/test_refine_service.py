@@ -269,3 +269,12 @@ def test_no_request_kills_the_service(service: RefineService, op: str, fields: d
     assert isinstance(reply["ok"], bool)
     if not reply["ok"]:
         assert reply["error"]["code"] in ERROR_CODES and reply["error"]["code"] != "internal", reply
+
+
+def test_the_protocol_doc_lists_every_operation_and_error_code(service: RefineService) -> None:
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text(encoding="utf-8")
+    section = doc.split("## Refinement service", 1)[1]
+    for op in service.operations:
+        assert f"`{op}`" in section, op
+    for code in ERROR_CODES:
+        assert f"`{code}`" in section, code
