@@ -18,13 +18,13 @@ from typing import Literal
 
 import numpy as np
 import torch
-from onmodel.projector.balance import DEFAULT_CLUSTERS, DEFAULT_SAMPLES, balance
-from onmodel.projector.bundle import RegionSpec, save_bundle
-from onmodel.projector.split import Block, SplitConfig, holdout_blocks, split_frames
 from torch import nn
 from tqdm import tqdm
 
 from onmodel.errors import ConfigError
+from onmodel.projector.balance import DEFAULT_CLUSTERS, DEFAULT_SAMPLES, balance
+from onmodel.projector.bundle import RegionSpec, save_bundle
+from onmodel.projector.split import Block, SplitConfig, holdout_blocks, split_frames
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS, PASSTHROUGH_REGIONS
 from onmodel.takes import Take
 

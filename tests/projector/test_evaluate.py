@@ -1,0 +1,103 @@
+"""Evaluation on the held-out blocks: the committed default model beats PCA at denoising, the corruptions do what
+they say, the report is written, a model without its corpus is a clear error."""
+
+import json
+
+import numpy as np
+import pytest
+
+from onmodel.errors import BundleError
+from onmodel.paths import bundled_takes
+from onmodel.projector.bundle import DEFAULT_MODEL_DIR
+from onmodel.projector.evaluate import (
+    METRICS_FILE,
+    REPORT_FILE,
+    EvalConfig,
+    conflicting,
+    evaluate,
+    gaussian_noise,
+    held_out,
+    own_nearest_distance,
+    write_report,
+)
+from onmodel.projector.manifold import Manifold
+
+
+@pytest.fixture(scope="module")
+def report():
+    return evaluate(None, bundled_takes(), EvalConfig(random_faces=500))
+
+
+def test_default_model_beats_pca_at_denoising(report):
+    for case in ("gaussian", "conflicting"):
+        d = report.denoising[case]
+        assert d["manifold"] < d["pca"] < d["raw"], case
+        assert report.margin(case) > 0.05, case  # at least 5 % lower error than PCA of the same latent size
+
+
+def test_projection_makes_random_faces_natural_and_sparser(report):
+    r = report.random
+    assert r["natural_manifold"] > 0.3 > r["natural_raw"]
+    assert report.sparsity["random"]["manifold"] < report.sparsity["random"]["raw"]
+    assert report.natural["manifold"] < r["move_manifold"]  # natural faces move less than random ones
+
+
+def test_evaluates_exactly_the_blocks_training_held_out():
+    manifest = Manifold.load().manifest
+    h = held_out(manifest, bundled_takes())
+    blocks = manifest["training"]["holdout"]
+    assert len(h.frames) == sum(b["stop"] - b["start"] for b in blocks)
+    for t in (0, 1):
+        mine = h.index[h.take == t]
+        expected = np.concatenate([np.arange(b["start"], b["stop"]) for b in blocks if b["take"] == t])
+        np.testing.assert_array_equal(mine, expected)
+
+
+def test_gaussian_noise_is_clipped_and_touches_only_the_given_channels():
+    rng = np.random.default_rng(0)
+    x = np.full((200, 52), 0.5, dtype=np.float32)
+    y = gaussian_noise(x, np.arange(10), 0.25, rng)
+    assert y.min() >= 0 and y.max() <= 1
+    assert np.array_equal(y[:, 10:], x[:, 10:])
+    assert 0.2 < float(np.std(y[:, :10] - 0.5)) < 0.3
+
+
+def test_conflicting_activations_switch_on_two_to_four_inactive_channels():
+    rng = np.random.default_rng(0)
+    x = np.zeros((300, 52), dtype=np.float32)
+    x[:, :5] = 0.7  # active already: never chosen
+    channels = np.arange(44)
+    y = conflicting(x, channels, EvalConfig(), rng)
+    changed = y != x
+    assert set(changed.sum(1).tolist()) == {2, 3, 4}
+    assert not changed[:, :5].any() and not changed[:, 44:].any()
+    assert y[changed].min() >= 0.5 and y[changed].max() <= 1.0
+
+
+def test_own_neighbour_distance_skips_temporal_neighbours():
+    manifest = Manifold.load().manifest
+    h = held_out(manifest, bundled_takes())
+    own = own_nearest_distance(h, np.arange(52), exclude=30)
+    assert own.shape == (len(h.frames),) and own.min() > 0  # the frame itself and its near-twins are excluded
+
+
+def test_report_has_all_four_sections_and_figures(report, tmp_path):
+    path = write_report(report, tmp_path / "eval")
+    text = path.read_text()
+    assert path.name == REPORT_FILE
+    for heading in ("## 1. Natural faces", "## 2. Denoising", "## 3. Random faces", "## 4. Sparsity"):
+        assert heading in text
+    for png in ("denoising.png", "nearest_neighbour.png", "channel_error.png", "examples.png"):
+        assert (tmp_path / "eval" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"]({png})" in text
+    metrics = json.loads((tmp_path / "eval" / METRICS_FILE).read_text())
+    assert metrics["margins"]["gaussian"] == pytest.approx(report.margin("gaussian"))
+
+
+def test_missing_or_changed_corpus_is_a_clear_error(tmp_path):
+    with pytest.raises(BundleError, match="alex_rom_3.csv"):
+        evaluate(DEFAULT_MODEL_DIR, [])
+    changed = tmp_path / "alex_rom_3.csv"
+    changed.write_text(bundled_takes()[0].read_text().replace("0.1236470118", "0.1236470119", 1))
+    with pytest.raises(BundleError, match="sha256"):
+        evaluate(DEFAULT_MODEL_DIR, [changed, bundled_takes()[1]])

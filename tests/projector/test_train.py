@@ -1,0 +1,139 @@
+"""Real training on a slice of the bundled corpus: the export matches torch, seeded runs repeat, the grid is recorded,
+the bundle loads and projects, extra (bookmarked) faces count."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from training_helpers import sliced_takes, small_config
+
+from onmodel.errors import ConfigError
+from onmodel.projector.bundle import load_bundle
+from onmodel.projector.manifold import Manifold
+from onmodel.projector.train import CURVE_FILE, RegionDAE, objective, save_model, train
+from onmodel.schema import DEFAULT_REGIONS, INDEX
+
+
+@pytest.fixture(scope="module")
+def takes():
+    return sliced_takes()
+
+
+@pytest.fixture(scope="module")
+def result(takes):
+    return train(takes, small_config(grid={"top": ((7, 4, 7), (10, 5, 10)), "bottom": ((12, 7, 12),)}),
+                 progress=False)
+
+
+@pytest.fixture(scope="module")
+def model_dir(result, tmp_path_factory):
+    return save_model(result, tmp_path_factory.mktemp("model"))
+
+
+def test_model_shapes_and_output_range():
+    model = RegionDAE(15, (7, 4, 7), dropout=0.2).eval()
+    with torch.no_grad():
+        y = model(torch.rand(5, 15))
+    assert y.shape == (5, 15) and float(y.min()) > 0 and float(y.max()) < 1
+    assert [w.shape for w, _ in model.export()] == [(15, 7), (7, 4), (4, 7), (7, 15)]
+
+
+def test_objective_is_mse_plus_lambda_l1():
+    y, t = torch.tensor([[0.5, 0.0]]), torch.tensor([[0.0, 0.0]])
+    assert float(objective(y, t, 0.1)) == pytest.approx(0.125 + 0.1 * 0.25)
+
+
+def test_training_lowers_the_validation_loss(result):
+    for r in result.regions:
+        for f in r.fits:
+            assert len(f.val_loss) == 4 and f.val_loss[-1] < f.val_loss[0]
+
+
+def test_grid_is_recorded_and_the_best_is_chosen(result):
+    t = result.training_section()
+    assert t["width_grid"]["top"] == [[7, 4, 7], [10, 5, 10]]
+    losses = t["validation_loss"]["top"]
+    assert set(losses) == {"7-4-7", "10-5-10"}
+    assert t["chosen"]["top"] == [int(w) for w in min(losses, key=losses.get).split("-")]
+    assert t["chosen"]["bottom"] == [12, 7, 12]
+
+
+def test_bundle_records_the_held_out_blocks(model_dir, result):
+    manifest = json.loads((model_dir / "manifest.json").read_text())
+    hold = manifest["training"]["holdout"]
+    assert hold == [b.to_json() for b in result.holdout] and len(hold) == 2  # one block per 900-frame take
+    assert manifest["training"]["split"]["train_frames"] == result.train_frames
+    assert (model_dir / CURVE_FILE).stat().st_size > 1000
+
+
+def test_numpy_manifold_matches_torch(model_dir, result, takes):
+    """The exported (in, out) matrices reproduce the torch model exactly: the run time sees what training made."""
+    manifold = Manifold.load(model_dir)
+    x = takes[0].weights[::50]
+    y = manifold.project(x)
+    for r in result.regions:
+        idx = [INDEX[n] for n in r.channels]
+        with torch.no_grad():
+            expected = r.best.model(torch.from_numpy(np.ascontiguousarray(x[:, idx]))).numpy()
+        np.testing.assert_allclose(y[:, idx], expected, atol=1e-5)
+    gaze = [INDEX[n] for n in DEFAULT_REGIONS["gaze"]]
+    np.testing.assert_array_equal(y[:, gaze], x[:, gaze])
+    assert y.min() >= 0 and y.max() <= 1
+
+
+def test_same_seed_same_weights(takes, result):
+    again = train(takes, small_config(grid={"top": ((7, 4, 7), (10, 5, 10)), "bottom": ((12, 7, 12),)}),
+                  progress=False)
+    for region, layers in result.weights.items():
+        for (w1, b1), (w2, b2) in zip(layers, again.weights[region], strict=True):
+            np.testing.assert_array_equal(w1, w2)
+            np.testing.assert_array_equal(b1, b2)
+    other = train(takes, small_config(seed=1), progress=False)
+    assert not np.array_equal(other.weights["top"][0][0], result.weights["top"][0][0])
+
+
+def test_the_saved_bundle_round_trips(model_dir, result):
+    manifest, weights = load_bundle(model_dir)
+    assert [r["name"] for r in manifest["regions"]] == ["top", "bottom"]
+    assert manifest["passthrough"] == list(DEFAULT_REGIONS["gaze"])
+    np.testing.assert_array_equal(weights["top"][0][0], result.weights["top"][0][0])
+
+
+def test_extra_faces_pull_the_manifold_toward_them(takes, tmp_path):
+    """A face unlike the corpus, given as a bookmark, is reconstructed much better than without it."""
+    face = np.zeros((1, 52), dtype=np.float32)
+    face[0, [INDEX["jawOpen"], INDEX["mouthSmileLeft"], INDEX["browInnerUp"], INDEX["cheekPuff"]]] = 0.9
+    cfg = small_config(epochs=30, extra_share=0.2)
+    errors = []
+    for i, extra in enumerate((None, face)):
+        r = train(takes, cfg, extra=extra, progress=False)
+        manifold = Manifold.load(save_model(r, tmp_path / str(i)))
+        errors.append(float(np.linalg.norm(manifold.project(face) - face)))
+        if extra is not None:
+            assert r.training_section()["extra_frames"] == 1
+    assert errors[1] < 0.6 * errors[0]
+
+
+def test_missing_grid_is_a_config_error(takes):
+    with pytest.raises(ConfigError):
+        train(takes, small_config(grid={"top": ((7, 4, 7),)}), progress=False)
+
+
+@pytest.mark.slow
+def test_default_model_is_what_onmodel_train_makes_with_the_defaults():
+    """Retrain with the defaults (~50 s): the committed bundle's widths and weights come back. A CPU with other SIMD
+    widths may round differently in the last bits, hence a tolerance rather than equality."""
+    from onmodel.paths import bundled_takes
+    from onmodel.projector.bundle import DEFAULT_MODEL_DIR
+    from onmodel.projector.train import TrainConfig
+    from onmodel.takes import read_takes
+
+    manifest, weights = load_bundle(DEFAULT_MODEL_DIR)
+    result = train(read_takes(bundled_takes()), TrainConfig(), progress=False)
+    assert result.training_section()["chosen"] == manifest["training"]["chosen"]
+    assert result.training_section()["holdout"] == manifest["training"]["holdout"]
+    for region, layers in weights.items():
+        for (w, b), (w2, b2) in zip(layers, result.weights[region], strict=True):
+            np.testing.assert_allclose(w2, w, atol=1e-3)
+            np.testing.assert_allclose(b2, b, atol=1e-3)
