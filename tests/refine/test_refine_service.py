@@ -278,3 +278,11 @@ def test_the_protocol_doc_lists_every_operation_and_error_code(service: RefineSe
         assert f"`{op}`" in section, op
     for code in ERROR_CODES:
         assert f"`{code}`" in section, code
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=300) | st.text(max_size=200).map(str.encode))
+def test_any_bytes_get_a_json_reply(service: RefineService, data: bytes) -> None:
+    reply = json.loads(service.handle_bytes(data))
+    assert isinstance(reply["ok"], bool)
+    assert reply["ok"] or reply["error"]["code"] in ERROR_CODES and reply["error"]["code"] != "internal"
