@@ -7,7 +7,8 @@ descriptor, wired Xbox 360 XInput, Xbox One GIP) it times, on the same recorded 
 - parse: the layout's parser (bytes -> normalised state);
 - parse+map: parse, then the default mapping (state -> channel weights, press edges -> commands).
 
-Best of 7 runs of N calls each (the least disturbed by other processes on a shared machine), single thread.
+CPU time of this process (so time spent descheduled on a shared machine does not count), best of 7 runs of N
+calls each, single thread.
 The reports are the tests' byte-by-byte builds.
 
     python benchmarks/gamepad_parse.py [--calls 20000]
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import struct
 import sys
+import time
 import timeit
 from pathlib import Path
 
@@ -57,7 +59,7 @@ CASES = [
 
 
 def per_call_us(stmt, calls: int) -> float:
-    return min(timeit.repeat(stmt, number=calls, repeat=7)) / calls * 1e6
+    return min(timeit.repeat(stmt, number=calls, repeat=7, timer=time.process_time)) / calls * 1e6
 
 
 def main() -> int:
@@ -65,7 +67,7 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=20000, help="calls per timing run (default: %(default)s)")
     calls = ap.parse_args().calls
     mapping = load_mapping()
-    print(f"gamepad parse+map, µs per report (best of 7 x {calls} calls); default mapping, "
+    print(f"gamepad parse+map, µs per report (process CPU time, best of 7 x {calls} calls); default mapping, "
           f"{len(mapping.channels)} channels")
     print(f"{'layout':<26} {'baseline':>9} {'parse':>8} {'parse+map':>10} {'ratio':>7}")
     for name, parser, report, fmt in CASES:
