@@ -271,7 +271,8 @@ class RefineService:
         }
         if with_map:
             out["map"] = {"distance": _floats(emb.distance_map, 5), "min": float(emb.distance_map.min()),
-                          "max": float(emb.distance_map.max()), "rows": "v", "columns": "u"}
+                          "max": float(emb.distance_map.max()), "confidence": _floats(emb.confidence_map, 3),
+                          "rows": "v", "columns": "u"}
         return out
 
     def op_embed(self, req: dict[str, Any]) -> dict[str, Any]:

@@ -75,6 +75,8 @@ def test_embed_decode_previews_on_a_real_socket(client: RefineClient, expressive
     e = client.embed(expressive[0], size=30)
     assert e["embedding"].startswith("e") and len(e["samples"]) >= 28
     assert np.array(e["map"]["distance"]).shape == (64, 64)
+    conf = np.array(e["map"]["confidence"])
+    assert conf.shape == (64, 64) and conf.min() >= 0 and conf.max() <= 1 and conf.max() > 0.9
     kinds = {s["kind"] for s in e["samples"]}
     assert {"X0", "S1", "S2"} <= kinds and any(s["projected"] for s in e["samples"])
     hit = client.decode(e["embedding"], e["x0_point"])
