@@ -30,7 +30,7 @@ class BundleError(OnmodelError, ValueError):
 
 
 class ProtocolError(OnmodelError, ValueError):
-    """A wire message cannot be decoded: wrong size, unknown version, bad values. ``reason`` is a short tag for stats."""
+    """A wire message cannot be decoded (wrong size, unknown version, bad values); ``reason`` is a tag for stats."""
 
     def __init__(self, message: str, *, reason: str = "malformed") -> None:
         self.reason = reason

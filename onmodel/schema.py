@@ -6,8 +6,8 @@ shapes differently; the maps here are tables, so retargeting is a lookup, never 
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from types import MappingProxyType
-from typing import Iterable, Mapping
 
 #: Apple ARKit ``ARFaceAnchor.BlendShapeLocation`` names, in Apple's enum order.
 ARKIT_NAMES: tuple[str, ...] = (

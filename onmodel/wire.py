@@ -14,6 +14,7 @@ with synchronised clocks, across hosts. Decoding validates everything and raises
 
 from __future__ import annotations
 
+import struct
 import time
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -46,32 +47,55 @@ class Mode(IntEnum):
     PINNED = 3
 
 
-_HEADER = [
-    ("magic", "S4"),
-    ("version", "<u1"),
-    ("kind", "<u1"),
-    ("schema", "<u2"),
-    ("source", f"S{SOURCE_ID_BYTES}"),
-    ("seq", "<u8"),
-    ("t_capture_ns", "<u8"),
-    ("mask", "<u8"),
+# The layout, one table: (field, struct code, count). Both the numpy dtypes (for clients decoding batches with
+# np.frombuffer, and for the protocol doc's test) and the struct codecs (the fast path) are built from it.
+_HEADER_FIELDS = [
+    ("magic", "4s", 1),
+    ("version", "B", 1),
+    ("kind", "B", 1),
+    ("schema", "H", 1),
+    ("source", f"{SOURCE_ID_BYTES}s", 1),
+    ("seq", "Q", 1),
+    ("t_capture_ns", "Q", 1),
+    ("mask", "Q", 1),
 ]
-RAW_DTYPE = np.dtype(_HEADER + [("weights", "<f4", (N_CHANNELS,))])
-CORRECTED_DTYPE = np.dtype(_HEADER + [
-    ("mode", "<u1"),
-    ("n_regions", "<u1"),
-    ("_reserved", "<u2"),
-    ("alpha", "<f4"),
-    ("t_in_ns", "<u8"),
-    ("t_out_ns", "<u8"),
-    ("distance_raw", "<f4", (MAX_REGIONS,)),
-    ("distance_corrected", "<f4", (MAX_REGIONS,)),
-    ("raw", "<f4", (N_CHANNELS,)),
-    ("corrected", "<f4", (N_CHANNELS,)),
-])
-HEADER_BYTES = np.dtype(_HEADER).itemsize
+_RAW_FIELDS = _HEADER_FIELDS + [("weights", "f", N_CHANNELS)]
+_CORRECTED_FIELDS = _HEADER_FIELDS + [
+    ("mode", "B", 1),
+    ("n_regions", "B", 1),
+    ("_reserved", "H", 1),
+    ("alpha", "f", 1),
+    ("t_in_ns", "Q", 1),
+    ("t_out_ns", "Q", 1),
+    ("distance_raw", "f", MAX_REGIONS),
+    ("distance_corrected", "f", MAX_REGIONS),
+    ("raw", "f", N_CHANNELS),
+    ("corrected", "f", N_CHANNELS),
+]
+_NUMPY_CODES = {"B": "<u1", "H": "<u2", "Q": "<u8", "f": "<f4"}
+
+
+def _dtype(fields: list[tuple[str, str, int]]) -> np.dtype:
+    def numpy_code(code: str) -> str:
+        return f"S{code[:-1]}" if code.endswith("s") else _NUMPY_CODES[code]
+    return np.dtype([(name, numpy_code(code), (count,)) if count > 1 else (name, numpy_code(code))
+                     for name, code, count in fields])
+
+
+def _struct(fields: list[tuple[str, str, int]]) -> struct.Struct:
+    return struct.Struct("<" + "".join(f"{count}{code}" if count > 1 else code for _, code, count in fields))
+
+
+RAW_DTYPE = _dtype(_RAW_FIELDS)
+CORRECTED_DTYPE = _dtype(_CORRECTED_FIELDS)
+HEADER_BYTES = _dtype(_HEADER_FIELDS).itemsize
 RAW_BYTES = RAW_DTYPE.itemsize
 CORRECTED_BYTES = CORRECTED_DTYPE.itemsize
+_HEADER = _struct(_HEADER_FIELDS)
+# The scalar fields of a corrected frame after the header; its float arrays follow, read with np.frombuffer.
+_CORRECTED_SCALARS = _struct(_CORRECTED_FIELDS[len(_HEADER_FIELDS):len(_HEADER_FIELDS) + 6])
+_DISTANCES_AT = HEADER_BYTES + _CORRECTED_SCALARS.size
+assert _struct(_RAW_FIELDS).size == RAW_BYTES and _struct(_CORRECTED_FIELDS).size == CORRECTED_BYTES
 
 
 def _encode_source(source: str) -> bytes:
@@ -86,6 +110,14 @@ def _weights(values: np.ndarray | list[float], name: str) -> np.ndarray:
     if arr.shape != (N_CHANNELS,):
         raise ValueError(f"{name} must have shape ({N_CHANNELS},), got {arr.shape}")
     return arr
+
+
+def _trusted(cls: type, **fields: object) -> object:
+    """An instance from already-validated decoded fields, skipping ``__post_init__`` (the decode hot path)."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(obj, name, value)
+    return obj
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,18 +138,16 @@ class RawFrame:
             raise ValueError(f"mask must fit in {N_CHANNELS} bits, got {self.mask:#x}")
 
     def to_bytes(self) -> bytes:
-        rec = np.zeros((), RAW_DTYPE)
-        _fill_header(rec, Kind.RAW, self.source, self.seq, self.t_capture_ns, self.mask, self.schema)
-        rec["weights"] = self.weights
-        return rec.tobytes()
+        return _pack_header(Kind.RAW, self.source, self.seq, self.t_capture_ns, self.mask, self.schema) \
+            + self.weights.astype("<f4", copy=False).tobytes()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> "RawFrame":
-        rec = _check(data, Kind.RAW, RAW_DTYPE)
-        weights = rec["weights"].astype(np.float32)
+    def from_bytes(cls, data: bytes) -> RawFrame:
+        source, seq, t_capture_ns, mask = _check(data, Kind.RAW, RAW_BYTES)
+        weights = np.frombuffer(data, "<f4", N_CHANNELS, HEADER_BYTES).astype(np.float32)
         _check_finite(weights, "weights")
-        return cls(source=_decode_source(rec), seq=int(rec["seq"]), weights=weights, mask=int(rec["mask"]),
-                   t_capture_ns=int(rec["t_capture_ns"]), schema=int(rec["schema"]))
+        return _trusted(cls, source=source, seq=seq, weights=weights, mask=mask, t_capture_ns=t_capture_ns,
+                        schema=SCHEMA_ARKIT52)
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,83 +186,67 @@ class CorrectedFrame:
         return int(np.count_nonzero(~np.isnan(self.distance_raw)))
 
     def to_bytes(self) -> bytes:
-        rec = np.zeros((), CORRECTED_DTYPE)
-        _fill_header(rec, Kind.CORRECTED, self.source, self.seq, self.t_capture_ns, self.mask, self.schema)
-        rec["mode"] = int(self.mode)
-        rec["n_regions"] = self.n_regions
-        rec["alpha"] = self.alpha
-        rec["t_in_ns"] = self.t_in_ns
-        rec["t_out_ns"] = self.t_out_ns
-        rec["distance_raw"] = self.distance_raw
-        rec["distance_corrected"] = self.distance_corrected
-        rec["raw"] = self.raw
-        rec["corrected"] = self.corrected
-        return rec.tobytes()
+        return b"".join((
+            _pack_header(Kind.CORRECTED, self.source, self.seq, self.t_capture_ns, self.mask, self.schema),
+            _CORRECTED_SCALARS.pack(int(self.mode), self.n_regions, 0, self.alpha, self.t_in_ns, self.t_out_ns),
+            self.distance_raw.tobytes(), self.distance_corrected.tobytes(), self.raw.tobytes(),
+            self.corrected.tobytes(),
+        ))
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> "CorrectedFrame":
-        rec = _check(data, Kind.CORRECTED, CORRECTED_DTYPE)
+    def from_bytes(cls, data: bytes) -> CorrectedFrame:
+        source, seq, t_capture_ns, mask = _check(data, Kind.CORRECTED, CORRECTED_BYTES)
+        mode, _, _, alpha, t_in_ns, t_out_ns = _CORRECTED_SCALARS.unpack_from(data, HEADER_BYTES)
         try:
-            mode = Mode(int(rec["mode"]))
+            mode = Mode(mode)
         except ValueError:
-            raise ProtocolError(f"unknown mode {int(rec['mode'])}", reason="bad_mode") from None
-        raw, corrected = rec["raw"].astype(np.float32), rec["corrected"].astype(np.float32)
+            raise ProtocolError(f"unknown mode {mode}", reason="bad_mode") from None
+        floats = np.frombuffer(data, "<f4", 2 * MAX_REGIONS + 2 * N_CHANNELS, _DISTANCES_AT).astype(np.float32)
+        raw, corrected = floats[2 * MAX_REGIONS:-N_CHANNELS], floats[-N_CHANNELS:]
         _check_finite(raw, "raw")
         _check_finite(corrected, "corrected")
-        return cls(source=_decode_source(rec), seq=int(rec["seq"]), raw=raw, corrected=corrected,
-                   distance_raw=rec["distance_raw"].copy(), distance_corrected=rec["distance_corrected"].copy(),
-                   mode=mode, alpha=float(rec["alpha"]), mask=int(rec["mask"]),
-                   t_capture_ns=int(rec["t_capture_ns"]), t_in_ns=int(rec["t_in_ns"]),
-                   t_out_ns=int(rec["t_out_ns"]), schema=int(rec["schema"]))
+        return _trusted(cls, source=source, seq=seq, raw=raw, corrected=corrected,
+                        distance_raw=floats[:MAX_REGIONS], distance_corrected=floats[MAX_REGIONS:2 * MAX_REGIONS],
+                        mode=mode, alpha=alpha, mask=mask, t_capture_ns=t_capture_ns, t_in_ns=t_in_ns,
+                        t_out_ns=t_out_ns, schema=SCHEMA_ARKIT52)
 
 
-def _fill_header(rec: np.ndarray, kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int,
-                 schema: int) -> None:
-    rec["magic"] = MAGIC
-    rec["version"] = VERSION
-    rec["kind"] = int(kind)
-    rec["schema"] = schema
-    rec["source"] = _encode_source(source)
-    rec["seq"] = seq
-    rec["t_capture_ns"] = t_capture_ns
-    rec["mask"] = mask
+def _pack_header(kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int, schema: int) -> bytes:
+    return _HEADER.pack(MAGIC, VERSION, int(kind), schema, _encode_source(source), seq, t_capture_ns, mask)
 
 
-def _check(data: bytes, kind: Kind, dtype: np.dtype) -> np.ndarray:
-    """Validate the header and size of ``data`` and view it as one record of ``dtype``."""
+def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
+    """Validate the header and size of ``data``; return its (source, seq, t_capture_ns, mask)."""
     if len(data) < HEADER_BYTES:
         raise ProtocolError(f"message of {len(data)} bytes is shorter than the {HEADER_BYTES}-byte header",
                             reason="short")
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}", reason="oversized")
-    if data[:4] != MAGIC:
-        raise ProtocolError(f"bad magic {bytes(data[:4])!r}, expected {MAGIC!r}", reason="bad_magic")
-    version, got_kind = data[4], data[5]
+    magic, version, got_kind, schema, source, seq, t_capture_ns, mask = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise ProtocolError(f"bad magic {magic!r}, expected {MAGIC!r}", reason="bad_magic")
     if version != VERSION:
         raise ProtocolError(f"unsupported protocol version {version} (this build speaks {VERSION})",
                             reason="bad_version")
     if got_kind != kind:
         raise ProtocolError(f"expected message kind {int(kind)} ({kind.name}), got {got_kind}", reason="bad_kind")
-    if len(data) != dtype.itemsize:
-        raise ProtocolError(f"{kind.name} message must be {dtype.itemsize} bytes, got {len(data)}",
-                            reason="bad_size")
-    rec = np.frombuffer(data, dtype=dtype, count=1)[0]
-    if int(rec["schema"]) != SCHEMA_ARKIT52:
-        raise ProtocolError(f"unknown schema id {int(rec['schema'])}", reason="bad_schema")
-    if int(rec["mask"]) > ALL_CHANNELS_MASK:
-        raise ProtocolError(f"mask {int(rec['mask']):#x} sets bits beyond channel {N_CHANNELS - 1}",
-                            reason="bad_mask")
-    return rec
+    if len(data) != size:
+        raise ProtocolError(f"{kind.name} message must be {size} bytes, got {len(data)}", reason="bad_size")
+    if schema != SCHEMA_ARKIT52:
+        raise ProtocolError(f"unknown schema id {schema}", reason="bad_schema")
+    if mask > ALL_CHANNELS_MASK:
+        raise ProtocolError(f"mask {mask:#x} sets bits beyond channel {N_CHANNELS - 1}", reason="bad_mask")
+    return _decode_source(source), seq, t_capture_ns, mask
 
 
-def _decode_source(rec: np.ndarray) -> str:
+def _decode_source(padded: bytes) -> str:
     try:
-        source = bytes(rec["source"]).decode("utf-8")
+        source = padded.rstrip(b"\x00").decode("utf-8")
     except UnicodeDecodeError:
         raise ProtocolError("source id is not UTF-8", reason="bad_source") from None
     if not source:
         raise ProtocolError("empty source id", reason="bad_source")
-    if "\x00" in source:  # numpy strips trailing NULs only: one inside the id is padding gone wrong
+    if "\x00" in source:  # only trailing NULs are padding: one inside the id is padding gone wrong
         raise ProtocolError("source id holds a NUL byte before its end", reason="bad_source")
     return source
 
