@@ -183,8 +183,9 @@ def generic_report(x: int = 0x80, y: int = 0x80, z: int = 0x80, rz: int = 0x80, 
 class FakeHidDevice:
     """The surface of ``hid.device`` the driver uses, replaying a script of reports.
 
-    A script item is report bytes, None (one read in which nothing comes), or an exception instance to raise from
-    ``read`` (an unplug). When the script runs out, reads time out (return ``[]``), as a quiet pad does.
+    A script item is report bytes, None (one read in which nothing comes), a float (that many seconds in which
+    nothing comes), or an exception instance to raise from ``read`` (an unplug). When the script runs out, reads
+    time out (return ``[]``), as a quiet pad does.
     """
 
     def __init__(self, script: list[Any], descriptor: bytes | None = None) -> None:
@@ -193,6 +194,7 @@ class FakeHidDevice:
         self.opened_path: bytes | None = None
         self.nonblocking = False
         self.closed = False
+        self._quiet_until = 0.0
 
     def open_path(self, path: bytes) -> None:
         self.opened_path = path
@@ -209,7 +211,12 @@ class FakeHidDevice:
     def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
         if self.closed:
             raise ValueError("not open")
-        item = self.script.popleft() if self.script else None
+        if time.monotonic() < self._quiet_until:
+            item = None
+        else:
+            item = self.script.popleft() if self.script else None
+            if isinstance(item, float):
+                self._quiet_until, item = time.monotonic() + item, None
         if isinstance(item, BaseException):
             raise item
         if item is not None:

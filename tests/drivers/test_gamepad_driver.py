@@ -150,9 +150,9 @@ def test_unplug_mid_stream_then_replug() -> None:
 
 def test_host_publishes_on_zeromq_forwards_commands_and_survives_replug(caplog) -> None:
     caplog.set_level(logging.INFO, logger="onmodel.drivers")
-    quiet = [None] * 25  # ~0.5 s without reports, during which the driver's keep-alives repeat the face
-    first = FakeHidDevice([ds4_usb(ly=0xFF), *quiet, ds4_usb(ly=0xFF, face=CROSS), *quiet, OSError("read error")])
-    second = FakeHidDevice([ds4_usb(ry=0x00), *quiet])
+    quiet = 0.3  # seconds without reports, during which the driver's keep-alives repeat the face
+    first = FakeHidDevice([ds4_usb(ly=0xFF), quiet, ds4_usb(ly=0xFF, face=CROSS), quiet, OSError("read error")])
+    second = FakeHidDevice([ds4_usb(ry=0x00)])
     driver = GamepadDriver(backend="hid", hid_api=FakeHid([DS4], [first, second], absent_polls=1),
                            keepalive_s=0.03)
 
