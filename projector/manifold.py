@@ -45,8 +45,8 @@ MODES = ("project", "off", "blend")
 #: Weight of a pinned channel against 1 for the others in the latent fit: the fit all but meets the pins, the rest of
 #: the region follows the input as closely as the manifold allows.
 PIN_WEIGHT = 100.0
-#: Levenberg–Marquardt iterations of the pinned fit (latent spaces have a handful of dimensions: it converges fast).
-PIN_ITERATIONS = 25
+#: Most Levenberg–Marquardt iterations of the pinned fit; it stops earlier once no frame improves.
+PIN_ITERATIONS = 50
 
 _F32 = np.float32
 
@@ -58,6 +58,7 @@ class _Region:
     layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (W (in, out), b (out,)) float32, forward order
     encoder_layers: int
     hidden_activation: str                            # "relu" or "linear"; the last layer is sigmoid
+    layers64: tuple[tuple[np.ndarray, np.ndarray], ...]  # the same in float64, for the pinned fit
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,9 @@ class Manifold:
         self._regions = {
             r["name"]: _Region(name=r["name"], index=np.array([INDEX[c] for c in r["channels"]], dtype=np.intp),
                                layers=tuple(weights[r["name"]]), encoder_layers=int(r["encoder_layers"]),
-                               hidden_activation=r["layers"][0]["activation"])
+                               hidden_activation=r["layers"][0]["activation"],
+                               layers64=tuple((w.astype(np.float64), b.astype(np.float64))
+                                              for w, b in weights[r["name"]]))
             for r in manifest["regions"]
         }
         self.regions: tuple[str, ...] = tuple(self._regions)
@@ -180,7 +183,7 @@ class Manifold:
                     return self._forward(self._workspace(x), x)
             x = _as_faces(x)
             return self._forward(self._workspace(x), x)
-        return self._correct(_as_faces(x), mode, alpha, pins)[0]
+        return self._correct(_as_faces(x), mode, alpha, pins)
 
     def distance(self, x: Any) -> np.ndarray:
         """Distance to the manifold per region, ``‖x_R − P_R(x)‖``: (n_regions,) or (n, n_regions)."""
@@ -199,7 +202,7 @@ class Manifold:
             y = self._forward(ws, x)
             d_in = self._distance(ws, y)
             return y, d_in, self._distance(ws, self._forward(ws, y))
-        corrected, projected = self._correct(x, mode, alpha, pins)
+        corrected = self._correct(x, mode, alpha, pins)
         d_in = self._distance(ws, self._forward(ws, x))
         if mode == "off" and not pins:
             return corrected, d_in, d_in.copy()
@@ -281,9 +284,8 @@ class Manifold:
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
 
-    def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """(corrected, projected) for any mode and pins."""
+    def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None) -> np.ndarray:
+        """The corrected face for any mode and pins (the general path of :meth:`project`)."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
         if mode == "blend":
@@ -292,7 +294,7 @@ class Manifold:
         xc = _clip(x).astype(_F32)
         xc[..., pin_index] = pin_values
         if mode == "off":
-            return xc, xc
+            return xc
         projected = self._forward(self._workspace(xc), xc)
         for reg in self._regions.values():
             local = np.flatnonzero(np.isin(reg.index, pin_index))
@@ -300,10 +302,10 @@ class Manifold:
                 projected[..., reg.index] = self._fit_pinned(reg, xc[..., reg.index], local)
         projected[..., pin_index] = pin_values
         if mode == "project":
-            return projected, projected
+            return projected
         out = ((1.0 - alpha) * xc + alpha * projected).astype(_F32)
         out[..., pin_index] = pin_values
-        return out, projected
+        return out
 
     def _fit_pinned(self, reg: _Region, target: np.ndarray, pinned: np.ndarray) -> np.ndarray:
         """decode(z*) (…, m) for z* minimising Σ w (decode(z) − target)², w = PIN_WEIGHT on ``pinned`` (local)."""
@@ -311,25 +313,43 @@ class Manifold:
         t = np.atleast_2d(target).astype(np.float64)
         w = np.ones(t.shape[1])
         w[pinned] = PIN_WEIGHT
-        decoder = [(a.astype(np.float64), b.astype(np.float64)) for a, b in reg.layers[reg.encoder_layers:]]
-        z = _run(t, [(a.astype(np.float64), b.astype(np.float64)) for a, b in reg.layers[:reg.encoder_layers]],
-                 reg.hidden_activation, last_sigmoid=False).astype(np.float64)
+        encoder, decoder = reg.layers64[:reg.encoder_layers], reg.layers64[reg.encoder_layers:]
+        # The encoder's last activation bounds the latent space its codes live in (ReLU: z >= 0); the search stays
+        # there, so decode(z) remains a face the manifold actually produces.
+        nonneg = reg.hidden_activation == "relu"
+        z = _run(t, encoder, reg.hidden_activation, last_sigmoid=False)
         y, jac = _decode_with_jacobian(z, decoder, reg.hidden_activation)
         loss = ((y - t) ** 2 * w).sum(axis=1)
-        lam = np.ones(len(z))
-        eye = np.eye(z.shape[1])
+        lam = np.full(len(z), 1e-3)
+        live = np.ones(len(z), dtype=bool)  # rows still improving
         for _ in range(PIN_ITERATIONS):
-            jw = jac * w                                       # (n, k, m)
-            a = jw @ jac.transpose(0, 2, 1)                    # (n, k, k) Gauss–Newton matrix
-            g = (jw @ (y - t)[..., None])[..., 0]              # (n, k) half-gradient
-            step = -np.linalg.solve(a + lam[:, None, None] * eye, g[..., None])[..., 0]
-            y_new, jac_new = _decode_with_jacobian(z + step, decoder, reg.hidden_activation)
-            loss_new = ((y_new - t) ** 2 * w).sum(axis=1)
-            better = loss_new < loss
-            z[better] += step[better]
-            y[better], jac[better], loss[better] = y_new[better], jac_new[better], loss_new[better]
-            lam = np.where(better, lam * 0.3, lam * 10.0)
-            if np.abs(step).max() < 1e-7:
+            jw = jac[live] * w                                      # (n, k, m)
+            a = jw @ jac[live].transpose(0, 2, 1)                   # (n, k, k) Gauss–Newton matrix
+            g = (jw @ (y[live] - t[live])[..., None])[..., 0]       # (n, k) half-gradient
+            diag = np.arange(a.shape[1])
+            if nonneg:
+                # Projected Gauss–Newton: a code at 0 whose gradient pushes it below 0 stays put this step.
+                held = (z[live] <= 0.0) & (g > 0.0)
+                a[held[:, :, None] | held[:, None, :]] = 0.0
+                a[:, diag, diag] += held
+                g[held] = 0.0
+            # Marquardt damping, scaled per latent axis, plus a ridge for axes a dead ReLU leaves flat.
+            a[:, diag, diag] *= 1.0 + lam[live, None]
+            a[:, diag, diag] += 1e-9
+            z_new = z[live] - np.linalg.solve(a, g[..., None])[..., 0]
+            if nonneg:
+                np.maximum(z_new, 0.0, out=z_new)
+            y_new, jac_new = _decode_with_jacobian(z_new, decoder, reg.hidden_activation)
+            loss_new = ((y_new - t[live]) ** 2 * w).sum(axis=1)
+            rows = np.flatnonzero(live)
+            better = loss_new < loss[rows]
+            gain = np.where(better, loss[rows] - loss_new, 0.0)
+            ok = rows[better]
+            z[ok], y[ok], jac[ok], loss[ok] = z_new[better], y_new[better], jac_new[better], loss_new[better]
+            lam[rows] = np.where(better, lam[rows] * 0.3, lam[rows] * 10.0)
+            # Done: an accepted step that gained (almost) nothing, or damping so high no step is left to take.
+            live[rows[(better & (gain <= 1e-6 * (1.0 + loss[rows]))) | (lam[rows] > 1e6)]] = False
+            if not live.any():
                 break
         out = y.astype(_F32)
         return out[0] if single else out
@@ -381,24 +401,23 @@ def _run(h: np.ndarray, layers: Any, hidden_activation: str, *, last_sigmoid: bo
     return h
 
 
-def _decode_with_jacobian(z: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]], hidden_activation: str
-                          ) -> tuple[np.ndarray, np.ndarray]:
-    """decode(z) (n, m) and its Jacobian (n, k, m), ``J[n, i, j] = ∂y_j/∂z_i``, by forward-mode differentiation."""
-    h = z
-    jac = np.broadcast_to(np.eye(z.shape[1]), (len(z), z.shape[1], z.shape[1]))
+def _decode_with_jacobian(z: np.ndarray, layers: Any, hidden_activation: str) -> tuple[np.ndarray, np.ndarray]:
+    """decode(z) (n, m) and its Jacobian (n, k, m), ``J[n, i, j] = ∂y_j/∂z_i``, by forward-mode differentiation
+    through the decoder's layers [(W, b)] (hidden ``hidden_activation``, sigmoid output)."""
+    h, jac = z, None
     for i, (w, b) in enumerate(layers):
         pre = h @ w + b
-        jac = jac @ w
+        jac = w[None] if jac is None else jac @ w  # ∂pre/∂z, (n or 1, k, out)
         if i == len(layers) - 1:
             h = _sigmoid(pre)
-            jac = jac * (h * (1.0 - h))[:, None, :]
+            slope = h * (1.0 - h)
         elif hidden_activation == "relu":
-            active = pre > 0
-            h = np.where(active, pre, 0.0)
-            jac = jac * active[:, None, :]
+            slope = (pre > 0).astype(pre.dtype)
+            h = pre * slope
         else:
-            h = pre
-    return h, np.ascontiguousarray(jac)
+            h, slope = pre, np.ones_like(pre)
+        jac = jac * slope[:, None, :]
+    return h, jac
 
 
 def _check_alpha(alpha: Any) -> float:

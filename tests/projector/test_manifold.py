@@ -322,11 +322,17 @@ def test_default_model_moves_corrupted_frames_toward_their_originals(default_mod
 
 @needs_default
 def test_default_model_pins_on_real_frames(default_model, held_out):
-    frames = held_out[::40]
-    pins = {"jawOpen": 0.6, "browInnerUp": 0.4}
-    y = default_model.project(frames, pins=pins)
-    assert np.all(y[:, INDEX["jawOpen"]] == np.float32(0.6)) and np.all(y[:, INDEX["browInnerUp"]] == np.float32(0.4))
-    # Pinning a channel to the value the frame already has changes the frame less than projecting it does.
-    own = {"jawOpen": float(frames[0, INDEX["jawOpen"]])}
-    assert _mean_norm(default_model.project(frames[0], pins=own) - frames[0]) <= \
-        _mean_norm(default_model.project(frames[0]) - frames[0]) + 0.05
+    frames = held_out[::10]
+    for pins in ({"jawOpen": 0.6}, {"mouthSmileLeft": 0.7, "mouthSmileRight": 0.7}):
+        y = default_model.project(frames, pins=pins)
+        for name, value in pins.items():
+            assert np.all(y[:, INDEX[name]] == np.float32(value))
+        # The fit moves the rest of the region along with the pins: the face ends nearer the manifold than
+        # projecting and then overwriting the pinned channels would leave it.
+        naive = default_model.project(frames)
+        for name, value in pins.items():
+            naive[:, INDEX[name]] = value
+        bottom = default_model.regions.index("bottom")
+        assert default_model.distance(y)[:, bottom].mean() < 0.95 * default_model.distance(naive)[:, bottom].mean()
+        top = default_model.region_indices("top")
+        np.testing.assert_array_equal(y[:, top], default_model.project(frames)[:, top])
