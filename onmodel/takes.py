@@ -129,7 +129,7 @@ def read_takes(paths: Iterable[str | Path]) -> list[Take]:
 def write_take(path: str | Path, take: Take, weights: np.ndarray | None = None) -> None:
     """Write ``take`` in the format it was read in, with its timecodes and untouched columns.
 
-    ``weights`` (n_frames, 52) overrides ``take.weights``. Values equal to the take's own (as float32) are written
+    ``weights`` (n_frames, 52) overrides ``take.weights``. Values equal (as float32) to what was read are written
     from ``source_values``, so a channel the caller did not change comes back exactly as it was read.
     """
     new = np.asarray(take.weights if weights is None else weights, dtype=np.float32)
@@ -139,8 +139,9 @@ def write_take(path: str | Path, take: Take, weights: np.ndarray | None = None) 
     if not np.all(np.isfinite(new)):
         raise ValueError("weights must be finite")
     values = np.clip(new, 0.0, 1.0).astype(np.float64)
-    if take.source_values is not None:
-        untouched = new == take.weights
+    if take.source_values is not None and take.source_values.shape == new.shape:
+        # Compared with the source itself, not take.weights, which a caller may have changed in place.
+        untouched = new == take.source_values.astype(np.float32)
         values[untouched] = take.source_values[untouched]
     if take.timecodes is not None and len(take.timecodes) != n:
         raise ValueError(f"take has {len(take.timecodes)} timecodes for {n} frames")

@@ -21,7 +21,10 @@ Pinned channels. Given pins ``{name: value}``, a region holding pins gets the on
 to the input with the pins set, found in the region's latent space: Levenberg–Marquardt (damped Gauss–Newton) on
 ``Σ w_c (decode(z)_c − target_c)²`` with ``w = PIN_WEIGHT`` on pinned channels and 1 elsewhere, started at
 ``z = encode(target)``, using the decoder's exact Jacobian (hand-written forward-mode differentiation through the small
-MLP). The pinned values are then written back exactly. Regions without pins are projected as usual.
+MLP). The search stays in the range the encoder produces (ReLU codes: ``z ≥ 0``, by projected steps), so ``decode(z)``
+is a face the manifold really makes. The pinned values are then written back exactly; regions without pins are
+projected as usual. This costs a few milliseconds per frame (tens of small numpy steps), against microseconds for a
+plain projection.
 """
 
 from __future__ import annotations

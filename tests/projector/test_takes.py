@@ -138,6 +138,13 @@ def test_write_with_new_weights_keeps_format_and_untouched_columns(tmp_path, row
     assert first.split(",")[header.split(",").index("JawOpen")] == "0.5000000000"
 
 
+def test_weights_changed_in_place_are_written(tmp_path, rows):
+    take = read_take(_write(tmp_path, _livelink_text(rows)))
+    take.weights[:, INDEX["tongueOut"]] = 0.25
+    write_take(tmp_path / "out.csv", take)
+    assert np.all(read_take(tmp_path / "out.csv").weights[:, INDEX["tongueOut"]] == 0.25)
+
+
 def test_take_built_in_memory_writes_the_livelink_layout(tmp_path, rows):
     take = Take(weights=rows.astype(np.float32), format="livelink",
                 timecodes=[f"00:00:00:{k:02d}.000" for k in range(5)],
