@@ -8,10 +8,10 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
-from collections.abc import Iterator
 
 from onmodel.errors import ConfigError
 

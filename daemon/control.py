@@ -6,10 +6,11 @@ Bad requests get an error reply, never an exception: the daemon keeps serving wh
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
-from typing import Any, Protocol
 from collections.abc import Callable
+from typing import Any, Protocol
 
 from onmodel import __version__
 from onmodel.daemon.filter import FrameFilter
@@ -72,7 +73,7 @@ class ControlHandler:
             "smoothing:off": lambda r: self._smoothing(enabled=False),
         }
         for mode in ("off", "project", "blend", "pinned"):
-            self._commands[f"mode:{mode}"] = lambda r, m=mode: self._apply_mode(m)
+            self._commands[f"mode:{mode}"] = functools.partial(self._mode_command, mode)
 
     def handle_bytes(self, data: bytes) -> bytes | None:
         """The encoded reply to one raw request (None: the reply comes later)."""
@@ -97,6 +98,9 @@ class ControlHandler:
             return None
         log.debug("control: %s -> ok", cmd)
         return {"ok": True, **result}
+
+    def _mode_command(self, mode: str, request: dict[str, Any]) -> Reply:
+        return self._apply_mode(mode)
 
     def _mode(self) -> str:
         return self.target.filter.config.mode

@@ -14,6 +14,7 @@ A model reload loads in a background thread and is swapped in between two frames
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import threading
@@ -125,6 +126,7 @@ class DaemonService:
             raise
         self._poller.register(self._sockets["input"], zmq.POLLIN)
         self._poller.register(self._sockets["control"], zmq.POLLIN)
+        gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
 
@@ -181,7 +183,7 @@ class DaemonService:
                     log.warning("reload requested while one is in progress: ignored")
             if self._loading is not None and not self._loading.is_alive():
                 self._finish_reload()
-            events = dict(self._poller.poll(self._poll_timeout_ms()))
+            events = dict(self._poller.poll(int(self._poll_timeout_ms())))
             now = time.time_ns()
             if inp in events:
                 self._tick(now)
@@ -193,7 +195,7 @@ class DaemonService:
 
     def _poll_timeout_ms(self) -> float:
         now = time.time_ns()
-        timeout = float(IDLE_POLL_MS)
+        timeout: float = IDLE_POLL_MS
         if self._loading is not None:
             timeout = 5.0
         if self.merger.easing(now):
@@ -207,11 +209,9 @@ class DaemonService:
         sock = self._sockets["input"]
         newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
         n = 0
-        while n < self.config.endpoints.input_hwm:
-            try:
-                msg = sock.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                break
+        # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
+        while n < self.config.endpoints.input_hwm and sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            msg = sock.recv()
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
                 while sock.getsockopt(zmq.RCVMORE):
