@@ -3,9 +3,9 @@
 One :class:`Renderer` owns a pyrender scene with one primitive per material (skin with painted brows and lips, mouth
 and eye sockets, gums and tongue, teeth, sclera, iris with pupils, lashes); ICT's see-through helper meshes (lacrimal
 fluid, eye blend, eye occlusion, the corneas) are left out. Each frame evaluates the rig, recomputes normals, lights
-the vertices (:mod:`onmodel.viewer.shading`) and rewrites the vertex buffers in place (``glBufferSubData``); pyrender
-then draws with its flat shader. The meshes are built once, which is what makes a live view fast enough on a software
-rasteriser.
+the vertices (:mod:`onmodel.viewer.shading`) and rewrites the vertex buffers in place (same buffer objects, fresh
+storage); pyrender then draws with its flat shader. The meshes are built once, which is what makes a live view fast
+enough on a software rasteriser.
 
 pyrender 0.1.45 pitfalls met here: colour vectors given as Python ints are read as 0–255 (so ``(1, 1, 1)`` is 1/255:
 the "lights 20× too dark" seen before the project) and ``metallicFactor`` defaults to 1 (a mirror without diffuse
@@ -197,8 +197,9 @@ class Renderer:
 
         vertices = self.rig.evaluate(weights, base=self.base, out=self._vertices)
         normals = self._normals(vertices)
-        positions = vertices[self._draw]
-        colours = shade(positions, normals[self._draw], self._albedo, self._specular, self._shininess, self.eye)
+        positions = np.take(vertices, self._draw, axis=0)
+        colours = shade(positions, np.take(normals, self._draw, axis=0), self._albedo, self._specular,
+                        self._shininess, self.eye)
         if not self._ready:
             self._first_draw()
         self._offscreen._platform.make_current()
@@ -206,7 +207,9 @@ class Renderer:
             p.interleaved[:, 0:3] = positions[p.rows]
             p.interleaved[:, 3:6] = colours[p.rows]
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, p.primitive._buffers[0])
-            GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, p.interleaved.nbytes, p.interleaved)
+            # Respecify the whole store ("orphaning") rather than glBufferSubData: the driver hands the buffer
+            # fresh memory instead of waiting for the last frame's draw to release it (3x slower on llvmpipe).
+            GL.glBufferData(GL.GL_ARRAY_BUFFER, p.interleaved.nbytes, p.interleaved, GL.GL_STREAM_DRAW)
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
 
     def draw(self) -> np.ndarray:

@@ -1,6 +1,6 @@
 """A blendshape rig loaded from a bundle (see :mod:`onmodel.viewer.rig_import`), evaluated for ARKit frames.
 
-Evaluation is f = b0 + Σ_k w_k (b_k − b0): the deltas of all shapes live in one dense (3·n_moving, n_shapes) float32
+Evaluation is f = b0 + Σ_k w_k (b_k − b0): the deltas of all shapes live in one dense (n_shapes, 3·n_moving) float32
 matrix over the vertices that any shape moves, so a frame is one matrix-vector product plus a scatter. Identities
 (other faces on the same topology) change the base: b0' = b0 + Σ_i c_i (identity_i − b0); expressions then add on top.
 Normals are area-weighted face normals summed per vertex (a sparse incidence product), recomputed every frame.
@@ -80,14 +80,28 @@ class VertexNormals:
 
         self.triangles = np.asarray(triangles, np.int64)
         m = len(self.triangles)
+        self._corners = self.triangles.ravel()
         self._incidence = sparse.csr_matrix(
-            (np.ones(3 * m, np.float32), (self.triangles.ravel(), np.repeat(np.arange(m), 3))),
-            shape=(n_vertices, m))
+            (np.ones(3 * m, np.float32), (self._corners, np.repeat(np.arange(m), 3))), shape=(n_vertices, m))
+        # Scratch buffers, reused every frame: fresh large temporaries cost page faults on every call.
+        self._corner_xyz = np.empty((m, 3, 3), np.float32)
+        self._a, self._b, self._face = (np.empty((m, 3), np.float32) for _ in range(3))
 
     def __call__(self, vertices: np.ndarray) -> np.ndarray:
         """Unit normals (n_vertices, 3) float32 of ``vertices`` (n_vertices, 3); zero where no triangle touches."""
-        corners = vertices[self.triangles]  # (n_triangles, 3, 3)
-        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        # np.take is several times faster than fancy indexing here; the cross product is written out for the same
+        # reason (np.cross spends more time reshaping than multiplying).
+        corners = self._corner_xyz
+        np.take(np.asarray(vertices, np.float32), self._corners, axis=0, out=corners.reshape(-1, 3))
+        a, b, face = self._a, self._b, self._face
+        np.subtract(corners[:, 1], corners[:, 0], out=a)
+        np.subtract(corners[:, 2], corners[:, 0], out=b)
+        np.multiply(a[:, 1], b[:, 2], out=face[:, 0])
+        face[:, 0] -= a[:, 2] * b[:, 1]
+        np.multiply(a[:, 2], b[:, 0], out=face[:, 1])
+        face[:, 1] -= a[:, 0] * b[:, 2]
+        np.multiply(a[:, 0], b[:, 1], out=face[:, 2])
+        face[:, 2] -= a[:, 1] * b[:, 0]
         normals = np.asarray(self._incidence @ face, np.float32)
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         return normals
@@ -139,14 +153,15 @@ class Rig:
 
     @staticmethod
     def _dense_basis(arrays: dict[str, np.ndarray], prefix: str) -> tuple[np.ndarray, np.ndarray]:
-        """(moving vertices (n_moving,), basis (3·n_moving, n_shapes) float32) with rows x0, y0, z0, x1, ..."""
+        """(moving vertices (n_moving,), basis (n_shapes, 3·n_moving) float32): row k holds shape k's deltas as
+        x0, y0, z0, x1, ... (shape-major: ``w @ basis`` streams the matrix once, in order)."""
         offsets, vertices = arrays[f"{prefix}_offsets"], arrays[f"{prefix}_vertices"].astype(np.int64)
         deltas = arrays[f"{prefix}_deltas"].astype(np.float32)
         moving, row = np.unique(vertices, return_inverse=True)
         shape = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-        basis = np.zeros((len(moving), 3, len(offsets) - 1), np.float32)
-        basis[row, :, shape] = deltas
-        return moving, basis.reshape(len(moving) * 3, -1)
+        basis = np.zeros((len(offsets) - 1, len(moving), 3), np.float32)
+        basis[shape, row] = deltas
+        return moving, basis.reshape(len(offsets) - 1, -1)
 
     @property
     def n_vertices(self) -> int:
@@ -175,7 +190,7 @@ class Rig:
         c = np.asarray(coefficients, np.float32).ravel()
         if c.shape != (len(self.identity_names),):
             raise ValueError(f"this rig has {len(self.identity_names)} identity shapes, got {c.size} coefficients")
-        base[self.identity_moving] += (self.identity_basis @ c).reshape(-1, 3)
+        base[self.identity_moving] += (c @ self.identity_basis).reshape(-1, 3)
         return base
 
     def evaluate_shapes(self, weights: np.ndarray, base: np.ndarray | None = None,
@@ -191,7 +206,7 @@ class Rig:
         base = self.neutral if base is None else base
         if out is None:
             out = base.copy()
-        out[self.moving] = base[self.moving] + (self.basis @ w).reshape(-1, 3)
+        out[self.moving] = np.take(base, self.moving, axis=0) + (w @ self.basis).reshape(-1, 3)
         return out
 
     def evaluate(self, arkit: np.ndarray, base: np.ndarray | None = None, out: np.ndarray | None = None
@@ -202,7 +217,7 @@ class Rig:
     def shape_delta(self, k: int) -> np.ndarray:
         """The dense delta (n_vertices, 3) float32 of shape ``k`` (b_k − b0)."""
         delta = np.zeros_like(self.neutral)
-        delta[self.moving] = self.basis[:, k].reshape(-1, 3)
+        delta[self.moving] = self.basis[k].reshape(-1, 3)
         return delta
 
     def part_triangles(self, name: str) -> np.ndarray:
