@@ -85,6 +85,7 @@ class _Workspace:
         self.buf[..., -1] = 1.0
         self.x = self.buf[..., s:s + N_CHANNELS]
         self.diff = np.empty(lead + (N_CHANNELS,), _F32)
+        self.moves = np.empty((2,) + lead + (N_CHANNELS,), _F32)
         steps: list[tuple[Any, tuple[np.ndarray, ...]]] = []
         for g in manifold._groups:
             h = self.buf[..., s:]  # [x | 1]
@@ -202,9 +203,16 @@ class Manifold:
         x = _as_faces(x)
         ws = self._workspace(x)
         if mode == "project" and not pins:
-            y = self._forward(ws, x)
-            d_in = self._distance(ws, y)
-            return y, d_in, self._distance(ws, self._forward(ws, y))
+            # Both distances in one go: moves (2, ..., 52) -> squared norms per region -> sqrt.
+            moves = ws.moves
+            y = ws.run(x)
+            np.subtract(ws.x, y, out=moves[0])
+            y2 = ws.run(y)
+            np.subtract(y, y2, out=moves[1])
+            np.multiply(moves, moves, out=moves)
+            d = np.sqrt(np.dot(moves.reshape(-1, N_CHANNELS), self._membership))  # as 2-D: one BLAS call
+            d = d.reshape(2, *y.shape[:-1], len(self.regions))
+            return y, d[0], d[1]
         corrected = self._correct(x, mode, alpha, pins)
         d_in = self._distance(ws, self._forward(ws, x))
         if mode == "off" and not pins:
@@ -407,10 +415,11 @@ def _run(h: np.ndarray, layers: Any, hidden_activation: str, *, last_sigmoid: bo
 def _decode_with_jacobian(z: np.ndarray, layers: Any, hidden_activation: str) -> tuple[np.ndarray, np.ndarray]:
     """decode(z) (n, m) and its Jacobian (n, k, m), ``J[n, i, j] = ∂y_j/∂z_i``, by forward-mode differentiation
     through the decoder's layers [(W, b)] (hidden ``hidden_activation``, sigmoid output)."""
-    h, jac = z, None
+    h = z
+    jac = np.eye(z.shape[1])[None]  # ∂h/∂z, (1 or n, k, width of h)
     for i, (w, b) in enumerate(layers):
         pre = h @ w + b
-        jac = w[None] if jac is None else jac @ w  # ∂pre/∂z, (n or 1, k, out)
+        jac = jac @ w  # ∂pre/∂z
         if i == len(layers) - 1:
             h = _sigmoid(pre)
             slope = h * (1.0 - h)
