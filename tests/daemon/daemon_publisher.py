@@ -30,7 +30,7 @@ def main() -> int:
     p.add_argument("--value", type=float, default=0.5)
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--count", type=int, default=0)
-    p.add_argument("--hwm", type=int, default=1000)
+    p.add_argument("--hwm", type=int, default=64)  # what the driver host sets (drivers/host.py SEND_HWM)
     args = p.parse_args()
     names = ARKIT_NAMES if args.channels == "all" else args.channels.split(",")
     idx = np.array([index_of(n) for n in names])

@@ -241,27 +241,32 @@ def test_fuzzed_malformed_frames_leave_the_daemon_serving(bundle: Path) -> None:
 
 
 def test_overload_keeps_latency_bounded_and_counts_drops(bundle: Path) -> None:
+    def latency_ms(n: int) -> float:
+        samples = []
+        for _ in range(n):
+            f = _fresh(sub)
+            samples.append((time.time_ns() - f.t_capture_ns) / 1e6)
+        return float(np.median(samples))
+
     with Daemon(bundle, "--osc", "127.0.0.1:9") as d, FrameSubscriber(d.output) as sub:
         time.sleep(0.3)
         floods = [Publisher(d.input, f"flood{i}", "--rate", "0", env=d.env) for i in range(3)]
         try:
+            time.sleep(1.0)
+            early = latency_ms(20)
             time.sleep(3.0)
-            latencies = []
-            for _ in range(50):
-                f = _fresh(sub)
-                latencies.append((time.time_ns() - f.t_capture_ns) / 1e6)
+            late = latency_ms(20)
             stats = d.ctl("stats")
         finally:
             for p in floods:
                 p.stop()
         assert stats["drops"].get("superseded", 0) > 0  # latest wins: older frames counted, not hidden
-        lost = sum(s["lost"] for s in stats["sources"].values())
         superseded = sum(s["superseded"] for s in stats["sources"].values())
         assert superseded == stats["drops"]["superseded"]
-        assert stats["frames_out"] < stats["frames_in"]
-        # Bounded: a frame is never more than a tick's drain behind, however long the flood lasts (a generous bound
-        # on a shared 2-core machine; unbounded queueing would reach seconds after 3 s of flood).
-        assert np.median(latencies) < 100.0, (np.median(latencies), lost)
+        assert stats["frames_out"] < stats["frames_in"] / 5
+        # Bounded: latency does not grow with the length of the flood (unbounded queueing would add seconds in 3 s),
+        # and stays well under a second even on a loaded shared 2-core machine.
+        assert late < 2 * early + 50.0 and late < 500.0, (early, late)
         assert d.alive()
 
 
