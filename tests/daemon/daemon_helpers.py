@@ -77,6 +77,8 @@ class Daemon:
                 return self
             except DaemonUnreachable:
                 continue
+        self.proc.kill()  # never leave a daemon behind a failed test
+        self.proc.wait()
         raise RuntimeError(f"daemon did not answer within {timeout_s} s:\n{self.log_text()}")
 
     def ctl(self, cmd: str, **fields: Any) -> dict[str, Any]:

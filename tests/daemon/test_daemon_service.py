@@ -441,3 +441,18 @@ def test_up_runs_bounded_on_the_bundled_model_with_the_replay_driver() -> None:
     final = lines[-1]
     assert final.startswith("onmodel up: stopped") and "frames in" in final and "distance to the manifold" in final
     assert not any(p.name in ("input", "output", "control") for p in (runtime / "onmodel").iterdir())
+
+
+def test_unknown_source_flood_is_capped(bundle: Path) -> None:
+    with Daemon(bundle, "--max-sources", "4", "--stale-policy", "hold") as d:
+        ctx = zmq.Context.instance()
+        pub = ctx.socket(zmq.PUB)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        for i in range(500):
+            pub.send(RawFrame(f"intruder-{i}", 0, np.full(52, 0.1, np.float32)).to_bytes())
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] >= 500 and s)
+        assert len(stats["sources"]) == 4  # tracked sources never exceed the cap
+        assert stats["drops"]["source_cap"] == 496
+        assert "source_cap" in d.log_text() and d.log_text().count("dropped input (source_cap)") < 20  # rate-limited
+        pub.close()
