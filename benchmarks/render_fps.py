@@ -21,28 +21,12 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from viewer_timing import best_median_ms  # noqa: E402
 
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
 from onmodel.viewer.render import Renderer  # noqa: E402
 from onmodel.viewer.shading import shade  # noqa: E402
-
-REPEATS = 3
-
-
-def _best_median_ms(fn, frames: np.ndarray) -> float:
-    """Best of REPEATS medians (the machine is shared: take the least disturbed pass)."""
-    for w in frames[:5]:
-        fn(w)
-    best = np.inf
-    for _ in range(REPEATS):
-        times = []
-        for w in frames:
-            t0 = time.perf_counter()
-            fn(w)
-            times.append(time.perf_counter() - t0)
-        best = min(best, float(np.median(times)))
-    return best * 1000
 
 
 def rebuild_each_frame(r: Renderer):
@@ -137,24 +121,24 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; {len(frames)} frames at {size}x{size}")
 
     r = Renderer(width=size, height=size)
-    t_inplace = _best_median_ms(r.render, frames)
-    t_update = _best_median_ms(r.update, frames)
-    t_draw = _best_median_ms(lambda w: r.draw(), frames)
+    t_inplace = best_median_ms(r.render, frames)
+    t_update = best_median_ms(r.update, frames)
+    t_draw = best_median_ms(lambda w: r.draw(), frames)
     from PIL import Image
 
     def snapshot(w: np.ndarray) -> None:
         Image.fromarray(r.render(w)).save(io.BytesIO(), format="PNG")
 
-    t_snap = _best_median_ms(snapshot, frames[:20])
+    t_snap = best_median_ms(snapshot, frames[:20])
     r.close()
 
     r2 = Renderer(width=size, height=size)
     r2.render(frames[0])
-    t_rebuild = _best_median_ms(rebuild_each_frame(r2), frames)
+    t_rebuild = best_median_ms(rebuild_each_frame(r2), frames)
     r2.close()
 
     r3, pbr = pbr_msaa_frame(size, size)
-    t_pbr = _best_median_ms(pbr, frames[:20])
+    t_pbr = best_median_ms(pbr, frames[:20])
     r3.close()
 
     from onmodel.wire import CorrectedFrame

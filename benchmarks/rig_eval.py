@@ -8,32 +8,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from viewer_timing import best_median_ms  # noqa: E402
 
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
 from onmodel.viewer.rig import Rig, VertexNormals  # noqa: E402
-
-REPEATS = 3
-
-
-def _median_ms(fn, frames: np.ndarray) -> float:
-    """The best of REPEATS medians over the frames: the machine is shared, so take the least disturbed pass."""
-    for w in frames[:20]:  # warm up
-        fn(w)
-    best = np.inf
-    for _ in range(REPEATS):
-        times = []
-        for w in frames:
-            t0 = time.perf_counter()
-            fn(w)
-            times.append(time.perf_counter() - t0)
-        best = min(best, float(np.median(times)))
-    return best * 1000
 
 
 def main() -> None:
@@ -57,11 +40,11 @@ def main() -> None:
         return rig.evaluate_shapes(w, out=out)
 
     assert np.abs(naive(shape_frames[5]) - vectorised(shape_frames[5])).max() < 1e-4
-    t_naive = _median_ms(naive, shape_frames)
-    t_vec = _median_ms(vectorised, shape_frames)
+    t_naive = best_median_ms(naive, shape_frames)
+    t_vec = best_median_ms(vectorised, shape_frames)
     normals = VertexNormals(rig.triangles, rig.n_vertices)
     evaluated = [rig.evaluate_shapes(w) for w in shape_frames]
-    t_normals = _median_ms(normals, evaluated)
+    t_normals = best_median_ms(normals, evaluated)
     print(f"rig: {rig.n_vertices} vertices, {len(rig.triangles)} triangles, {rig.n_shapes} shapes, "
           f"{len(rig.moving)} moving vertices; {len(frames)} frames of {bundled_takes()[0].name}")
     print(f"naive per-shape loop (baseline): {t_naive:8.2f} ms/frame")

@@ -80,9 +80,18 @@ class FrameSource:
         self.endpoint, self.stats = endpoint, stats
 
     def latest(self, timeout_s: float) -> CorrectedFrame | None:
-        """Wait up to ``timeout_s`` for a message, then drain the queue and return the newest valid frame."""
-        if not self._sock.poll(int(timeout_s * 1000)):
-            return None
+        """Wait up to ``timeout_s`` for a valid frame, then drain the queue and return the newest one."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            newest = self._drain()
+            if newest is not None:
+                return newest
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._sock.poll(max(1, int(left * 1000))):
+                return None
+
+    def _drain(self) -> CorrectedFrame | None:
+        """Every message queued now; the newest valid frame among them (None when none was valid)."""
         newest: CorrectedFrame | None = None
         while True:
             try:

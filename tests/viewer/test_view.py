@@ -129,3 +129,46 @@ def test_nothing_to_show_is_a_clear_error(tmp_path: Path) -> None:
     done = subprocess.run(_onmodel("view", "--timeout", "0.5"), capture_output=True, text=True, env=env,
                           timeout=60)
     assert done.returncode == 2 and "--snapshot" in done.stderr and "Traceback" not in done.stderr
+
+
+WINDOW_CHECK = """
+import numpy as np, pyglet
+from pyglet import gl
+from onmodel.viewer.render import Renderer
+from onmodel.viewer.view import Window
+r = Renderer(width=128, height=128)
+img = r.render(np.zeros(52, np.float32))
+w = Window(128, 128)
+w.show(img)
+w._window.switch_to()
+w._window.clear()
+pyglet.image.ImageData(128, 128, "RGB", np.ascontiguousarray(img[::-1]).tobytes()).blit(0, 0)
+out = (gl.GLubyte * (128 * 128 * 3))()
+gl.glReadPixels(0, 0, 128, 128, gl.GL_RGB, gl.GL_UNSIGNED_BYTE, out)
+shown = np.frombuffer(bytes(out), np.uint8).reshape(128, 128, 3)[::-1]
+assert np.array_equal(shown, img), "the window differs from the offscreen render"
+assert (r.render(np.eye(52, dtype=np.float32)[17]) != img).any()  # EGL rendering still works beside the window
+w.close()
+r.close()
+print("ok")
+"""
+
+
+def test_window_shows_the_offscreen_render(tmp_path: Path) -> None:
+    """With a display (a real X server: Xvfb), the window shows exactly the offscreen render."""
+    import shutil
+
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("Xvfb is not installed (apt install xvfb)")
+    display = f":{90 + os.getpid() % 100}"
+    server = subprocess.Popen([xvfb, display, "-screen", "0", "640x480x24"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        done = subprocess.run([sys.executable, "-c", WINDOW_CHECK], capture_output=True, text=True,
+                              env=dict(_env(tmp_path), DISPLAY=display), timeout=120)
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr
