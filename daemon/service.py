@@ -20,13 +20,14 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import zmq
 
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlHandler, encode_reply
+from onmodel.daemon.encode import CorrectedEncoder
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
 from onmodel.daemon.merge import Merger
@@ -40,7 +41,6 @@ from onmodel.wire import (
     RAW_BYTES,
     SOURCE_ID_BYTES,
     VERSION,
-    CorrectedFrame,
     Kind,
     RawFrame,
 )
@@ -105,6 +105,7 @@ class DaemonService:
         self._loaded: Manifold | Exception | None = None
         self._reply_pending = False
         self._stream = config.stream
+        self._encoder = CorrectedEncoder(config.stream)
 
     # --- lifecycle
     def open(self) -> None:
@@ -210,7 +211,7 @@ class DaemonService:
         newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
         n = 0
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
-        while n < self.config.endpoints.input_hwm and sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        while n < self.config.endpoints.input_hwm and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
             msg = sock.recv()
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
@@ -277,10 +278,9 @@ class DaemonService:
         c = self.filter(x, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
-        frame = CorrectedFrame(source=self._stream, seq=self._seq, raw=c.raw, corrected=c.corrected,
-                               distance_raw=c.distance_raw, distance_corrected=c.distance_corrected, mode=c.mode,
-                               alpha=c.alpha, mask=mask, t_capture_ns=t_capture, t_in_ns=t_in, t_out_ns=t_out)
-        self._sockets["output"].send(frame.to_bytes(), zmq.NOBLOCK, copy=False)
+        data = self._encoder.encode(self._seq, c.raw, c.corrected, c.distance_raw, c.distance_corrected, c.mode,
+                                    c.alpha, mask, t_capture, t_in, t_out)
+        self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
         if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)
         if "corrected" in self.recorders:

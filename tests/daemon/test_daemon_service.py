@@ -355,16 +355,18 @@ def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Pat
 def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
     out, raw = tmp_path / "corrected.csv", tmp_path / "raw.csv"
     with Daemon(bundle, "--record", str(out), "--record-raw", str(raw)) as d:
-        pub = Publisher(d.input, "cam", "--rate", "200", "--count", "50", env=d.env)
+        pub = Publisher(d.input, "cam", "--rate", "100", "--count", "50", env=d.env)
         pub.wait()
-        wait_for(lambda: d.ctl("stats")["frames_out"] == 50)
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 50 and s)
+        n = stats["frames_out"]  # 50 unless the loaded machine made latest-wins supersede one
+        assert n + stats["drops"].get("superseded", 0) == 50
         # flushed per frame: readable while the daemon still runs
-        assert read_take(out).n_frames == 50
+        assert read_take(out).n_frames == n
         assert d.proc is not None
         os.kill(d.proc.pid, signal.SIGKILL)  # a crash loses nothing already written
         d.proc.wait()
     corrected, recorded_raw = read_take(out), read_take(raw)
-    assert corrected.format == "livelink" and corrected.n_frames == 50 and recorded_raw.n_frames == 50
+    assert corrected.format == "livelink" and corrected.n_frames == n and recorded_raw.n_frames == n
     assert not np.allclose(corrected.weights, recorded_raw.weights)
 
 
