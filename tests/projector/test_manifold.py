@@ -323,16 +323,22 @@ def test_default_model_moves_corrupted_frames_toward_their_originals(default_mod
 @needs_default
 def test_default_model_pins_on_real_frames(default_model, held_out):
     frames = held_out[::10]
+    bottom = default_model._regions["bottom"]
     for pins in ({"jawOpen": 0.6}, {"mouthSmileLeft": 0.7, "mouthSmileRight": 0.7}):
         y = default_model.project(frames, pins=pins)
         for name, value in pins.items():
             assert np.all(y[:, INDEX[name]] == np.float32(value))
-        # The fit moves the rest of the region along with the pins: the face ends nearer the manifold than
-        # projecting and then overwriting the pinned channels would leave it.
-        naive = default_model.project(frames)
-        for name, value in pins.items():
-            naive[:, INDEX[name]] = value
-        bottom = default_model.regions.index("bottom")
-        assert default_model.distance(y)[:, bottom].mean() < 0.95 * default_model.distance(naive)[:, bottom].mean()
         top = default_model.region_indices("top")
         np.testing.assert_array_equal(y[:, top], default_model.project(frames)[:, top])
+        # Before the pins are written back, the fitted face decode(z*) already (nearly) has them, where plain
+        # projection of the pinned input lands far from them: the rest of the region has moved along.
+        local = np.flatnonzero(np.isin(bottom.index, [INDEX[n] for n in pins]))
+        target = frames.copy()
+        for name, value in pins.items():
+            target[:, INDEX[name]] = value
+        values = target[:, bottom.index][:, local]
+        fitted = default_model._fit_pinned(bottom, target[:, bottom.index], local)
+        plain = default_model.project(target)[:, bottom.index]
+        assert np.abs(fitted[:, local] - values).mean() < 0.1 * np.abs(plain[:, local] - values).mean()
+        np.testing.assert_allclose(y[:, bottom.index][:, np.setdiff1d(np.arange(len(bottom.index)), local)],
+                                   np.delete(fitted, local, axis=1), atol=1e-6)
