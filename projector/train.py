@@ -1,8 +1,9 @@
 """Training of the face manifold (paper, section Manifold learning): one denoising autoencoder per region.
 
 Reads top to bottom: the config, the model, then ``train`` = split the corpus by time blocks -> per region, balance
-the training part -> for each hidden-width candidate, fit a denoising autoencoder and score it on the held-out
-blocks -> keep the best -> export the weights as numpy (in, out) matrices for the run-time ``x @ W + b``.
+the training part -> for each hidden-width candidate (and a few seeds of each), fit a denoising autoencoder and score
+it on the held-out blocks -> keep the best -> export the weights as numpy (in, out) matrices for the run time's
+``x @ W + b``.
 torch is imported here only; the run time never needs it.
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -47,6 +49,7 @@ class TrainConfig:
     clusters: int = DEFAULT_CLUSTERS
     batch_size: int = 256  # large batches keep the Python loop short: 40 steps an epoch
     learning_rate: float = 3e-3
+    final_lr_ratio: float = 0.05  # cosine decay of the learning rate to this fraction of it by the last epoch
     noise_std: float = 0.2  # Gaussian input corruption, then clipped to [0, 1] as every real face is
     dropout: float = 0.2
     # Where dropout acts: "input" (masking corruption of the input, on top of the Gaussian one) or "hidden" (after
@@ -55,6 +58,9 @@ class TrainConfig:
     dropout_at: Literal["input", "hidden"] = "input"
     lambda_l1: float = 0.1  # weight of the L1 norm of the output (sparse faces)
     seed: int = 0
+    # Fits per width, each from its own seed; the lowest validation loss wins. On the bundled corpus one unlucky
+    # initialisation in three loses ~8 points of the denoising margin over PCA (units that never switch on).
+    restarts: int = 2
     threads: int = 1  # tiny matmuls: more threads only add synchronisation
     split: SplitConfig = field(default_factory=SplitConfig)
     grid: Mapping[str, tuple[Widths, ...]] = field(default_factory=lambda: dict(DEFAULT_GRID))
@@ -99,6 +105,13 @@ def objective(y: torch.Tensor, target: torch.Tensor, lambda_l1: float) -> torch.
     return torch.mean((y - target) ** 2) + lambda_l1 * torch.mean(torch.abs(y))
 
 
+def learning_rate(epoch: int, config: TrainConfig) -> float:
+    """Cosine decay from ``learning_rate`` at the first epoch to ``final_lr_ratio`` times it at the last."""
+    progress = epoch / max(1, config.epochs - 1)
+    ratio = config.final_lr_ratio + (1.0 - config.final_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+    return config.learning_rate * ratio
+
+
 def corrupt(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
     """Gaussian corruption of (n, d) faces, clipped back to the valid range [0, 1]."""
     return (x + std * torch.randn(x.shape, generator=gen)).clamp_(0.0, 1.0)
@@ -111,6 +124,7 @@ class Fit:
     """One trained candidate: the model, its per-epoch losses and its final validation loss."""
 
     hidden: Widths
+    restart: int
     model: RegionDAE
     train_loss: list[float]
     val_loss: list[float]
@@ -134,18 +148,25 @@ def estimate_loss(model: RegionDAE, noisy: torch.Tensor, clean: torch.Tensor, la
     return loss
 
 
+def fit_seed(config: TrainConfig, restart: int) -> int:
+    return config.seed * 1000 + restart
+
+
 def fit_region(x_train: torch.Tensor, val_noisy: torch.Tensor, val_clean: torch.Tensor, hidden: Widths,
-               config: TrainConfig, progress: tqdm | None = None) -> Fit:
-    """Fit one autoencoder on balanced training faces (n, d); seeded from ``config.seed`` alone, so each candidate
-    is reproducible whatever was trained before it."""
-    torch.manual_seed(config.seed)  # initial weights and dropout masks
-    gen = torch.Generator().manual_seed(config.seed)  # epoch order and input corruption
+               config: TrainConfig, restart: int = 0, progress: tqdm | None = None) -> Fit:
+    """Fit one autoencoder on balanced training faces (n, d); seeded from ``config.seed`` and ``restart`` alone, so
+    each candidate is reproducible whatever was trained before it."""
+    seed = fit_seed(config, restart)
+    torch.manual_seed(seed)  # initial weights and dropout masks
+    gen = torch.Generator().manual_seed(seed)  # epoch order and input corruption
     model = RegionDAE(x_train.shape[1], hidden, config.dropout, config.dropout_at)
     opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     n, bs = len(x_train), config.batch_size
     train_curve, val_curve = [], []
     start = time.perf_counter()
-    for _ in range(config.epochs):
+    for epoch in range(config.epochs):
+        for group in opt.param_groups:
+            group["lr"] = learning_rate(epoch, config)
         order = torch.randperm(n, generator=gen)
         clean = x_train[order]
         noisy = corrupt(clean, config.noise_std, gen)
@@ -162,7 +183,7 @@ def fit_region(x_train: torch.Tensor, val_noisy: torch.Tensor, val_clean: torch.
             progress.update(1)
             progress.set_postfix(val=f"{val_curve[-1]:.4f}")
     model.eval()
-    return Fit(hidden, model, train_curve, val_curve, time.perf_counter() - start)
+    return Fit(hidden, restart, model, train_curve, val_curve, time.perf_counter() - start)
 
 
 # --- the whole training ----------------------------------------------------------------------------------------------
@@ -171,7 +192,7 @@ def fit_region(x_train: torch.Tensor, val_noisy: torch.Tensor, val_clean: torch.
 class RegionResult:
     name: str
     channels: tuple[str, ...]
-    fits: list[Fit]  # one per grid point, in grid order
+    fits: list[Fit]  # one per grid point and restart, in grid order
     best: Fit
     cluster_sizes: list[int]
     balance_seconds: float
@@ -203,12 +224,18 @@ class TrainResult:
             "split": {**asdict(c.split), "train_frames": self.train_frames, "validation_frames": self.val_frames},
             "holdout": [b.to_json() for b in self.holdout],
             "extra_frames": self.extra_frames, "extra_share": c.extra_share if self.extra_frames else 0.0,
-            "width_grid": {r.name: [list(f.hidden) for f in r.fits] for r in self.regions},
-            "validation_loss": {r.name: {f.label: round(f.val_loss[-1], 6) for f in r.fits} for r in self.regions},
+            "restarts": c.restarts,
+            "width_grid": {r.name: [list(w) for w in c.grid[r.name]] for r in self.regions},
+            "validation_loss": {r.name: {width_label(w): round(min(f.val_loss[-1] for f in r.fits if f.hidden == w), 6)
+                                         for w in c.grid[r.name]} for r in self.regions},
+            "restart_validation_loss": {r.name: {width_label(w): [round(f.val_loss[-1], 6) for f in r.fits
+                                                                  if f.hidden == w] for w in c.grid[r.name]}
+                                        for r in self.regions},
             "chosen": {r.name: list(r.best.hidden) for r in self.regions},
+            "chosen_restart": {r.name: r.best.restart for r in self.regions},
             "cluster_sizes": {r.name: r.cluster_sizes for r in self.regions},
             "seconds": {r.name: {"balance": round(r.balance_seconds, 2),
-                                 **{f.label: round(f.seconds, 2) for f in r.fits}} for r in self.regions},
+                                 "fits": round(sum(f.seconds for f in r.fits), 2)} for r in self.regions},
         }
 
 
@@ -255,7 +282,9 @@ def train(takes: Sequence[Take], config: TrainConfig = TrainConfig(), extra: np.
             raise ConfigError(f"no hidden-width candidates for region {name!r}")
     if extra is not None and (extra.ndim != 2 or extra.shape[1] != N_CHANNELS):
         raise ValueError(f"extra faces must be (m, {N_CHANNELS}), got {extra.shape}")
-    total = config.epochs * sum(len(config.grid[r]) for r in regions)
+    if config.restarts < 1:
+        raise ConfigError(f"restarts must be >= 1, got {config.restarts}")
+    total = config.epochs * config.restarts * sum(len(config.grid[r]) for r in regions)
     with tqdm(total=total, desc="training", unit="epoch", disable=not progress) as bar:
         results = [train_one_region(name, channels, x_train, x_val, extra, config, bar)
                    for name, channels in regions.items()]
@@ -265,7 +294,7 @@ def train(takes: Sequence[Take], config: TrainConfig = TrainConfig(), extra: np.
 
 def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, x_val: np.ndarray,
                      extra: np.ndarray | None, config: TrainConfig, bar: tqdm) -> RegionResult:
-    """Balance the region's training frames, fit every grid candidate, keep the lowest validation loss."""
+    """Balance the region's training frames, fit every grid candidate and restart, keep the lowest validation loss."""
     idx = [INDEX[n] for n in channels]
     start = time.perf_counter()
     balanced = balance(x_train[:, idx], config.samples, config.clusters, config.seed,
@@ -276,10 +305,11 @@ def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, 
     val_noisy = corrupt(val_clean, config.noise_std, torch.Generator().manual_seed(config.seed + 1))
     fits = []
     for hidden in config.grid[name]:
-        bar.set_description(f"{name} {width_label(hidden)}")
-        fits.append(fit_region(xb, val_noisy, val_clean, tuple(hidden), config, bar))
+        for restart in range(config.restarts):
+            bar.set_description(f"{name} {width_label(hidden)} #{restart}")
+            fits.append(fit_region(xb, val_noisy, val_clean, tuple(hidden), config, restart, bar))
     best = min(fits, key=lambda f: f.val_loss[-1])
-    log.info("%s: chose %s (validation loss %.5f)", name, best.label, best.val_loss[-1])
+    log.info("%s: chose %s #%d (validation loss %.5f)", name, best.label, best.restart, best.val_loss[-1])
     return RegionResult(name, channels, fits, best, balanced.cluster_sizes.tolist(), balance_seconds)
 
 
@@ -303,7 +333,7 @@ def save_model(result: TrainResult, out_dir: str | Path) -> Path:
 
 
 def plot_curves(result: TrainResult, path: Path) -> None:
-    """Training (dashed) and validation (solid) loss per epoch, one panel per region, every grid candidate."""
+    """Validation loss per epoch of every candidate and the chosen one's training loss, one panel per region."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -313,12 +343,14 @@ def plot_curves(result: TrainResult, path: Path) -> None:
     for ax, r in zip(axes[0], result.regions, strict=True):
         for f in r.fits:
             chosen = f is r.best
-            line, = ax.plot(f.val_loss, lw=2.0 if chosen else 1.0,
-                            label=f"{f.label} val {f.val_loss[-1]:.4f}" + (" (chosen)" if chosen else ""))
-            ax.plot(f.train_loss, ls="--", lw=0.8, color=line.get_color())
+            line, = ax.plot(f.val_loss, lw=2.0 if chosen else 0.8, label=f"{f.label} #{f.restart} val "
+                            f"{f.val_loss[-1]:.4f}" + (" (chosen)" if chosen else ""))
+            if chosen:
+                ax.plot(f.train_loss, ls="--", lw=1.0, color=line.get_color(), label="its training loss")
         ax.set(title=f"{r.name} ({len(r.channels)} channels)", xlabel="epoch", ylabel="MSE + λ·L1", yscale="log")
         ax.legend(fontsize=7)
-    fig.suptitle("denoising autoencoder: training (dashed) and held-out validation (solid) loss", fontsize=9)
+    fig.suptitle("denoising autoencoders: held-out validation loss of every candidate (solid), training loss of the "
+                 "chosen one (dashed, with dropout on)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

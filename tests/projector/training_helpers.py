@@ -15,8 +15,8 @@ SMALL_GRID = {"top": ((7, 4, 7),), "bottom": ((12, 7, 12),)}
 
 
 def small_config(**changes) -> TrainConfig:
-    """Seconds, not a minute: 4 epochs on 800 balanced samples in 8 clusters."""
-    base = TrainConfig(epochs=4, samples=800, clusters=8, batch_size=64, grid=SMALL_GRID)
+    """Seconds, not a minute: 4 epochs on 800 balanced samples in 8 clusters, one fit per width."""
+    base = TrainConfig(epochs=4, samples=800, clusters=8, batch_size=64, grid=SMALL_GRID, restarts=1)
     return dataclasses.replace(base, **changes)
 
 
