@@ -9,7 +9,6 @@ snapshot latency (render + PNG, warm; and a cold ``onmodel view --snapshot`` pro
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import subprocess
 import sys
@@ -124,10 +123,12 @@ def main() -> None:
     t_inplace = best_median_ms(r.render, frames)
     t_update = best_median_ms(r.update, frames)
     t_draw = best_median_ms(lambda w: r.draw(), frames)
-    from PIL import Image
+    from onmodel.viewer.view import write_png
+
+    snap_path = Path(tempfile.mkdtemp(prefix="omb")) / "snap.png"
 
     def snapshot(w: np.ndarray) -> None:
-        Image.fromarray(r.render(w)).save(io.BytesIO(), format="PNG")
+        write_png(snap_path, r.render(w))
 
     t_snap = best_median_ms(snapshot, frames[:20])
     r.close()

@@ -254,5 +254,5 @@ def import_rig(folder: str | Path, output: str | Path, **options: object) -> dic
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     with open(output, "wb") as fh:  # an open file keeps numpy from appending ".npz" to the name
-        np.savez_compressed(fh, **bundle)
+        np.savez_compressed(fh, **bundle)  # type: ignore[arg-type]  # numpy's stub types allow_pickle here
     return bundle

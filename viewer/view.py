@@ -239,4 +239,5 @@ def write_png(path: Path, image: np.ndarray) -> None:
     from PIL import Image
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(image).save(path, format="PNG")
+    # Level 1: a third of the default's time (20 vs 60 ms at 512²) for a file 25% larger.
+    Image.fromarray(image).save(path, format="PNG", compress_level=1)
