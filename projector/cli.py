@@ -19,14 +19,16 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "train", help="train the face manifold (one denoising autoencoder per region) on takes",
         description="Train the manifold of natural faces: split the takes by time blocks, balance each region "
                     "(k-means + SMOTE + undersampling), fit a denoising autoencoder per region for each candidate "
-                    "hidden width, keep the best on the held-out blocks, write a model bundle and a training-curve "
-                    "PNG. Reproducible: the same takes and flags give the same weights.")
+                    "hidden width and seed, keep the best on the held-out blocks, write a model bundle and a "
+                    "training-curve PNG. Reproducible: the same takes and flags give the same weights.")
     p.add_argument("corpus", nargs="*", type=Path, metavar="CORPUS",
                    help="take CSVs (Live Link Face or ARKit) or folders of them (default: the bundled corpus)")
     p.add_argument("-o", "--output", required=True, type=Path, metavar="MODEL_DIR", help="bundle directory to write")
     p.add_argument("--epochs", type=int, default=150, help="epochs per candidate (default: 150)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--samples", type=int, default=10_000, help="balanced samples per region (default: 10000)")
+    p.add_argument("--restarts", type=int, default=2,
+                   help="fits per hidden width from different seeds, the best kept (default: 2)")
     p.add_argument("--grid", action="append", default=[], metavar="REGION=W-W-W[,W-W-W...]",
                    help="hidden-width candidates of a region, e.g. top=7-4-7,10-5-10 (repeatable; default: "
                         "top 7-4-7,10-5-10,12-6-12 and bottom 12-7-12,16-8-16,20-10-20)")

@@ -90,6 +90,7 @@ class Report:
     random: dict[str, float]
     sparsity: dict[str, dict[str, float]]
     config: EvalConfig
+    extra_frames: int = 0  # bookmarked faces the model was trained with
     samples: Samples | None = field(default=None, repr=False)
 
     def margin(self, case: str) -> float:
@@ -249,6 +250,7 @@ def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfi
     return Report(model=str(manifold.path), version=manifold.version, frames=len(clean),
                   latent={r: manifold.latent_dim(r) for r in manifold.regions}, natural=natural,
                   denoising=denoising, random=random, sparsity=sparsity, config=config,
+                  extra_frames=int(manifold.manifest["training"].get("extra_frames", 0)),
                   samples=Samples(h, corrupted, faces, proj, manifold, pca))
 
 
@@ -274,6 +276,11 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
         f"Latent sizes: {latent}; the PCA baseline has the same size per region and is fitted on the same balanced "
         "training set. Distances are Euclidean over the 52 channels; corruptions touch only the projected channels "
         f"(gaze passes through every method). Seed {c.seed}.",
+        "",
+        "The same blocks chose the model's hidden widths and restart (validation loss), so these figures lean "
+        "slightly optimistic; the corruptions and random faces here were never seen in training."
+        + (f" The model was trained with {report.extra_frames} bookmarked faces, which the PCA baseline lacks."
+           if report.extra_frames else ""),
         "",
         "## 1. Natural faces",
         "",

@@ -70,11 +70,11 @@ def run_train(args: argparse.Namespace) -> int:
     from onmodel.projector.train import DEFAULT_GRID, TrainConfig, save_model, train
     from onmodel.takes import read_takes
 
-    if args.epochs < 1 or args.samples < 2:
-        raise ConfigError("--epochs must be >= 1 and --samples >= 2")
+    if args.epochs < 1 or args.samples < 2 or args.restarts < 1:
+        raise ConfigError("--epochs and --restarts must be >= 1, --samples >= 2")
     if not 0.0 < args.bookmark_share < 1.0:
         raise ConfigError("--bookmark-share must be in (0, 1)")
-    config = TrainConfig(epochs=args.epochs, seed=args.seed, samples=args.samples,
+    config = TrainConfig(epochs=args.epochs, seed=args.seed, samples=args.samples, restarts=args.restarts,
                          grid=parse_grid(args.grid, dict(DEFAULT_GRID)), extra_share=args.bookmark_share)
     takes = read_takes(expand_corpus(args.corpus))
     extra = load_extra(args.with_bookmarks)

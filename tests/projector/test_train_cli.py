@@ -13,7 +13,8 @@ from training_helpers import write_slices
 from onmodel.cli import main
 from onmodel.schema import INDEX
 
-SMALL = ["--epochs", "2", "--samples", "400", "--grid", "top=7-4-7", "--grid", "bottom=12-7-12", "--quiet"]
+SMALL = ["--epochs", "2", "--samples", "400", "--restarts", "1", "--grid", "top=7-4-7", "--grid", "bottom=12-7-12",
+         "--quiet"]
 
 
 def onmodel(*args, env=None):
@@ -64,6 +65,7 @@ def test_with_bookmarks_adds_the_bookmarked_faces(corpus, tmp_path, capsys):
     (["--grid", "top=7-x-7"], "widths must be integers"),
     (["--grid", "nose=7-4-7"], "REGION one of"),
     (["--epochs", "0"], "--epochs"),
+    (["--restarts", "0"], "--restarts"),
     (["--with-bookmarks", "{tmp}/none.sqlite"], "none.sqlite"),
 ])
 def test_bad_flags_are_one_line_errors(corpus, tmp_path, capsys, args, message):
