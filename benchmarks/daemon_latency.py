@@ -140,6 +140,31 @@ def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> 
     return (b["frames_in"] - a["frames_in"]) / dt, (b["frames_out"] - a["frames_out"]) / dt
 
 
+def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]:
+    """Seconds from spawning ``onmodel daemon`` to its first control reply (what a systemd restart costs, plus
+    RestartSec), each start binding over the socket files the previous one left."""
+    from onmodel.daemon.client import ControlClient, DaemonUnreachable
+
+    inp, out, ctl = (f"ipc://{tmp}/st-{n}" for n in ("in", "out", "ctl"))
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
+           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    times = []
+    for _ in range(runs):
+        t0 = time.monotonic()
+        daemon = subprocess.Popen(cmd)
+        with ControlClient(ctl) as c:
+            while True:
+                try:
+                    c.request("ping", timeout_s=0.05)
+                    break
+                except DaemonUnreachable:
+                    continue
+        times.append(time.monotonic() - t0)
+        daemon.kill()  # like a crash: stale ipc files stay behind for the next start
+        daemon.wait()
+    return times
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--role", choices=("publish", "forward"))
@@ -167,6 +192,8 @@ def main() -> None:
         fin, fout = throughput(n, 2.0 if a.quick else 4.0, tmp, a.model)
         print(f"throughput, {n} source(s) flat out: {fin:,.0f} frames/s in, {fout:,.0f} frames/s out "
               f"(latest wins per source: out <= in)", flush=True)
+    starts = start_to_serving(tmp, a.model)
+    print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
     print("targets: added p50 <= 100 us over the floor; daemon p99 <= 1000 us at 1 kHz")
 
 
