@@ -53,8 +53,9 @@ class TrainConfig:
     noise_std: float = 0.2  # Gaussian input corruption, then clipped to [0, 1] as every real face is
     dropout: float = 0.2
     # Where dropout acts: "input" (masking corruption of the input, on top of the Gaussian one) or "hidden" (after
-    # every hidden ReLU). On the bundled corpus "input" denoises better (eval, sigma 0.25: 0.61 vs 0.68 mean L2;
-    # conflicting channels: 0.66 vs 0.69): on hidden layers a 4-unit bottleneck loses a fifth of its code each step.
+    # every hidden ReLU). On the bundled corpus "input" denoises better (`onmodel eval`, one fit per width, constant
+    # learning rate: sigma 0.25 noise 0.61 vs 0.68 mean L2, conflicting channels 0.66 vs 0.69): on hidden layers a
+    # 4-unit bottleneck loses a fifth of its code at every step.
     dropout_at: Literal["input", "hidden"] = "input"
     lambda_l1: float = 0.1  # weight of the L1 norm of the output (sparse faces)
     seed: int = 0
