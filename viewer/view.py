@@ -26,6 +26,9 @@ from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
 
 log = logging.getLogger(__name__)
 
+#: How often a window handles its events while the stream is quiet (s).
+WINDOW_POLL_S = 0.05
+
 
 def default_stream() -> str:
     """The daemon's default local output endpoint (its ipc path under the runtime directory)."""
@@ -153,12 +156,16 @@ class Window:
     def _on_close(self) -> None:
         self.closed = True
 
+    def pump(self) -> None:
+        """Handle pending window events (close, expose) without drawing."""
+        self._window.switch_to()
+        self._window.dispatch_events()
+
     def show(self, image: np.ndarray) -> None:
         h, w = image.shape[:2]
         if (w, h) != self._window.get_size():
             self._window.set_size(w, h)
-        self._window.switch_to()
-        self._window.dispatch_events()
+        self.pump()
         picture = self._pyglet.image.ImageData(w, h, "RGB", np.ascontiguousarray(image[::-1]).tobytes())
         self._window.clear()
         picture.blit(0, 0)
@@ -177,8 +184,8 @@ def _stop_on_signals(stop: threading.Event) -> None:
 
 
 def run_view(options: ViewOptions, stop: threading.Event | None = None, rig: Any = None) -> ViewStats:
-    """Render the stream until ``options.frames`` frames were shown, ``stop`` is set, the window closes or the
-    stream goes quiet for ``options.timeout_s`` (an error when no frame came at all). ``rig``: a loaded
+    """Render the stream until ``options.frames`` frames were shown, ``stop`` is set, the window closes or, without
+    a window, the stream goes quiet for ``options.timeout_s`` (an error when no frame came at all). ``rig``: a loaded
     :class:`~onmodel.viewer.rig.Rig` (default: loaded from ``options.rig``)."""
     from onmodel.viewer.compose import side_by_side
     from onmodel.viewer.render import Renderer
@@ -200,7 +207,13 @@ def run_view(options: ViewOptions, stop: threading.Event | None = None, rig: Any
         recorder = Recorder(options.record, options.record_fps) if options.record else None
         sinks = [s for s in (window, recorder) if s is not None]
         while not stop.is_set() and (options.frames is None or stats.rendered < options.frames):
-            frame = source.latest(options.timeout_s)
+            # A window keeps waiting for the stream (the daemon may start later) but must keep handling its events.
+            frame = source.latest(WINDOW_POLL_S if window else options.timeout_s)
+            if frame is None and window:
+                window.pump()
+                if window.closed:
+                    break
+                continue
             if frame is None:
                 if stats.rendered == 0:
                     raise OnmodelError(f"no frame from {options.stream} within {options.timeout_s:g} s "
