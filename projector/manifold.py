@@ -86,7 +86,9 @@ class _Workspace:
         self.buf[..., -1] = 1.0
         self.x = self.buf[..., s:s + N_CHANNELS]
         self.diff = np.empty(lead + (N_CHANNELS,), _F32)
-        self.moves = np.empty((2,) + lead + (N_CHANNELS,), _F32)
+        # Moves x -> P(x) and P(x) -> P(P(x)) for project_with_distance, and the same as one 2-D matrix.
+        moves = np.empty((2,) + lead + (N_CHANNELS,), _F32)
+        self.move_in, self.move_out, self.moves_2d = moves[0], moves[1], moves.reshape(-1, N_CHANNELS)
         steps: list[tuple[Any, tuple[np.ndarray, ...]]] = []
         for g in manifold._groups:
             h = self.buf[..., s:]  # [x | 1]
@@ -204,15 +206,15 @@ class Manifold:
         x = _as_faces(x)
         ws = self._workspace(x)
         if mode == "project" and not pins:
-            # Both distances in one go: moves (2, ..., 52) -> squared norms per region -> sqrt.
-            moves = ws.moves
+            # Both distances in one go: the two moves, squared, summed per region by one matmul, square-rooted.
             y = ws.run(x)
-            np.subtract(ws.x, y, out=moves[0])
-            y2 = ws.run(y)
-            np.subtract(y, y2, out=moves[1])
+            np.subtract(ws.x, y, out=ws.move_in)
+            np.subtract(y, ws.run(y), out=ws.move_out)
+            moves = ws.moves_2d
             np.multiply(moves, moves, out=moves)
-            d = np.sqrt(np.dot(moves.reshape(-1, N_CHANNELS), self._membership))  # as 2-D: one BLAS call
-            d = d.reshape(2, *y.shape[:-1], len(self.regions))
+            d = np.sqrt(np.dot(moves, self._membership))
+            if x.ndim == 2:
+                d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
         corrected = self._correct(x, mode, alpha, pins)
         d_in = self._distance(ws, self._forward(ws, x))
