@@ -2,8 +2,9 @@
 
 One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
 
-1. drain up to ``input_hwm`` messages without blocking, keeping only the newest frame of each source (latest wins:
-   older ones are counted as ``superseded``), so at any overload the work per tick is bounded and latency with it;
+1. drain up to ``input_hwm`` messages (or for ``DRAIN_BUDGET_NS``) without blocking, keeping only the newest frame of
+   each source (latest wins: older ones are counted as ``superseded``), so at any overload the work per tick is
+   bounded and latency with it;
 2. merge, filter and send one corrected frame (ZeroMQ PUB, then OSC, then the recorders);
 3. answer at most one control request.
 
@@ -55,6 +56,9 @@ IDLE_POLL_MS = 50
 #: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
 #: receive time stands in for them, and they are counted as ``bad_timestamps``.
 CLOCK_TOLERANCE_NS = 3600 * 10**9
+#: Longest a tick spends draining input before it sends a frame: under a flood the output keeps a steady rate
+#: (about 1 / (budget + one frame's work)) rather than one frame per ``input_hwm`` messages.
+DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
 _RAW_PREFIX = MAGIC + bytes([VERSION, Kind.RAW])
@@ -210,8 +214,11 @@ class DaemonService:
         sock = self._sockets["input"]
         newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
         n = 0
+        cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
-        while n < self.config.endpoints.input_hwm and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
+        while n < cap and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
+            if n & 15 == 15 and time.perf_counter_ns() > deadline:
+                break  # a flood: send what we have now, drain the rest next tick (output keeps its rate)
             msg = sock.recv()
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
