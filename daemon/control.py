@@ -94,6 +94,9 @@ class ControlHandler:
         except (ControlError, OnmodelError, ValueError, TypeError) as err:
             log.info("control: %s refused: %s", cmd, err)
             return {"ok": False, "error": str(err)}
+        except Exception as err:  # a bug of ours must not take the daemon down with it: report it, keep serving
+            log.exception("control: %s failed", cmd)
+            return {"ok": False, "error": f"internal error: {err!r}"}
         if result is None:
             return None
         log.debug("control: %s -> ok", cmd)

@@ -231,7 +231,7 @@ class DaemonService:
                 continue
             key = msg[8:8 + SOURCE_ID_BYTES]
             seen = newest.get(key)
-            if seen is None and key not in newest and len(newest) >= self.config.merge.max_sources:
+            if seen is None and len(newest) >= self.config.merge.max_sources:
                 self._drop("source_cap", "more sources in one tick than merge.max_sources", now)
                 continue
             newest[key] = (msg, seen[1] + 1 if seen else 1)
@@ -276,8 +276,8 @@ class DaemonService:
         self.counters.bad_timestamps += 1
         return now
 
-    def _drop(self, reason: str, message: str, now: int, n: int = 1) -> None:
-        self.counters.drops[reason] += n
+    def _drop(self, reason: str, message: str, now: int) -> None:
+        self.counters.drops[reason] += 1
         self._drop_log.warn(reason, message, now)
 
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
