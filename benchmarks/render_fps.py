@@ -120,7 +120,14 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; {len(frames)} frames at {size}x{size}")
 
     r = Renderer(width=size, height=size)
-    t_inplace = best_median_ms(r.render, frames)
+    r2 = Renderer(width=size, height=size)
+    r2.render(frames[0])
+    rebuild = rebuild_each_frame(r2)
+    t_inplace = t_rebuild = np.inf
+    for _ in range(3):  # alternate the two, so that both meet the same load on this shared machine
+        t_inplace = min(t_inplace, best_median_ms(r.render, frames, repeats=1))
+        t_rebuild = min(t_rebuild, best_median_ms(rebuild, frames, repeats=1))
+    r2.close()
     t_update = best_median_ms(r.update, frames)
     t_draw = best_median_ms(lambda w: r.draw(), frames)
     from onmodel.viewer.view import write_png
@@ -132,11 +139,6 @@ def main() -> None:
 
     t_snap = best_median_ms(snapshot, frames[:20])
     r.close()
-
-    r2 = Renderer(width=size, height=size)
-    r2.render(frames[0])
-    t_rebuild = best_median_ms(rebuild_each_frame(r2), frames)
-    r2.close()
 
     r3, pbr = pbr_msaa_frame(size, size)
     t_pbr = best_median_ms(pbr, frames[:20])

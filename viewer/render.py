@@ -230,10 +230,31 @@ class Renderer:
         return [self.render(row) for row in w]
 
     def close(self) -> None:
-        """Release the OpenGL context (safe to call twice)."""
-        if self._offscreen is not None:
-            self._offscreen.delete()
-            self._offscreen = None
+        """Release this renderer's OpenGL context (safe to call twice); other renderers keep working."""
+        if self._offscreen is None:
+            return
+        platform = self._offscreen._platform
+        platform.make_current()
+        self._offscreen._renderer.delete()
+        if hasattr(platform, "_egl_context"):
+            # pyrender's own delete() calls eglTerminate on the process-wide EGL display, which kills every other
+            # renderer's context too: destroy only this context and leave the display initialised.
+            from OpenGL import EGL
+
+            EGL.eglMakeCurrent(platform._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+            EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
+            # With no display left, the OffscreenRenderer's own __del__ (which would terminate it) does nothing.
+            platform._egl_context = platform._egl_display = None
+        else:
+            platform.delete_context()
+        self._offscreen = None
+
+    def __del__(self) -> None:
+        # A renderer dropped without close() must not leave pyrender's finaliser to terminate the shared display.
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: OpenGL may already be gone
+            pass
 
     def __enter__(self) -> Renderer:
         return self

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterator
 
 import numpy as np
@@ -99,6 +100,20 @@ def test_batch_and_module_render_agree(renderer: Renderer) -> None:
     assert np.array_equal(render(rows[2]), batch[2])
     with pytest.raises(ValueError, match=r"\(n, 52\)"):
         renderer.render_batch(rows[0])
+
+
+def test_closing_one_renderer_leaves_the_others_working(renderer: Renderer) -> None:
+    before = renderer.render(_weights(jawOpen=0.5))
+    other = Renderer(width=64, height=64)
+    assert other.render(_weights()).shape == (64, 64, 3)
+    other.close()
+    other.close()  # twice is fine
+    dropped = Renderer(width=64, height=64)
+    dropped.render(_weights())
+    del dropped  # dropped without close(): its finaliser must not take the others down either
+    gc.collect()
+    assert np.array_equal(renderer.render(_weights(jawOpen=0.5)), before)
+    assert render(_weights()).shape == (512, 512, 3)  # the module's cached renderer too
 
 
 def test_identities_are_other_faces(renderer: Renderer) -> None:
