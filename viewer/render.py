@@ -37,13 +37,11 @@ DEFAULT_SIZE = (512, 512)
 BACKGROUND = (0.32, 0.35, 0.40)
 
 
-def import_pyrender(offscreen: bool = True) -> Any:
-    """Import pyrender, choosing the OpenGL platform first (it is fixed at the first OpenGL import).
-
-    Offscreen: EGL when libEGL exists, else OSMesa (which needs PyOpenGL >= 3.1.7). A window (``offscreen=False``)
-    leaves the platform to pyglet. ``PYOPENGL_PLATFORM`` set by the user always wins.
-    """
-    if offscreen and "PYOPENGL_PLATFORM" not in os.environ:
+def import_pyrender() -> Any:
+    """Import pyrender for offscreen use, choosing the OpenGL platform first (fixed at the first OpenGL import): EGL
+    when libEGL exists, else OSMesa (which needs PyOpenGL >= 3.1.7). ``PYOPENGL_PLATFORM`` set by the user wins. The
+    window of ``onmodel view`` is pyglet's, with its own GL bindings, so it is unaffected."""
+    if "PYOPENGL_PLATFORM" not in os.environ:
         use_egl = ctypes.util.find_library("EGL") or not ctypes.util.find_library("OSMesa")
         os.environ["PYOPENGL_PLATFORM"] = "egl" if use_egl else "osmesa"
     # pyrender 0.1.45 still uses np.infty, which numpy 2 removed; restore the alias before pyrender imports.
@@ -103,7 +101,7 @@ class Renderer:
         self.rig = rig if rig is not None else Rig.load()
         self.width, self.height = int(width), int(height)
         self.msaa = int(msaa)
-        self._pr = import_pyrender(offscreen=True)
+        self._pr = import_pyrender()
         self.base = self.rig.identity_base(identity)
         self._vertices = self.base.copy()
         self._build_scene(yfov_deg)
