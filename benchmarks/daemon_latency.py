@@ -10,7 +10,9 @@ Then throughput with several sources publishing flat out at once, from the daemo
 
     python benchmarks/daemon_latency.py [--quick]
 
-Targets (issue 3): added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz.
+Targets (issue 3): added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
+own receipt-to-send time (t_out - t_in from its stats). Flat out, the floor forwards and queues every frame while the
+daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work.
 """
 
 from __future__ import annotations
@@ -105,8 +107,10 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     server.terminate()
     server.wait()
     sub.close()
+    inside = stats.get("latency_processing", {})
     return {"n": lat.size, "p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-            "dropped": count - lat.size, "superseded": stats.get("drops", {}).get("superseded", 0)}
+            "dropped": count - lat.size, "superseded": stats.get("drops", {}).get("superseded", 0),
+            "inside": f"{inside.get('p50_us', float('nan')):.0f}/{inside.get('p99_us', float('nan')):.0f}us"}
 
 
 def _daemon_stats(ctl: str) -> dict:
@@ -165,6 +169,46 @@ def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]
     return times
 
 
+def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
+    """Median microseconds of each step of the daemon's per-frame work, run back to back in this process (warm)."""
+    from onmodel.daemon.config import DaemonConfig, OscTarget
+    from onmodel.daemon.encode import CorrectedEncoder
+    from onmodel.daemon.filter import FrameFilter
+    from onmodel.daemon.merge import Merger
+    from onmodel.daemon.osc_out import OscSender
+    from onmodel.projector.manifold import Manifold
+    from onmodel.wire import RawFrame
+
+    c = DaemonConfig()
+    x = np.random.default_rng(0).random(52).astype(np.float32)
+    data = RawFrame("bench", 1, x).to_bytes()
+    merger, flt = Merger(c.merge), FrameFilter(Manifold.load(model), c.filter, c.smoothing)
+    enc, udp = CorrectedEncoder("face"), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", 0))
+    osc = OscSender([OscTarget("127.0.0.1", udp.getsockname()[1])], 2)
+    now = time.time_ns()
+    out = flt(x, 0.0)
+    steps = {
+        "decode": lambda: RawFrame.from_bytes(data),
+        "merge": lambda: (merger.update("bench", x, (1 << 52) - 1, 1, now), merger.merged(now)),
+        "project": lambda: flt(x, 1.0),
+        "encode": lambda: enc.encode(1, out.raw, out.corrected, out.distance_raw, out.distance_corrected, out.mode,
+                                     out.alpha, 1, now, now, now),
+        "osc (encode + 2 sendto)": lambda: osc.send(out.corrected, out.distance_raw, out.distance_corrected),
+    }
+    costs = {}
+    for name, fn in steps.items():
+        ts = np.empty(n)
+        for i in range(n):
+            t = time.perf_counter_ns()
+            fn()
+            ts[i] = time.perf_counter_ns() - t
+        costs[name] = float(np.median(ts) / 1e3)
+    osc.close()
+    udp.close()
+    return costs
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--role", choices=("publish", "forward"))
@@ -181,17 +225,22 @@ def main() -> None:
              ("flat out", 0.0, int(20000 * scale))]
     tmp = Path(tempfile.mkdtemp(prefix="ombench", dir="/tmp"))
     print(f"{'case':<9} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
-          f"{'added p50':>10} {'ratio p50':>9}   frames (floor / daemon received, daemon superseded)")
+          f"{'added p50':>10} {'ratio p50':>9} {'in daemon p50/p99':>18}   frames (floor / daemon received, "
+          "daemon superseded)")
     for label, rate, count in cases:
         floor = run_case("floor", rate, count, tmp, a.model)
         daemon = run_case("daemon", rate, count, tmp, a.model)
         print(f"{label:<9} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
               f"{daemon['p99']:>9.0f}us {daemon['p50'] - floor['p50']:>8.0f}us {daemon['p50'] / floor['p50']:>8.2f}x"
-              f"   {floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}", flush=True)
+              f" {daemon['inside']:>18}   {floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}",
+              flush=True)
     for n in (1, 4):
         fin, fout = throughput(n, 2.0 if a.quick else 4.0, tmp, a.model)
         print(f"throughput, {n} source(s) flat out: {fin:,.0f} frames/s in, {fout:,.0f} frames/s out "
               f"(latest wins per source: out <= in)", flush=True)
+    costs = stage_costs(a.model)
+    print("per-frame work, warm, median: " + ", ".join(f"{k} {v:.1f} us" for k, v in costs.items())
+          + f"; total {sum(costs.values()):.1f} us")
     starts = start_to_serving(tmp, a.model)
     print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
     print("targets: added p50 <= 100 us over the floor; daemon p99 <= 1000 us at 1 kHz")
