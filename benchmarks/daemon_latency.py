@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -244,6 +245,7 @@ def main() -> None:
     starts = start_to_serving(tmp, a.model)
     print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
     print("targets: added p50 <= 100 us over the floor; daemon p99 <= 1000 us at 1 kHz")
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from daemon_helpers import make_bundle
+from daemon_helpers import SHORT_DIRS, make_bundle
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _remove_socket_dirs() -> Iterator[None]:
+    yield
+    for path in SHORT_DIRS:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -45,9 +45,15 @@ def child_env(runtime_dir: Path) -> dict[str, str]:
     return env
 
 
+#: Directories made by short_dir, removed at the end of the session (conftest).
+SHORT_DIRS: list[Path] = []
+
+
 def short_dir() -> Path:
     """A fresh short directory for ipc sockets (a Unix socket path must stay under ~107 bytes)."""
-    return Path(tempfile.mkdtemp(prefix="omd", dir="/tmp"))
+    path = Path(tempfile.mkdtemp(prefix="omd", dir="/tmp"))
+    SHORT_DIRS.append(path)
+    return path
 
 
 class Daemon:
