@@ -1,8 +1,10 @@
 """``onmodel up``: the daemon on the bundled model, a driver, VMC output, and a live one-line status.
 
 The driver is the webcam when a camera is present (``/dev/video*``), else a looped replay of a bundled take with
-device-like noise. Both run as child processes in their own sessions, so Ctrl-C reaches ``up`` alone and it stops
-them in order (driver, then daemon) with SIGTERM. The status line comes from subscribing to the daemon's output.
+device-like noise; when the webcam yields no frame within a few seconds (a video node that is no camera, a driver
+that cannot load), ``up`` falls back to the replay. Both run as child processes in their own sessions, so Ctrl-C
+reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. The status line comes from
+subscribing to the daemon's output.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ log = logging.getLogger(__name__)
 #: Standard deviation of the noise added to the replayed take: about what a phone's face tracker jitters.
 REPLAY_NOISE = 0.02
 STATUS_INTERVAL_S = 0.5
+#: How long ``up`` waits for the first webcam frame before it falls back to a replay.
+WEBCAM_GRACE_S = 8.0
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -155,6 +159,10 @@ def _up(args: argparse.Namespace) -> int:
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
                   "Ctrl-C stops", flush=True)
             driver = _spawn(["drive", *driver_args])
+            if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
+                print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
+                _stop(driver, "webcam driver")
+                driver = _spawn(["drive", *choose_driver("replay", args.take)])
             summary = _status_loop(client, stop, daemon, driver, args.duration)
         finally:
             codes = [_stop(driver, "driver")] if driver is not None else []
@@ -166,6 +174,19 @@ def _up(args: argparse.Namespace) -> int:
             codes.append(_stop(daemon, "daemon"))
     print(_summary(summary, final, codes), flush=True)
     return 0 if all(c in (0, -15) for c in codes) else 1
+
+
+def _frames_arrive(client: ControlClient, driver: subprocess.Popen[bytes], stop: threading.Event) -> bool:
+    """Whether the daemon hears from the driver within WEBCAM_GRACE_S (a /dev/video* node may be no camera)."""
+    deadline = time.monotonic() + WEBCAM_GRACE_S
+    while time.monotonic() < deadline and driver.poll() is None and not stop.is_set():
+        try:
+            if client.request("stats", timeout_s=0.5)["frames_in"] > 0:
+                return True
+        except DaemonUnreachable:
+            return False
+        time.sleep(0.2)
+    return stop.is_set()
 
 
 def _status_loop(client: ControlClient, stop: threading.Event, daemon: subprocess.Popen[bytes],
