@@ -173,18 +173,17 @@ def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]
 def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
     """Median microseconds of each step of the daemon's per-frame work, run back to back in this process (warm)."""
     from onmodel.daemon.config import DaemonConfig, OscTarget
-    from onmodel.daemon.encode import CorrectedEncoder
     from onmodel.daemon.filter import FrameFilter
     from onmodel.daemon.merge import Merger
     from onmodel.daemon.osc_out import OscSender
     from onmodel.projector.manifold import Manifold
-    from onmodel.wire import RawFrame
+    from onmodel.wire import RawFrame, encode_corrected
 
     c = DaemonConfig()
     x = np.random.default_rng(0).random(52).astype(np.float32)
     data = RawFrame("bench", 1, x).to_bytes()
     merger, flt = Merger(c.merge), FrameFilter(Manifold.load(model), c.filter, c.smoothing)
-    enc, udp = CorrectedEncoder("face"), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
     osc = OscSender([OscTarget("127.0.0.1", udp.getsockname()[1])], 2)
     now = time.time_ns()
@@ -193,8 +192,8 @@ def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
         "decode": lambda: RawFrame.from_bytes(data),
         "merge": lambda: (merger.update("bench", x, (1 << 52) - 1, 1, now), merger.merged(now)),
         "project": lambda: flt(x, 1.0),
-        "encode": lambda: enc.encode(1, out.raw, out.corrected, out.distance_raw, out.distance_corrected, out.mode,
-                                     out.alpha, 1, now, now, now),
+        "encode": lambda: encode_corrected("face", 1, out.raw, out.corrected, out.distance_raw,
+                                          out.distance_corrected, out.mode, out.alpha, 1, now, now, now),
         "osc (encode + 2 sendto)": lambda: osc.send(out.corrected, out.distance_raw, out.distance_corrected),
     }
     costs = {}

@@ -28,7 +28,6 @@ import zmq
 
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlHandler, encode_reply
-from onmodel.daemon.encode import CorrectedEncoder
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
 from onmodel.daemon.merge import Merger
@@ -44,6 +43,7 @@ from onmodel.wire import (
     VERSION,
     Kind,
     RawFrame,
+    encode_corrected,
 )
 
 log = logging.getLogger(__name__)
@@ -109,7 +109,6 @@ class DaemonService:
         self._loaded: Manifold | Exception | None = None
         self._reply_pending = False
         self._stream = config.stream
-        self._encoder = CorrectedEncoder(config.stream)
 
     # --- lifecycle
     def open(self) -> None:
@@ -285,8 +284,8 @@ class DaemonService:
         c = self.filter(x, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
-        data = self._encoder.encode(self._seq, c.raw, c.corrected, c.distance_raw, c.distance_corrected, c.mode,
-                                    c.alpha, mask, t_capture, t_in, t_out)
+        data = encode_corrected(self.config.stream, self._seq, c.raw, c.corrected, c.distance_raw,
+                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out)
         self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
         if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)

@@ -18,6 +18,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import TypeVar
 
 import numpy as np
 
@@ -112,12 +113,34 @@ def _weights(values: np.ndarray | list[float], name: str) -> np.ndarray:
     return arr
 
 
-def _trusted(cls: type, **fields: object) -> object:
+_T = TypeVar("_T")
+
+
+def _trusted(cls: type[_T], **fields: object) -> _T:
     """An instance from already-validated decoded fields, skipping ``__post_init__`` (the decode hot path)."""
     obj = object.__new__(cls)
     for name, value in fields.items():
         object.__setattr__(obj, name, value)
     return obj
+
+
+def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarray, distance_raw: np.ndarray,
+                     distance_corrected: np.ndarray, mode: Mode, alpha: float, mask: int, t_capture_ns: int,
+                     t_in_ns: int, t_out_ns: int) -> bytes:
+    """The bytes of a corrected frame from fields the caller vouches for, without building a ``CorrectedFrame``.
+
+    The daemon's hot path. ``raw``/``corrected`` are float32 (52,); the distances (n_regions,) with
+    n_regions <= MAX_REGIONS, NaN-padded here.
+    """
+    n = distance_raw.shape[0]
+    distances = np.full(2 * MAX_REGIONS, np.nan, "<f4")
+    distances[:n] = distance_raw
+    distances[MAX_REGIONS:MAX_REGIONS + n] = distance_corrected
+    return b"".join((
+        _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52),
+        _CORRECTED_SCALARS.pack(int(mode), n, 0, alpha, t_in_ns, t_out_ns),
+        distances.tobytes(), raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
+    ))
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,12 +209,10 @@ class CorrectedFrame:
         return int(np.count_nonzero(~np.isnan(self.distance_raw)))
 
     def to_bytes(self) -> bytes:
-        return b"".join((
-            _pack_header(Kind.CORRECTED, self.source, self.seq, self.t_capture_ns, self.mask, self.schema),
-            _CORRECTED_SCALARS.pack(int(self.mode), self.n_regions, 0, self.alpha, self.t_in_ns, self.t_out_ns),
-            self.distance_raw.tobytes(), self.distance_corrected.tobytes(), self.raw.tobytes(),
-            self.corrected.tobytes(),
-        ))
+        n = self.n_regions
+        return encode_corrected(self.source, self.seq, self.raw, self.corrected, self.distance_raw[:n],
+                                self.distance_corrected[:n], self.mode, self.alpha, self.mask, self.t_capture_ns,
+                                self.t_in_ns, self.t_out_ns)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> CorrectedFrame:
