@@ -33,7 +33,11 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "daemon", help="run the projection daemon (drivers in, corrected faces out over ZeroMQ and OSC/VMC)",
         description="Merge the frames drivers publish, project them onto the manifold of natural faces and publish "
                     "the corrected faces over ZeroMQ and OSC (VMC). Runs in the foreground and logs to stderr; "
-                    "SIGTERM/SIGINT stop it cleanly, SIGHUP reloads the model. Flags override the config file.")
+                    "SIGTERM/SIGINT stop it cleanly, SIGHUP reloads the model. Flags override the config file. "
+                    "Presets (named filter settings: [[presets]] tables in the config, each with name, mode, alpha, "
+                    "pins and smoothing = {enabled, ...}; built in: natural = project, raw = off, half = blend 0.5, "
+                    "smooth = project with One Euro smoothing) are switched at run time with `onmodel ctl preset "
+                    "next|prev|NAME` or a gamepad's Y/X buttons.")
     p.add_argument("--config", metavar="FILE", help="TOML config file (see docs/protocol.md for its sections)")
     p.add_argument("--model", metavar="DIR", help="model bundle directory (default: the bundled model)")
     g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path and a tcp 127.0.0.1 port)")
@@ -173,7 +177,7 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--json", action="store_true", help="print the raw JSON reply")
     c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
     c.add_parser("ping", help="is the daemon there? (its version and model)")
-    c.add_parser("get", help="the current mode, alpha, pins, smoothing, model and endpoints")
+    c.add_parser("get", help="the current mode, alpha, pins, smoothing, preset, model and endpoints")
     c.add_parser("stats", help="frames in/out per source with rates, drops by reason, latency, queue depth")
     m = c.add_parser("mode", help="set the projection mode")
     m.add_argument("mode", choices=("off", "project", "blend", "pinned", "toggle"))
@@ -187,6 +191,9 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     s.add_argument("--min-cutoff", type=float)
     s.add_argument("--beta", type=float)
     s.add_argument("--d-cutoff", type=float)
+    pre = c.add_parser("preset", help="apply a preset (named filter settings): the next, the previous, or one by name")
+    pre.add_argument("preset", metavar="next|prev|NAME", help="next or prev step through the daemon's list (as a "
+                     "gamepad's Y/X do); a name applies that preset (`onmodel ctl get` lists them)")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
     r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
     raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"cmd\": \"mode:toggle\"}'")
@@ -208,6 +215,8 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     if cmd == "smoothing":
         fields = {k: getattr(args, k) for k in ("enabled", "stage", "min_cutoff", "beta", "d_cutoff")}
         return {"cmd": "set_smoothing", **{k: v for k, v in fields.items() if v is not None}}
+    if cmd == "preset":
+        return {"cmd": f"preset:{args.preset}"}
     if cmd == "reload":
         return {"cmd": "reload", **({"model": args.model} if args.model else {})}
     try:
@@ -241,7 +250,7 @@ def format_stats(s: dict[str, Any]) -> str:
     """A human reading of a stats reply."""
     lines = [f"model {s['model']}  up {s['uptime_s']:.0f} s  in {s['frames_in']} ({s['rate_in_hz']:.0f}/s)  "
              f"out {s['frames_out']} ({s['rate_out_hz']:.0f}/s)  queue {s['queue_depth']} (max "
-             f"{s['queue_depth_max']})"]
+             f"{s['queue_depth_max']})  preset {s.get('preset') or '(none)'}"]
     for name, src in s["sources"].items():
         lines.append(f"  source {name}: {src['frames_in']} in ({src['rate_hz']:.0f}/s), {src['channels']} channels, "
                      f"priority {src['priority']}, lost {src['lost']}, superseded {src['superseded']}"

@@ -25,6 +25,15 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     beta = 0.05
     d_cutoff = 1.0
 
+    [[presets]]                        # preset:next/prev/NAME switch between these; any [[presets]] replace
+    name = "natural"                   # the built-in list (natural, raw, half, smooth)
+    mode = "project"                   # mode, alpha, pins as in [filter]
+
+    [[presets]]
+    name = "smooth"
+    mode = "project"
+    smoothing = { enabled = true, beta = 0.1 }   # enabled defaults to false; unnamed parameters keep their values
+
     [[osc]]
     host = "127.0.0.1"
     port = 39539
@@ -108,6 +117,35 @@ class SmoothingConfig:
 
 
 @dataclass
+class PresetConfig:
+    """Filter settings under a name, applied whole by the control channel's ``preset:NAME`` (and next/prev).
+
+    ``smoothing`` holds the One Euro settings the preset changes (keys of :class:`SmoothingConfig`); ``enabled``
+    defaults to false, so every preset says whether smoothing is on; parameters it does not name keep their values.
+    """
+
+    name: str = ""
+    mode: FilterMode = "project"
+    alpha: float = 1.0
+    pins: dict[str, float] = field(default_factory=dict)
+    smoothing: dict[str, Any] = field(default_factory=dict)
+
+    def smoothing_changes(self) -> dict[str, Any]:
+        """The smoothing settings applying this preset sets: ``enabled`` always, then what the preset names."""
+        return {"enabled": False, **self.smoothing}
+
+
+def default_presets() -> list[PresetConfig]:
+    """The built-in presets: the natural face, raw input, half way, and the natural face smoothed."""
+    return [PresetConfig("natural", "project"), PresetConfig("raw", "off"), PresetConfig("half", "blend", 0.5),
+            PresetConfig("smooth", "project", smoothing={"enabled": True})]
+
+
+#: Names ``preset:NAME`` cannot use: they step through the list.
+RESERVED_PRESET_NAMES = ("next", "prev")
+
+
+@dataclass
 class OscTarget:
     """One UDP destination. ``vmc``: the VMC blendshape bundle; ``face``: the compact ``/onmodel/face`` message."""
 
@@ -133,6 +171,7 @@ class DaemonConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     osc: list[OscTarget] = field(default_factory=lambda: [OscTarget()])
+    presets: list[PresetConfig] = field(default_factory=default_presets)
     record: RecordConfig = field(default_factory=RecordConfig)
     #: Name of the merged output stream (the ``source`` of every corrected frame).
     stream: str = "face"
@@ -141,6 +180,7 @@ class DaemonConfig:
         """Check values that types alone do not; ConfigError naming the field otherwise. Returns self."""
         validate_filter(self.filter.mode, self.filter.alpha, self.filter.pins)
         validate_smoothing(self.smoothing)
+        validate_presets(self.presets)
         m = self.merge
         if not m.stale_timeout_s > 0:
             raise ConfigError(f"merge.stale_timeout_s must be > 0, got {m.stale_timeout_s}")
@@ -190,6 +230,29 @@ def validate_smoothing(s: SmoothingConfig) -> None:
         raise ConfigError(f"smoothing.beta must be >= 0, got {s.beta}")
 
 
+def validate_presets(presets: list[PresetConfig]) -> None:
+    """ConfigError naming the preset (``presets[i]``) and key unless every preset is a usable, uniquely named one."""
+    seen: set[str] = set()
+    for i, p in enumerate(presets):
+        where = f"presets[{i}]"
+        if not isinstance(p.name, str) or not p.name or any(c.isspace() for c in p.name):
+            raise ConfigError(f"{where}.name must be a non-empty name without spaces, got {p.name!r}")
+        if p.name in RESERVED_PRESET_NAMES:
+            raise ConfigError(f"{where}.name {p.name!r} is reserved (preset:next and preset:prev step the list)")
+        if p.name in seen:
+            raise ConfigError(f"{where}.name {p.name!r} is used by an earlier preset")
+        seen.add(p.name)
+        try:
+            validate_filter(p.mode, p.alpha, p.pins)
+            unknown = set(p.smoothing) - {f.name for f in fields(SmoothingConfig)}
+            if unknown:
+                raise ConfigError(f"unknown smoothing setting(s) {', '.join(sorted(unknown))} (known: "
+                                  f"{', '.join(f.name for f in fields(SmoothingConfig))})")
+            validate_smoothing(replace(SmoothingConfig(), **p.smoothing_changes()))
+        except ConfigError as err:
+            raise ConfigError(f"{where} ({p.name}): {err}") from None
+
+
 def load_config(path: str | Path | None) -> DaemonConfig:
     """The defaults, overridden by the TOML file at ``path`` when given. ConfigError names the file and key."""
     config = DaemonConfig()
@@ -226,17 +289,32 @@ def _merge(obj: Any, data: dict[str, Any], prefix: str) -> Any:
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
                 raise ConfigError("osc must be an array of tables ([[osc]])")
             changes[key] = [_merge(OscTarget(), v, f"osc[{i}].") for i, v in enumerate(value)]
+        elif key == "presets":
+            if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+                raise ConfigError("presets must be an array of tables ([[presets]] with name = ..., mode = ...)")
+            changes[key] = [_preset(v, f"presets[{i}].") for i, v in enumerate(value)]
         else:
             changes[key] = _coerce(value, current, where)
     return replace(obj, **changes)
 
 
+def _preset(data: dict[str, Any], prefix: str) -> PresetConfig:
+    """One ``[[presets]]`` table; its smoothing keys are checked against [smoothing]'s and keep only what it names."""
+    if "name" not in data:
+        raise ConfigError(f"{prefix}name is missing: every preset needs one")
+    preset = _merge(PresetConfig(), data, prefix)
+    named = _merge(SmoothingConfig(), preset.smoothing, f"{prefix}smoothing.")
+    return replace(preset, smoothing={k: getattr(named, k) for k in preset.smoothing})
+
+
 def _coerce(value: Any, current: Any, where: str) -> Any:
     """Check ``value`` against the type of the default it replaces (TOML gives ints where floats are meant)."""
-    if isinstance(current, bool) or isinstance(value, bool):
-        if not isinstance(value, bool) or not isinstance(current, bool):
-            raise ConfigError(f"{where} must be {'true or false' if isinstance(current, bool) else 'a number'}")
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false")
         return value
+    if isinstance(value, bool) and isinstance(current, int | float):  # a bool is an int to Python, not to us
+        raise ConfigError(f"{where} must be a number")
     if isinstance(current, float):
         if not isinstance(value, int | float):
             raise ConfigError(f"{where} must be a number, got {value!r}")

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from onmodel import __version__
+from onmodel.daemon.config import PresetConfig, default_presets
 from onmodel.daemon.filter import FrameFilter
 from onmodel.errors import OnmodelError
 
@@ -53,15 +54,21 @@ def encode_reply(reply: Reply) -> bytes:
 
 
 class ControlHandler:
-    """Dispatches decoded requests to the service. ``handle`` returns None when the reply comes later (reload)."""
+    """Dispatches decoded requests to the service. ``handle`` returns None when the reply comes later (reload).
 
-    def __init__(self, target: Controlled) -> None:
+    ``presets`` (default: the built-in list) are what ``preset:next``, ``preset:prev`` and ``preset:NAME`` apply.
+    """
+
+    def __init__(self, target: Controlled, presets: list[PresetConfig] | None = None) -> None:
         self.target = target
         self._last_on_mode = target.filter.config.mode if target.filter.config.mode != "off" else "project"
+        self._presets = default_presets() if presets is None else list(presets)
+        # where next/prev step from: the preset the starting settings are, if any
+        self._position = next((i for i, p in enumerate(self._presets) if self._matches(p)), None)
         self._commands: dict[str, Callable[[dict[str, Any]], Reply | None]] = {
             "ping": lambda r: {"version": __version__, "model": self.target.filter.manifold.version},
-            "get": lambda r: {**self.target.filter.state(), **self.target.info()},
-            "stats": lambda r: self.target.stats(),
+            "get": lambda r: {**self._state(), **self.target.info()},
+            "stats": lambda r: {**self.target.stats(), "preset": self._current_preset()},
             "set_mode": self._set_mode,
             "set_pins": self._set_pins,
             "set_smoothing": self._set_smoothing,
@@ -71,9 +78,13 @@ class ControlHandler:
             "smoothing:toggle": lambda r: self._smoothing(enabled=not self.target.filter.smoothing.enabled),
             "smoothing:on": lambda r: self._smoothing(enabled=True),
             "smoothing:off": lambda r: self._smoothing(enabled=False),
+            "preset:next": lambda r: self._step_preset(+1),
+            "preset:prev": lambda r: self._step_preset(-1),
         }
         for mode in ("off", "project", "blend", "pinned"):
             self._commands[f"mode:{mode}"] = functools.partial(self._mode_command, mode)
+        for i, preset in enumerate(self._presets):
+            self._commands[f"preset:{preset.name}"] = functools.partial(self._preset_command, i)
 
     def handle_bytes(self, data: bytes) -> bytes | None:
         """The encoded reply to one raw request (None: the reply comes later)."""
@@ -87,6 +98,9 @@ class ControlHandler:
     def handle(self, request: dict[str, Any]) -> Reply | None:
         cmd = request["cmd"]
         action = self._commands.get(cmd)
+        if action is None and cmd.startswith("preset:"):
+            return {"ok": False, "error": f"unknown preset {cmd[7:]!r} (known: next, prev, "
+                                          f"{', '.join(p.name for p in self._presets) or 'none configured'})"}
         if action is None:
             return {"ok": False, "error": f"unknown command {cmd!r} (known: {', '.join(sorted(self._commands))})"}
         try:
@@ -113,7 +127,7 @@ class ControlHandler:
         if mode != "off":
             self._last_on_mode = mode
         log.info("mode set to %s (alpha %.2f)", mode, self.target.filter.config.alpha)
-        return self.target.filter.state()
+        return self._state()
 
     def _set_mode(self, r: dict[str, Any]) -> Reply:
         mode = r.get("mode")
@@ -127,7 +141,7 @@ class ControlHandler:
             raise ControlError('set_pins needs "pins": {arkit_name: value}, e.g. {"jawOpen": 0.3} ({} clears)')
         self.target.filter.set_pins(pins)
         log.info("pins set: %s", pins or "none")
-        return self.target.filter.state()
+        return self._state()
 
     def _set_smoothing(self, r: dict[str, Any]) -> Reply:
         return self._smoothing(**{k: v for k, v in r.items() if k != "cmd"})
@@ -135,7 +149,42 @@ class ControlHandler:
     def _smoothing(self, **changes: Any) -> Reply:
         self.target.filter.set_smoothing(**changes)
         log.info("smoothing: %s", self.target.filter.smoothing)
-        return self.target.filter.state()
+        return self._state()
+
+    # --- presets
+    def _state(self) -> Reply:
+        return {**self.target.filter.state(), "preset": self._current_preset(),
+                "presets": [p.name for p in self._presets]}
+
+    def _matches(self, preset: PresetConfig) -> bool:
+        """Whether the filter's settings are the preset's (alpha counts in blend mode only, pins in pinned only)."""
+        f, s = self.target.filter.config, self.target.filter.smoothing
+        return (f.mode == preset.mode and (f.mode != "blend" or f.alpha == preset.alpha)
+                and (f.mode != "pinned" or f.pins == preset.pins)
+                and all(getattr(s, k) == v for k, v in preset.smoothing_changes().items()))
+
+    def _current_preset(self) -> str | None:
+        """The last preset applied, while the settings are still its own (None once something changed them)."""
+        if self._position is None or not self._matches(self._presets[self._position]):
+            return None
+        return self._presets[self._position].name
+
+    def _step_preset(self, step: int) -> Reply:
+        if not self._presets:
+            raise ControlError("no presets configured (add [[presets]] tables to the daemon's config)")
+        if self._position is None:  # not on a preset yet: next starts at the first, prev at the last
+            return self._preset_command(0 if step > 0 else len(self._presets) - 1, {})
+        return self._preset_command((self._position + step) % len(self._presets), {})
+
+    def _preset_command(self, index: int, request: dict[str, Any]) -> Reply:
+        p = self._presets[index]
+        self.target.filter.set_all(p.mode, p.alpha, p.pins, p.smoothing_changes())
+        self._position = index
+        if p.mode != "off":
+            self._last_on_mode = p.mode
+        log.info("preset %s: mode %s, alpha %.2f, smoothing %s", p.name, p.mode, p.alpha,
+                 "on" if self.target.filter.smoothing.enabled else "off")
+        return self._state()
 
     def _reload(self, r: dict[str, Any]) -> None:
         model = r.get("model")

@@ -52,13 +52,28 @@ class FrameFilter:
         self.config.pins = {k: float(v) for k, v in pins.items()}
 
     def set_smoothing(self, **changes: object) -> None:
+        self._use_smoothing(self._smoothing_with(changes))
+
+    def set_all(self, mode: str, alpha: float, pins: dict[str, float], smoothing: dict[str, object]) -> None:
+        """Mode, alpha, pins and smoothing changes at once (a preset): all validated before any is applied."""
+        validate_filter(mode, alpha, pins)
+        candidate = self._smoothing_with(smoothing)
+        self.config = FilterConfig(mode=mode, alpha=float(alpha),  # type: ignore[arg-type]
+                                   pins={k: float(v) for k, v in pins.items()})
+        self._use_smoothing(candidate)
+
+    def _smoothing_with(self, changes: dict[str, object]) -> SmoothingConfig:
         unknown = set(changes) - set(asdict(self.smoothing))
         if unknown:
             raise ValueError(f"unknown smoothing setting(s): {', '.join(sorted(unknown))}")
         candidate = SmoothingConfig(**{**asdict(self.smoothing), **changes})  # type: ignore[arg-type]
         validate_smoothing(candidate)
-        self.smoothing = candidate
-        self._euro = self._make_euro()
+        return candidate
+
+    def _use_smoothing(self, candidate: SmoothingConfig) -> None:
+        if candidate != self.smoothing:  # unchanged settings keep the filter's state: no restart, no jump
+            self.smoothing = candidate
+            self._euro = self._make_euro()
 
     def swap_model(self, manifold: Manifold) -> None:
         if len(manifold.regions) > MAX_REGIONS:

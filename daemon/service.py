@@ -96,7 +96,7 @@ class DaemonService:
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
         self.stop = threading.Event()
         self.reload = threading.Event()
-        self.control = ControlHandler(self)
+        self.control = ControlHandler(self, config.presets)
         self.bound: dict[str, list[str]] = {}
         self._ctx: zmq.Context | None = None
         self._curve: Curve | None = None
