@@ -3,20 +3,25 @@
 The driver is the webcam when a camera is present (``/dev/video*``), else a looped replay of a bundled take with
 device-like noise; when the webcam yields no frame within a few seconds (a video node that is no camera, a driver
 that cannot load), ``up`` falls back to the replay. Both run as child processes in their own sessions, so Ctrl-C
-reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. The status line comes from
-subscribing to the daemon's output.
+reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. Should ``up`` die without that
+chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``), so none is left serving.
+The status line comes from subscribing to the daemon's output.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import glob
 import logging
+import os
+import signal
 import subprocess
 import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +39,8 @@ REPLAY_NOISE = 0.02
 STATUS_INTERVAL_S = 0.5
 #: How long ``up`` waits for the first webcam frame before it falls back to a replay.
 WEBCAM_GRACE_S = 8.0
+#: prctl(2) option: the signal the kernel sends a process when the thread that forked it exits.
+PR_SET_PDEATHSIG = 1
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -100,7 +107,34 @@ class StatusWindow:
 
 
 def _spawn(args: list[str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True)
+    """``onmodel ARGS`` in its own session, dying with ``up`` (call from the main thread: see _die_with_parent)."""
+    return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True,
+                            preexec_fn=_die_with_parent())
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that has Linux SIGTERM the child when ``up`` dies; None where prctl is not to be had.
+
+    The kernel ties the death signal to the thread that forked, so children are spawned from ``up``'s main thread,
+    which lives as long as ``up`` does. prctl is looked up here, before the fork, so the child only makes the call.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        log.warning("prctl is unavailable: children of `up` will outlive it if it is killed")
+        return None
+    parent, sig = os.getpid(), int(signal.SIGTERM)
+
+    def preexec() -> None:
+        # Until the exec the child still has up's SIGTERM handler, which would swallow the death signal: default it.
+        signal.signal(sig, signal.SIG_DFL)
+        prctl(PR_SET_PDEATHSIG, sig)
+        if os.getppid() != parent:  # up died between the fork and the prctl: the signal would never come
+            os._exit(1)
+
+    return preexec
 
 
 def _stop(proc: subprocess.Popen[bytes], name: str) -> int:
