@@ -5,12 +5,12 @@ Light on purpose (pyzmq and the wire protocol only): ``onmodel ctl``, ``onmodel 
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import zmq
 
 from onmodel.errors import DeviceError, ProtocolError
+from onmodel.net import JsonRequester
 from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
 
 
@@ -19,37 +19,23 @@ class DaemonUnreachable(DeviceError):
 
 
 class ControlClient:
-    """One REQ socket to the daemon's control endpoint. A timed-out request resets the socket (REQ is strict)."""
+    """Requests to the daemon's control endpoint (REQ/JSON); a timed-out request resets the socket."""
 
     def __init__(self, endpoint: str, timeout_s: float = 2.0, context: zmq.Context | None = None) -> None:
         self.endpoint = endpoint
-        self.timeout_ms = int(timeout_s * 1000)
-        self._ctx = context or zmq.Context.instance()
-        self._sock: zmq.Socket | None = None
-
-    def _socket(self) -> zmq.Socket:
-        if self._sock is None:
-            self._sock = self._ctx.socket(zmq.REQ)
-            self._sock.setsockopt(zmq.LINGER, 0)
-            self._sock.connect(self.endpoint)
-        return self._sock
+        self._req = JsonRequester(endpoint, timeout_s, context)
 
     def request(self, cmd: str, timeout_s: float | None = None, **fields: Any) -> dict[str, Any]:
         """Send ``{"cmd": cmd, **fields}`` and return the reply. DaemonUnreachable on timeout."""
-        sock = self._socket()
-        sock.send(json.dumps({"cmd": cmd, **fields}).encode())
-        timeout = self.timeout_ms if timeout_s is None else int(timeout_s * 1000)
-        if not sock.poll(timeout, zmq.POLLIN):
-            self.close()
-            raise DaemonUnreachable(f"no reply from the daemon at {self.endpoint} within {timeout} ms "
+        reply: dict[str, Any] | None = self._req.request({"cmd": cmd, **fields}, timeout_s)
+        if reply is None:
+            timeout = self._req.timeout_s if timeout_s is None else timeout_s
+            raise DaemonUnreachable(f"no reply from the daemon at {self.endpoint} within {timeout * 1000:.0f} ms "
                                     "(is `onmodel daemon` running?)")
-        reply: dict[str, Any] = json.loads(sock.recv())
         return reply
 
     def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close(linger=0)
-            self._sock = None
+        self._req.close()
 
     def __enter__(self) -> ControlClient:
         return self

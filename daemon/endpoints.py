@@ -8,7 +8,6 @@ face stream on the network is never the default, and never an accident.
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 import socket
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from onmodel.daemon.config import (
     EndpointsConfig,
 )
 from onmodel.errors import ConfigError, SecurityError
+from onmodel.net import is_local
 from onmodel.paths import runtime_dir
 
 log = logging.getLogger(__name__)
@@ -45,33 +45,6 @@ def default_connect(role: str) -> str:
 def resolved(config: EndpointsConfig, role: str) -> list[str]:
     """The configured endpoints of ``role``, or its defaults when none are configured."""
     return list(getattr(config, role)) or default_endpoints(role)
-
-
-def is_local(endpoint: str) -> bool:
-    """True for ipc/inproc endpoints and tcp endpoints on a loopback address."""
-    scheme, sep, rest = endpoint.partition("://")
-    if not sep:
-        raise ConfigError(f"endpoint {endpoint!r} lacks a transport (e.g. 'tcp://127.0.0.1:5560' or 'ipc:///path')")
-    if scheme in ("ipc", "inproc"):
-        return True
-    if scheme != "tcp":
-        return False  # udp, pgm, ws...: network transports
-    host = rest.rsplit(":", 1)[0].strip("[]")
-    if ";" in host:  # "source;destination" syntax: judge the address bound to
-        host = host.split(";")[-1]
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        pass
-    if host in ("*", "") or not host.replace("-", "").replace(".", "").isalnum():
-        return False
-    try:  # a host or interface name: local only if every address it resolves to is loopback
-        infos = socket.getaddrinfo(host, None)
-    except OSError:
-        return False
-    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 @dataclass

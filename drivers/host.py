@@ -31,6 +31,7 @@ from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.errors import ConfigError, DeviceError
+from onmodel.net import JsonRequester
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
 from onmodel.wire import SOURCE_ID_BYTES, RawFrame
 
@@ -145,37 +146,24 @@ class ControlForwarder:
         self._queue.put(None)
         self._thread.join(timeout=self._timeout_ms / 1000 + 1)
 
-    def _socket(self) -> zmq.Socket:
-        sock = self._ctx.socket(zmq.REQ)
-        sock.setsockopt(zmq.LINGER, 0)
-        if self._curve is not None:
-            self._curve.apply(sock)
-        sock.connect(self._endpoint)
-        return sock
-
     def _run(self) -> None:
-        sock = self._socket()
-        try:
+        configure = self._curve.apply if self._curve is not None else None
+        with JsonRequester(self._endpoint, self._timeout_ms / 1000, self._ctx, configure) as req:
             while (command := self._queue.get()) is not None:
-                sock.send_json(control_request(command))
-                if sock.poll(self._timeout_ms, zmq.POLLIN):
-                    try:
-                        reply = sock.recv_json()
-                    except ValueError:
-                        log.warning("control: reply to %r is not JSON", command)
-                        continue
-                    self._stats.commands_sent += 1
-                    if isinstance(reply, dict) and reply.get("ok") is False:
-                        log.warning("control: daemon refused %r: %s", command, reply.get("error", reply))
-                    else:
-                        log.info("control: %r -> %s", command, reply)
-                else:
+                try:
+                    reply = req.request(control_request(command))
+                except ValueError:
+                    log.warning("control: reply to %r is not JSON", command)
+                    continue
+                if reply is None:
                     log.warning("control: no reply from %s within %d ms; command %r lost", self._endpoint,
                                 self._timeout_ms, command)
-                    sock.close()
-                    sock = self._socket()
-        finally:
-            sock.close()
+                    continue
+                self._stats.commands_sent += 1
+                if isinstance(reply, dict) and reply.get("ok") is False:
+                    log.warning("control: daemon refused %r: %s", command, reply.get("error", reply))
+                else:
+                    log.info("control: %r -> %s", command, reply)
 
 
 class Host:

@@ -126,11 +126,11 @@ def _trusted(cls: type[_T], **fields: object) -> _T:
 
 def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarray, distance_raw: np.ndarray,
                      distance_corrected: np.ndarray, mode: Mode, alpha: float, mask: int, t_capture_ns: int,
-                     t_in_ns: int, t_out_ns: int) -> bytes:
+                     t_in_ns: int, t_out_ns: int, n_regions: int | None = None) -> bytes:
     """The bytes of a corrected frame from fields the caller vouches for, without building a ``CorrectedFrame``.
 
-    The daemon's hot path. ``raw``/``corrected`` are float32 (52,); the distances (n_regions,) with
-    n_regions <= MAX_REGIONS, NaN-padded here.
+    The daemon's hot path. ``raw``/``corrected`` are float32 (52,); the distances have at most MAX_REGIONS slots
+    and are NaN-padded here; ``n_regions`` defaults to the number of slots given.
     """
     n = distance_raw.shape[0]
     distances = np.full(2 * MAX_REGIONS, np.nan, "<f4")
@@ -138,7 +138,7 @@ def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarr
     distances[MAX_REGIONS:MAX_REGIONS + n] = distance_corrected
     return b"".join((
         _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52),
-        _CORRECTED_SCALARS.pack(int(mode), n, 0, alpha, t_in_ns, t_out_ns),
+        _CORRECTED_SCALARS.pack(int(mode), n if n_regions is None else n_regions, 0, alpha, t_in_ns, t_out_ns),
         distances.tobytes(), raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
     ))
 
@@ -209,10 +209,9 @@ class CorrectedFrame:
         return int(np.count_nonzero(~np.isnan(self.distance_raw)))
 
     def to_bytes(self) -> bytes:
-        n = self.n_regions
-        return encode_corrected(self.source, self.seq, self.raw, self.corrected, self.distance_raw[:n],
-                                self.distance_corrected[:n], self.mode, self.alpha, self.mask, self.t_capture_ns,
-                                self.t_in_ns, self.t_out_ns)
+        return encode_corrected(self.source, self.seq, self.raw, self.corrected, self.distance_raw,
+                                self.distance_corrected, self.mode, self.alpha, self.mask, self.t_capture_ns,
+                                self.t_in_ns, self.t_out_ns, self.n_regions)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> CorrectedFrame:

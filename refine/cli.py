@@ -64,7 +64,7 @@ def _register_serve(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from onmodel.daemon.endpoints import is_local
+    from onmodel.net import is_local
     from onmodel.refine.service import default_endpoint, open_service, serve
 
     endpoint = args.endpoint or default_endpoint()

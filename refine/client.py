@@ -20,9 +20,9 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-import zmq
 
 from onmodel.errors import OnmodelError
+from onmodel.net import JsonRequester
 
 log = logging.getLogger(__name__)
 
@@ -56,15 +56,7 @@ class RefineClient:
 
         self.endpoint = endpoint or default_endpoint()
         self.timeout = timeout
-        self._ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
-        self._sock: zmq.Socket | None = None
-
-    def _socket(self) -> zmq.Socket:
-        if self._sock is None:
-            self._sock = self._ctx.socket(zmq.REQ)
-            self._sock.setsockopt(zmq.LINGER, 0)
-            self._sock.connect(self.endpoint)
-        return self._sock
+        self._req = JsonRequester(self.endpoint, timeout)
 
     def request(self, op: str, **fields: Any) -> dict[str, Any]:
         """Send ``{"op": op, **fields}`` and return the reply; RefineServiceError on an error reply."""
@@ -73,25 +65,18 @@ class RefineClient:
 
     def send_raw(self, data: bytes) -> dict[str, Any]:
         """Send one raw message (for tests and tools) and return the decoded reply."""
-        sock = self._socket()
-        sock.send(data)
-        if not sock.poll(int(self.timeout * 1000)):
-            self._reset()
+        raw = self._req.exchange(data, self.timeout)
+        if raw is None:
             raise RefineTimeout("timeout", f"no reply from {self.endpoint} within {self.timeout:g} s")
-        reply = json.loads(sock.recv())
+        reply = json.loads(raw)
         if not reply.get("ok"):
             err = reply.get("error", {})
             raise RefineServiceError(err.get("code", "unknown"), err.get("message", "no message"), err.get("field"))
         return reply
 
-    def _reset(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
     def close(self) -> None:
         """Close the socket; safe to call twice."""
-        self._reset()
+        self._req.close()
 
     def __enter__(self) -> RefineClient:
         return self

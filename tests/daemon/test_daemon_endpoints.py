@@ -9,8 +9,9 @@ import zmq
 import zmq.auth
 
 from onmodel.daemon.config import EndpointsConfig
-from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints, is_local
+from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints
 from onmodel.errors import ConfigError, SecurityError
+from onmodel.net import is_local
 from onmodel.paths import default_control_endpoint, default_input_endpoint
 
 
