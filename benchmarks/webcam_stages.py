@@ -29,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import zmq  # noqa: E402
+
 from onmodel.drivers.facs_detector import FaceDetector  # noqa: E402
 from onmodel.drivers.facs_models import load_face_models  # noqa: E402
 from onmodel.drivers.host import Host, HostConfig  # noqa: E402

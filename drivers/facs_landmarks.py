@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from onmodel.drivers.facs_roi import Roi, roi_around
 
 INPUT_SIZE = 256

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
 from onmodel.drivers.facs_blendshapes import BlendshapeModel, to_arkit
 from onmodel.drivers.facs_detector import FaceDetector
 from onmodel.drivers.facs_landmarks import FaceMesh, LandmarkModel

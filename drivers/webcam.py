@@ -23,12 +23,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.facs_calibration import NeutralCalibration
 from onmodel.drivers.facs_facelost import EASE_S, HOLD_S, FaceLostHold
 from onmodel.drivers.facs_models import DEFAULT_TASK, load_face_models
 from onmodel.drivers.facs_tracker import FaceTracker
-
 from onmodel.errors import ConfigError, DeviceError
 from onmodel.schema import ARKIT_NAMES, INDEX
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from facs_helpers import VARIANTS, astronaut, reference, reference_landmarks_px
+
 from onmodel.drivers.facs_blendshapes import LANDMARK_SUBSET, BlendshapeModel, to_arkit
 from onmodel.drivers.facs_detector import FaceDetector
 from onmodel.drivers.facs_landmarks import LandmarkModel
 from onmodel.drivers.facs_models import load_face_models
-
 from onmodel.errors import BundleError
 from onmodel.schema import ARKIT_NAMES, INDEX, MEDIAPIPE_NAMES
 

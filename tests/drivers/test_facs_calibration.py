@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from onmodel.drivers.facs_calibration import NeutralCalibration
 
+from onmodel.drivers.facs_calibration import NeutralCalibration
 from onmodel.errors import InputFormatError
 from onmodel.schema import INDEX, N_CHANNELS
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from onmodel.drivers.facs_models import load_face_models
-from onmodel.drivers.facs_tracker import FaceTracker
 from scipy.stats import spearmanr
 
+from onmodel.drivers.facs_models import load_face_models
+from onmodel.drivers.facs_tracker import FaceTracker
 from onmodel.schema import INDEX, N_CHANNELS
 
 SWEEPS = {"jawOpen": ("jawOpen",), "eyeBlink": ("eyeBlinkLeft", "eyeBlinkRight"),

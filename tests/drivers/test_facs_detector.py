@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from facs_helpers import astronaut, on_canvas, reference_landmarks_px
+
 from onmodel.drivers.facs_detector import FaceDetector, ssd_anchor_centres, weighted_nms
 from onmodel.drivers.facs_models import load_face_models
 

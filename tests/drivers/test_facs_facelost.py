@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from onmodel.drivers.facs_facelost import FaceLostHold, smoothstep
 
 FACE = np.full(52, 0.8, np.float32)

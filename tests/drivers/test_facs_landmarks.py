@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from facs_helpers import VARIANTS, astronaut, reference_landmarks_px
+
 from onmodel.drivers.facs_detector import FaceDetector
 from onmodel.drivers.facs_landmarks import LandmarkModel
 from onmodel.drivers.facs_models import load_face_models

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from facs_helpers import astronaut, on_canvas
+
 from onmodel.drivers.facs_models import load_face_models
 from onmodel.drivers.facs_tracker import FaceTracker
-
 from onmodel.schema import INDEX
 
 BLANK = np.full((480, 640, 3), 90, np.uint8)

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from onmodel.drivers.gamepad_mapping import AxisBinding, load_mapping, mapping_from_dict
 from onmodel.drivers.gamepad_reports import GamepadState
-
 from onmodel.errors import ConfigError
 
 

@@ -13,6 +13,7 @@ from gamepad_fakes import (
     generic_report,
     xbox_bt,
 )
+
 from onmodel.drivers.gamepad_reports import (
     Ds4Parser,
     DualSenseParser,
@@ -22,7 +23,6 @@ from onmodel.drivers.gamepad_reports import (
     hat_to_dpad,
 )
 from onmodel.drivers.hid_descriptor import parse_report_descriptor
-
 from onmodel.errors import ProtocolError
 
 CLOCKWISE_FROM_NORTH = [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)]

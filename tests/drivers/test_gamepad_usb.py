@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 from gamepad_fakes import FakeUsbTransport, gip_guide, gip_input, xinput
+
 from onmodel.drivers.gamepad_reports import GipParser, XInputParser
 from onmodel.drivers.gamepad_usb import UsbPadInfo, UsbSource, find_usb_pads, gip_ack, gip_power_on
-
 from onmodel.errors import DeviceError, ProtocolError
 
 XINPUT_PAD = UsbPadInfo(0x045E, 0x028E, "xinput", bus=1, address=4, interface=0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 from gamepad_fakes import GENERIC_DESCRIPTOR, XBOX_SERIES_DESCRIPTOR
+
 from onmodel.drivers.hid_descriptor import (
     PAGE_BUTTON,
     PAGE_CONSUMER,
@@ -14,7 +15,6 @@ from onmodel.drivers.hid_descriptor import (
     InputField,
     parse_report_descriptor,
 )
-
 from onmodel.errors import ProtocolError
 
 

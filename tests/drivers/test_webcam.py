@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import zmq
 from facs_helpers import astronaut_video
+
 from onmodel.drivers.base import DeviceError
 from onmodel.drivers.facs_calibration import NeutralCalibration
 from onmodel.drivers.host import Host, HostConfig
 from onmodel.drivers.webcam import CALIBRATION_FRAMES, WEBCAM_CHANNELS, Source, WebcamDriver, parse_size, parse_source
-
 from onmodel.errors import ConfigError
 from onmodel.schema import INDEX, mask_of
 from onmodel.wire import RawFrame
