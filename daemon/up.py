@@ -6,6 +6,11 @@ that cannot load), ``up`` falls back to the replay. Both run as child processes 
 reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. Should ``up`` die without that
 chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``), so none is left serving.
 The status line comes from subscribing to the daemon's output.
+
+Endpoints: by default the daemon binds its defaults (an ipc path under the runtime dir and a loopback TCP port per
+socket); ``--config``, ``--input/--output/--control`` and ``--no-tcp`` choose others. ``up`` works out the bind
+lists itself (:func:`plan_endpoints`), hands them to the daemon, and connects its driver and status subscriber to
+what the daemon reports it bound (ipc preferred), so ephemeral ports (``tcp://127.0.0.1:*``) work too.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
-from onmodel.daemon.endpoints import default_connect
+from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
+from onmodel.daemon.endpoints import default_endpoints
 from onmodel.errors import ConfigError, DeviceError
 from onmodel.paths import bundled_takes
 
@@ -39,6 +45,8 @@ REPLAY_NOISE = 0.02
 STATUS_INTERVAL_S = 0.5
 #: How long ``up`` waits for the first webcam frame before it falls back to a replay.
 WEBCAM_GRACE_S = 8.0
+#: The daemon's socket roles, in the order of its flags.
+ROLES = ("input", "output", "control")
 #: prctl(2) option: the signal the kernel sends a process when the thread that forked it exits.
 PR_SET_PDEATHSIG = 1
 
@@ -58,7 +66,46 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
+    g = p.add_argument_group(
+        "endpoints", "Where the daemon binds (default: per socket an ipc path under $XDG_RUNTIME_DIR/onmodel/ and "
+        f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}/{DEFAULT_OUTPUT_PORT}/{DEFAULT_CONTROL_PORT} for input/output/"
+        "control). The driver and the status line connect to what "
+        "the daemon bound, preferring ipc; ephemeral ports (tcp://127.0.0.1:*) work for input and output, while "
+        "control needs an ipc path or a fixed port, since up must reach it before the daemon can say.")
+    g.add_argument("--config", metavar="FILE", help="daemon TOML config, passed to the daemon (its [endpoints] "
+                   "section is used; the flags below override it)")
+    for role in ROLES:
+        g.add_argument(f"--{role}", action="append", metavar="ENDPOINT",
+                       help=f"bind the daemon's {role} socket here (repeatable; replaces the config's and defaults)")
+    g.add_argument("--no-tcp", action="store_true", help="bind no default TCP port: sockets that neither a flag "
+                   "nor the config sets bind only their ipc path (for when another daemon or program holds the ports)")
     p.set_defaults(func=_up)
+
+
+def plan_endpoints(config_file: str | None, given: dict[str, list[str] | None],
+                   no_tcp: bool = False) -> dict[str, list[str]]:
+    """What the daemon will bind, per role: ``given`` (flags), else the config file's, else the defaults.
+
+    ``no_tcp`` leaves the loopback TCP port out of the defaults (ipc only). Reads the config, binds nothing.
+    """
+    from onmodel.daemon.config import load_config
+
+    configured = load_config(config_file).endpoints
+    plan = {}
+    for role in ROLES:
+        chosen = given.get(role) or getattr(configured, role)
+        defaults = default_endpoints(role)
+        plan[role] = list(chosen) if chosen else [ep for ep in defaults if not (no_tcp and ep.startswith("tcp://"))]
+    return plan
+
+
+def connect_to(endpoints: list[str]) -> str | None:
+    """The endpoint a local client reaches a socket bound at ``endpoints`` by: the first ipc path, else the first
+    TCP endpoint with a fixed port; None when there is neither (an ephemeral port not yet bound, another transport).
+    """
+    ipc = [ep for ep in endpoints if ep.startswith("ipc://")]
+    fixed = [ep for ep in endpoints if ep.startswith("tcp://") and ep.rpartition(":")[2] not in ("*", "0", "")]
+    return (ipc + fixed)[0] if ipc or fixed else None
 
 
 def choose_driver(choice: str, take: str | None) -> list[str]:
@@ -153,7 +200,8 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if daemon.poll() is not None:
-            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
+            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above; if a "
+                              "port is in use, `onmodel up --no-tcp` binds ipc paths only)")
         try:
             return client.request("ping", timeout_s=0.5)
         except DaemonUnreachable:
@@ -164,7 +212,11 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
 def _up(args: argparse.Namespace) -> int:
     from onmodel.daemon.cli import signals_to
 
-    control = default_connect("control")
+    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
+    control = connect_to(plan["control"])
+    if control is None:
+        raise ConfigError(f"control endpoint(s) {', '.join(plan['control'])}: up cannot reach them before the daemon "
+                          "starts; give --control an ipc:// path or a tcp:// address with a fixed port")
     with ControlClient(control, timeout_s=0.3) as probe:
         try:
             probe.request("ping")
@@ -175,6 +227,11 @@ def _up(args: argparse.Namespace) -> int:
                               "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
     driver_args = choose_driver(args.driver, args.take)
     daemon_args = ["daemon", "--log-level", "warning"]
+    if args.config:
+        daemon_args += ["--config", args.config]
+    for role in ROLES:  # always explicit, so the daemon binds exactly what up planned
+        for ep in plan[role]:
+            daemon_args += [f"--{role}", ep]
     if args.model:
         daemon_args += ["--model", args.model]
     for target in args.osc or []:
@@ -189,6 +246,8 @@ def _up(args: argparse.Namespace) -> int:
         client = ControlClient(control, timeout_s=2.0)
         try:
             pong = _wait_for_daemon(client, daemon, args.start_timeout)
+            reach = _reach(client.request("get", timeout_s=2.0).get("endpoints") or {})
+            driver_args += ["--input", reach["input"], "--control", control]
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
                   "Ctrl-C stops", flush=True)
@@ -196,8 +255,9 @@ def _up(args: argparse.Namespace) -> int:
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
                 _stop(driver, "webcam driver")
-                driver = _spawn(["drive", *choose_driver("replay", args.take)])
-            summary = _status_loop(client, stop, daemon, driver, args.duration)
+                driver = _spawn(["drive", *choose_driver("replay", args.take), "--input", reach["input"],
+                                 "--control", control])
+            summary = _status_loop(client, stop, daemon, driver, args.duration, reach["output"])
         finally:
             codes = [_stop(driver, "driver")] if driver is not None else []
             try:
@@ -208,6 +268,17 @@ def _up(args: argparse.Namespace) -> int:
             codes.append(_stop(daemon, "daemon"))
     print(_summary(summary, final, codes), flush=True)
     return 0 if all(c in (0, -15) for c in codes) else 1
+
+
+def _reach(bound: dict[str, list[str]]) -> dict[str, str]:
+    """Where to connect to the daemon's input and output, from what it reports it bound (``get``'s endpoints)."""
+    reach = {}
+    for role in ("input", "output"):
+        ep = connect_to(bound.get(role, []))
+        if ep is None:
+            raise DeviceError(f"the daemon bound no {role} endpoint up can connect to: {bound.get(role)}")
+        reach[role] = ep
+    return reach
 
 
 def _frames_arrive(client: ControlClient, driver: subprocess.Popen[bytes], stop: threading.Event) -> bool:
@@ -224,12 +295,12 @@ def _frames_arrive(client: ControlClient, driver: subprocess.Popen[bytes], stop:
 
 
 def _status_loop(client: ControlClient, stop: threading.Event, daemon: subprocess.Popen[bytes],
-                 driver: subprocess.Popen[bytes], duration: float | None) -> StatusWindow:
+                 driver: subprocess.Popen[bytes], duration: float | None, output: str) -> StatusWindow:
     """Show the status line until stopped, the duration is up, or a child dies. Returns the whole run's window."""
     tty = sys.stdout.isatty()
     started = last = time.monotonic()
     window, total = StatusWindow(), StatusWindow()
-    with FrameSubscriber(default_connect("output")) as sub:
+    with FrameSubscriber(output) as sub:
         while not stop.is_set():
             now = time.monotonic()
             if duration is not None and now - started >= duration:
