@@ -51,13 +51,20 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "eval", help="evaluate a model on its held-out corpus blocks: markdown report and figures",
         description="Evaluate a manifold on the corpus blocks its training held out: reconstruction of natural "
                     "faces, denoising (Gaussian noise, conflicting activations) against a PCA baseline of the same "
-                    "latent size, random faces, sparsity. Writes report.md and PNG figures.")
+                    "latent size, random faces, sparsity; with bookmarks, whether they are on the manifold. Writes "
+                    "report.md, metrics.json and PNG figures.")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.add_argument("--out", type=Path, default=Path("onmodel-eval"), metavar="DIR",
                    help="report directory (default: ./onmodel-eval)")
     p.add_argument("--corpus", nargs="+", type=Path, default=None, metavar="PATH",
                    help="where the model's training takes are, files or folders (default: the bundled corpus)")
     p.add_argument("--seed", type=int, default=0, help="seed of the corruptions and random faces (default: 0)")
+    p.add_argument("--bookmarks", nargs="?", const="", default=None, metavar="DB",
+                   help="add a Bookmarks section: each refine bookmark's distance to the manifold under --baseline "
+                        "and under this model (the default bookmark database when DB is omitted; without the flag, "
+                        "the database a model trained --with-bookmarks recorded, if it still exists)")
+    p.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                   help="model the bookmarks are compared against (default: the bundled one)")
     p.set_defaults(func=_eval)
 
 

@@ -9,7 +9,10 @@ Four measures (issue 2; the paper's figures in brackets):
 3. random faces uniform in [0, 1]^52: mean distance moved, and the share whose nearest held-out natural frame is no
    farther than the 95th percentile of natural frames' own nearest-neighbour distance (paper Table 1: random 8 %
    natural, projected 87 %);
-4. sparsity: mean number of channels above 0.05, raw vs projected (paper Table 3).
+4. sparsity: mean number of channels above 0.05, raw vs projected (paper Table 3);
+
+and, with bookmarks (``--bookmarks``, or the database a ``--with-bookmarks`` model was trained with), each bookmark's
+distance to the manifold under a baseline model and under this one (issue 6: are they on the manifold now?).
 
 Distances are Euclidean over the 52 channels. Corruptions touch the projected channels only, and the nearest-neighbour
 and sparsity measures use the projected channels only: gaze passes through every method unchanged, so including it
@@ -26,16 +29,19 @@ import logging
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from onmodel.errors import BundleError
+from onmodel.errors import BundleError, ConfigError
 from onmodel.projector.balance import balance
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.split import Block, split_frames
 from onmodel.schema import N_CHANNELS
 from onmodel.takes import read_take
+
+if TYPE_CHECKING:
+    from onmodel.refine.evaluation import BookmarkDistances
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +97,8 @@ class Report:
     sparsity: dict[str, dict[str, float]]
     config: EvalConfig
     extra_frames: int = 0  # bookmarked faces the model was trained with
+    bookmarks_db: str | None = None  # the database of the bookmarks measured, when they were
+    bookmarks: BookmarkDistances | None = field(default=None, repr=False)
     samples: Samples | None = field(default=None, repr=False)
 
     def margin(self, case: str) -> float:
@@ -111,11 +119,17 @@ class Report:
         s = self.sparsity
         lines.append(f"active channels (> {self.config.active:.2f}): " + "; ".join(
             f"{k} raw {v['raw']:.1f} -> manifold {v['manifold']:.1f}" for k, v in s.items()))
+        if self.bookmarks is not None:
+            b, a = (self.bookmarks.to_json()[k] for k in ("before", "after"))
+            lines.append(f"bookmarks ({len(self.bookmarks.names)}): mean distance {b['mean']:.3f} under the baseline "
+                         f"{b['model_version']} -> {a['mean']:.3f}; on the manifold {b['on_manifold']} -> "
+                         f"{a['on_manifold']}")
         return "\n".join(lines)
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(dataclasses.replace(self, samples=None))
+        d = asdict(dataclasses.replace(self, samples=None, bookmarks=None))
         del d["samples"]
+        d["bookmarks"] = None if self.bookmarks is None else self.bookmarks.to_json()
         d["margins"] = {case: self.margin(case) for case in self.denoising}
         return d
 
@@ -214,10 +228,45 @@ def active_count(x: np.ndarray, channels: np.ndarray, threshold: float) -> float
     return float((x[:, channels] > threshold).sum(1).mean())
 
 
-def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfig = EvalConfig()) -> Report:
-    """Run the four measures on ``model``'s held-out blocks of ``corpus``; deterministic for ``config.seed``."""
+def measure_bookmarks(manifold: Manifold, db: str | Path | None, baseline: str | Path | None,
+                      reference: np.ndarray) -> tuple[BookmarkDistances, Path] | None:
+    """The distances of the bookmarks in ``db`` under ``baseline`` (None: the bundled model) and ``manifold``, with
+    ``reference`` (m, 52) natural frames setting the on-manifold threshold; and the database's path.
+
+    ``db``: a database, ``""`` for the user's default one, None for the one the model was trained with
+    (``training.bookmarks_db``) if it still exists; None back when there is nothing to measure.
+    """
+    recorded = manifold.manifest["training"].get("bookmarks_db")
+    if db is None and (not recorded or not Path(recorded).exists()):
+        if recorded:
+            log.warning("the model was trained with the bookmarks in %s, which is gone: not measuring them", recorded)
+        return None
+    try:  # refine is optional for evaluation: only bookmarks need it
+        from onmodel.refine.bookmarks import DEFAULT_DB
+        from onmodel.refine.evaluation import bookmark_distances
+    except ImportError as err:
+        raise ConfigError(f"measuring bookmarks needs onmodel.refine, which cannot be imported: {err}") from err
+    path = Path(recorded if db is None else db or DEFAULT_DB)
+    if not path.is_file():
+        raise ConfigError(f"--bookmarks: no bookmark database at {path}")
+    result = bookmark_distances(manifold, path, baseline=baseline, reference=reference)
+    if not result.names:
+        if db is None:
+            log.warning("no bookmarks left in %s, which the model was trained with", path)
+            return None
+        raise ConfigError(f"--bookmarks: no bookmarks in {path}")
+    return result, path
+
+
+def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfig = EvalConfig(),
+             bookmarks: str | Path | None = None, baseline: str | Path | None = None) -> Report:
+    """Run the four measures on ``model``'s held-out blocks of ``corpus``; deterministic for ``config.seed``.
+
+    ``bookmarks`` and ``baseline``: see :func:`measure_bookmarks` (the held-out frames are its reference).
+    """
     manifold = Manifold.load(model)
     h = held_out(manifold.manifest, corpus)
+    marks = measure_bookmarks(manifold, bookmarks, baseline, h.frames)  # first: a bad database fails fast
     proj = np.concatenate([manifold.region_indices(r) for r in manifold.regions])
     pca = PCABaseline(manifold, h.train, manifold.manifest["training"])
     rng = np.random.default_rng(config.seed)
@@ -251,6 +300,7 @@ def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfi
                   latent={r: manifold.latent_dim(r) for r in manifold.regions}, natural=natural,
                   denoising=denoising, random=random, sparsity=sparsity, config=config,
                   extra_frames=int(manifold.manifest["training"].get("extra_frames", 0)),
+                  bookmarks_db=None if marks is None else str(marks[1]), bookmarks=None if marks is None else marks[0],
                   samples=Samples(h, corrupted, faces, proj, manifold, pca))
 
 
@@ -326,6 +376,12 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
         "|---|---|---|---|",
     ]
     lines += [f"| {k} | {v['raw']:.1f} | {v['pca']:.1f} | {v['manifold']:.1f} |" for k, v in s.items()]
+    if report.bookmarks is not None:
+        b, a = report.bookmarks.before, report.bookmarks.after
+        lines += ["", report.bookmarks.markdown().rstrip(), "",
+                  f"Bookmarks from `{report.bookmarks_db}`. A distance is the L2 norm of the projector's per-region "
+                  f"distances; each model's on-manifold threshold comes from its own distances of the held-out frames: "
+                  f"{b.threshold:.3f} for the baseline, {a.threshold:.3f} for this model."]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
 

@@ -209,6 +209,7 @@ class TrainResult:
     val_frames: int
     extra_frames: int
     corpus: list[dict]
+    extra_source: str | None = None  # the bookmark database the extra faces came from, so eval can measure them
 
     @property
     def weights(self) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
@@ -225,6 +226,7 @@ class TrainResult:
             "split": {**asdict(c.split), "train_frames": self.train_frames, "validation_frames": self.val_frames},
             "holdout": [b.to_json() for b in self.holdout],
             "extra_frames": self.extra_frames, "extra_share": c.extra_share if self.extra_frames else 0.0,
+            **({"bookmarks_db": self.extra_source} if self.extra_source else {}),
             "restarts": c.restarts,
             "width_grid": {r.name: [list(w) for w in c.grid[r.name]] for r in self.regions},
             "validation_loss": {r.name: {width_label(w): round(min(f.val_loss[-1] for f in r.fits if f.hidden == w), 6)

@@ -52,18 +52,20 @@ def parse_grid(specs: Sequence[str], base: dict[str, tuple[tuple[int, ...], ...]
     return grid
 
 
-def load_extra(db: str | None) -> np.ndarray | None:
-    """Bookmarked faces (m, 52) from the refine bookmark store, or None without ``--with-bookmarks``."""
+def load_extra(db: str | None) -> tuple[np.ndarray, Path] | None:
+    """Bookmarked faces (m, 52) from the refine bookmark store and the store's absolute path, or None without
+    ``--with-bookmarks``."""
     if db is None:
         return None
     try:
         from onmodel.refine.bookmarks import DEFAULT_DB, load_bookmark_frames
     except ImportError as err:
         raise ConfigError(f"--with-bookmarks needs onmodel.refine.bookmarks, which cannot be imported: {err}") from err
-    frames = np.asarray(load_bookmark_frames(Path(db) if db else DEFAULT_DB), dtype=np.float32)
+    path = (Path(db) if db else DEFAULT_DB).resolve()
+    frames = np.asarray(load_bookmark_frames(path), dtype=np.float32)
     if len(frames) == 0:
-        raise ConfigError(f"--with-bookmarks: no bookmarks in {db or DEFAULT_DB}")
-    return frames
+        raise ConfigError(f"--with-bookmarks: no bookmarks in {path}")
+    return frames, path
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -77,9 +79,11 @@ def run_train(args: argparse.Namespace) -> int:
     config = TrainConfig(epochs=args.epochs, seed=args.seed, samples=args.samples, restarts=args.restarts,
                          grid=parse_grid(args.grid, dict(DEFAULT_GRID)), extra_share=args.bookmark_share)
     takes = read_takes(expand_corpus(args.corpus))
-    extra = load_extra(args.with_bookmarks)
+    bookmarks = load_extra(args.with_bookmarks)
     start = time.perf_counter()
-    result = train(takes, config, extra=extra, progress=not args.quiet)
+    result = train(takes, config, extra=None if bookmarks is None else bookmarks[0], progress=not args.quiet)
+    if bookmarks is not None:
+        result = dataclasses.replace(result, extra_source=str(bookmarks[1]))
     path = save_model(result, args.output)
     seconds = time.perf_counter() - start
     section = result.training_section()
@@ -96,7 +100,8 @@ def run_train(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     from onmodel.projector.evaluate import EvalConfig, evaluate, write_report
 
-    report = evaluate(args.model, expand_corpus(args.corpus or []), dataclasses.replace(EvalConfig(), seed=args.seed))
+    report = evaluate(args.model, expand_corpus(args.corpus or []), dataclasses.replace(EvalConfig(), seed=args.seed),
+                      bookmarks=args.bookmarks, baseline=args.baseline)
     path = write_report(report, args.out)
     print(report.summary())
     print(f"wrote {path}")
