@@ -37,11 +37,6 @@ def default_endpoints(role: str) -> list[str]:
     return [f"ipc://{runtime_dir() / role}", f"tcp://127.0.0.1:{_PORTS[role]}"]
 
 
-def default_connect(role: str) -> str:
-    """The endpoint a local client connects to by default (the ipc path: no TCP stack on the way)."""
-    return default_endpoints(role)[0]
-
-
 def resolved(config: EndpointsConfig, role: str) -> list[str]:
     """The configured endpoints of ``role``, or its defaults when none are configured."""
     return list(getattr(config, role)) or default_endpoints(role)
