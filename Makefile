@@ -28,7 +28,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy onmodel
+	$(BIN)/mypy onmodel projector daemon drivers viewer refine
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
