@@ -20,7 +20,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from viewer_timing import best_median_ms  # noqa: E402
+from _timing import best_median_ms  # noqa: E402
 
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
