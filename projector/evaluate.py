@@ -255,7 +255,7 @@ def measure_bookmarks(manifold: Manifold, db: str | Path | None, baseline: str |
             log.warning("no bookmarks left in %s, which the model was trained with", path)
             return None
         raise ConfigError(f"--bookmarks: no bookmarks in {path}")
-    return result, path
+    return result, path.resolve()
 
 
 def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfig = EvalConfig(),

@@ -57,7 +57,7 @@ def test_eval_shows_the_bookmarks_pulled_onto_the_retrained_manifold(trained, tm
     metrics = json.loads((out / METRICS_FILE).read_text())
     marks = metrics["bookmarks"]
     before, after = marks["before"], marks["after"]
-    assert marks["bookmarks"] == [f"random {i}" for i in range(4)] and metrics["bookmarks_db"] == str(db)
+    assert marks["bookmarks"] == [f"random {i}" for i in range(4)] and metrics["bookmarks_db"] == str(db.resolve())
     assert before["model_version"] == Manifold.load(None).version  # the default baseline: the bundled model
     assert after["model_version"] == Manifold.load(model).version
     assert after["mean"] < 0.5 * before["mean"], (before, after)
@@ -65,7 +65,7 @@ def test_eval_shows_the_bookmarks_pulled_onto_the_retrained_manifold(trained, tm
     text = (out / REPORT_FILE).read_text()
     section = text[text.index("## Bookmarks"):text.index("## Figures")]
     assert f"{after['mean']:.3f} under this model" in section and f"{before['mean']:.3f} under the baseline" in section
-    assert section.count("| random ") == 4 and str(db) in section
+    assert section.count("| random ") == 4 and str(db.resolve()) in section
 
 
 def test_a_model_trained_with_bookmarks_finds_its_database(trained, tmp_path, caplog):
@@ -99,7 +99,7 @@ def test_bare_flag_reads_the_default_database(default_model_and_frames, tmp_path
         store.add(frames[0], "natural")
     monkeypatch.setattr("onmodel.refine.bookmarks.DEFAULT_DB", db)
     result = measure_bookmarks(manifold, "", None, frames)
-    assert result is not None and result[1] == db
+    assert result is not None and result[1] == db.resolve()
     marks = result[0]
     assert marks.names == ["natural"] and marks.after.on_manifold is not None and marks.after.on_manifold.all()
 
