@@ -16,7 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 @pytest.fixture(scope="session")
 def ict_dir() -> Path:
     if not (ICT_DIR / "generic_neutral_mesh.obj").is_file():
-        pytest.skip("the raw ICT-FaceKit OBJs (/work/shared/data/rigs/ict-facekit) are not on this machine")
+        pytest.skip(f"the raw ICT-FaceKit OBJs ({ICT_DIR}) are not on this machine")
     return ICT_DIR
 
 
