@@ -25,7 +25,7 @@ from onmodel.daemon.config import (
 )
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.net import is_local
-from onmodel.paths import runtime_dir
+from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ _PORTS = {"input": DEFAULT_INPUT_PORT, "output": DEFAULT_OUTPUT_PORT, "control":
 
 def default_endpoints(role: str) -> list[str]:
     """The default bind list of one socket role (``input``, ``output``, ``control``): an ipc path and a tcp port."""
-    return [f"ipc://{runtime_dir() / role}", f"tcp://127.0.0.1:{_PORTS[role]}"]
+    return [local_endpoint(role), f"tcp://127.0.0.1:{_PORTS[role]}"]
 
 
 def resolved(config: EndpointsConfig, role: str) -> list[str]:

@@ -23,11 +23,16 @@ def runtime_dir() -> Path:
     return path
 
 
+def local_endpoint(name: str) -> str:
+    """The ipc endpoint of the local socket ``name`` (``input``, ``output``, ``control``, ``refine``)."""
+    return f"ipc://{runtime_dir() / name}"
+
+
 def default_input_endpoint() -> str:
     """Where drivers publish raw frames by default: the daemon's local input socket (it binds, drivers connect)."""
-    return f"ipc://{runtime_dir() / 'input'}"
+    return local_endpoint("input")
 
 
 def default_control_endpoint() -> str:
     """The daemon's local control socket (JSON requests), where drivers forward device commands by default."""
-    return f"ipc://{runtime_dir() / 'control'}"
+    return local_endpoint("control")

@@ -381,9 +381,9 @@ class RefineService:
 
 def default_endpoint() -> str:
     """The service's local socket: ``ipc://$XDG_RUNTIME_DIR/onmodel/refine``."""
-    from onmodel.paths import runtime_dir
+    from onmodel.paths import local_endpoint
 
-    return f"ipc://{runtime_dir() / 'refine'}"
+    return local_endpoint("refine")
 
 
 def serve(service: RefineService, endpoint: str, stop: threading.Event | None = None,

@@ -21,7 +21,7 @@ import numpy as np
 import zmq
 
 from onmodel.errors import ConfigError, OnmodelError, ProtocolError
-from onmodel.paths import runtime_dir
+from onmodel.paths import local_endpoint
 from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
 
 log = logging.getLogger(__name__)
@@ -32,7 +32,7 @@ WINDOW_POLL_S = 0.05
 
 def default_stream() -> str:
     """The daemon's default local output endpoint (its ipc path under the runtime directory)."""
-    return f"ipc://{runtime_dir() / 'output'}"
+    return local_endpoint("output")
 
 
 @dataclass
