@@ -40,7 +40,7 @@ import numpy as np
 
 from onmodel.errors import BundleError
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR, load_bundle
-from onmodel.schema import INDEX, N_CHANNELS
+from onmodel.schema import INDEX, N_CHANNELS, index_of
 
 log = logging.getLogger(__name__)
 
@@ -449,12 +449,11 @@ def _check_pins(pins: Mapping[str, float] | None) -> tuple[np.ndarray, np.ndarra
         return np.zeros(0, np.intp), np.zeros(0, _F32)
     index, values = [], []
     for name, value in pins.items():
-        if name not in INDEX:
-            raise ValueError(f"cannot pin unknown blendshape {name!r} (expected an ARKit name such as 'jawOpen')")
+        i = index_of(name)
         v = float(value)
         if not 0.0 <= v <= 1.0:
             raise ValueError(f"pin {name}={value!r}: value must be in [0, 1]")
-        index.append(INDEX[name])
+        index.append(i)
         values.append(v)
     return np.array(index, np.intp), np.array(values, _F32)
 
