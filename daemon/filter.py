@@ -34,9 +34,7 @@ class FrameFilter:
     """Holds the model, the projection mode and the smoothing state of the output stream."""
 
     def __init__(self, manifold: Manifold, config: FilterConfig, smoothing: SmoothingConfig) -> None:
-        if len(manifold.regions) > MAX_REGIONS:
-            raise ValueError(f"model has {len(manifold.regions)} regions; the wire carries at most {MAX_REGIONS}")
-        self.manifold = manifold
+        self.swap_model(manifold)
         self.config = FilterConfig(**asdict(config))
         self.smoothing = SmoothingConfig(**asdict(smoothing))
         self._euro = self._make_euro()
