@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import queue
 import signal
 import subprocess
 import threading
@@ -345,11 +346,18 @@ def test_learn_mode_writes_the_mapping(board, tmp_path):
                             stderr=subprocess.PIPE, text=True, env=host_env())
     assert proc.stdin is not None and proc.stdout is not None
     out: list[str] = []
+    chars: queue.Queue[str] = queue.Queue()
+    # A reader thread, so a prompt that never comes (a MIDI message JACK lost) fails the test instead of hanging it.
+    threading.Thread(target=lambda: [chars.put(ch) for ch in iter(lambda: proc.stdout.read(1), "")] + [chars.put("")],
+                     daemon=True).start()
 
-    def expect(text: str) -> None:
-        buf = ""
+    def expect(text: str, timeout_s: float = 30.0) -> None:
+        buf, deadline = "", time.monotonic() + timeout_s
         while text not in buf:
-            ch = proc.stdout.read(1)
+            try:
+                ch = chars.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                raise AssertionError(f"no {text!r} within {timeout_s:g} s: {''.join(out) + buf}") from None
             assert ch, f"learn mode ended before {text!r}: {''.join(out) + buf}"
             buf += ch
         out.append(buf)
