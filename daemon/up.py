@@ -16,22 +16,20 @@ what the daemon reports it bound (ipc preferred), so ephemeral ports (``tcp://12
 from __future__ import annotations
 
 import argparse
-import ctypes
 import glob
 import logging
-import os
-import signal
 import subprocess
 import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from onmodel.children import spawn
+from onmodel.children import stop as stop_child
 from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
@@ -47,8 +45,6 @@ STATUS_INTERVAL_S = 0.5
 WEBCAM_GRACE_S = 8.0
 #: The daemon's socket roles, in the order of its flags.
 ROLES = ("input", "output", "control")
-#: prctl(2) option: the signal the kernel sends a process when the thread that forked it exits.
-PR_SET_PDEATHSIG = 1
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -153,49 +149,6 @@ class StatusWindow:
         return f"in {rate_in:6.1f}/s  out {rate_out:6.1f}/s  {self.distances()}  {self.latency()}"
 
 
-def _spawn(args: list[str]) -> subprocess.Popen[bytes]:
-    """``onmodel ARGS`` in its own session, dying with ``up`` (call from the main thread: see _die_with_parent)."""
-    return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True,
-                            preexec_fn=_die_with_parent())
-
-
-def _die_with_parent() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that has Linux SIGTERM the child when ``up`` dies; None where prctl is not to be had.
-
-    The kernel ties the death signal to the thread that forked, so children are spawned from ``up``'s main thread,
-    which lives as long as ``up`` does. prctl is looked up here, before the fork, so the child only makes the call.
-    """
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        log.warning("prctl is unavailable: children of `up` will outlive it if it is killed")
-        return None
-    parent, sig = os.getpid(), int(signal.SIGTERM)
-
-    def preexec() -> None:
-        # Until the exec the child still has up's SIGTERM handler, which would swallow the death signal: default it.
-        signal.signal(sig, signal.SIG_DFL)
-        prctl(PR_SET_PDEATHSIG, sig)
-        if os.getppid() != parent:  # up died between the fork and the prctl: the signal would never come
-            os._exit(1)
-
-    return preexec
-
-
-def _stop(proc: subprocess.Popen[bytes], name: str) -> int:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            log.warning("%s did not stop within 5 s of SIGTERM: killing it", name)
-            proc.kill()
-            proc.wait()
-    return int(proc.returncode)
-
-
 def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], timeout_s: float) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -241,7 +194,7 @@ def _up(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     with signals_to(stop):
-        daemon = _spawn(daemon_args)
+        daemon = spawn(daemon_args)
         driver: subprocess.Popen[bytes] | None = None
         client = ControlClient(control, timeout_s=2.0)
         try:
@@ -251,21 +204,21 @@ def _up(args: argparse.Namespace) -> int:
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
                   "Ctrl-C stops", flush=True)
-            driver = _spawn(["drive", *driver_args])
+            driver = spawn(["drive", *driver_args])
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
-                _stop(driver, "webcam driver")
-                driver = _spawn(["drive", *choose_driver("replay", args.take), "--input", reach["input"],
+                stop_child(driver, "webcam driver")
+                driver = spawn(["drive", *choose_driver("replay", args.take), "--input", reach["input"],
                                  "--control", control])
             summary = _status_loop(client, stop, daemon, driver, args.duration, reach["output"])
         finally:
-            codes = [_stop(driver, "driver")] if driver is not None else []
+            codes = [stop_child(driver, "driver")] if driver is not None else []
             try:
                 final = client.request("stats", timeout_s=1.0) if daemon.poll() is None else None
             except DaemonUnreachable:
                 final = None
             client.close()
-            codes.append(_stop(daemon, "daemon"))
+            codes.append(stop_child(daemon, "daemon"))
     print(_summary(summary, final, codes), flush=True)
     return 0 if all(c in (0, -15) for c in codes) else 1
 

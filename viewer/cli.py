@@ -61,6 +61,42 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     view.add_argument("--rig", metavar="RIG.npz", type=Path, help="rig bundle (default: the ICT rig)")
     view.add_argument("--no-window", action="store_true", help="never open a window, even with a display")
     view.set_defaults(func=_view)
+    _register_studio(sub)
+
+
+def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from onmodel.viewer.studio.launch import DEFAULT_PORT
+
+    p = sub.add_parser("studio", help="the studio in the browser: sliders, the face, the refinement map, bookmarks",
+                       description="Serve the studio page on 127.0.0.1 and print its URL with the run's token. "
+                                   "Starts the daemon and the refinement service unless they already answer; "
+                                   "they stop with the studio. The page drives the daemon like any device "
+                                   "(source 'studio') and shows its corrected stream. See docs/studio.md.")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="port (default: %(default)s; 0: any free port)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback --host (the token is then all that guards the page)")
+    p.add_argument("--model", metavar="DIR", type=Path, help="model bundle of a daemon the studio starts, and whose "
+                   "manifest gives the natural threshold (default: the bundled model)")
+    p.add_argument("--db", metavar="FILE", type=Path, help="bookmark database of a refinement service the studio "
+                   "starts (default: the service's default)")
+    p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path); "
+                   "with --input/--output, where a daemon the studio starts binds")
+    p.add_argument("--input", metavar="ENDPOINT", help="the daemon's input endpoint (default: its ipc path)")
+    p.add_argument("--output", metavar="ENDPOINT", help="the daemon's output endpoint (default: its ipc path)")
+    p.add_argument("--refine", metavar="ENDPOINT", help="the refinement service (default: its ipc path)")
+    p.add_argument("--no-start", action="store_true", help="start nothing: fail unless the services answer")
+    p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                   help="how long a service may take to come up (default: %(default)s)")
+    p.set_defaults(func=_studio)
+
+
+def _studio(args: argparse.Namespace) -> int:
+    try:
+        from onmodel.viewer.studio.launch import run
+    except ImportError as err:
+        raise ConfigError(f"the studio needs the viewer extra (pip install 'onmodel[viewer]'): {err}") from err
+    return run(args)
 
 
 def _rig_import(args: argparse.Namespace) -> int:

@@ -1,0 +1,67 @@
+"""Child ``onmodel`` processes of a launcher (``onmodel up``, ``onmodel studio``) that die with it.
+
+Each child runs in its own session, so Ctrl-C reaches the launcher alone and it stops them in order. Should the
+launcher die without that chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``),
+so none is left serving.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: prctl(2) option: the signal the kernel sends a process when the thread that forked it exits.
+PR_SET_PDEATHSIG = 1
+
+
+def spawn(args: list[str], **popen: Any) -> subprocess.Popen[bytes]:
+    """``onmodel ARGS`` in its own session, dying with the caller (call from the main thread: see
+    _die_with_parent). ``popen`` goes to :class:`subprocess.Popen` (``stdout=...``)."""
+    return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True,
+                            preexec_fn=_die_with_parent(), **popen)
+
+
+def stop(proc: subprocess.Popen[Any], name: str, timeout_s: float = 5.0) -> int:
+    """SIGTERM ``proc``, SIGKILL it if it has not gone within ``timeout_s``; its exit status."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop within %g s of SIGTERM: killing it", name, timeout_s)
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that has Linux SIGTERM the child when the caller dies; None where prctl is not to be had.
+
+    The kernel ties the death signal to the thread that forked, so children are spawned from the launcher's main
+    thread, which lives as long as it does. prctl is looked up here, before the fork, so the child only makes the call.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        log.warning("prctl is unavailable: children will outlive their launcher if it is killed")
+        return None
+    parent, sig = os.getpid(), int(signal.SIGTERM)
+
+    def preexec() -> None:
+        # Until the exec the child still has the launcher's SIGTERM handler, which would swallow the death signal.
+        signal.signal(sig, signal.SIG_DFL)
+        prctl(PR_SET_PDEATHSIG, sig)
+        if os.getppid() != parent:  # the launcher died between the fork and the prctl: the signal would never come
+            os._exit(1)
+
+    return preexec

@@ -1,0 +1,5 @@
+"""The studio: a web page to explore and refine faces by hand, served by ``onmodel studio`` (docs/studio.md).
+
+The page drives the daemon as one more source (``studio``) and shows its corrected stream; the refinement map comes
+from the refinement service. The server speaks to both through the core's wire protocol and request/reply client.
+"""

@@ -1,0 +1,196 @@
+"""``onmodel studio``: start what the studio needs (the daemon, the refinement service) unless it runs, then serve.
+
+The URL, token included, is printed on a line of its own once the server listens. Services the studio started are
+its children (:mod:`onmodel.children`): they stop with it, and die with it if it is killed; services it found
+running are left alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import socket
+import subprocess
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import zmq
+import zmq.asyncio
+from aiohttp import web
+
+from onmodel.children import spawn, stop
+from onmodel.errors import ConfigError, DeviceError, SecurityError
+from onmodel.net import JsonRequester
+from onmodel.paths import local_endpoint
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 8770
+#: Per-region distance used when the model's manifest has no calibrated natural threshold.
+FALLBACK_THRESHOLD = 0.5
+#: The daemon the studio starts gives the sliders priority over devices on the channels the user holds.
+STUDIO_PRIORITY = 10
+
+
+def natural_threshold(model_dir: Path | None, regions: list[str]) -> Any:
+    """The per-region natural threshold from the model's manifest (``natural_threshold``: a number or
+    {region: number}), else :data:`FALLBACK_THRESHOLD`; with where it came from."""
+    from onmodel.viewer.studio.server import Threshold
+
+    manifest = (model_dir / "manifest.json") if model_dir else \
+        Path(str(resources.files("onmodel.projector").joinpath("models/default/manifest.json")))
+    try:
+        data = json.loads(manifest.read_text())
+    except (OSError, ValueError) as err:
+        log.warning("cannot read %s (%s): using the fallback threshold", manifest, err)
+        data = {}
+    found = data.get("natural_threshold", (data.get("metrics") or {}).get("natural_threshold"))
+    if isinstance(found, dict) and found:
+        return Threshold({r: float(found.get(r, FALLBACK_THRESHOLD)) for r in regions or found},
+                         f"calibrated natural threshold in {manifest}")
+    if isinstance(found, int | float):
+        return Threshold({r: float(found) for r in regions}, f"calibrated natural threshold in {manifest}")
+    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
+                     f"fallback {FALLBACK_THRESHOLD:g} (the model manifest has no calibrated natural threshold)")
+
+
+def _answers(endpoint: str, message: dict[str, Any], timeout_s: float) -> dict[str, Any] | None:
+    with JsonRequester(endpoint, timeout_s) as req:
+        try:
+            reply = req.request(message)
+        except ValueError:
+            return None
+    return reply if isinstance(reply, dict) and reply.get("ok") else None
+
+
+def _wait_until_up(endpoint: str, message: dict[str, Any], proc: subprocess.Popen[bytes], what: str,
+                   timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise DeviceError(f"the {what} exited with status {proc.returncode} while starting (see above)")
+        reply = _answers(endpoint, message, 0.5)
+        if reply is not None:
+            return reply
+    raise DeviceError(f"the {what} did not answer at {endpoint} within {timeout_s:g} s")
+
+
+def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tuple[str, subprocess.Popen[bytes]]]]:
+    """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
+    the children started, to stop at the end."""
+    children: list[tuple[str, subprocess.Popen[bytes]]] = []
+    got = _answers(args.control, {"cmd": "get"}, 0.5)
+    try:
+        if got is None:
+            if args.no_start:
+                raise DeviceError(f"no daemon answers at {args.control} (start one, or drop --no-start)")
+            cmd = ["daemon", "--log-level", "warning", "--priority", f"studio={STUDIO_PRIORITY}"]
+            if args.endpoints_given:
+                cmd += ["--control", args.control, "--input", args.input, "--output", args.output]
+            if args.model:
+                cmd += ["--model", str(args.model)]
+            children.append(("daemon", spawn(cmd)))
+            _wait_until_up(args.control, {"cmd": "ping"}, children[-1][1], "daemon", args.start_timeout)
+            got = _answers(args.control, {"cmd": "get"}, 2.0)
+            if got is None:
+                raise DeviceError(f"the daemon at {args.control} answers ping but not get")
+            print(f"onmodel studio: started the daemon (model {got.get('model')})", flush=True)
+        if _answers(args.refine, {"op": "ping"}, 0.5) is None:
+            if args.no_start:
+                raise DeviceError(f"no refinement service answers at {args.refine} (start `onmodel refine serve`, "
+                                  "or drop --no-start)")
+            cmd = ["refine", "serve", "--endpoint", args.refine]
+            if args.model:
+                cmd += ["--model", str(args.model)]
+            if args.db:
+                cmd += ["--db", str(args.db)]
+            children.append(("refinement service", spawn(cmd, stdout=subprocess.DEVNULL)))
+            _wait_until_up(args.refine, {"op": "ping"}, children[-1][1], "refinement service", args.start_timeout)
+            print("onmodel studio: started the refinement service", flush=True)
+    except BaseException:
+        stop_all(children)
+        raise
+    return got, children
+
+
+def stop_all(children: list[tuple[str, subprocess.Popen[bytes]]]) -> None:
+    for name, proc in reversed(children):
+        stop(proc, name)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``onmodel studio``: see the module docstring."""
+    from onmodel.net import is_local
+
+    if not is_local(f"tcp://{args.host}:{args.port}") and not args.allow_remote:
+        raise SecurityError(f"refusing to serve on {args.host}: the studio listens on loopback only unless "
+                            "--allow-remote is given (the token is then all that guards it: use it on a network you "
+                            "trust)")
+    args.endpoints_given = any(getattr(args, r) for r in ("control", "input", "output"))
+    args.control = args.control or local_endpoint("control")
+    args.input = args.input or local_endpoint("input")
+    args.output = args.output or local_endpoint("output")
+    args.refine = args.refine or local_endpoint("refine")
+    got, children = ensure_services(args)
+    try:
+        asyncio.run(_serve(args, list(got.get("regions") or [])))
+    finally:
+        stop_all(children)
+    return 0
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise ConfigError(f"cannot listen on {host}:{port}: {err.strerror or err} (another studio? --port N, or "
+                          "--port 0 for any free port)") from err
+    sock.listen(128)
+    return sock
+
+
+async def _serve(args: argparse.Namespace, regions: list[str]) -> None:
+    from onmodel.viewer.studio.links import DaemonLink, RefineLink
+    from onmodel.viewer.studio.server import Access, Studio, build_app, host_names, new_token
+
+    ctx = zmq.asyncio.Context()
+    daemon = DaemonLink(args.control, args.input, args.output, ctx)
+    refine = RefineLink(args.refine)
+    studio = Studio(daemon, refine, natural_threshold(args.model, regions), None)
+    runner: web.AppRunner | None = None
+    tasks = [asyncio.create_task(loop()) for loop in (studio.frames_loop, studio.keepalive_loop,
+                                                      studio.status_loop)]
+    try:
+        sock = _listen(args.host, args.port)  # bound first: Access needs the port, and 0 picks a free one
+        port = int(sock.getsockname()[1])
+        access = Access(new_token(), port, host_names(args.host, port), check_host=not args.allow_remote)
+        runner = web.AppRunner(build_app(studio, access), access_log=None)
+        await runner.setup()
+        await web.SockSite(runner, sock).start()
+        token = access.token
+        shown = "127.0.0.1" if args.host in ("127.0.0.1", "localhost", "0.0.0.0") else args.host
+        print(f"http://{shown}:{port}/?token={token}", flush=True)
+        stopping = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stopping.set)
+        await stopping.wait()
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        for page in list(studio.pages):
+            await page.ws.close()
+        if runner is not None:
+            await runner.cleanup()
+        daemon.close()
+        refine.close()
+        ctx.term()

@@ -1,0 +1,556 @@
+"""The studio's web server: the page, its static files, ``/bookmarks.csv`` and the WebSocket at ``/ws`` (aiohttp).
+
+Every request needs the run's token (``?token=``, an ``Authorization: token …`` header, or the cookie the first
+request with it sets, as Jupyter does); without it the answer is 403. The WebSocket also checks ``Origin`` against
+the server's own origins, so a page from another site in the same browser can neither drive the face nor read it.
+
+:class:`Studio` holds what all pages share — the sliders the user set, the pins, the live embedding — and talks to
+the daemon and the refinement service through :mod:`.links`; each page is one :class:`Page` with its own sender, so
+a slow page drops old frames instead of holding up the others. Messages are docs/studio.md's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import ipaddress
+import json
+import logging
+import math
+import secrets
+import tempfile
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from aiohttp import WSMsgType, web
+
+from onmodel.errors import OnmodelError
+from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
+from onmodel.takes import Take, read_take, write_take
+from onmodel.viewer.studio.links import DaemonLink, RefineLink, Refused, ServiceDown
+from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
+from onmodel.wire import CorrectedFrame, Mode
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+#: While the user holds sliders the studio re-sends them this often, well inside the daemon's stale timeout
+#: (0.5 s by default), so a held face stays and other sources do not take those channels back.
+KEEPALIVE_S = 0.2
+STATUS_INTERVAL_S = 1.0
+#: The neighbourhood the Refine button embeds: faces sampled, map cells a side.
+EMBED_SIZE, EMBED_GRID = 30, 48
+PREVIEW_MUSCLES = 5
+_MODE_NAMES = {Mode.OFF: "off", Mode.PROJECT: "project", Mode.BLEND: "blend", Mode.PINNED: "pinned"}
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """Per-region distance below which a face counts as natural, and where the figure comes from."""
+
+    values: dict[str, float]
+    source: str
+
+
+def _round(values: np.ndarray | list[float], digits: int = 4) -> list[float | None]:
+    return [round(float(v), digits) if math.isfinite(float(v)) else None for v in values]
+
+
+class Page:
+    """One connected page: its socket, the newest frame it has not been sent yet, and its queue of answers."""
+
+    def __init__(self, ws: web.WebSocketResponse) -> None:
+        self.ws = ws
+        self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=256)
+        self.frame: str | None = None
+        self.wake = asyncio.Event()
+
+    def send(self, message: dict[str, Any]) -> None:
+        try:
+            self.outbox.put_nowait(json.dumps(message, allow_nan=False))
+        except asyncio.QueueFull:  # a page that reads nothing loses answers, never the server's memory
+            log.warning("a page is not reading its answers: dropping one")
+        self.wake.set()
+
+    def offer_frame(self, text: str) -> None:
+        self.frame = text  # only the newest counts
+        self.wake.set()
+
+    async def pump(self) -> None:
+        """Send answers in order and the newest frame, until the socket closes."""
+        while not self.ws.closed:
+            await self.wake.wait()
+            self.wake.clear()
+            while not self.outbox.empty():
+                await self.ws.send_str(self.outbox.get_nowait())
+            if self.frame is not None:
+                text, self.frame = self.frame, None
+                await self.ws.send_str(text)
+
+
+class Studio:
+    """What every page shares, and the handlers of the page's messages."""
+
+    def __init__(self, daemon: DaemonLink, refine: RefineLink, threshold: Threshold, bookmarks_db: str | None) -> None:
+        self.daemon, self.refine, self.threshold = daemon, refine, threshold
+        self.pages: set[Page] = set()
+        self.values = np.zeros(N_CHANNELS, np.float32)
+        self.mask = 0
+        self.pins: dict[str, float] = {}
+        self.mode = "project"
+        self.alpha = 0.5
+        self.frame: CorrectedFrame | None = None
+        self.embedding: dict[str, Any] | None = None
+        #: Capture time of each recent studio frame -> the page input it carried; the corrected frame that carries
+        #: it repeats that capture time, which is how a page learns its input is in.
+        self._inputs: dict[int, int] = {}
+        self.acked_input = 0
+        self._last_input = 0
+        self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
+        self.bookmarks_db = bookmarks_db
+        self._decode_pending: tuple[Page, Request] | None = None
+        self._decode_task: asyncio.Task[None] | None = None
+        self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
+            "ping": self._ping, "set": self._set, "face": self._face, "release": self._release, "pin": self._pin,
+            "mode": self._mode, "preset": self._preset, "load_take": self._load_take, "refine": self._refine,
+            "reembed": self._reembed, "decode": self._decode, "previews": self._previews,
+            "compare_start": self._compare_start, "bookmark.add": self._bookmark_add,
+            "bookmark.list": self._bookmark_list, "bookmark.rename": self._bookmark_rename,
+            "bookmark.delete": self._bookmark_delete,
+        }
+
+    # --- the page's messages
+    async def handle(self, page: Page, text: str) -> None:
+        """Answer one message; every failure becomes an ``error`` message, never an exception."""
+        try:
+            request = parse(text)
+        except MessageError as err:
+            page.send(err.reply())
+            return
+        await self.answer(page, request, self.handlers[request.type])
+
+    async def answer(self, page: Page, r: Request,
+                     handler: Callable[[Page, Request], Awaitable[dict[str, Any] | None]]) -> None:
+        """Run ``handler`` and send its reply (None: no reply) or the error it raised, in words."""
+        try:
+            reply = await handler(page, r)
+        except MessageError as err:
+            page.send(err.reply(r.type))
+            return
+        except ServiceDown as err:
+            code, message, field = "service_down", str(err), None
+        except Refused as err:
+            code, message, field = err.code, str(err), err.field
+        except OnmodelError as err:
+            code, message, field = "refused", str(err), None
+        except Exception as err:  # a bug of ours must not take the server down: report it, keep serving
+            log.exception("studio: %s failed", r.type)
+            code, message, field = "internal", f"internal error: {err!r}", None
+        else:
+            if reply is not None:
+                page.send({"type": "reply", "op": r.type, **({"id": r.id} if r.id else {}), **reply})
+            return
+        page.send(error_message(code, message, field, r.id, r.type))
+
+    async def _ping(self, page: Page, r: Request) -> dict[str, Any]:
+        return {"t": r.fields.get("t")}
+
+    async def _set(self, page: Page, r: Request) -> None:
+        for name, value in r.fields["values"].items():
+            self.values[INDEX[name]] = value
+            if name in self.pins:
+                self.pins[name] = value
+        self.mask |= mask_of(r.fields["values"])
+        if set(r.fields["values"]) & set(self.pins):
+            await self._apply_filter()
+        self._publish(r.id)
+
+    async def _face(self, page: Page, r: Request) -> None:
+        await self.set_face(np.asarray(r.fields["face"], np.float32), r.id)
+
+    async def set_face(self, face: np.ndarray, input_id: int | None = None) -> None:
+        """Drive every channel with ``face`` (a random face, a take's frame, a bookmark, a decoded point)."""
+        self.values[:] = face
+        self.mask = ALL_CHANNELS_MASK
+        if self.pins:
+            self.pins = {name: float(face[INDEX[name]]) for name in self.pins}
+            await self._apply_filter()
+        self._publish(input_id)
+
+    async def _release(self, page: Page, r: Request) -> dict[str, Any]:
+        self.values[:] = 0
+        self.mask = 0
+        self._publish(r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
+        self.mask = 0
+        had_pins, self.pins = bool(self.pins), {}
+        if had_pins:
+            await self._apply_filter()
+        return self.state()
+
+    async def _pin(self, page: Page, r: Request) -> dict[str, Any]:
+        name = r.fields["name"]
+        if r.fields["pinned"]:
+            i = INDEX[name]
+            if not self.mask >> i & 1 and self.frame is not None:  # pinning what another source set: keep that
+                self.values[i] = self.frame.raw[i]
+            self.pins[name] = float(self.values[i])
+            self.mask |= 1 << i
+            self._publish(r.id)
+        else:
+            self.pins.pop(name, None)
+        await self._apply_filter()
+        return self.state()
+
+    async def _mode(self, page: Page, r: Request) -> dict[str, Any]:
+        self.mode = r.fields["mode"]
+        self.alpha = r.fields.get("alpha", self.alpha)
+        await self._apply_filter()
+        return self.state()
+
+    async def _apply_filter(self) -> None:
+        """The daemon's mode from the page's: pins make ``project`` the daemon's ``pinned``."""
+        await self.daemon.request("set_pins", pins=self.pins)
+        mode = "pinned" if self.mode == "project" and self.pins else self.mode
+        await self.daemon.request("set_mode", mode=mode, alpha=self.alpha)
+        self.broadcast({"type": "state", **self.state()})
+
+    async def _preset(self, page: Page, r: Request) -> dict[str, Any]:
+        state = await self.daemon.request(f"preset:{r.fields['name']}")
+        self.pins = dict(state.get("pins") or {}) if state.get("mode") == "pinned" else {}
+        self.mode = "project" if state.get("mode") == "pinned" else str(state.get("mode"))
+        self.alpha = float(state.get("alpha", self.alpha))
+        self.broadcast({"type": "state", **self.state()})
+        return self.state()
+
+    async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
+        path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
+        take = await asyncio.to_thread(read_take, path)
+        n = len(take.weights)
+        if not -n <= row < n:
+            raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
+                                            f"0..{n - 1}, or negative from the end)", "row", r.id)
+        await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
+        return {"path": str(path), "row": row, "frames": n, **self.state()}
+
+    # --- refinement
+    def current_face(self) -> np.ndarray:
+        """The face the page shows: the daemon's corrected face, or the sliders before any frame came."""
+        return self.frame.corrected.copy() if self.frame is not None else self.values.copy()
+
+    async def _refine(self, page: Page, r: Request) -> dict[str, Any]:
+        face = np.asarray(r.fields["face"], np.float32) if "face" in r.fields else self.current_face()
+        reply = await self.refine.request("embed", face=face.tolist(), size=EMBED_SIZE, grid=EMBED_GRID)
+        return self._take_embedding(reply)
+
+    async def _reembed(self, page: Page, r: Request) -> dict[str, Any]:
+        fields = {"point": r.fields["point"]} if "point" in r.fields else {}
+        reply = await self.refine.request("reembed", embedding=self._embedding_id(r), size=EMBED_SIZE,
+                                          grid=EMBED_GRID, **fields)
+        return self._take_embedding(reply)
+
+    def _take_embedding(self, reply: dict[str, Any]) -> dict[str, Any]:
+        keep = ("embedding", "parent", "x0", "x0_point", "original", "extent", "grid", "regions", "active", "map",
+                "timings")
+        self.embedding = {k: reply.get(k) for k in keep}
+        self.embedding["samples"] = [{k: s.get(k) for k in ("point", "kind", "projected", "axis")}
+                                     for s in reply.get("samples", [])]
+        return self.embedding
+
+    def _embedding_id(self, r: Request) -> str:
+        if self.embedding is None:
+            raise MessageError("no_embedding", "nothing to refine yet: press Refine first", None, r.id)
+        return str(self.embedding["embedding"])
+
+    async def _decode(self, page: Page, r: Request) -> None:
+        """Decodes run one at a time; while one runs, only the newest waiting point is kept (a drag outpaces them)."""
+        self._embedding_id(r)
+        if self._decode_pending is not None:
+            old_page, old = self._decode_pending
+            old_page.send({"type": "reply", "op": "decode", "superseded": True,
+                           **({"id": old.id} if old.id else {})})
+        self._decode_pending = (page, r)
+        if self._decode_task is None or self._decode_task.done():
+            self._decode_task = asyncio.create_task(self._decode_worker())
+
+    async def _decode_worker(self) -> None:
+        while self._decode_pending is not None:
+            page, r = self._decode_pending
+            self._decode_pending = None
+            await self.answer(page, r, self._decode_one)
+
+    async def _decode_one(self, page: Page, r: Request) -> dict[str, Any]:
+        reply = await self.refine.request("decode", embedding=self._embedding_id(r), point=r.fields["point"])
+        weights = np.clip(np.asarray(reply["weights"], np.float32), 0, 1)
+        await self.set_face(weights, r.id)
+        return {k: reply.get(k) for k in ("point", "weights", "distance", "regions", "inside")}
+
+    async def _previews(self, page: Page, r: Request) -> dict[str, Any]:
+        fields = {"point": r.fields["point"]} if "point" in r.fields else {}
+        reply = await self.refine.request("previews", embedding=self._embedding_id(r), top=PREVIEW_MUSCLES, **fields)
+        return {"point": reply.get("point"),
+                "previews": [{k: p.get(k) for k in ("angle", "point", "weights", "distance", "changes", "label")}
+                             for p in reply.get("previews", [])]}
+
+    async def _compare_start(self, page: Page, r: Request) -> dict[str, Any]:
+        reply = await self.refine.request("compare", embedding=self._embedding_id(r), show=r.fields["show"])
+        return {"showing": reply.get("showing"), "weights": reply.get("weights")}
+
+    # --- bookmarks (the refinement service's store, the one `onmodel refine bookmark` uses)
+    async def _bookmark_add(self, page: Page, r: Request) -> dict[str, Any]:
+        if self.embedding is not None and self.mask == ALL_CHANNELS_MASK:
+            fields: dict[str, Any] = {"embedding": self.embedding["embedding"]}  # the refined face, its source kept
+        else:
+            fields = {"weights": self.current_face().tolist(),
+                      "source": (self.frame.raw if self.frame is not None else self.values).tolist()}
+        mark = (await self.refine.request("bookmark.add", name=r.fields["name"], **fields))["bookmark"]
+        await self.broadcast_bookmarks()
+        return {"bookmark": mark}
+
+    async def _bookmark_list(self, page: Page, r: Request) -> dict[str, Any]:
+        return {"bookmarks": await self.bookmarks()}
+
+    async def _bookmark_rename(self, page: Page, r: Request) -> dict[str, Any]:
+        mark = await self.refine.request("bookmark.rename", bookmark=r.fields["bookmark"], name=r.fields["name"])
+        await self.broadcast_bookmarks()
+        return {"bookmark": mark["bookmark"]}
+
+    async def _bookmark_delete(self, page: Page, r: Request) -> dict[str, Any]:
+        mark = await self.refine.request("bookmark.delete", bookmark=r.fields["bookmark"])
+        await self.broadcast_bookmarks()
+        return {"bookmark": mark["bookmark"]}
+
+    async def bookmarks(self) -> list[dict[str, Any]]:
+        return list((await self.refine.request("bookmark.list"))["bookmarks"])
+
+    async def broadcast_bookmarks(self) -> None:
+        self.broadcast({"type": "bookmarks", "bookmarks": await self.bookmarks()})
+
+    async def bookmarks_csv(self) -> bytes:
+        """Every bookmark as an ARKit CSV with a ``bookmark`` name column, as ``onmodel refine bookmark export``."""
+        marks = await self.bookmarks()
+        if not marks:
+            raise MessageError("no_bookmarks", "no bookmarks to export yet")
+        take = Take(weights=np.asarray([m["weights"] for m in marks], np.float32), format="arkit",
+                    extra_columns={"bookmark": [m["name"] for m in marks]})
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "bookmarks.csv"
+            write_take(path, take)
+            return path.read_bytes()
+
+    # --- what goes to the daemon and back
+    def _publish(self, input_id: int | None) -> None:
+        if input_id:
+            self._last_input = input_id
+        if not self.mask:
+            return
+        t = self.daemon.publish(self.values, self.mask)
+        self._inputs[t] = self._last_input
+        if len(self._inputs) > 256:
+            self._inputs.pop(next(iter(self._inputs)))
+
+    def state(self) -> dict[str, Any]:
+        return {"values": _round(self.values), "driven": list(names_in_mask(self.mask)), "pins": self.pins,
+                "mode": self.mode, "alpha": self.alpha,
+                "embedding": self.embedding["embedding"] if self.embedding else None}
+
+    def broadcast(self, message: dict[str, Any]) -> None:
+        for page in list(self.pages):
+            page.send(message)
+
+    def frame_message(self, frame: CorrectedFrame) -> str:
+        acked = self._inputs.pop(frame.t_capture_ns, None)
+        if acked is not None:
+            self.acked_input = max(self.acked_input, acked)
+        n = frame.n_regions
+        regions = self.status["daemon"].get("regions") or [f"region {i}" for i in range(n)]
+        return json.dumps({
+            "type": "frame", "seq": frame.seq, "mode": _MODE_NAMES.get(frame.mode, "project"),
+            "alpha": round(float(frame.alpha), 4), "raw": _round(frame.raw), "corrected": _round(frame.corrected),
+            "distance_raw": dict(zip(regions, _round(frame.distance_raw[:n]), strict=False)),
+            "distance_corrected": dict(zip(regions, _round(frame.distance_corrected[:n]), strict=False)),
+            "mask": list(names_in_mask(frame.mask)), "input": self.acked_input,
+            "latency_ms": round((frame.t_out_ns - frame.t_capture_ns) / 1e6, 3) if frame.t_capture_ns else None,
+        }, allow_nan=False)
+
+    async def frames_loop(self) -> None:
+        while True:
+            frame = await self.daemon.latest_frame()
+            self.frame = frame
+            text = self.frame_message(frame)
+            for page in list(self.pages):
+                page.offer_frame(text)
+
+    async def keepalive_loop(self) -> None:
+        while True:
+            await asyncio.sleep(KEEPALIVE_S)
+            self._publish(None)
+
+    async def status_loop(self) -> None:
+        """Poll the daemon (mode, live sources) and the refinement service; tell the pages when anything changed."""
+        while True:
+            status = {"daemon": await self._daemon_status(), "refine": await self._refine_status()}
+            if status != self.status:
+                came_back = status["refine"]["up"] and not self.status["refine"]["up"]
+                self.status = status
+                self.broadcast({"type": "status", **status})
+                if came_back:
+                    await self.broadcast_bookmarks()
+            await asyncio.sleep(STATUS_INTERVAL_S)
+
+    async def _daemon_status(self) -> dict[str, Any]:
+        try:
+            got = await self.daemon.request("get")
+            stats = await self.daemon.request("stats")
+        except (ServiceDown, Refused) as err:
+            return {"up": False, "error": str(err)}
+        sources = [{"name": name, "rate_hz": s.get("rate_hz"), "stale": s.get("stale"), "channels": s.get("channels")}
+                   for name, s in sorted((stats.get("sources") or {}).items())]
+        return {"up": True, "mode": got.get("mode"), "alpha": got.get("alpha"), "pins": got.get("pins"),
+                "preset": got.get("preset"), "presets": got.get("presets"), "regions": got.get("regions"),
+                "model": got.get("model"), "sources": sources}
+
+    async def _refine_status(self) -> dict[str, Any]:
+        try:
+            pong = await self.refine.request("ping", timeout_s=2.0)
+        except (ServiceDown, Refused) as err:
+            return {"up": False, "error": str(err)}
+        self.bookmarks_db = str(pong.get("bookmarks_db") or self.bookmarks_db)
+        return {"up": True, "model": pong.get("model_version"), "bookmarks_db": self.bookmarks_db}
+
+    def hello(self) -> dict[str, Any]:
+        return {"type": "hello", "channels": list(ARKIT_NAMES), "groups": slider_groups(),
+                "threshold": {"values": self.threshold.values, "source": self.threshold.source},
+                "train_command": self.train_command(), **self.status, "state": self.state(),
+                "embedding": self.embedding}
+
+    def train_command(self) -> str:
+        import shlex
+
+        db = f" {shlex.quote(self.bookmarks_db)}" if self.bookmarks_db else ""
+        return f"onmodel train -o my-model --with-bookmarks{db} && onmodel ctl reload my-model"
+
+
+# --- HTTP: the token, the origin, the routes
+@dataclass(frozen=True)
+class Access:
+    """Who may talk to this server: the token, and the host:port names that are ours (for Host and Origin)."""
+
+    token: str
+    port: int
+    hosts: frozenset[str]
+    check_host: bool
+
+    @property
+    def cookie(self) -> str:
+        return f"onmodel-studio-{self.port}"  # cookies ignore ports: one name per server, so two never clash
+
+    def origins(self) -> frozenset[str]:
+        return frozenset(f"http://{h}" for h in self.hosts)
+
+
+def host_names(host: str, port: int) -> frozenset[str]:
+    """``host:port`` spellings a browser may use for this server."""
+    names = {f"{host}:{port}" if ":" not in host else f"[{host}]:{port}"}
+    if _is_loopback(host):
+        names |= {f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"}
+    return frozenset(names)
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+def _given_token(request: web.Request, access: Access) -> tuple[str | None, bool]:
+    """The token the request carries and whether it came in the URL (then the cookie is set)."""
+    if "token" in request.query:
+        return request.query["token"], True
+    auth = request.headers.get("Authorization", "")
+    if auth.lower().startswith("token "):
+        return auth[6:].strip(), False
+    return request.cookies.get(access.cookie), False
+
+
+def make_middleware(access: Access) -> Any:
+    @web.middleware
+    async def guard(request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
+                    ) -> web.StreamResponse:
+        if access.check_host and request.host not in access.hosts:
+            return web.Response(status=403, text=f"403: unknown host {request.host!r}")
+        token, in_url = _given_token(request, access)
+        if token is None or not hmac.compare_digest(token.encode(), access.token.encode()):
+            return web.Response(status=403, text="403: the studio needs its token: open the URL `onmodel studio` "
+                                                 "printed (http://127.0.0.1:PORT/?token=...)")
+        response = await handler(request)
+        if in_url and not response.prepared:
+            response.set_cookie(access.cookie, access.token, httponly=True, samesite="Strict", path="/")
+        if not response.prepared:
+            response.headers.setdefault("Referrer-Policy", "no-referrer")  # the token must not leak in a Referer
+            response.headers.setdefault("X-Content-Type-Options", "nosniff")
+            response.headers.setdefault("Content-Security-Policy", "default-src 'self'; img-src 'self' data: blob:; "
+                                                                   "frame-ancestors 'none'")
+            response.headers.setdefault("Cache-Control", "no-store")
+        return response
+    return guard
+
+
+def build_app(studio: Studio, access: Access) -> web.Application:
+    app = web.Application(middlewares=[make_middleware(access)], client_max_size=64 * 1024)
+
+    async def index(request: web.Request) -> web.StreamResponse:
+        return web.FileResponse(STATIC_DIR / "index.html")
+
+    async def bookmarks_csv(request: web.Request) -> web.StreamResponse:
+        try:
+            data = await studio.bookmarks_csv()
+        except (ServiceDown, Refused, MessageError) as err:
+            return web.Response(status=503 if isinstance(err, ServiceDown) else 404, text=str(err))
+        return web.Response(body=data, content_type="text/csv",
+                            headers={"Content-Disposition": 'attachment; filename="bookmarks.csv"'})
+
+    async def websocket(request: web.Request) -> web.StreamResponse:
+        origin = request.headers.get("Origin")
+        if origin is not None and origin not in access.origins():
+            log.warning("refused a WebSocket from origin %r", origin)
+            return web.Response(status=403, text=f"403: WebSocket from a foreign origin {origin!r}")
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=256 * 1024)
+        await ws.prepare(request)
+        page = Page(ws)
+        studio.pages.add(page)
+        pump = asyncio.create_task(page.pump())
+        page.send(studio.hello())
+        if studio.status["refine"]["up"]:
+            with contextlib.suppress(ServiceDown, Refused):
+                page.send({"type": "bookmarks", "bookmarks": await studio.bookmarks()})
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    await studio.handle(page, msg.data)
+                elif msg.type == WSMsgType.BINARY:
+                    page.send(error_message("bad_json", "binary messages are not part of the protocol; send JSON "
+                                                        "text"))
+        finally:
+            studio.pages.discard(page)
+            page.wake.set()
+            pump.cancel()
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await pump
+        return ws
+
+    app.router.add_get("/", index)
+    app.router.add_get("/bookmarks.csv", bookmarks_csv)
+    app.router.add_get("/ws", websocket)
+    app.router.add_static("/static", STATIC_DIR, follow_symlinks=False)
+    return app
