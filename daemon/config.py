@@ -89,8 +89,9 @@ class MergeConfig:
     #: ``hold`` keeps a stale source's last values; ``ease`` ramps them to neutral (0) over ``ease_s``.
     stale_policy: StalePolicy = "ease"
     ease_s: float = 0.5
-    #: Higher wins a channel two live sources both drive; sources not listed have priority 0.
-    priorities: dict[str, int] = field(default_factory=dict)
+    #: Higher wins a channel two live sources both drive; sources not listed have priority 0. By default the studio's
+    #: sliders (source ``studio``) win the channels a person holds there over any device.
+    priorities: dict[str, int] = field(default_factory=lambda: {"studio": 10})
     #: At most this many sources are tracked; frames from further new sources are dropped (``source_cap``).
     max_sources: int = 32
 

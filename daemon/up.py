@@ -1,11 +1,12 @@
-"""``onmodel up``: the daemon on the bundled model, a driver, VMC output, and a live one-line status.
+"""``onmodel up``: the daemon on the bundled model, a driver, VMC output, the studio, and a live one-line status.
 
 The driver is the webcam when a camera is present (``/dev/video*``), else a looped replay of a bundled take with
 device-like noise; when the webcam yields no frame within a few seconds (a video node that is no camera, a driver
 that cannot load), ``up`` falls back to the replay. Both run as child processes in their own sessions, so Ctrl-C
 reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. Should ``up`` die without that
 chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``), so none is left serving.
-The status line comes from subscribing to the daemon's output.
+The status line comes from subscribing to the daemon's output. The studio (``onmodel studio``, the browser page;
+``--no-studio`` skips it) starts once the daemon is up, and prints its URL.
 
 Endpoints: by default the daemon binds its defaults (an ipc path under the runtime dir and a loopback TCP port per
 socket); ``--config``, ``--input/--output/--control`` and ``--no-tcp`` choose others. ``up`` works out the bind
@@ -60,6 +61,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--osc", action="append", metavar="HOST:PORT", help="OSC/VMC target (default 127.0.0.1:39539)")
     p.add_argument("--no-osc", action="store_true", help="no OSC output")
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--no-studio", action="store_true", help="do not start the studio (the browser page)")
+    p.add_argument("--studio-port", type=int, default=8770, metavar="N",
+                   help="the studio's port (default: %(default)s; 0: any free port)")
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
     g = p.add_argument_group(
@@ -196,6 +200,7 @@ def _up(args: argparse.Namespace) -> int:
     with signals_to(stop):
         daemon = spawn(daemon_args)
         driver: subprocess.Popen[bytes] | None = None
+        studio: subprocess.Popen[bytes] | None = None
         client = ControlClient(control, timeout_s=2.0)
         try:
             pong = _wait_for_daemon(client, daemon, args.start_timeout)
@@ -205,6 +210,8 @@ def _up(args: argparse.Namespace) -> int:
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
                   "Ctrl-C stops", flush=True)
             driver = spawn(["drive", *driver_args])
+            if not args.no_studio:
+                studio = _start_studio(args.studio_port, control, reach)
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
                 stop_child(driver, "webcam driver")
@@ -212,6 +219,8 @@ def _up(args: argparse.Namespace) -> int:
                                  "--control", control])
             summary = _status_loop(client, stop, daemon, driver, args.duration, reach["output"])
         finally:
+            if studio is not None:  # the studio is a convenience: how it ends does not count in up's status
+                stop_child(studio, "studio")
             codes = [stop_child(driver, "driver")] if driver is not None else []
             try:
                 final = client.request("stats", timeout_s=1.0) if daemon.poll() is None else None
@@ -221,6 +230,20 @@ def _up(args: argparse.Namespace) -> int:
             codes.append(stop_child(daemon, "daemon"))
     print(_summary(summary, final, codes), flush=True)
     return 0 if all(c in (0, -15) for c in codes) else 1
+
+
+def _start_studio(port: int, control: str, reach: dict[str, str]) -> subprocess.Popen[bytes]:
+    """``onmodel studio`` on this daemon; its lines (the URL among them) are printed as they come, each on its own."""
+    studio = spawn(["studio", "--port", str(port), "--control", control, "--input", reach["input"], "--output",
+                    reach["output"]], stdout=subprocess.PIPE)
+
+    def relay() -> None:  # a thread: the studio takes a few seconds to start the refinement service
+        tty = sys.stdout.isatty()
+        for line in studio.stdout or ():
+            print(f"\r\x1b[K{line.decode().rstrip()}" if tty else line.decode().rstrip(), flush=True)
+
+    threading.Thread(target=relay, daemon=True, name="studio-output").start()
+    return studio
 
 
 def _reach(bound: dict[str, list[str]]) -> dict[str, str]:

@@ -54,7 +54,8 @@ def test_connect_to_prefers_ipc_then_a_fixed_port() -> None:
 
 
 def _up(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", *args],
+    return subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio",
+                           *args],
                           env=env, capture_output=True, text=True, timeout=120)
 
 
@@ -128,7 +129,7 @@ def _gone(pid: int) -> bool:
 def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
     env = child_env(short_dir())  # a private runtime dir for up's ipc paths; --no-tcp: no fixed port
     up = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "up", "--model", str(bundle), "--driver", "replay",
-                           "--no-osc", "--no-tcp", "--duration", "60"], stdout=subprocess.PIPE,
+                           "--no-osc", "--no-tcp", "--no-studio", "--duration", "60"], stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, env=env, text=True)
     lines: queue.Queue[str] = queue.Queue()
 

@@ -33,8 +33,6 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 8770
 #: Per-region distance used when the model's manifest has no calibrated natural threshold.
 FALLBACK_THRESHOLD = 0.5
-#: The daemon the studio starts gives the sliders priority over devices on the channels the user holds.
-STUDIO_PRIORITY = 10
 
 
 def natural_threshold(model_dir: Path | None, regions: list[str]) -> Any:
@@ -89,7 +87,7 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
         if got is None:
             if args.no_start:
                 raise DeviceError(f"no daemon answers at {args.control} (start one, or drop --no-start)")
-            cmd = ["daemon", "--log-level", "warning", "--priority", f"studio={STUDIO_PRIORITY}"]
+            cmd = ["daemon", "--log-level", "warning"]
             if args.endpoints_given:
                 cmd += ["--control", args.control, "--input", args.input, "--output", args.output]
             if args.model:

@@ -138,7 +138,7 @@ Check = Callable[[Any, str], Any]
 #: Per message type: (required fields, optional fields), each field with its check.
 SPEC: dict[str, tuple[dict[str, Check], dict[str, Check]]] = {
     "ping": ({}, {"t": lambda v, k: _number(v, k, -1e300, 1e300)}),
-    "set": ({"values": _values}, {}),
+    "set": ({"values": _values}, {"replace": _bool}),
     "face": ({"face": _face}, {}),
     "release": ({}, {}),
     "pin": ({"name": _name, "pinned": _bool}, {}),

@@ -29,6 +29,7 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from onmodel.errors import OnmodelError
+from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
 from onmodel.takes import Take, read_take, write_take
 from onmodel.viewer.studio.links import DaemonLink, RefineLink, Refused, ServiceDown
@@ -160,6 +161,9 @@ class Studio:
         return {"t": r.fields.get("t")}
 
     async def _set(self, page: Page, r: Request) -> None:
+        if r.fields.get("replace"):  # exactly these channels from now on (undo): the others are released
+            self.values[:] = 0
+            self.mask = 0
         for name, value in r.fields["values"].items():
             self.values[INDEX[name]] = value
             if name in self.pins:
@@ -424,7 +428,7 @@ class Studio:
     def hello(self) -> dict[str, Any]:
         return {"type": "hello", "channels": list(ARKIT_NAMES), "groups": slider_groups(),
                 "threshold": {"values": self.threshold.values, "source": self.threshold.source},
-                "train_command": self.train_command(), **self.status, "state": self.state(),
+                "train_command": self.train_command(), "takes": [str(p) for p in bundled_takes()], **self.status, "state": self.state(),
                 "embedding": self.embedding}
 
     def train_command(self) -> str:

@@ -1,0 +1,153 @@
+// The refinement pane: the 2D distance map of a face's neighbourhood (the GPLVM plane the refinement service fits),
+// its samples and the five preview directions; dragging over it asks for the face at that point.
+const VIRIDIS = [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142], [31, 158, 137],
+  [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37]];
+const KIND_COLOURS = { X0: "#ffffff", S1: "#ffa657", S2: "#56d4dd", S3: "#ff7ee2" };
+
+export function colour(t) {
+  const x = Math.max(0, Math.min(1, t)) * (VIRIDIS.length - 1);
+  const i = Math.min(VIRIDIS.length - 2, Math.floor(x)), f = x - i;
+  return VIRIDIS[i].map((c, k) => Math.round(c + f * (VIRIDIS[i + 1][k] - c)));
+}
+
+export class RefineMap {
+  constructor(canvas, scale, { onDrag, onDragEnd }) {
+    this.canvas = canvas;
+    this.scale = scale;
+    this.ctx = canvas.getContext("2d");
+    this.embedding = null;
+    this.current = null;
+    this.previews = [];
+    this.image = null;
+    this.pressed = false;
+    canvas.addEventListener("pointerdown", (e) => {
+      if (!this.embedding) return;
+      this.pressed = true;
+      canvas.setPointerCapture(e.pointerId);
+      onDrag(this.toPoint(e));
+    });
+    canvas.addEventListener("pointermove", (e) => { if (this.pressed) onDrag(this.toPoint(e)); });
+    const end = (e) => { if (this.pressed) { this.pressed = false; onDragEnd(this.toPoint(e)); } };
+    canvas.addEventListener("pointerup", end);
+    canvas.addEventListener("pointercancel", end);
+  }
+
+  toPoint(event) {
+    const r = this.canvas.getBoundingClientRect();
+    const x = (event.clientX - r.left) / r.width, y = (event.clientY - r.top) / r.height;
+    const [u0, u1, v0, v1] = this.embedding.extent;
+    return [u0 + Math.max(0, Math.min(1, x)) * (u1 - u0), v1 - Math.max(0, Math.min(1, y)) * (v1 - v0)];
+  }
+
+  toPixel([u, v]) {
+    const [u0, u1, v0, v1] = this.embedding.extent;
+    return [(u - u0) / (u1 - u0) * this.canvas.width, (v1 - v) / (v1 - v0) * this.canvas.height];
+  }
+
+  // A new embedding: the map image is built once here; draw() only composes it with the markers.
+  show(embedding) {
+    this.embedding = embedding;
+    this.current = embedding.x0_point;
+    this.previews = [];
+    const { distance, confidence, min, max } = embedding.map;
+    const n = distance.length;
+    const img = new ImageData(n, n);
+    for (let i = 0; i < n; i++) {
+      for (let j = 0; j < n; j++) {
+        const [r, g, b] = colour((distance[i][j] - min) / (max - min || 1));
+        const dim = confidence[i][j] < 0.5 ? 0.45 : 1;  // beyond the samples every point decodes to their mean
+        const k = 4 * ((n - 1 - i) * n + j);  // row i is at v, which grows upwards
+        img.data.set([r * dim, g * dim, b * dim, 255], k);
+      }
+    }
+    const small = new OffscreenCanvas(n, n);
+    small.getContext("2d").putImageData(img, 0, 0);
+    this.image = small;
+    this.drawScale(min, max);
+    this.draw();
+  }
+
+  drawScale(min, max) {
+    const ctx = this.scale.getContext("2d"), W = this.scale.width;
+    ctx.clearRect(0, 0, W, this.scale.height);
+    for (let x = 0; x < W; x++) {
+      const [r, g, b] = colour(x / (W - 1));
+      ctx.fillStyle = `rgb(${r},${g},${b})`;
+      ctx.fillRect(x, 0, 1, 12);
+    }
+    ctx.fillStyle = "#8a94a3";
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.textBaseline = "top";
+    ctx.textAlign = "left"; ctx.fillText(`${min.toFixed(2)} near the manifold`, 0, 16);
+    ctx.textAlign = "right"; ctx.fillText(`far ${max.toFixed(2)}`, W, 16);
+  }
+
+  setCurrent(point) { this.current = point; this.draw(); }
+
+  setPreviews(previews) { this.previews = previews; this.draw(); }
+
+  draw() {
+    const ctx = this.ctx, W = this.canvas.width, H = this.canvas.height;
+    ctx.clearRect(0, 0, W, H);
+    if (!this.embedding) {
+      ctx.fillStyle = "#8a94a3"; ctx.font = "13px system-ui, sans-serif"; ctx.textAlign = "center";
+      ctx.fillText("press Refine (R) to map the neighbourhood of this face", W / 2, H / 2);
+      return;
+    }
+    ctx.imageSmoothingEnabled = true;
+    ctx.drawImage(this.image, 0, 0, W, H);
+    for (const s of this.embedding.samples) {
+      const [x, y] = this.toPixel(s.point);
+      ctx.strokeStyle = ctx.fillStyle = KIND_COLOURS[s.kind] || "#fff";
+      ctx.lineWidth = 1.5;
+      ctx.beginPath(); ctx.arc(x, y, s.kind === "X0" ? 5 : 3.2, 0, 2 * Math.PI);
+      if (s.projected) ctx.fill(); else ctx.stroke();
+    }
+    const [sx, sy] = this.toPixel(this.embedding.x0_point);
+    ctx.strokeStyle = "#fff"; ctx.lineWidth = 2;
+    ctx.strokeRect(sx - 6, sy - 6, 12, 12);
+    if (this.current) {
+      const [cx, cy] = this.toPixel(this.current);
+      ctx.font = "bold 12px system-ui, sans-serif"; ctx.textAlign = "center"; ctx.textBaseline = "middle";
+      this.previews.forEach((p, k) => {
+        const [px, py] = this.toPixel(p.point);
+        ctx.strokeStyle = "rgba(255,255,255,0.85)"; ctx.lineWidth = 1.5;
+        ctx.beginPath(); ctx.moveTo(cx, cy); ctx.lineTo(px, py); ctx.stroke();
+        ctx.fillStyle = "#101317"; ctx.beginPath(); ctx.arc(px, py, 8, 0, 2 * Math.PI); ctx.fill();
+        ctx.fillStyle = "#5aa9e6"; ctx.fillText(String(k + 1), px, py + 0.5);
+      });
+      ctx.strokeStyle = "#e5484d"; ctx.lineWidth = 2.5;
+      ctx.beginPath(); ctx.arc(cx, cy, 7, 0, 2 * Math.PI); ctx.stroke();
+      ctx.beginPath(); ctx.moveTo(cx - 11, cy); ctx.lineTo(cx + 11, cy); ctx.moveTo(cx, cy - 11); ctx.lineTo(cx, cy + 11);
+      ctx.stroke();
+    }
+  }
+}
+
+// The five previews: faces drawn by one shared renderer ({face, canvas}) and copied into small canvases, each with its ranked
+// muscles and signed amounts.
+export function showPreviews(root, previews, renderer, onPick) {
+  root.replaceChildren();
+  previews.forEach((p, k) => {
+    const card = document.createElement("div");
+    card.className = "preview";
+    card.title = "go there";
+    const canvas = document.createElement("canvas");
+    canvas.width = canvas.height = 128;
+    renderer.face.setWeights(Float32Array.from(p.weights));
+    renderer.face.render();
+    canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 128, 128);
+    const head = document.createElement("div");
+    head.innerHTML = `<span class="n">${k + 1}</span> ${Math.round(p.angle)}° · d ${p.distance.toFixed(2)}`;
+    const list = document.createElement("ol");
+    for (const c of p.changes.slice(0, 5)) {
+      const li = document.createElement("li");
+      li.className = c.delta >= 0 ? "up" : "down";
+      li.textContent = `${c.delta >= 0 ? "+" : "−"}${Math.abs(c.delta).toFixed(2)} ${c.name}`;
+      list.append(li);
+    }
+    card.append(canvas, head, list);
+    card.addEventListener("click", () => onPick(p));
+    root.append(card);
+  });
+}
