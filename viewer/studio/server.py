@@ -428,7 +428,8 @@ class Studio:
     def hello(self) -> dict[str, Any]:
         return {"type": "hello", "channels": list(ARKIT_NAMES), "groups": slider_groups(),
                 "threshold": {"values": self.threshold.values, "source": self.threshold.source},
-                "train_command": self.train_command(), "takes": [str(p) for p in bundled_takes()], **self.status, "state": self.state(),
+                "train_command": self.train_command(), "takes": [str(p) for p in bundled_takes()],
+                **self.status, "state": self.state(),
                 "embedding": self.embedding}
 
     def train_command(self) -> str:
