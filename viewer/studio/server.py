@@ -187,7 +187,6 @@ class Studio:
 
     async def _release(self, page: Page, r: Request) -> dict[str, Any]:
         self.values[:] = 0
-        self.mask = 0
         self._publish(r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
         self.mask = 0
         had_pins, self.pins = bool(self.pins), {}

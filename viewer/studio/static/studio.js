@@ -392,6 +392,7 @@ function escapeHtml(text) {
 }
 
 // for the benchmark: the bare WebSocket round trip, the baseline of the slider figure
+window.studio.sendRaw = (text) => conn.sendRaw(text);
 window.studio.echo = async () => {
   const t0 = performance.now();
   await conn.request("ping", { t: t0 });

@@ -1,0 +1,272 @@
+"""The studio page in a real browser (Debian's chromium, headless, through Playwright) against a real daemon,
+refinement service and studio server: the face is drawn and follows the sliders and the daemon, the red bars show
+the daemon's corrected values, refinement and bookmarks work, and the page survives what it should."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from studio_helpers import CHROMIUM_ARGS, Studio, chromium_path
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
+if chromium_path() is None:
+    pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does)",
+                allow_module_level=True)
+
+from PIL import Image  # noqa: E402
+
+from onmodel.paths import bundled_takes  # noqa: E402
+from onmodel.schema import INDEX  # noqa: E402
+
+pytestmark = pytest.mark.slow
+TIMEOUT_MS = 30_000
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("studio")
+
+
+@pytest.fixture(scope="module")
+def studio(folder: Path) -> Iterator[Studio]:
+    with Studio(folder) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def open_page(browser: Any, studio: Studio) -> Any:
+    page = browser.new_context(viewport={"width": 1500, "height": 950}).new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.errors = errors
+    page.goto(studio.url)
+    wait(page, "window.studio && window.studio.state.channels.length === 52 && window.studio.state.connected")
+    page.click("#reset")
+    page.check("input[name=mode][value=project]")
+    return page
+
+
+@pytest.fixture()
+def page(browser: Any, studio: Studio) -> Iterator[Any]:
+    p = open_page(browser, studio)
+    yield p
+    assert not p.errors, p.errors
+    p.context.close()
+
+
+def wait(page: Any, condition: str, timeout: float = TIMEOUT_MS) -> None:
+    """Wait until a JavaScript condition holds (as a function: the page's CSP forbids evaluating strings)."""
+    body = condition if condition.lstrip().startswith("()") else f"() => ({condition})"
+    page.wait_for_function(f"() => {{ try {{ return ({body})(); }} catch (e) {{ return false; }} }}", timeout=timeout)
+
+
+def pixels(page: Any, selector: str) -> np.ndarray:
+    """What the browser drew in an element, as an (h, w, 3) array (a screenshot: any canvas kind)."""
+    return np.asarray(Image.open(io.BytesIO(page.locator(selector).screenshot())).convert("RGB"), np.int16)
+
+
+def move_slider(page: Any, name: str, value: float) -> None:
+    page.eval_on_selector(f".slider[data-name={name}] input", """(el, v) => {
+        el.dispatchEvent(new PointerEvent("pointerdown")); el.value = String(v);
+        el.dispatchEvent(new Event("input", {bubbles: true})); el.dispatchEvent(new PointerEvent("pointerup")); }""",
+                          value)
+
+
+def bar(page: Any, name: str) -> tuple[float, float]:
+    """The red bar of a slider: its width as a fraction of the track, and the number beside it."""
+    return page.eval_on_selector(f".slider[data-name={name}]", """el => [
+        el.querySelector(".bar").getBoundingClientRect().width
+            / el.querySelector(".track").getBoundingClientRect().width,
+        Number(el.querySelector(".value").textContent)]""")
+
+
+def corrected_now(page: Any, name: str) -> float:
+    return float(page.evaluate(f"window.studio.state.frame.corrected[{INDEX[name]}]"))
+
+
+def settle(page: Any, name: str) -> None:
+    """Wait until the bar of ``name`` shows the newest frame's corrected value."""
+    i = INDEX[name]
+    wait(page, f"""() => {{
+        const el = document.querySelector('.slider[data-name={name}]');
+        const c = window.studio.state.frame.corrected[{i}];
+        return Math.abs(Number(el.dataset.corrected) - c) < 1e-6
+            && el.querySelector('.value').textContent === c.toFixed(2);
+    }}""")
+
+
+def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -> None:
+    before = pixels(page, "#face")
+    assert before.std() > 10 and len(np.unique(before.reshape(-1, 3), axis=0)) > 20  # a face, not a blank canvas
+    move_slider(page, "jawOpen", 0.9)
+    move_slider(page, "mouthSmileLeft", 0.9)
+    move_slider(page, "mouthSmileRight", 0.9)
+    wait(page, f"window.studio.state.frame.raw[{INDEX['mouthSmileRight']}] > 0.89")
+    page.wait_for_timeout(200)
+    after = pixels(page, "#face")
+    changed = np.abs(after - before).sum(axis=2) > 30
+    assert changed.mean() > 0.005, changed.mean()
+
+
+def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio) -> None:
+    from onmodel.daemon.client import FrameSubscriber
+
+    with FrameSubscriber(studio.endpoints["output"]) as sub:
+        move_slider(page, "jawOpen", 0.7)
+        wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.7) < 1e-4")
+        settle(page, "jawOpen")
+        width, number = bar(page, "jawOpen")
+        shown = corrected_now(page, "jawOpen")
+        daemon = [f.corrected[INDEX["jawOpen"]] for f in (sub.recv(timeout_s=5) for _ in range(10)) if f]
+    assert width == pytest.approx(shown, abs=0.01) and number == pytest.approx(shown, abs=0.005)
+    assert shown == pytest.approx(float(np.median(daemon)), abs=1e-4)  # the daemon's value, not the thumb's
+    assert abs(shown - 0.7) > 0.05  # the manifold changed it: the bar is not the thumb
+    thumb = float(page.eval_on_selector(".slider[data-name=jawOpen] input", "el => el.value"))
+    assert thumb == pytest.approx(0.7)
+
+
+def test_a_pinned_slider_comes_back_exactly_and_mode_off_makes_bars_equal_thumbs(page: Any) -> None:
+    move_slider(page, "jawOpen", 0.5)
+    page.click(".slider[data-name=jawOpen] .pin")
+    wait(page, "'jawOpen' in window.studio.state.pins")
+    move_slider(page, "jawOpen", 0.45)
+    wait(page, f"window.studio.state.frame.mode === 'pinned' && "
+                           f"Math.abs(window.studio.state.frame.corrected[{INDEX['jawOpen']}] - 0.45) < 1e-4")
+    settle(page, "jawOpen")
+    assert bar(page, "jawOpen")[1] == pytest.approx(0.45)
+    page.click(".slider[data-name=jawOpen] .pin")
+    wait(page, "!('jawOpen' in window.studio.state.pins) && window.studio.state.frame.mode === 'project'")
+
+    move_slider(page, "mouthSmileLeft", 0.8)
+    page.check("input[name=mode][value=off]")
+    wait(page, "window.studio.state.frame.mode === 'off'")
+    page.wait_for_timeout(300)
+    rows = page.eval_on_selector_all(".slider", "els => els.map(el => [el.dataset.name, Number(el.querySelector("
+                                                "'input').value), Number(el.dataset.corrected || 0)])")
+    assert len(rows) == 52
+    for name, thumb, corrected in rows:
+        assert corrected == pytest.approx(thumb, abs=0.006), name  # the thumb snaps to its 0.01 step
+
+
+def test_a_replay_driving_the_daemon_moves_face_and_bars_without_page_input(page: Any, studio: Studio) -> None:
+    replay = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(bundled_takes()[0]),
+                               "--loop", "--input", studio.endpoints["input"], "--control",
+                               studio.endpoints["control"]], env=studio.env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        wait(page, "window.studio.state.frame.mask.length > 40", timeout=60_000)
+        wait(page, "document.getElementById('sources').textContent.includes('Hz')")
+        seen_bars, seen_faces = [], []
+        for _ in range(4):
+            page.wait_for_timeout(700)
+            seen_bars.append(page.eval_on_selector_all(".slider .value", "els => els.map(e => e.textContent)"))
+            seen_faces.append(pixels(page, "#face"))
+        assert len({tuple(b) for b in seen_bars}) > 1, "the bars did not move"
+        assert max(np.abs(f - seen_faces[0]).sum(axis=2).max() for f in seen_faces[1:]) > 30, "the face did not move"
+        sources = page.inner_text("#sources")
+        assert "replay" in sources or "take" in sources or "Hz" in sources
+    finally:
+        replay.terminate()
+        replay.wait(timeout=10)
+
+
+def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser: Any, folder: Path) -> None:
+    with Studio(folder) as studio:
+        page = open_page(browser, studio)
+        move_slider(page, "jawOpen", 0.5)
+        move_slider(page, "mouthSmileLeft", 0.6)
+        move_slider(page, "mouthSmileRight", 0.6)
+        wait(page, f"window.studio.state.frame.raw[{INDEX['mouthSmileRight']}] > 0.59")
+        blank_map = pixels(page, "#map")
+        page.keyboard.press("r")
+        wait(page, "window.studio.metrics.refine.length > 0", timeout=60_000)
+        drawn = pixels(page, "#map")
+        assert np.abs(drawn - blank_map).sum(axis=2).mean() > 20  # the distance map is there
+        wait(page, "document.querySelectorAll('#previews .preview').length === 5")
+        labels = page.eval_on_selector_all("#previews .preview li", "els => els.map(e => e.textContent)")
+        assert labels and all(any(n in text for n in INDEX) and text[0] in "+−" for text in labels)
+
+        face_before = pixels(page, "#refine-face")
+        values_before = page.evaluate("Array.from(window.studio.state.values)")
+        box = page.locator("#map").bounding_box()
+        page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+        page.mouse.down()
+        for k in range(1, 16):
+            page.mouse.move(box["x"] + box["width"] * (0.5 - 0.02 * k), box["y"] + box["height"] * (0.5 + 0.015 * k))
+        page.mouse.up()
+        wait(page, "window.studio.metrics.decode.length > 0")
+        page.wait_for_timeout(500)
+        assert np.abs(pixels(page, "#refine-face") - face_before).sum(axis=2).max() > 30  # the face followed
+        values_after = page.evaluate("Array.from(window.studio.state.values)")
+        assert np.abs(np.subtract(values_after, values_before)).max() > 0.01  # and so did the sliders
+
+        page.fill("#bookmark-name", "keeper")
+        page.click("#bookmark-form button[type=submit]")
+        wait(page, "[...document.querySelectorAll('#bookmarks .bname')].some(e => e.textContent === "
+                               "'keeper')")
+        assert "--with-bookmarks" in page.inner_text("#train-command")
+        page.context.close()
+    with Studio(folder) as studio:  # a new server (and token), daemon and refinement service; the same store
+        page = open_page(browser, studio)
+        wait(page, "[...document.querySelectorAll('#bookmarks .bname')].some(e => e.textContent === "
+                               "'keeper')")
+        page.context.close()
+
+
+def test_a_malformed_message_gets_an_error_in_words_and_the_page_keeps_working(page: Any) -> None:
+    page.evaluate("window.studio.sendRaw('{\"type\": \"set\", \"values\": {\"jawOpen\": 5}}')")
+    wait(page, "document.getElementById('errors').textContent.includes('[0, 1]')")
+    page.evaluate("window.studio.sendRaw('garbage')")
+    wait(page, "document.getElementById('errors').textContent.includes('not JSON')")
+    move_slider(page, "browInnerUp", 0.66)
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['browInnerUp']}] - 0.66) < 1e-4")
+    settle(page, "browInnerUp")
+
+
+class _Foreign(BaseHTTPRequestHandler):
+    def do_GET(self) -> None:
+        body = b"<!doctype html><title>another site</title>"
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+def test_a_page_of_another_origin_cannot_open_the_websocket(page: Any, studio: Studio, browser: Any) -> None:
+    """Another port on 127.0.0.1 is the same *site*, so the browser sends the SameSite cookie along: only the
+    Origin check keeps that page out."""
+    probe = """url => new Promise(done => { const ws = new WebSocket(url);
+        ws.onopen = () => { ws.close(); done("open"); }; ws.onclose = () => done("refused"); })"""
+    ws_url = studio.base.replace("http://", "ws://") + "/ws"
+    assert page.evaluate(probe, ws_url) == "open"  # the studio's own page, with its cookie
+    server = ThreadingHTTPServer(("127.0.0.1", 0), _Foreign)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        other = page.context.new_page()
+        other.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+        assert other.evaluate(probe, ws_url) == "refused"
+        assert other.evaluate(probe, f"{ws_url}?token=wrong") == "refused"
+        other.close()
+    finally:
+        server.shutdown()
