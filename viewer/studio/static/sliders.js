@@ -55,7 +55,7 @@ export class Sliders {
     input.addEventListener("pointerup", () => { this.dragging = null; });
     input.addEventListener("input", () => this.onInput(name, Number(input.value)));
     pin.addEventListener("click", () => this.onPin(name, pin.getAttribute("aria-pressed") !== "true"));
-    this.rows.set(name, { el, input, bar, value, pin, shown: -1, thumb: 0 });
+    this.rows.set(name, { el, input, bar, value, pin, shown: -1, thumb: 0, held: false, pinned: false });
     return el;
   }
 
@@ -81,15 +81,18 @@ export class Sliders {
       }
       const c = corrected[i] ?? 0;
       if (Math.abs(row.shown - c) > 1e-4) {
-        row.bar.style.width = `${(100 * Math.max(0, Math.min(1, c))).toFixed(2)}%`;
+        row.bar.style.transform = `scaleX(${Math.max(0, Math.min(1, c)).toFixed(4)})`;  // compositor only: no layout
         row.value.textContent = c.toFixed(2);
         row.shown = c;
         row.el.dataset.corrected = String(c);
       }
-      row.el.classList.toggle("driven", driven.has(name));
-      const pinned = name in pins;
-      row.pin.classList.toggle("on", pinned);
-      row.pin.setAttribute("aria-pressed", String(pinned));
+      const held = driven.has(name), pinned = name in pins;
+      if (held !== row.held) { row.el.classList.toggle("driven", held); row.held = held; }
+      if (pinned !== row.pinned) {
+        row.pin.classList.toggle("on", pinned);
+        row.pin.setAttribute("aria-pressed", String(pinned));
+        row.pinned = pinned;
+      }
     });
   }
 }

@@ -17,7 +17,7 @@ const state = {
   undo: [], dirty: true, connected: false,
 };
 // Latency marks for the benchmark and the tests: input id -> time sent; resolved once the answer is drawn.
-const metrics = { slider: [], decode: [], refine: [], echo: [], frames: 0 };
+const metrics = { slider: [], sliderArrived: [], decode: [], refine: [], echo: [], draw: [], frames: 0 };
 const waiting = { slider: new Map(), decode: new Map(), drawn: [] };
 window.studio = { state, metrics };
 
@@ -115,7 +115,11 @@ function onFrame(m) {
   state.frame = m;
   metrics.frames++;
   for (const [id, t0] of waiting.slider) {
-    if (m.input >= id) { waiting.drawn.push(["slider", t0]); waiting.slider.delete(id); }
+    if (m.input >= id) {
+      metrics.sliderArrived.push(performance.now() - t0);
+      waiting.drawn.push(["slider", t0]);
+      waiting.slider.delete(id);
+    }
   }
   state.dirty = true;
 }
@@ -126,6 +130,7 @@ function thumbs() {
 }
 
 function draw() {
+  const start = performance.now();
   if (state.dirty && state.channels.length) {
     state.dirty = false;
     const f = state.frame;
@@ -137,6 +142,7 @@ function draw() {
     $("face-caption").textContent = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
     if (state.sideBySide) { rawFace.setWeights(Float32Array.from(raw)); rawFace.render(); }
     if (f) updateDistances(f);
+    if (metrics.draw.push(performance.now() - start) > 1000) metrics.draw.shift();
   }
   const now = performance.now();
   for (const [kind, t0] of waiting.drawn) metrics[kind].push(now - t0);

@@ -1,0 +1,180 @@
+"""The studio in headless Chromium against a real daemon and refinement service: how long until the page shows
+what the user did.
+
+- slider moved -> the daemon's corrected value drawn (the red bar, in the page's next animation frame): the page's
+  input event to the end of the requestAnimationFrame callback that drew it; target p95 <= 30 ms;
+- refinement drag -> face updated: a pointer move over the map to the end of the animation frame after the decoded
+  face was rendered; target p95 <= 30 ms;
+- "Refine" click -> the distance map drawn; target <= 1 s;
+- the face: renders a second in the page's canvas (whatever face module the page loaded).
+
+Baselines in the same run: the bare WebSocket round trip of the same page (a ``ping``) for the two drags, and the
+refinement service's own ``embed`` round trip (REQ/REP from Python, same face and options) for the Refine click.
+
+    python benchmarks/studio_latency.py [--moves 200] [--refines 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+from onmodel.net import JsonRequester  # noqa: E402
+
+CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+
+# In the page: move a slider `n` times, 20-40 ms apart, each time waiting until the page has drawn its answer.
+SLIDERS_JS = """async n => {
+  const m = window.studio.metrics, el = document.querySelector('.slider[data-name=jawOpen] input');
+  const seen = () => new Promise(r => { const k = m.slider.length; const t = () => m.slider.length > k ? r() :
+    setTimeout(t, 1); t(); });
+  m.slider.length = 0;
+  m.sliderArrived.length = 0;
+  for (let i = 0; i < n; i++) {
+    const got = seen();
+    el.value = String(0.2 + 0.6 * ((i * 37) % 100) / 100);
+    el.dispatchEvent(new Event('input', {bubbles: true}));
+    await got;
+    await new Promise(r => setTimeout(r, 20 + (i % 3) * 10));
+  }
+  return m.slider.slice();
+}"""
+# In the page: a drag over the map, one pointer move per animation frame, waiting for each decoded face.
+DRAG_JS = """async n => {
+  const m = window.studio.metrics, map = document.getElementById('map'), r = map.getBoundingClientRect();
+  const at = (i) => ({clientX: r.left + r.width * (0.3 + 0.4 * ((i * 13) % 50) / 50),
+                      clientY: r.top + r.height * (0.3 + 0.4 * ((i * 7) % 50) / 50), pointerId: 1, bubbles: true});
+  const seen = () => new Promise(res => { const k = m.decode.length; const t = () => m.decode.length > k ? res() :
+    setTimeout(t, 1); t(); });
+  m.decode.length = 0;
+  let got = seen();
+  map.dispatchEvent(new PointerEvent('pointerdown', at(0)));
+  await got;
+  for (let i = 1; i < n; i++) {
+    got = seen();
+    map.dispatchEvent(new PointerEvent('pointermove', at(i)));
+    await got;
+    await new Promise(res => requestAnimationFrame(res));
+  }
+  map.dispatchEvent(new PointerEvent('pointerup', at(n)));
+  return m.decode.slice();
+}"""
+ECHO_JS = """async n => { const m = window.studio.metrics; m.echo.length = 0;
+  for (let i = 0; i < n; i++) await window.studio.echo(); return m.echo.slice(); }"""
+RENDER_JS = """async n => { const f = window.studio.faces.mainFace, w = new Float32Array(52);
+  const t0 = performance.now();
+  for (let i = 0; i < n; i++) { w[17] = (i % 20) / 20; f.setWeights(w); f.render(); }
+  return {ms: (performance.now() - t0) / n, kind: (f.stats && f.stats().kind) || f.kind || 'webgl'}; }"""
+
+
+def start_studio(folder: Path) -> tuple[subprocess.Popen[str], str]:
+    """``onmodel studio`` (which starts the daemon and the refinement service) on private endpoints; its URL."""
+    eps = {role: f"ipc://{folder}/{role}" for role in ("control", "input", "output", "refine")}
+    cmd = [sys.executable, "-m", "onmodel.cli", "studio", "--port", "0", "--db", str(folder / "bm.sqlite"),
+           *[a for role, ep in eps.items() for a in (f"--{role}", ep)]]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ, XDG_RUNTIME_DIR=str(folder)))
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout or ()], daemon=True).start()
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=1)
+        except queue.Empty:
+            if proc.poll() is not None:
+                break
+            continue
+        if line.startswith("http://"):
+            return proc, line.strip()
+    proc.kill()
+    raise SystemExit("the studio did not start")
+
+
+def stats(ms: list[float]) -> str:
+    a = np.asarray(ms)
+    return f"p50 {np.percentile(a, 50):6.1f} ms  p95 {np.percentile(a, 95):6.1f} ms  (n={len(a)})"
+
+
+def bare_embed_s(endpoint: str, face: list[float], repeats: int) -> list[float]:
+    from onmodel.viewer.studio.server import EMBED_GRID, EMBED_SIZE
+
+    times = []
+    with JsonRequester(endpoint, 30.0) as req:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            req.request({"op": "embed", "face": face, "size": EMBED_SIZE, "grid": EMBED_GRID})
+            times.append(time.perf_counter() - t0)
+    return times
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--moves", type=int, default=200, help="slider moves and drag steps (default: 200)")
+    parser.add_argument("--refines", type=int, default=5, help="Refine clicks (default: 5)")
+    args = parser.parse_args()
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        raise SystemExit("needs Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    folder = Path(tempfile.mkdtemp(prefix="omb", dir="/tmp"))
+    proc, url = start_studio(folder)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            page = browser.new_context(viewport={"width": 1500, "height": 950}).new_page()
+            page.goto(url)
+            page.wait_for_function("() => window.studio && window.studio.state.connected && "
+                                   "window.studio.state.channels.length === 52", timeout=60_000)
+            echo = page.evaluate(ECHO_JS, args.moves)
+            slider = page.evaluate(SLIDERS_JS, args.moves)
+            arrived = page.evaluate("() => window.studio.metrics.sliderArrived.slice()")
+            echo2 = page.evaluate(ECHO_JS, args.moves)
+            face = page.evaluate("() => Array.from(window.studio.state.frame.corrected)")
+            refine = []
+            for _ in range(args.refines):
+                n = page.evaluate("() => window.studio.metrics.refine.length")
+                page.click("#refine")
+                page.wait_for_function(f"() => window.studio.metrics.refine.length > {n}", timeout=60_000)
+                refine.append(page.evaluate("() => window.studio.metrics.refine.at(-1)"))
+                page.wait_for_timeout(300)
+            drag = page.evaluate(DRAG_JS, args.moves)
+            draw = page.evaluate("() => window.studio.metrics.draw.slice()")
+            render = page.evaluate(RENDER_JS, 60)
+            browser.close()
+        embed = [1000 * s for s in bare_embed_s(f"ipc://{folder}/refine", face, args.refines)]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        shutil.rmtree(folder, ignore_errors=True)
+
+    base = np.percentile(echo + echo2, 95)
+    print(f"WebSocket echo (baseline)          {stats(echo + echo2)}")
+    print(f"slider -> corrected value drawn    {stats(slider)}  p95 {np.percentile(slider, 95) / base:.1f}x echo "
+          f"(target p95 <= 30 ms: {'met' if np.percentile(slider, 95) <= 30 else 'NOT met'})")
+    print(f"refinement drag -> face updated    {stats(drag)}  p95 {np.percentile(drag, 95) / base:.1f}x echo "
+          f"(target p95 <= 30 ms: {'met' if np.percentile(drag, 95) <= 30 else 'NOT met'})")
+    print(f"refine service embed (baseline)    {stats(embed)}")
+    print(f"Refine click -> map drawn          {stats(refine)}  median {np.median(refine) / np.median(embed):.2f}x "
+          f"the bare embed (target <= 1 s: {'met' if max(refine) <= 1000 else 'NOT met'}, worst {max(refine):.0f} ms)")
+    print(f"  of which: the corrected frame in   {stats(arrived)}")
+    print(f"page draw (bars, distances, face)  {stats(draw)}")
+    print(f"face render ({render['kind']})     {render['ms']:.2f} ms a frame, {1000 / render['ms']:.0f} frames/s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
