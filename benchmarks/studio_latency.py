@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import queue
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -83,24 +81,12 @@ RENDER_JS = """async n => { const f = window.studio.faces.mainFace, w = new Floa
 
 def start_studio(folder: Path) -> tuple[subprocess.Popen[str], str]:
     """``onmodel studio`` (which starts the daemon and the refinement service) on private endpoints; its URL."""
+    from onmodel.viewer.studio.launch import start_child
+
     eps = {role: f"ipc://{folder}/{role}" for role in ("control", "input", "output", "refine")}
-    cmd = [sys.executable, "-m", "onmodel.cli", "studio", "--port", "0", "--db", str(folder / "bm.sqlite"),
-           *[a for role, ep in eps.items() for a in (f"--{role}", ep)]]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ, XDG_RUNTIME_DIR=str(folder)))
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout or ()], daemon=True).start()
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=1)
-        except queue.Empty:
-            if proc.poll() is not None:
-                break
-            continue
-        if line.startswith("http://"):
-            return proc, line.strip()
-    proc.kill()
-    raise SystemExit("the studio did not start")
+    return start_child(["--port", "0", "--db", str(folder / "bm.sqlite"),
+                        *[a for role, ep in eps.items() for a in (f"--{role}", ep)]],
+                       dict(os.environ, XDG_RUNTIME_DIR=str(folder)))
 
 
 def stats(ms: list[float]) -> str:

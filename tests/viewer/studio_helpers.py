@@ -4,12 +4,8 @@ starts on private endpoints, and a bookmark database of its own."""
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -22,37 +18,19 @@ class Studio:
         self.folder = folder
         self.endpoints = {role: f"ipc://{folder}/{role}" for role in ("control", "input", "output", "refine")}
         self.db = folder / "bookmarks.sqlite"
-        self.cmd = [sys.executable, "-m", "onmodel.cli", "studio", "--port", "0", "--db", str(self.db),
+        self.cmd = ["--port", "0", "--db", str(self.db),
                     *[a for role, ep in self.endpoints.items() for a in (f"--{role}", ep)], *extra]
         self.env = dict(os.environ, **ENV, XDG_RUNTIME_DIR=str(folder))
         self.proc: subprocess.Popen[str] | None = None
-        self.lines: queue.Queue[str] = queue.Queue()
         self.output: list[str] = []
         self.url = self.base = self.token = ""
 
     def start(self, timeout_s: float = 180.0) -> Studio:
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     env=self.env)
-        threading.Thread(target=self._read, daemon=True).start()
-        deadline = time.monotonic() + timeout_s
-        while not self.url:
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError("the studio did not start:\n" + "".join(self.output))
-            try:
-                line = self.lines.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if line.startswith("http://"):
-                self.url = line.strip()
-                self.base, _, self.token = self.url.partition("/?token=")
-        return self
+        from onmodel.viewer.studio.launch import start_child
 
-    def _read(self) -> None:
-        assert self.proc is not None and self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.output.append(line)
-            self.lines.put(line)
+        self.proc, self.url = start_child(self.cmd, self.env, timeout_s, self.output)
+        self.base, _, self.token = self.url.partition("/?token=")
+        return self
 
     def stop(self, timeout_s: float = 30.0) -> int:
         """SIGTERM the studio (it stops the services it started) and wait."""

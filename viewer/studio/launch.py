@@ -142,6 +142,40 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def start_child(args: list[str], env: dict[str, str] | None = None, timeout_s: float = 180.0,
+                lines: list[str] | None = None) -> tuple[subprocess.Popen[str], str]:
+    """``onmodel studio ARGS`` as a child process (for tools and tests) and the URL it printed once serving.
+
+    Its output keeps being read (into ``lines`` when given), so the pipe never fills. DeviceError, with that output,
+    if it exits or prints no URL within ``timeout_s``.
+    """
+    import queue
+    import sys
+    import threading
+
+    proc = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "studio", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
+    seen: queue.Queue[str] = queue.Queue()
+    kept = lines if lines is not None else []
+
+    def read() -> None:
+        for line in proc.stdout or ():
+            kept.append(line)
+            seen.put(line)
+
+    threading.Thread(target=read, daemon=True, name="studio-output").start()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            line = seen.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        if line.startswith("http://"):
+            return proc, line.strip()
+    stop(proc, "studio")
+    raise DeviceError("the studio did not start:\n" + "".join(kept))
+
+
 def _listen(host: str, port: int) -> socket.socket:
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

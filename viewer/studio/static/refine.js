@@ -91,7 +91,8 @@ export class RefineMap {
     ctx.clearRect(0, 0, W, H);
     if (!this.embedding) {
       ctx.fillStyle = "#8a94a3"; ctx.font = "13px system-ui, sans-serif"; ctx.textAlign = "center";
-      ctx.fillText("press Refine (R) to map the neighbourhood of this face", W / 2, H / 2);
+      ctx.fillText("Refine (R) maps the neighbourhood", W / 2, H / 2 - 9);
+      ctx.fillText("of the face shown; then drag here", W / 2, H / 2 + 9);
       return;
     }
     ctx.imageSmoothingEnabled = true;
@@ -109,8 +110,9 @@ export class RefineMap {
     if (this.current) {
       const [cx, cy] = this.toPixel(this.current);
       ctx.font = "bold 12px system-ui, sans-serif"; ctx.textAlign = "center"; ctx.textBaseline = "middle";
+      const inside = (x, lim) => Math.max(9, Math.min(lim - 9, x));  // a label at the map's edge stays whole
       this.previews.forEach((p, k) => {
-        const [px, py] = this.toPixel(p.point);
+        const [ex, ey] = this.toPixel(p.point), px = inside(ex, W), py = inside(ey, H);
         ctx.strokeStyle = "rgba(255,255,255,0.85)"; ctx.lineWidth = 1.5;
         ctx.beginPath(); ctx.moveTo(cx, cy); ctx.lineTo(px, py); ctx.stroke();
         ctx.fillStyle = "#101317"; ctx.beginPath(); ctx.arc(px, py, 8, 0, 2 * Math.PI); ctx.fill();
@@ -124,8 +126,8 @@ export class RefineMap {
   }
 }
 
-// The five previews: faces drawn by one shared renderer ({face, canvas}) and copied into small canvases, each with its ranked
-// muscles and signed amounts.
+// The five previews: faces drawn by one shared renderer ({face, canvas}) and copied into small canvases, each with its
+// ranked muscles and signed amounts.
 export function showPreviews(root, previews, renderer, onPick) {
   root.replaceChildren();
   previews.forEach((p, k) => {
@@ -133,12 +135,13 @@ export function showPreviews(root, previews, renderer, onPick) {
     card.className = "preview";
     card.title = "go there";
     const canvas = document.createElement("canvas");
-    canvas.width = canvas.height = 128;
+    canvas.width = canvas.height = 96;
     renderer.face.setWeights(Float32Array.from(p.weights));
     renderer.face.render();
-    canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 128, 128);
+    canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 96, 96);
+    const text = document.createElement("div");
     const head = document.createElement("div");
-    head.innerHTML = `<span class="n">${k + 1}</span> ${Math.round(p.angle)}° · d ${p.distance.toFixed(2)}`;
+    head.innerHTML = `<span class="n">${k + 1}</span> ${Math.round(p.angle)}° · distance ${p.distance.toFixed(2)}`;
     const list = document.createElement("ol");
     for (const c of p.changes.slice(0, 5)) {
       const li = document.createElement("li");
@@ -146,7 +149,8 @@ export function showPreviews(root, previews, renderer, onPick) {
       li.textContent = `${c.delta >= 0 ? "+" : "−"}${Math.abs(c.delta).toFixed(2)} ${c.name}`;
       list.append(li);
     }
-    card.append(canvas, head, list);
+    text.append(head, list);
+    card.append(canvas, text);
     card.addEventListener("click", () => onPick(p));
     root.append(card);
   });

@@ -110,6 +110,7 @@ const rawFace = await createFace($("face-raw"), { glbUrl: "/face.glb" });
 const refineFace = await createFace($("refine-face"), { glbUrl: "/face.glb" });
 const previewRenderer = { canvas: $("preview-renderer"), face: await createFace($("preview-renderer"), { glbUrl: "/face.glb" }) };
 window.studio.faces = { mainFace, rawFace, refineFace };
+refineFace.render();  // the neutral face until a refinement gives it another
 
 function onFrame(m) {
   state.frame = m;

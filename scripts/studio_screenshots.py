@@ -1,0 +1,89 @@
+"""Screenshots of the real studio page for the README: docs/images/studio.png (the sliders and the face) and
+docs/images/studio_refine.png (the refinement pane), in headless Debian chromium against a real daemon and
+refinement service that ``onmodel studio`` starts on private endpoints.
+
+    python scripts/studio_screenshots.py [--out docs/images]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import sys
+import tempfile
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from onmodel.paths import bundled_takes  # noqa: E402
+from onmodel.viewer.studio.launch import start_child  # noqa: E402
+
+CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+#: A frame of the first bundled take with a clear expression (a smile with the jaw a little open).
+TAKE_ROW = 1630
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "images")
+    args = parser.parse_args()
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        raise SystemExit("needs Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix="omshot", dir="/tmp"))
+    eps = {role: f"ipc://{folder}/{role}" for role in ("control", "input", "output", "refine")}
+    proc, url = start_child(["--port", "0", "--db", str(folder / "bm.sqlite"),
+                             *[a for role, ep in eps.items() for a in (f"--{role}", ep)]],
+                            dict(os.environ, XDG_RUNTIME_DIR=str(folder)))
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            page = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
+            page.goto(url)
+            page.wait_for_function("() => window.studio && window.studio.state.connected && "
+                                   "window.studio.state.channels.length === 52", timeout=60_000)
+            page.fill("#take-path", str(bundled_takes()[0]))
+            page.fill("#take-row", str(TAKE_ROW))
+            page.click("#take-form button[type=submit]")
+            page.wait_for_function("() => window.studio.state.frame && window.studio.state.driven.size === 52")
+            page.click(".slider[data-name=jawOpen] .pin")
+            page.wait_for_function("() => window.studio.state.frame.mode === 'pinned'")
+            page.check("#side-by-side")
+            page.fill("#search", "")
+            page.wait_for_timeout(800)
+            page.screenshot(path=str(args.out / "studio.png"))
+
+            page.click(".slider[data-name=jawOpen] .pin")
+            page.click("#refine")
+            page.wait_for_function("() => window.studio.metrics.refine.length > 0", timeout=60_000)
+            page.wait_for_function("() => document.querySelectorAll('#previews .preview').length === 5")
+            box = page.locator("#map").bounding_box()
+            page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+            page.mouse.down()
+            for k in range(1, 12):
+                x, y = 0.5 + 0.012 * k, 0.5 - 0.01 * k
+                page.mouse.move(box["x"] + box["width"] * x, box["y"] + box["height"] * y)
+            page.mouse.up()
+            page.wait_for_function("() => window.studio.metrics.decode.length > 0")
+            page.fill("#bookmark-name", "softer smile")
+            page.click("#bookmark-form button[type=submit]")
+            page.wait_for_function("() => document.querySelectorAll('#bookmarks li').length > 0")
+            page.wait_for_timeout(1500)
+            page.locator("#refine-pane").screenshot(path=str(args.out / "studio_refine.png"))
+            browser.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        shutil.rmtree(folder, ignore_errors=True)
+    print(f"wrote {args.out / 'studio.png'} and {args.out / 'studio_refine.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
