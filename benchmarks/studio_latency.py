@@ -8,8 +8,9 @@ what the user did.
 - "Refine" click -> the distance map drawn; target <= 1 s;
 - the face: renders a second in the page's canvas (whatever face module the page loaded).
 
-Baselines in the same run: the bare WebSocket round trip of the same page (a ``ping``) for the two drags, and the
-refinement service's own ``embed`` round trip (REQ/REP from Python, same face and options) for the Refine click.
+Each in two browsers: compositing in SwiftShader's GL, and compositing on the CPU. Baselines in the same run: the
+bare WebSocket round trip of the same page (a ``ping``) for the two drags, and the refinement service's own ``embed``
+round trip (REQ/REP from Python, same face and options) for the Refine click.
 
     python benchmarks/studio_latency.py [--moves 200] [--refines 5]
 """
@@ -25,6 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -34,6 +36,10 @@ import numpy as np  # noqa: E402
 from onmodel.net import JsonRequester  # noqa: E402
 
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+#: Both ways Chromium composites without a GPU: in SwiftShader's GL (the default with these flags), or on the CPU
+#: (WebGL still on SwiftShader). On a loaded 2-core machine the first produces far fewer frames a second.
+CONFIGS = {"GPU compositing on SwiftShader": CHROMIUM_ARGS,
+           "CPU compositing (--disable-gpu-compositing)": [*CHROMIUM_ARGS, "--disable-gpu-compositing"]}
 
 # In the page: move a slider `n` times, 20-40 ms apart, each time waiting until the page has drawn its answer.
 SLIDERS_JS = """async n => {
@@ -106,6 +112,52 @@ def bare_embed_s(endpoint: str, face: list[float], repeats: int) -> list[float]:
     return times
 
 
+def measure(p: Any, chromium: str, flags: list[str], url: str, args: argparse.Namespace) -> dict[str, Any]:
+    """One browser with ``flags``: every figure of the page, in ms."""
+    browser = p.chromium.launch(executable_path=chromium, args=flags)
+    page = browser.new_context(viewport={"width": 1500, "height": 950}).new_page()
+    page.goto(url)
+    page.wait_for_function("() => window.studio && window.studio.state.connected && "
+                           "window.studio.state.channels.length === 52", timeout=60_000)
+    out: dict[str, Any] = {"echo": page.evaluate(ECHO_JS, args.moves)}
+    out["slider"] = page.evaluate(SLIDERS_JS, args.moves)
+    out["arrived"] = page.evaluate("() => window.studio.metrics.sliderArrived.slice()")
+    out["echo"] += page.evaluate(ECHO_JS, args.moves)
+    out["face"] = page.evaluate("() => Array.from(window.studio.state.frame.corrected)")
+    out["refine"] = []
+    for _ in range(args.refines):
+        n = page.evaluate("() => window.studio.metrics.refine.length")
+        page.click("#refine")
+        page.wait_for_function(f"() => window.studio.metrics.refine.length > {n}", timeout=60_000)
+        out["refine"].append(page.evaluate("() => window.studio.metrics.refine.at(-1)"))
+        page.wait_for_timeout(300)
+    out["drag"] = page.evaluate(DRAG_JS, args.moves)
+    out["draw"] = page.evaluate("() => window.studio.metrics.draw.slice()")
+    out["render"] = page.evaluate(RENDER_JS, 60)
+    browser.close()
+    return out
+
+
+def report(name: str, m: dict[str, Any], embed: list[float]) -> None:
+    def verdict(ms: list[float], limit: float) -> str:
+        return f"target p95 <= {limit:g} ms: {'met' if np.percentile(ms, 95) <= limit else 'NOT met'}"
+
+    base = np.percentile(m["echo"], 95)
+    print(f"== Chromium, {name}")
+    print(f"WebSocket echo (baseline)          {stats(m['echo'])}")
+    print(f"slider -> corrected value drawn    {stats(m['slider'])}  p95 {np.percentile(m['slider'], 95) / base:.1f}x "
+          f"echo ({verdict(m['slider'], 30)})")
+    print(f"  of which: the corrected frame in {stats(m['arrived'])}")
+    print(f"refinement drag -> face updated    {stats(m['drag'])}  p95 {np.percentile(m['drag'], 95) / base:.1f}x "
+          f"echo ({verdict(m['drag'], 30)})")
+    refine = m["refine"]
+    print(f"Refine click -> map drawn          {stats(refine)}  median {np.median(refine) / np.median(embed):.2f}x "
+          f"the bare embed (target <= 1 s: {'met' if max(refine) <= 1000 else 'NOT met'}, worst {max(refine):.0f} ms)")
+    print(f"page draw (bars, distances, face)  {stats(m['draw'])}")
+    r = m["render"]
+    print(f"face render ({r['kind']}): {r['ms']:.2f} ms a frame, {1000 / r['ms']:.0f} frames/s")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--moves", type=int, default=200, help="slider moves and drag steps (default: 200)")
@@ -120,45 +172,17 @@ def main() -> int:
     proc, url = start_studio(folder)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
-            page = browser.new_context(viewport={"width": 1500, "height": 950}).new_page()
-            page.goto(url)
-            page.wait_for_function("() => window.studio && window.studio.state.connected && "
-                                   "window.studio.state.channels.length === 52", timeout=60_000)
-            echo = page.evaluate(ECHO_JS, args.moves)
-            slider = page.evaluate(SLIDERS_JS, args.moves)
-            arrived = page.evaluate("() => window.studio.metrics.sliderArrived.slice()")
-            echo2 = page.evaluate(ECHO_JS, args.moves)
-            face = page.evaluate("() => Array.from(window.studio.state.frame.corrected)")
-            refine = []
-            for _ in range(args.refines):
-                n = page.evaluate("() => window.studio.metrics.refine.length")
-                page.click("#refine")
-                page.wait_for_function(f"() => window.studio.metrics.refine.length > {n}", timeout=60_000)
-                refine.append(page.evaluate("() => window.studio.metrics.refine.at(-1)"))
-                page.wait_for_timeout(300)
-            drag = page.evaluate(DRAG_JS, args.moves)
-            draw = page.evaluate("() => window.studio.metrics.draw.slice()")
-            render = page.evaluate(RENDER_JS, 60)
-            browser.close()
+            runs = {name: measure(p, chromium, flags, url, args) for name, flags in CONFIGS.items()}
+        face = next(iter(runs.values()))["face"]
         embed = [1000 * s for s in bare_embed_s(f"ipc://{folder}/refine", face, args.refines)]
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
         shutil.rmtree(folder, ignore_errors=True)
-
-    base = np.percentile(echo + echo2, 95)
-    print(f"WebSocket echo (baseline)          {stats(echo + echo2)}")
-    print(f"slider -> corrected value drawn    {stats(slider)}  p95 {np.percentile(slider, 95) / base:.1f}x echo "
-          f"(target p95 <= 30 ms: {'met' if np.percentile(slider, 95) <= 30 else 'NOT met'})")
-    print(f"refinement drag -> face updated    {stats(drag)}  p95 {np.percentile(drag, 95) / base:.1f}x echo "
-          f"(target p95 <= 30 ms: {'met' if np.percentile(drag, 95) <= 30 else 'NOT met'})")
-    print(f"refine service embed (baseline)    {stats(embed)}")
-    print(f"Refine click -> map drawn          {stats(refine)}  median {np.median(refine) / np.median(embed):.2f}x "
-          f"the bare embed (target <= 1 s: {'met' if max(refine) <= 1000 else 'NOT met'}, worst {max(refine):.0f} ms)")
-    print(f"  of which: the corrected frame in   {stats(arrived)}")
-    print(f"page draw (bars, distances, face)  {stats(draw)}")
-    print(f"face render ({render['kind']})     {render['ms']:.2f} ms a frame, {1000 / render['ms']:.0f} frames/s")
+    print(f"refine service embed (baseline)    {stats(embed)}  (REQ/REP from Python, same face and options)")
+    for name, m in runs.items():
+        report(name, m, embed)
+    print(f"load average while measured: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
 
