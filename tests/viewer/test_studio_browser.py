@@ -5,6 +5,8 @@ the daemon's corrected values, refinement and bookmarks work, and the page survi
 from __future__ import annotations
 
 import io
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -270,3 +272,38 @@ def test_a_page_of_another_origin_cannot_open_the_websocket(page: Any, studio: S
         other.close()
     finally:
         server.shutdown()
+
+
+def _child_daemon(studio: Studio) -> int:
+    """The pid of the daemon the studio started (its child running ``onmodel daemon``)."""
+    assert studio.proc is not None
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == studio.proc.pid and \
+                    b" daemon " in (stat.parent / "cmdline").read_bytes().replace(b"\0", b" "):
+                return int(stat.parent.name)
+        except (OSError, ValueError, IndexError):
+            continue
+    raise AssertionError("the studio started no daemon")
+
+
+def test_the_page_says_the_daemon_is_down_in_words_and_recovers_when_it_returns(browser: Any,
+                                                                                 tmp_path: Path) -> None:
+    with Studio(tmp_path) as studio:
+        page = open_page(browser, studio)
+        os.kill(_child_daemon(studio), signal.SIGTERM)
+        wait(page, "document.getElementById('errors').textContent.includes('daemon is not answering')")
+        assert "down" in page.inner_text("#daemon-status")
+        eps = studio.endpoints
+        daemon = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "daemon", "--no-osc", "--control",
+                                   eps["control"], "--input", eps["input"], "--output", eps["output"]],
+                                  env=studio.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            wait(page, "!document.getElementById('daemon-status').classList.contains('down')", timeout=60_000)
+            wait(page, "!document.getElementById('errors').textContent.includes('daemon is not answering')")
+            move_slider(page, "jawOpen", 0.3)
+            wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.3) < 1e-4")
+            page.context.close()
+        finally:
+            daemon.terminate()
+            daemon.wait(timeout=15)

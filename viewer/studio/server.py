@@ -106,6 +106,8 @@ class Studio:
         self.alpha = 0.5
         self.frame: CorrectedFrame | None = None
         self.embedding: dict[str, Any] | None = None
+        #: Whether the sliders hold a face decoded from the embedding (then a bookmark keeps it with its source).
+        self.refined = False
         #: Capture time of each recent studio frame -> the page input it carried; the corrected frame that carries
         #: it repeats that capture time, which is how a page learns its input is in.
         self._inputs: dict[int, int] = {}
@@ -161,6 +163,7 @@ class Studio:
         return {"t": r.fields.get("t")}
 
     async def _set(self, page: Page, r: Request) -> None:
+        self.refined = False
         if r.fields.get("replace"):  # exactly these channels from now on (undo): the others are released
             self.values[:] = 0
             self.mask = 0
@@ -174,6 +177,7 @@ class Studio:
         self._publish(r.id)
 
     async def _face(self, page: Page, r: Request) -> None:
+        self.refined = False
         await self.set_face(np.asarray(r.fields["face"], np.float32), r.id)
 
     async def set_face(self, face: np.ndarray, input_id: int | None = None) -> None:
@@ -186,6 +190,7 @@ class Studio:
         self._publish(input_id)
 
     async def _release(self, page: Page, r: Request) -> dict[str, Any]:
+        self.refined = False
         self.values[:] = 0
         self._publish(r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
         self.mask = 0
@@ -236,6 +241,7 @@ class Studio:
         if not -n <= row < n:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
+        self.refined = False
         await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state()}
 
@@ -289,6 +295,7 @@ class Studio:
         reply = await self.refine.request("decode", embedding=self._embedding_id(r), point=r.fields["point"])
         weights = np.clip(np.asarray(reply["weights"], np.float32), 0, 1)
         await self.set_face(weights, r.id)
+        self.refined = True
         return {k: reply.get(k) for k in ("point", "weights", "distance", "regions", "inside")}
 
     async def _previews(self, page: Page, r: Request) -> dict[str, Any]:
@@ -304,7 +311,7 @@ class Studio:
 
     # --- bookmarks (the refinement service's store, the one `onmodel refine bookmark` uses)
     async def _bookmark_add(self, page: Page, r: Request) -> dict[str, Any]:
-        if self.embedding is not None and self.mask == ALL_CHANNELS_MASK:
+        if self.embedding is not None and self.refined:
             fields: dict[str, Any] = {"embedding": self.embedding["embedding"]}  # the refined face, its source kept
         else:
             fields = {"weights": self.current_face().tolist(),
@@ -369,7 +376,7 @@ class Studio:
         if acked is not None:
             self.acked_input = max(self.acked_input, acked)
         n = frame.n_regions
-        regions = self.status["daemon"].get("regions") or [f"region {i}" for i in range(n)]
+        regions = self.status["daemon"].get("regions") or list(self.threshold.values)
         return json.dumps({
             "type": "frame", "seq": frame.seq, "mode": _MODE_NAMES.get(frame.mode, "project"),
             "alpha": round(float(frame.alpha), 4), "raw": _round(frame.raw), "corrected": _round(frame.corrected),
