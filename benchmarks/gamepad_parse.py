@@ -23,9 +23,9 @@ import time
 import timeit
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "drivers"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests package, for its report fakes
 
-from gamepad_fakes import (  # noqa: E402
+from tests.drivers.gamepad.fakes import (  # noqa: E402
     GENERIC_DESCRIPTOR,
     ds4_usb,
     dualsense_bt,
@@ -35,8 +35,8 @@ from gamepad_fakes import (  # noqa: E402
     xinput,
 )
 
-from onmodel.drivers.gamepad_mapping import load_mapping  # noqa: E402
-from onmodel.drivers.gamepad_reports import (  # noqa: E402
+from onmodel.drivers.gamepad.mapping import load_mapping  # noqa: E402
+from onmodel.drivers.gamepad.reports import (  # noqa: E402
     Ds4Parser,
     DualSenseParser,
     GenericHidParser,
@@ -44,7 +44,7 @@ from onmodel.drivers.gamepad_reports import (  # noqa: E402
     XboxHidParser,
     XInputParser,
 )
-from onmodel.drivers.hid_descriptor import parse_report_descriptor  # noqa: E402
+from onmodel.drivers.gamepad.descriptor import parse_report_descriptor  # noqa: E402
 
 # (name, parser, report, struct format of the fields a reader needs)
 CASES = [

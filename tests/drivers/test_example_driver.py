@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from driver_helpers import ONMODEL, LogReader, Subscriber, host_env
+from tests.drivers.helpers import ONMODEL, LogReader, Subscriber, host_env
 
 from onmodel.schema import INDEX, mask_of
 

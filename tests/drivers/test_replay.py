@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from driver_helpers import ONMODEL, host_env
+from tests.drivers.helpers import ONMODEL, host_env
 
 from onmodel.drivers.replay import DEFAULT_FPS, ReplayDriver
 from onmodel.paths import bundled_takes

@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from projector_helpers import default_specs, random_weights, write_bundle
+from tests.projector.projector_helpers import default_specs, random_weights, write_bundle
 
 from onmodel.errors import BundleError
 from onmodel.projector.bundle import (

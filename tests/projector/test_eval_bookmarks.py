@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from training_helpers import write_slices
+from tests.projector.training_helpers import write_slices
 
 from onmodel.cli import main
 from onmodel.errors import ConfigError

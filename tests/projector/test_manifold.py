@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from projector_helpers import write_bundle
+from tests.projector.projector_helpers import write_bundle
 
 from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from projector_helpers import write_bundle
+from tests.projector.projector_helpers import write_bundle
 
 from onmodel.projector.bundle import RegionSpec
 from onmodel.projector.manifold import Manifold

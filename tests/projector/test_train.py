@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from training_helpers import sliced_takes, small_config
+from tests.projector.training_helpers import sliced_takes, small_config
 
 from onmodel.errors import ConfigError
 from onmodel.projector.bundle import load_bundle

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from viewer_helpers import SUBSET
+from tests.viewer.viewer_helpers import SUBSET
 
 from onmodel.errors import InputFormatError
 from onmodel.viewer.obj import read_obj, read_obj_vertices

@@ -1,0 +1,1 @@
+"""Gamepad backends that exist on Linux only."""

@@ -1,0 +1,1 @@
+"""The MIDI driver: faders and knobs onto face channels, with soft takeover and an interactive learn mode."""

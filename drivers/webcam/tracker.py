@@ -1,0 +1,105 @@
+"""Frame-to-frame face tracking: detection only when the face is lost, otherwise the crop follows the last mesh.
+
+As MediaPipe's face landmarker does in video mode: the mesh of one frame gives the crop for the next (square, 1.5×
+its box, turned by the eye line), and the detector runs only when there is no crop yet or the mesh model's face
+presence falls below ``min_presence``. A tracked crop that lost the face is retried once from a fresh detection in
+the same frame, so a fast move costs one detector run rather than a dropped frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from onmodel.drivers.webcam.blendshapes import BlendshapeModel, to_arkit
+from onmodel.drivers.webcam.detector import FaceDetector
+from onmodel.drivers.webcam.landmarks import FaceMesh, LandmarkModel
+from onmodel.drivers.webcam.models import FaceModels
+from onmodel.drivers.webcam.roi import Roi
+
+log = logging.getLogger(__name__)
+
+#: MediaPipe's default ``min_face_presence_confidence`` / ``min_tracking_confidence``.
+MIN_PRESENCE = 0.5
+
+
+@dataclass(frozen=True)
+class FaceEstimate:
+    """One frame's result: ARKit weights float32[52] (tongueOut 0), the mesh, and whether the detector ran for it."""
+
+    weights: np.ndarray
+    mesh: FaceMesh
+    detected: bool
+
+
+@dataclass
+class StageTimes:
+    """Seconds spent in each stage on the last frame (0 for a stage that did not run)."""
+
+    detect: float = 0.0
+    landmarks: float = 0.0
+    blendshapes: float = 0.0
+    detections: int = 0  # detector runs so far, for stats and tests
+
+
+class FaceTracker:
+    """Detect, track and score one face per frame."""
+
+    def __init__(self, models: FaceModels, *, min_presence: float = MIN_PRESENCE) -> None:
+        self.detector = FaceDetector(models.detector)
+        self.landmarks = LandmarkModel(models.landmarks)
+        self.blendshapes = BlendshapeModel(models.blendshapes)
+        self.min_presence = min_presence
+        self.times = StageTimes()
+        self._roi: Roi | None = None
+
+    @property
+    def tracking(self) -> bool:
+        """Whether the next frame starts from the previous mesh rather than a detection."""
+        return self._roi is not None
+
+    def reset(self) -> None:
+        """Forget the face: the next frame runs the detector."""
+        self._roi = None
+
+    def process(self, bgr: np.ndarray) -> FaceEstimate | None:
+        """Estimate the face in a BGR uint8 frame (h, w, 3); None when there is none."""
+        times = self.times
+        times.detect = times.landmarks = times.blendshapes = 0.0
+        mesh, detected = None, False
+        if self._roi is not None:
+            mesh = self._mesh(bgr, self._roi)
+            if mesh.presence < self.min_presence:
+                log.debug("tracked face lost (presence %.2f); detecting", mesh.presence)
+                mesh = None
+        if mesh is None:
+            detected = True
+            roi = self._detect(bgr)
+            if roi is not None:
+                mesh = self._mesh(bgr, roi)
+                if mesh.presence < self.min_presence:
+                    mesh = None
+        if mesh is None:
+            self._roi = None
+            return None
+        self._roi = mesh.next_roi()
+        t0 = time.perf_counter()
+        scores = self.blendshapes.run(mesh.points)
+        times.blendshapes = time.perf_counter() - t0
+        return FaceEstimate(to_arkit(scores), mesh, detected)
+
+    def _detect(self, bgr: np.ndarray) -> Roi | None:
+        t0 = time.perf_counter()
+        faces = self.detector.detect(bgr)
+        self.times.detect += time.perf_counter() - t0
+        self.times.detections += 1
+        return faces[0].roi() if faces else None
+
+    def _mesh(self, bgr: np.ndarray, roi: Roi) -> FaceMesh:
+        t0 = time.perf_counter()
+        mesh = self.landmarks.run(bgr, roi)
+        self.times.landmarks += time.perf_counter() - t0
+        return mesh

@@ -1,0 +1,461 @@
+"""The daemon as a real process on real sockets: drivers in, ZeroMQ and OSC out, control, faults, signals."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_server import ThreadingOSCUDPServer
+
+from onmodel.daemon.client import FrameSubscriber
+from onmodel.projector.manifold import Manifold
+from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
+from onmodel.takes import read_take
+from onmodel.wire import RAW_BYTES, Mode, RawFrame
+
+TAKE = sorted((Path(__file__).resolve().parents[2] / "onmodel" / "data" / "corpus" / "livelinkface-rom")
+              .glob("*.csv"))[0]
+
+
+def _frames(sub: FrameSubscriber, n: int, timeout_s: float = 10.0) -> list:
+    out = []
+    deadline = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < deadline:
+        f = sub.recv(timeout_s=0.2)
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def _fresh(sub: FrameSubscriber):
+    """The first frame sent after now (the subscriber's queue is emptied first)."""
+    while sub.recv(timeout_s=0) is not None:
+        pass
+    f = sub.recv(timeout_s=5.0)
+    assert f is not None
+    return f
+
+
+class OscCatcher:
+    """A real python-osc UDP server on a free loopback port, collecting VMC bundles as whole faces."""
+
+    def __init__(self) -> None:
+        self.vals: dict[str, float] = {}
+        self.faces: list[dict[str, float]] = []
+        self.compact: list[tuple[float, ...]] = []
+        self._lock = threading.Lock()
+        d = Dispatcher()
+        d.map("/VMC/Ext/Blend/Val", self._val)
+        d.map("/VMC/Ext/Blend/Apply", self._apply)
+        d.map("/onmodel/face", lambda addr, *args: self.compact.append(args))
+        self.server = ThreadingOSCUDPServer(("127.0.0.1", 0), d)
+        self.port = self.server.server_address[1]
+        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self._thread.start()
+
+    def _val(self, addr: str, name: str, value: float) -> None:
+        with self._lock:
+            self.vals[name] = value
+
+    def _apply(self, addr: str) -> None:
+        with self._lock:
+            self.faces.append(self.vals)
+            self.vals = {}
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
+    """The real replay driver -> the daemon -> a ZeroMQ subscriber and a python-osc server receiving VMC."""
+    osc = OscCatcher()
+    try:
+        with Daemon(bundle, osc=f"127.0.0.1:{osc.port}") as d, FrameSubscriber(d.output) as sub:
+            time.sleep(0.3)  # the subscription reaches the daemon's PUB
+            driver = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(TAKE), "--rate",
+                                       "4", "--input", d.input, "--control", d.control, "--source-id", "take"],
+                                      env=d.env, stderr=subprocess.DEVNULL)
+            try:
+                frames = _frames(sub, 40)
+            finally:
+                driver.terminate()
+                driver.wait(10)
+            assert len(frames) == 40
+            manifold = Manifold.load(bundle)
+            take = read_take(TAKE).weights
+            for f in frames:
+                assert f.source == "face" and f.mode == Mode.PROJECT and f.n_regions == 2
+                assert f.mask == (1 << 52) - 1
+                assert f.t_capture_ns <= f.t_in_ns <= f.t_out_ns
+                # the raw face is a frame of the take, and the corrected one its projection
+                assert np.min(np.abs(take - f.raw).max(axis=1)) < 1e-6
+                expected, d_raw, d_corr = manifold.project_with_distance(f.raw)
+                np.testing.assert_allclose(f.corrected, expected, atol=1e-6)
+                np.testing.assert_allclose(f.distance_raw[:2], d_raw, atol=1e-5)
+            assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 40))
+            wait_for(lambda: len(osc.faces) >= 40)
+            stats = d.ctl("stats")
+        corrected = {tuple(np.round(f.corrected, 5)) for f in frames}
+        for face in osc.faces[-30:]:
+            assert list(face) == list(ARKIT_NAMES)  # every shape, by its perfect-sync name, in one bundle
+        matched = [face for face in osc.faces
+                   if tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
+        assert len(matched) >= 35  # the VMC values are the corrected frames' values
+        assert len(osc.compact[-1]) == 52 + 2 + 2
+        assert stats["sources"]["take"]["frames_in"] >= 40 and stats["osc_errors"] == 0
+    finally:
+        osc.close()
+
+
+def test_two_partial_sources_merge_by_priority(bundle: Path) -> None:
+    top = ("browInnerUp", "eyeBlinkLeft", "eyeBlinkRight")
+    with Daemon(bundle, "--mode", "off", "--priority", "pad=5") as d, FrameSubscriber(d.output) as sub:
+        time.sleep(0.3)
+        cam = Publisher(d.input, "cam", "--channels", "all", "--pattern", "const", "--value", "0.2", "--rate", "200",
+                        env=d.env)
+        pad = Publisher(d.input, "pad", "--channels", ",".join(top), "--pattern", "const", "--value", "0.9",
+                        "--rate", "200", env=d.env)
+        try:
+            wait_for(lambda: len(d.ctl("stats")["sources"]) == 2)
+            face = _fresh(sub).corrected
+        finally:
+            cam.stop()
+            pad.stop()
+        pad_idx = [INDEX[n] for n in top]
+        rest = [i for i in range(52) if i not in pad_idx]
+        np.testing.assert_allclose(face[pad_idx], 0.9, atol=1e-6)  # the higher-priority partial source wins
+        np.testing.assert_allclose(face[rest], 0.2, atol=1e-6)  # the other channels are the full source's
+        stats = d.ctl("stats")
+        assert stats["sources"]["pad"]["channels"] == 3 and stats["sources"]["cam"]["channels"] == 52
+
+
+def test_mode_switches_over_control(bundle: Path) -> None:
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        time.sleep(0.3)
+        pub = Publisher(d.input, "cam", "--rate", "200", env=d.env)
+        try:
+            f = _frames(sub, 1)[0]
+            assert f.mode == Mode.PROJECT and not np.allclose(f.corrected, f.raw)
+            assert d.ctl("set_mode", mode="off")["mode"] == "off"
+            f = _next_with_mode(sub, Mode.OFF)
+            np.testing.assert_array_equal(f.corrected, f.raw)
+            reply = d.ctl("set_mode", mode="blend", alpha=0.25)
+            assert reply["ok"] and reply["alpha"] == 0.25
+            f = _next_with_mode(sub, Mode.BLEND)
+            projected = Manifold.load(d.cmd[d.cmd.index("--model") + 1]).project(f.raw)
+            np.testing.assert_allclose(f.corrected, 0.75 * f.raw + 0.25 * projected, atol=1e-5)
+            assert f.alpha == pytest.approx(0.25)
+            assert d.ctl("set_pins", pins={"jawOpen": 0.7})["pins"] == {"jawOpen": 0.7}
+            d.ctl("set_mode", mode="pinned")
+            f = _next_with_mode(sub, Mode.PINNED)
+            assert f.corrected[INDEX["jawOpen"]] == pytest.approx(0.7, abs=1e-4)
+            assert d.ctl("mode:toggle")["mode"] == "off"  # a device command, as the driver host forwards it
+            assert d.ctl("mode:toggle")["mode"] == "pinned"
+            bad = d.ctl("set_mode", mode="sideways")
+            assert not bad["ok"] and "mode must be one of" in bad["error"]
+            assert not d.ctl("set_pins", pins={"noSuchShape": 0.1})["ok"]
+            assert not d.ctl("frobnicate")["ok"]
+            smooth = d.ctl("set_smoothing", enabled=True, min_cutoff=2.0)
+            assert smooth["smoothing"]["enabled"] and smooth["smoothing"]["min_cutoff"] == 2.0
+            assert _frames(sub, 5)  # still serving after every refusal
+        finally:
+            pub.stop()
+
+
+def _next_with_mode(sub: FrameSubscriber, mode: Mode):
+    for _ in range(200):
+        f = sub.recv(timeout_s=2.0)
+        assert f is not None
+        if f.mode == mode:
+            return f
+    raise AssertionError(f"no frame in mode {mode!r}")
+
+
+_valid = RawFrame("fuzz", 0, np.full(52, 0.5, np.float32)).to_bytes()
+
+
+@st.composite
+def _malformed(draw: st.DrawFn) -> bytes:
+    kind = draw(st.sampled_from(["garbage", "mutate", "truncate", "extend"]))
+    if kind == "garbage":
+        return draw(st.binary(min_size=0, max_size=2048))
+    if kind == "mutate":
+        data = bytearray(_valid)
+        for _ in range(draw(st.integers(1, 8))):
+            data[draw(st.integers(0, RAW_BYTES - 1))] = draw(st.integers(0, 255))
+        return bytes(data)
+    if kind == "truncate":
+        return _valid[: draw(st.integers(0, RAW_BYTES - 1))]
+    return _valid + draw(st.binary(min_size=1, max_size=4096))
+
+
+def test_fuzzed_malformed_frames_leave_the_daemon_serving(bundle: Path) -> None:
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        ctx = zmq.Context.instance()
+        pub = ctx.socket(zmq.PUB)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        sent = [0]
+
+        @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @given(_malformed())
+        def send(data: bytes) -> None:
+            pub.send(data)
+            sent[0] += 1
+
+        send()
+        # multipart messages, NaN and out-of-range values, a source id that is not UTF-8
+        pub.send_multipart([_valid, _valid])
+        nan = np.frombuffer(_valid, np.uint8).copy()
+        nan[-4:] = np.frombuffer(np.float32(np.nan).tobytes(), np.uint8)
+        pub.send(nan.tobytes())
+        pub.send(RawFrame("loud", 0, np.full(52, 0.5, np.float32)).to_bytes()[:-4] + np.float32(7.0).tobytes())
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] >= sent[0] + 3 and s)
+        assert d.alive()
+        drops = stats["drops"]
+        assert drops.get("multipart") == 1 and drops.get("non_finite", 0) >= 1
+        assert sum(drops.values()) >= 100
+        assert {"bad_magic", "bad_size"} <= set(drops)
+        assert stats["clamped_frames"] >= 1  # finite but out of range: clamped, the frame kept
+        # and it still serves a good driver
+        good = Publisher(d.input, "good", "--rate", "100", env=d.env)
+        try:
+            f = _frames(sub, 3)
+            assert len(f) == 3 and all(np.all((x.raw >= 0) & (x.raw <= 1)) for x in f)
+        finally:
+            good.stop()
+        pub.close()
+
+
+def test_overload_keeps_latency_bounded_and_counts_drops(bundle: Path) -> None:
+    def latency_ms(n: int) -> float:
+        samples = []
+        for _ in range(n):
+            f = _fresh(sub)
+            samples.append((time.time_ns() - f.t_capture_ns) / 1e6)
+        return float(np.median(samples))
+
+    with Daemon(bundle, "--osc", "127.0.0.1:9") as d, FrameSubscriber(d.output) as sub:
+        time.sleep(0.3)
+        floods = [Publisher(d.input, f"flood{i}", "--rate", "0", env=d.env) for i in range(3)]
+        try:
+            time.sleep(1.0)
+            early = latency_ms(20)
+            time.sleep(3.0)
+            late = latency_ms(20)
+            stats = d.ctl("stats")
+        finally:
+            for p in floods:
+                p.stop()
+        assert stats["drops"].get("superseded", 0) > 0  # latest wins: older frames counted, not hidden
+        superseded = sum(s["superseded"] for s in stats["sources"].values())
+        assert superseded == stats["drops"]["superseded"]
+        assert stats["frames_out"] < stats["frames_in"] / 5
+        # Bounded: latency does not grow with the length of the flood (unbounded queueing would add seconds in 3 s),
+        # and stays well under a second even on a loaded shared 2-core machine.
+        assert late < 2 * early + 50.0 and late < 500.0, (early, late)
+        assert d.alive()
+
+
+def test_kill_9_of_a_driver_harms_nobody_else(bundle: Path) -> None:
+    with Daemon(bundle, "--stale-timeout", "0.3", "--stale-policy", "ease", "--ease", "0.2") as d, \
+            FrameSubscriber(d.output) as sub:
+        time.sleep(0.3)
+        steady = Publisher(d.input, "steady", "--channels", "jawOpen", "--pattern", "const", "--value", "0.6",
+                           "--rate", "100", env=d.env)
+        victim = Publisher(d.input, "victim", "--channels", "browInnerUp", "--pattern", "const", "--value", "0.8",
+                           "--rate", "100", env=d.env)
+        try:
+            wait_for(lambda: len(d.ctl("stats")["sources"]) == 2)
+            d.ctl("set_mode", mode="off")
+            time.sleep(0.1)
+            victim.kill()
+            # the killed source eases to neutral and is forgotten; the other keeps flowing
+            wait_for(lambda: "victim" not in d.ctl("stats")["sources"], timeout_s=5)
+            f = _fresh(sub)
+            assert f.corrected[INDEX["browInnerUp"]] == 0.0
+            assert f.corrected[INDEX["jawOpen"]] == pytest.approx(0.6)
+            assert f.mask == mask_of(["jawOpen"])
+            assert d.ctl("stats")["sources"]["steady"]["rate_hz"] > 20
+        finally:
+            steady.stop()
+
+
+def test_stale_source_holds_when_configured(bundle: Path) -> None:
+    with Daemon(bundle, "--mode", "off", "--stale-timeout", "0.2", "--stale-policy", "hold") as d:
+        pub = Publisher(d.input, "pad", "--channels", "jawOpen", "--pattern", "const", "--value", "0.4",
+                        "--count", "20", "--rate", "100", env=d.env)
+        pub.wait()
+        time.sleep(0.5)
+        src = d.ctl("stats")["sources"]["pad"]
+        assert src["stale"] and src["frames_in"] == 20
+
+
+def test_sigterm_stops_cleanly_and_a_restart_serves_within_a_second(bundle: Path) -> None:
+    d = Daemon(bundle).start()
+    ipc = [Path(e[len("ipc://"):]) for e in (d.input, d.output, d.control)]
+    assert all(p.exists() for p in ipc)
+    assert d.terminate() == 0
+    assert "stopping" in d.log_text() and "Traceback" not in d.log_text()
+    assert not any(p.exists() for p in ipc)  # sockets closed, files removed
+    # kill -9 leaves stale socket files: a restart (what systemd does) binds over them and serves again
+    d2 = Daemon(bundle, sock_dir=d.dir).start()
+    assert d2.proc is not None
+    d2.proc.kill()
+    d2.proc.wait()
+    assert all(p.exists() for p in ipc)
+    started = time.monotonic()
+    d3 = Daemon(bundle, sock_dir=d.dir).start()
+    try:
+        assert d3.ctl("ping")["ok"]
+        # a second daemon on the same live endpoints is refused, not allowed to steal them
+        clash = subprocess.run(d3.cmd, env=d3.env, capture_output=True, text=True, timeout=60)
+        assert clash.returncode == 2 and "already running" in clash.stderr
+    finally:
+        assert d3.terminate() == 0
+    assert time.monotonic() - started < 30  # generous: interpreter start-up on a loaded machine
+
+
+def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Path) -> None:
+    with Daemon(bundle, "--stale-policy", "hold") as d, FrameSubscriber(d.output) as sub:
+        time.sleep(0.3)
+        before = d.ctl("ping")["model"]
+        pub = Publisher(d.input, "cam", "--rate", "100", "--count", "300", env=d.env)
+        time.sleep(0.5)
+        reply = d.ctl("reload", model=str(other_bundle))
+        assert reply["ok"] and reply["previous"] == before and reply["model"] != before
+        assert d.proc is not None
+        d.proc.send_signal(signal.SIGHUP)  # reloads the configured model again
+        sent = pub.wait()
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 300 and s)
+        frames = _frames(sub, stats["frames_out"], timeout_s=20)
+        # every frame that came in went out; the only loss allowed is latest-wins when the shared machine delays the
+        # loop past one input period (counted as superseded), never a frame lost to the reload
+        superseded = stats["drops"].pop("superseded", 0)
+        assert sent == 300 and stats["drops"] == {} and superseded <= 6
+        assert stats["frames_out"] + superseded == 300 and len(frames) == stats["frames_out"]
+        assert "model reloaded" in d.log_text()
+        bad = d.ctl("reload", model="/nonexistent/model")
+        assert not bad["ok"] and d.ctl("ping")["model"] in (before, reply["model"])
+
+
+def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
+    out, raw = tmp_path / "corrected.csv", tmp_path / "raw.csv"
+    with Daemon(bundle, "--record", str(out), "--record-raw", str(raw)) as d:
+        pub = Publisher(d.input, "cam", "--rate", "100", "--count", "50", env=d.env)
+        pub.wait()
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 50 and s)
+        n = stats["frames_out"]  # 50 unless the loaded machine made latest-wins supersede one
+        assert n + stats["drops"].get("superseded", 0) == 50
+        # flushed per frame: readable while the daemon still runs
+        assert read_take(out).n_frames == n
+        assert d.proc is not None
+        os.kill(d.proc.pid, signal.SIGKILL)  # a crash loses nothing already written
+        d.proc.wait()
+    corrected, recorded_raw = read_take(out), read_take(raw)
+    assert corrected.format == "livelink" and corrected.n_frames == n and recorded_raw.n_frames == n
+    assert not np.allclose(corrected.weights, recorded_raw.weights)
+
+
+def test_plaintext_non_loopback_bind_is_refused(bundle: Path) -> None:
+    d = Daemon(bundle, "--input", "tcp://0.0.0.0:0")
+    result = subprocess.run(d.cmd, env=d.env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "refusing to bind tcp://0.0.0.0:0" in result.stderr and "--allow-remote" in result.stderr
+    assert "Traceback" not in result.stderr
+    result = subprocess.run(d.cmd + ["--allow-remote"], env=d.env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "refusing plaintext remote bind" in result.stderr
+
+
+def test_curve_remote_bind_serves_only_keyed_clients(bundle: Path, tmp_path: Path) -> None:
+    import zmq.auth
+
+    keys = tmp_path / "keys"
+    clients = tmp_path / "clients"
+    keys.mkdir()
+    clients.mkdir()
+    server_public_file, server_secret_file = zmq.auth.create_certificates(keys, "server")
+    client_public_file, client_secret_file = zmq.auth.create_certificates(keys, "client")
+    (clients / "client.key").write_bytes(Path(client_public_file).read_bytes())
+    sock = zmq.Context.instance().socket(zmq.REQ)
+    sock.bind("tcp://127.0.0.1:*")
+    port = int(sock.getsockopt_string(zmq.LAST_ENDPOINT).rsplit(":", 1)[1])
+    sock.close()
+    ctl = f"tcp://0.0.0.0:{port}"
+    d = Daemon(bundle, "--control", ctl, "--allow-remote", "--curve-secret-key", str(server_secret_file),
+               "--curve-clients", str(clients))
+    server_public, _ = zmq.auth.load_certificate(server_public_file)
+    client_public, client_secret = zmq.auth.load_certificate(client_secret_file)
+    ctx = zmq.Context.instance()
+
+    def ask(keyed: bool) -> bool:
+        req = ctx.socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        if keyed:
+            req.curve_serverkey, req.curve_publickey, req.curve_secretkey = server_public, client_public, client_secret
+        req.connect(f"tcp://127.0.0.1:{port}")
+        req.send_json({"cmd": "ping"})
+        answered = bool(req.poll(1000))
+        req.close()
+        return answered
+
+    proc = subprocess.Popen(d.cmd, env=d.env, stderr=subprocess.DEVNULL)  # every socket is CURVE: no plain ping
+    try:
+        wait_for(lambda: ask(keyed=True), timeout_s=30)
+        assert not ask(keyed=False)
+    finally:
+        proc.terminate()
+        assert proc.wait(15) == 0
+
+
+def test_daemon_never_imports_torch() -> None:
+    code = ("import sys; import onmodel.daemon.service, onmodel.daemon.cli, onmodel.daemon.up; "
+            "import onmodel.cli; onmodel.cli.build_parser(); "
+            "assert 'torch' not in sys.modules, 'torch imported'; "
+            "assert 'GPy' not in sys.modules and 'pyrender' not in sys.modules")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    assert result.returncode == 0, result.stderr
+
+
+def test_up_runs_bounded_on_the_bundled_model_with_the_replay_driver() -> None:
+    runtime = short_dir()
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    # --no-tcp: the private runtime dir's ipc paths only, never the fixed default ports a user's daemon may hold
+    result = subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--duration", "4", "--driver", "replay",
+                             "--no-osc", "--no-tcp"], env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert lines[0].startswith("onmodel up: daemon ready")
+    assert any(line.startswith("in ") and "distance" in line and "latency" in line for line in lines[1:-1])
+    final = lines[-1]
+    assert final.startswith("onmodel up: stopped") and "frames in" in final and "distance to the manifold" in final
+    assert not any(p.name in ("input", "output", "control") for p in (runtime / "onmodel").iterdir())
+
+
+def test_unknown_source_flood_is_capped(bundle: Path) -> None:
+    with Daemon(bundle, "--max-sources", "4", "--stale-policy", "hold") as d:
+        ctx = zmq.Context.instance()
+        pub = ctx.socket(zmq.PUB)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        for i in range(500):
+            pub.send(RawFrame(f"intruder-{i}", 0, np.full(52, 0.1, np.float32)).to_bytes())
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] >= 500 and s)
+        assert len(stats["sources"]) == 4  # tracked sources never exceed the cap
+        assert stats["drops"]["source_cap"] == 496
+        assert "source_cap" in d.log_text() and d.log_text().count("dropped input (source_cap)") < 20  # rate-limited
+        pub.close()

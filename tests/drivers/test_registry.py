@@ -1,0 +1,82 @@
+"""Driver discovery through real entry points (dist-info directories on sys.path), and `onmodel drive --list`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from tests.drivers.helpers import ONMODEL, host_env, write_plugin
+
+from onmodel.drivers import registry
+from onmodel.drivers.replay import ReplayDriver
+from onmodel.errors import ConfigError, DeviceError
+
+
+@pytest.fixture
+def plugins(tmp_path, monkeypatch):
+    """A site directory holding a good plugin, one with a missing dependency, and one that is no driver."""
+    (tmp_path / "good_plugin.py").write_text(textwrap.dedent("""
+        from onmodel.drivers.base import Driver
+
+        class Good(Driver):
+            name = "good"
+            description = "a good plugin"
+            channels = ("jawOpen",)
+
+            def _read(self, timeout):
+                return None
+    """))
+    (tmp_path / "needs_missing.py").write_text("import onmodel_no_such_dependency\n")
+    write_plugin(tmp_path, "test-plugins", {"good": "good_plugin:Good", "needsdep": "needs_missing:Driver",
+                                            "notadriver": "json:dumps", "replay": "json:loads"})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_the_builtin_drivers_are_registered():
+    assert {"replay", "gamepad", "midi", "webcam"} <= set(registry.names())
+    assert registry.load("replay") is ReplayDriver
+
+
+def test_plugins_are_discovered_and_broken_ones_listed_with_the_reason(plugins):
+    infos = {i.name: i for i in registry.discover()}
+    assert infos["good"].available and infos["good"].description == "a good plugin"
+    assert infos["good"].distribution == "test-plugins"
+    assert not infos["needsdep"].available
+    assert "onmodel_no_such_dependency" in infos["needsdep"].error
+    assert not infos["notadriver"].available and "not an onmodel.drivers.base.Driver" in infos["notadriver"].error
+
+
+def test_a_name_registered_twice_is_listed_once(plugins):
+    assert registry.names().count("replay") == 1
+
+
+def test_load_errors_say_what_is_wrong(plugins):
+    with pytest.raises(ConfigError, match="no driver named 'nosuch'.*good"):
+        registry.load("nosuch")
+    with pytest.raises(DeviceError, match="unavailable.*onmodel_no_such_dependency"):
+        registry.load("needsdep")
+
+
+def test_drive_list_shows_availability(plugins):
+    out = subprocess.run([ONMODEL, "drive", "--list"], capture_output=True, text=True, env=host_env(plugins),
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = {line.split()[0]: line for line in out.stdout.splitlines() if line and not line.startswith(" ")}
+    assert "available" in lines["replay"] and "take" in lines["replay"]
+    assert "available" in lines["good"]
+    assert "unavailable" in lines["needsdep"] and "onmodel_no_such_dependency" in lines["needsdep"]
+    assert "(from test-plugins, good_plugin:Good)" in out.stdout
+
+
+def test_drive_unknown_name_is_one_line_error(plugins):
+    out = subprocess.run([sys.executable, "-m", "onmodel.cli", "drive", "nosuch"], capture_output=True, text=True,
+                         env=host_env(plugins), timeout=60)
+    assert out.returncode == 2
+    assert "no driver named 'nosuch'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_plugin_cannot_take_a_builtin_name(plugins):
+    assert registry.load("replay") is ReplayDriver
