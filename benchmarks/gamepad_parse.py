@@ -25,16 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests package, for its report fakes
 
-from tests.drivers.gamepad.fakes import (  # noqa: E402
-    GENERIC_DESCRIPTOR,
-    ds4_usb,
-    dualsense_bt,
-    generic_report,
-    gip_input,
-    xbox_bt,
-    xinput,
-)
-
+from onmodel.drivers.gamepad.descriptor import parse_report_descriptor  # noqa: E402
 from onmodel.drivers.gamepad.mapping import load_mapping  # noqa: E402
 from onmodel.drivers.gamepad.reports import (  # noqa: E402
     Ds4Parser,
@@ -44,7 +35,15 @@ from onmodel.drivers.gamepad.reports import (  # noqa: E402
     XboxHidParser,
     XInputParser,
 )
-from onmodel.drivers.gamepad.descriptor import parse_report_descriptor  # noqa: E402
+from tests.drivers.gamepad.fakes import (  # noqa: E402
+    GENERIC_DESCRIPTOR,
+    ds4_usb,
+    dualsense_bt,
+    generic_report,
+    gip_input,
+    xbox_bt,
+    xinput,
+)
 
 # (name, parser, report, struct format of the fields a reader needs)
 CASES = [

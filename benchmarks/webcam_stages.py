@@ -30,10 +30,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import zmq  # noqa: E402
 
-from onmodel.drivers.webcam.detector import FaceDetector  # noqa: E402
-from onmodel.drivers.webcam.models import load_face_models  # noqa: E402
 from onmodel.drivers.host import Host, HostConfig  # noqa: E402
+from onmodel.drivers.webcam.detector import FaceDetector  # noqa: E402
 from onmodel.drivers.webcam.driver import WebcamDriver  # noqa: E402
+from onmodel.drivers.webcam.models import load_face_models  # noqa: E402
 
 ASTRONAUT = Path(__file__).resolve().parents[1] / "tests" / "drivers" / "data" / "astronaut.png"
 SIZE = (640, 480)

@@ -30,8 +30,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.drivers.gamepad.linux.evdev import find_evdev_pads, open_evdev_pad
+from onmodel.drivers.common import Deadline
 from onmodel.drivers.gamepad.hid import find_hid_pads, open_hid_pad
+from onmodel.drivers.gamepad.linux.evdev import find_evdev_pads, open_evdev_pad
 from onmodel.drivers.gamepad.mapping import GamepadMapping, load_mapping
 from onmodel.drivers.gamepad.reports import GamepadState
 from onmodel.drivers.gamepad.source import PadSource
@@ -190,13 +191,11 @@ class GamepadDriver(Driver):
 
     def _read(self, timeout: float | None) -> DriverFrame | None:
         assert self._source is not None
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = Deadline(timeout)
         while True:
-            now = time.monotonic()
-            wait = None if deadline is None else max(0.0, deadline - now)
+            wait = deadline.left()
             if self.keepalive_s > 0 and self._last_values is not None:  # wake up in time for the next keep-alive
-                due = max(0.0, self._last_emit + self.keepalive_s - now)
-                wait = due if wait is None else min(wait, due)
+                wait = deadline.cap(max(0.0, self._last_emit + self.keepalive_s - time.monotonic()))
             state = self._source.read_state(wait)
             now = time.monotonic()
             if state is not None:
@@ -208,7 +207,7 @@ class GamepadDriver(Driver):
                     return self._emit(values, t_ns, commands, now)
             elif self._last_values is not None and self._keepalive_due(now):
                 return self._emit(self._last_values, time.time_ns(), (), now)
-            if deadline is not None and now >= deadline:
+            if deadline.passed():
                 return None
 
     def _keepalive_due(self, now: float) -> bool:

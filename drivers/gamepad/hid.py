@@ -17,14 +17,6 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from onmodel.drivers.gamepad.reports import (
-    Ds4Parser,
-    DualSenseParser,
-    GenericHidParser,
-    ReportParser,
-    XboxHidParser,
-)
-from onmodel.drivers.gamepad.source import MAX_REPORT, PacketSource
 from onmodel.drivers.gamepad.descriptor import (
     PAGE_BUTTON,
     PAGE_GENERIC_DESKTOP,
@@ -35,6 +27,14 @@ from onmodel.drivers.gamepad.descriptor import (
     ReportDescriptor,
     parse_report_descriptor,
 )
+from onmodel.drivers.gamepad.reports import (
+    Ds4Parser,
+    DualSenseParser,
+    GenericHidParser,
+    ReportParser,
+    XboxHidParser,
+)
+from onmodel.drivers.gamepad.source import MAX_REPORT, PacketSource
 from onmodel.errors import DeviceError, ProtocolError
 
 log = logging.getLogger(__name__)

@@ -31,9 +31,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from onmodel.drivers.common import channel_problem, command_problem
 from onmodel.drivers.gamepad.reports import BUTTON_ALIASES, BUTTONS, DPAD_BUTTONS, GamepadState, canonical_button
 from onmodel.errors import ConfigError
-from onmodel.schema import ARKIT_NAMES, INDEX
+from onmodel.schema import ARKIT_NAMES
 
 __all__ = ["AXIS_SOURCES", "CURVES", "AxisBinding", "ButtonBinding", "GamepadMapping", "load_mapping",
            "mapping_from_dict", "DEFAULT_MAPPING"]
@@ -55,7 +56,6 @@ AXIS_SOURCES: Mapping[str, Callable[[GamepadState], float]] = {
     "right_trigger": lambda s: s.right_trigger,
 }
 CURVES: tuple[str, ...] = ("linear", "quadratic", "expo")
-_COMMAND = re.compile(r"^[A-Za-z_][\w-]*(:[\w.+-]+)*$")
 _GENERIC_BUTTON = re.compile(r"^(button[1-9]\d*|consumer[0-9a-f]+)$")
 
 
@@ -196,8 +196,8 @@ def mapping_from_dict(data: Mapping[str, Any], *, origin: str = "<mapping>") -> 
         if "channels" not in entry and "command" not in entry:
             raise fail(key, "needs 'channels' or 'command'")
         command = entry.get("command")
-        if command is not None and (not isinstance(command, str) or not _COMMAND.match(command)):
-            raise fail(f"{key}.command", f"expected a command such as \"mode:toggle\", got {command!r}")
+        if command is not None and (problem := command_problem(command)):
+            raise fail(f"{key}.command", problem)
         channels = _channels(entry["channels"], f"{key}.channels", fail) if "channels" in entry else ()
         buttons.append(ButtonBinding(button=canonical_button(name), channels=channels, command=command))
 
@@ -270,8 +270,8 @@ def _channels(value: Any, key: str, fail: FailFn) -> tuple[tuple[str, float], ..
     if not pairs:
         raise fail(key, "names no channel")
     for name, gain in pairs:
-        if not isinstance(name, str) or name not in INDEX:
-            raise fail(key, f"unknown ARKit channel {name!r}{_suggest(str(name), INDEX)}")
+        if problem := channel_problem(name):
+            raise fail(key, problem)
         if not 0.0 < gain <= 1.0:
             raise fail(f"{key}.{name}", f"a gain is in (0, 1], got {gain}")
     return tuple(pairs)

@@ -9,9 +9,9 @@ then reopens the driver, which finds the pad again.
 from __future__ import annotations
 
 import logging
-import time
 from typing import Protocol
 
+from onmodel.drivers.common import Deadline
 from onmodel.drivers.gamepad.reports import GamepadState, ReportParser
 from onmodel.errors import ProtocolError
 
@@ -62,18 +62,14 @@ class PacketSource:
         return None
 
     def read_state(self, timeout: float | None) -> GamepadState | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = Deadline(timeout)
         while True:
-            if deadline is None:
-                wait_ms = WAIT_CHUNK_MS
-            else:
-                wait_ms = max(0, min(WAIT_CHUNK_MS, round((deadline - time.monotonic()) * 1000)))
-            packet = self._read_packet(wait_ms)
+            packet = self._read_packet(round(deadline.cap(WAIT_CHUNK_MS / 1000) * 1000))
             if packet:
                 state = self._parse(packet)
                 if state is not None:
                     return state
-            if deadline is not None and time.monotonic() >= deadline:
+            if deadline.passed():
                 return None
 
     def _parse(self, packet: bytes) -> GamepadState | None:

@@ -17,9 +17,10 @@ from pathlib import Path
 import mido
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.drivers.midi.takeover import Takeover
+from onmodel.drivers.common import Deadline
 from onmodel.drivers.midi.mapping import DEFAULT_MAPPING_PATH, MidiMapping, load_mapping
 from onmodel.drivers.midi.port import MidiInput, choose_api, input_names
+from onmodel.drivers.midi.takeover import Takeover
 from onmodel.errors import ConfigError, DeviceError
 
 #: How often a silent port is checked for having gone away (unplugged board), in seconds.
@@ -116,20 +117,19 @@ class MidiDriver(Driver):
     def _read(self, timeout: float | None) -> DriverFrame | None:
         inp = self._input
         assert inp is not None
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = Deadline(timeout)
         while True:
             now = time.monotonic()
             if now >= self._next_check:
                 if not inp.alive():
                     raise DeviceError(f"MIDI port {inp.name!r} went away")
                 self._next_check = now + ALIVE_CHECK_S
-            wait = self._next_check - now if deadline is None else min(self._next_check, deadline) - now
-            got = inp.get(max(0.0, wait))
+            got = inp.get(max(0.0, deadline.cap(self._next_check - now)))
             if got is not None:
                 frame = self._frame(*got)
                 if frame is not None:
                     return frame
-            if deadline is not None and time.monotonic() >= deadline:
+            if deadline.passed():
                 return None
 
     def _frame(self, t_ns: int, msg: mido.Message) -> DriverFrame | None:

@@ -15,7 +15,7 @@ from collections import Counter
 from pathlib import Path
 from typing import TextIO
 
-from onmodel.drivers.midi.mapping import Button, Fader, MidiMapping, check_channel_name, save_mapping
+from onmodel.drivers.midi.mapping import Button, Fader, MidiMapping, check_channel_name, check_command, save_mapping
 from onmodel.drivers.midi.port import MidiInput
 from onmodel.errors import ConfigError
 
@@ -65,6 +65,7 @@ def control_from_answer(found: tuple[str, int | None, int, int], answer: str) ->
     if ":" in answer:
         if kind == "pitchbend":
             raise ConfigError("pitch bend is a fader: name channels, not a command")
+        check_command(answer, "answer")
         return (Button(command=answer, cc=number, midi_channel=channel) if kind == "cc"
                 else Button(command=answer, note=number, midi_channel=channel))
     names = [n.strip() for n in answer.replace(" ", ",").split(",") if n.strip()]

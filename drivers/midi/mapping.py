@@ -27,15 +27,15 @@ MIDI channels are 1..16 in the file (as printed on devices) and 0..15 in code (a
 
 from __future__ import annotations
 
-import difflib
 import json
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from onmodel.drivers.common import channel_problem, command_problem
 from onmodel.errors import ConfigError
-from onmodel.schema import ARKIT_NAMES, INDEX
+from onmodel.schema import ARKIT_NAMES
 
 #: The mapping shipped with onmodel: a Korg nanoKONTROL2 in its factory CC mode (8 faders, 8 knobs, transport).
 DEFAULT_MAPPING_PATH = Path(__file__).with_name("default.toml")
@@ -201,15 +201,20 @@ def _parse_button(entry: dict[str, Any], at: str) -> Button:
     command = _typed(entry, "command", str, None, at)
     if not command:
         raise ConfigError(f"{at}: 'command' is required (e.g. \"mode:toggle\")")
+    check_command(command, at)
     return Button(command=command, cc=cc, note=note, midi_channel=_midi_channel(entry, at))
 
 
 def check_channel_name(name: str, at: str) -> None:
-    """ConfigError, suggesting the closest ARKit names, unless ``name`` is one."""
-    if name not in INDEX:
-        close = difflib.get_close_matches(name, ARKIT_NAMES, n=3, cutoff=0.5)
-        hint = f" (did you mean {', '.join(close)}?)" if close else " (expected an ARKit name such as 'jawOpen')"
-        raise ConfigError(f"{at}: unknown channel {name!r}{hint}")
+    """ConfigError at ``at``, suggesting the closest ARKit names, unless ``name`` is one."""
+    if problem := channel_problem(name):
+        raise ConfigError(f"{at}: {problem}")
+
+
+def check_command(command: str, at: str) -> None:
+    """ConfigError at ``at`` unless ``command`` is a device command."""
+    if problem := command_problem(command):
+        raise ConfigError(f"{at}: {problem}")
 
 
 def _midi_channel(entry: dict[str, Any], at: str) -> int | None:

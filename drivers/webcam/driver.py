@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from onmodel.drivers.base import Driver, DriverFrame
+from onmodel.drivers.common import Deadline
 from onmodel.drivers.webcam.calibration import NeutralCalibration
 from onmodel.drivers.webcam.facelost import EASE_S, HOLD_S, FaceLostHold
 from onmodel.drivers.webcam.models import DEFAULT_TASK, load_face_models
@@ -188,12 +189,12 @@ class WebcamDriver(Driver):
             self._cap = None
 
     def _read(self, timeout: float | None) -> DriverFrame | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = Deadline(timeout)
         while True:
             if self._period:
                 wait = self._next_due - time.monotonic()
-                if deadline is not None and self._next_due > deadline:
-                    time.sleep(max(deadline - time.monotonic(), 0.0))
+                if deadline.before(self._next_due):
+                    time.sleep(deadline.left() or 0.0)
                     return None
                 if wait > 0:
                     time.sleep(wait)
@@ -202,7 +203,7 @@ class WebcamDriver(Driver):
             values = self._estimate(frame)
             if values is not None:
                 return DriverFrame(values=values, t_capture_ns=t_capture_ns)
-            if deadline is not None and time.monotonic() >= deadline:
+            if deadline.passed():
                 return None
 
     # -- per frame -----------------------------------------------------------------------------------------------

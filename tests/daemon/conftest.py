@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from tests.daemon.daemon_helpers import SHORT_DIRS, make_bundle
 
 

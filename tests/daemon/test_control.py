@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 import zmq
-from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
 
 from onmodel.daemon.cli import format_stats
+from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
 
 
 def _raw_request(endpoint: str, data: bytes) -> dict:

@@ -10,13 +10,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tests.daemon.daemon_helpers import Daemon, short_dir
 
 from onmodel.daemon.config import FilterConfig, PresetConfig, SmoothingConfig, default_presets, load_config
 from onmodel.daemon.control import ControlHandler
 from onmodel.daemon.filter import FrameFilter
 from onmodel.errors import ConfigError
 from onmodel.projector.manifold import Manifold
+from tests.daemon.daemon_helpers import Daemon, short_dir
 
 
 class Target:

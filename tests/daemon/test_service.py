@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zmq
-from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
@@ -24,6 +23,7 @@ from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
+from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
 
 TAKE = sorted((Path(__file__).resolve().parents[2] / "onmodel" / "data" / "corpus" / "livelinkface-rom")
               .glob("*.csv"))[0]

@@ -15,12 +15,12 @@ import time
 from pathlib import Path
 
 import pytest
-from tests.daemon.daemon_helpers import Daemon, Publisher, child_env, short_dir, wait_for
 
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
 from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, plan_endpoints
 from onmodel.paths import bundled_takes
+from tests.daemon.daemon_helpers import Daemon, Publisher, child_env, short_dir, wait_for
 
 
 def test_choose_driver() -> None:

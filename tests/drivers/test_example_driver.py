@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.drivers.helpers import ONMODEL, LogReader, Subscriber, host_env
 
 from onmodel.schema import INDEX, mask_of
+from tests.drivers.helpers import ONMODEL, LogReader, Subscriber, host_env
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "onmodel-example-driver"
 DIST = "onmodel-example-driver"

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zmq
-from tests.drivers.helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write_plugin
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.host import Host, HostConfig, default_source_id
 from onmodel.errors import DeviceError
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import Take, write_take
+from tests.drivers.helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write_plugin
 
 
 @pytest.fixture

@@ -7,11 +7,11 @@ import sys
 import textwrap
 
 import pytest
-from tests.drivers.helpers import ONMODEL, host_env, write_plugin
 
 from onmodel.drivers import registry
 from onmodel.drivers.replay import ReplayDriver
 from onmodel.errors import ConfigError, DeviceError
+from tests.drivers.helpers import ONMODEL, host_env, write_plugin
 
 
 @pytest.fixture

@@ -7,12 +7,12 @@ import time
 
 import numpy as np
 import pytest
-from tests.drivers.helpers import ONMODEL, host_env
 
 from onmodel.drivers.replay import DEFAULT_FPS, ReplayDriver
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import Take, read_take, write_take
+from tests.drivers.helpers import ONMODEL, host_env
 
 
 @pytest.fixture(scope="module")

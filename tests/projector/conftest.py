@@ -7,6 +7,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 
 import pytest  # noqa: E402
+
 from tests.projector.projector_helpers import write_bundle  # noqa: E402
 
 

@@ -7,7 +7,6 @@ import shutil
 
 import numpy as np
 import pytest
-from tests.projector.projector_helpers import default_specs, random_weights, write_bundle
 
 from onmodel.errors import BundleError
 from onmodel.projector.bundle import (
@@ -20,6 +19,7 @@ from onmodel.projector.bundle import (
     save_bundle,
 )
 from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS
+from tests.projector.projector_helpers import default_specs, random_weights, write_bundle
 
 
 def test_round_trip_keeps_weights_and_manifest(tmp_path):

@@ -11,7 +11,6 @@ import sys
 
 import numpy as np
 import pytest
-from tests.projector.training_helpers import write_slices
 
 from onmodel.cli import main
 from onmodel.errors import ConfigError
@@ -20,6 +19,7 @@ from onmodel.projector.evaluate import METRICS_FILE, REPORT_FILE, EvalConfig, ev
 from onmodel.projector.manifold import Manifold
 from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.takes import read_take
+from tests.projector.training_helpers import write_slices
 
 # Seconds on the slices, yet enough steps for four faces to be learned: the bookmarks get 0.3 of each region's
 # balanced samples (see tests/refine/test_retrain_bookmarks.py for why few faces need both steps and weight).

@@ -7,7 +7,6 @@ import threading
 
 import numpy as np
 import pytest
-from tests.projector.projector_helpers import write_bundle
 
 from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes
@@ -16,6 +15,7 @@ from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
 from onmodel.projector.manifold import PIN_WEIGHT, Manifold
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
 from onmodel.takes import read_takes
+from tests.projector.projector_helpers import write_bundle
 
 GAZE = np.array([INDEX[n] for n in DEFAULT_REGIONS["gaze"]])
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.projector.projector_helpers import write_bundle
 
 from onmodel.projector.bundle import RegionSpec
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.onnx_export import OPSET, build_graph, export_onnx
 from onmodel.schema import DEFAULT_REGIONS
+from tests.projector.projector_helpers import write_bundle
 
 onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")

@@ -6,13 +6,13 @@ import json
 import numpy as np
 import pytest
 import torch
-from tests.projector.training_helpers import sliced_takes, small_config
 
 from onmodel.errors import ConfigError
 from onmodel.projector.bundle import load_bundle
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.train import CURVE_FILE, RegionDAE, objective, save_model, train
 from onmodel.schema import DEFAULT_REGIONS, INDEX
+from tests.projector.training_helpers import sliced_takes, small_config
 
 
 @pytest.fixture(scope="module")

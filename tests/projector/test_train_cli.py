@@ -8,10 +8,10 @@ import sys
 
 import numpy as np
 import pytest
-from tests.projector.training_helpers import write_slices
 
 from onmodel.cli import main
 from onmodel.schema import INDEX
+from tests.projector.training_helpers import write_slices
 
 SMALL = ["--epochs", "2", "--samples", "400", "--restarts", "1", "--grid", "top=7-4-7", "--grid", "bottom=12-7-12",
          "--quiet"]

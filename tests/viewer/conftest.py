@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+
 from tests.viewer.viewer_helpers import ICT_DIR, SUBSET
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.viewer.viewer_helpers import SUBSET
 
 from onmodel.errors import InputFormatError
 from onmodel.viewer.obj import read_obj, read_obj_vertices
 from onmodel.viewer.rig import Rig
 from onmodel.viewer.rig_import import build_bundle, import_rig
+from tests.viewer.viewer_helpers import SUBSET
 
 #: The error the bundle promises (viewer/rigs/ict/SOURCE.md): float16 deltas up to 3.8 cm round by < 0.001 cm.
 STATED_MAX_ERROR_CM = 0.001

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import logging
 import select
-import time
 from dataclasses import dataclass
 from typing import Any
 
+from onmodel.drivers.common import Deadline
 from onmodel.drivers.gamepad.reports import GamepadState, axis_centered, axis_unit
 from onmodel.errors import DeviceError
 
@@ -84,7 +84,7 @@ class EvdevSource:
         self._syncing = False  # after SYN_DROPPED, ignore events up to the next SYN_REPORT, then re-read the device
 
     def read_state(self, timeout: float | None) -> GamepadState | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = Deadline(timeout)
         try:
             while True:
                 event = self._device.read_one()
@@ -93,8 +93,7 @@ class EvdevSource:
                     if state is not None:
                         return state
                     continue
-                wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-                ready, _, _ = select.select([self._device], [], [], wait)
+                ready, _, _ = select.select([self._device], [], [], deadline.left())
                 if not ready:
                     return None
         except OSError as err:  # ENODEV once the pad is unplugged

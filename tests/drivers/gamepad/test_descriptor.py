@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-from tests.drivers.gamepad.fakes import GENERIC_DESCRIPTOR, XBOX_SERIES_DESCRIPTOR
 
 from onmodel.drivers.gamepad.descriptor import (
     PAGE_BUTTON,
@@ -16,6 +15,7 @@ from onmodel.drivers.gamepad.descriptor import (
     parse_report_descriptor,
 )
 from onmodel.errors import ProtocolError
+from tests.drivers.gamepad.fakes import GENERIC_DESCRIPTOR, XBOX_SERIES_DESCRIPTOR
 
 
 def test_xbox_series_descriptor() -> None:

@@ -10,7 +10,13 @@ import threading
 
 import pytest
 import zmq
-from tests.drivers.helpers import ONMODEL, Subscriber
+
+from onmodel.drivers import registry
+from onmodel.drivers.gamepad.driver import GamepadDriver
+from onmodel.drivers.gamepad.mapping import load_mapping, mapping_from_dict
+from onmodel.drivers.host import Host, HostConfig
+from onmodel.errors import DeviceError
+from onmodel.schema import INDEX, mask_of
 from tests.drivers.gamepad.fakes import (
     GENERIC_DESCRIPTOR,
     XBOX_SERIES_DESCRIPTOR,
@@ -21,13 +27,7 @@ from tests.drivers.gamepad.fakes import (
     hid_entry,
     xbox_bt,
 )
-
-from onmodel.drivers import registry
-from onmodel.drivers.gamepad.driver import GamepadDriver
-from onmodel.drivers.gamepad.mapping import load_mapping, mapping_from_dict
-from onmodel.drivers.host import Host, HostConfig
-from onmodel.errors import DeviceError
-from onmodel.schema import INDEX, mask_of
+from tests.drivers.helpers import ONMODEL, Subscriber
 
 DS4 = hid_entry(0x054C, 0x09CC, path=b"/dev/hidraw3")
 CROSS = 0x20

@@ -7,11 +7,11 @@ import errno
 import pytest
 from evdev import InputEvent
 from evdev import ecodes as e
-from tests.drivers.gamepad.fakes import FakeAbsInfo, FakeEvdev, FakeEvdevDevice
 
 from onmodel.drivers.gamepad.driver import GamepadDriver
 from onmodel.drivers.gamepad.linux.evdev import EvdevSource, is_gamepad
 from onmodel.errors import DeviceError
+from tests.drivers.gamepad.fakes import FakeAbsInfo, FakeEvdev, FakeEvdevDevice
 
 XPAD_KEYS = [e.BTN_SOUTH, e.BTN_EAST, e.BTN_NORTH, e.BTN_WEST, e.BTN_TL, e.BTN_TR, e.BTN_SELECT, e.BTN_START,
              e.BTN_MODE, e.BTN_THUMBL, e.BTN_THUMBR]

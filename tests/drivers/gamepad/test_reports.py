@@ -3,6 +3,17 @@
 from __future__ import annotations
 
 import pytest
+
+from onmodel.drivers.gamepad.descriptor import parse_report_descriptor
+from onmodel.drivers.gamepad.reports import (
+    Ds4Parser,
+    DualSenseParser,
+    GamepadState,
+    GenericHidParser,
+    XboxHidParser,
+    hat_to_dpad,
+)
+from onmodel.errors import ProtocolError
 from tests.drivers.gamepad.fakes import (
     GENERIC_DESCRIPTOR,
     XBOX_SERIES_DESCRIPTOR,
@@ -13,17 +24,6 @@ from tests.drivers.gamepad.fakes import (
     generic_report,
     xbox_bt,
 )
-
-from onmodel.drivers.gamepad.reports import (
-    Ds4Parser,
-    DualSenseParser,
-    GamepadState,
-    GenericHidParser,
-    XboxHidParser,
-    hat_to_dpad,
-)
-from onmodel.drivers.gamepad.descriptor import parse_report_descriptor
-from onmodel.errors import ProtocolError
 
 CLOCKWISE_FROM_NORTH = [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)]
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import pytest
-from tests.drivers.gamepad.fakes import FakeUsbTransport, gip_guide, gip_input, xinput
 
 from onmodel.drivers.gamepad.reports import GipParser, XInputParser
 from onmodel.drivers.gamepad.usb import UsbPadInfo, UsbSource, find_usb_pads, gip_ack, gip_power_on
 from onmodel.errors import DeviceError, ProtocolError
+from tests.drivers.gamepad.fakes import FakeUsbTransport, gip_guide, gip_input, xinput
 
 XINPUT_PAD = UsbPadInfo(0x045E, 0x028E, "xinput", bus=1, address=4, interface=0)
 GIP_PAD = UsbPadInfo(0x045E, 0x0B12, "gip", bus=1, address=5, interface=0)

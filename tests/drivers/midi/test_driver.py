@@ -16,12 +16,11 @@ import tomllib
 import mido
 import pytest
 import zmq
-from tests.drivers.helpers import ONMODEL, JackServer, LogReader, Subscriber, host_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from onmodel.drivers.common import COMMAND
 from onmodel.drivers.midi.driver import MidiDriver
-from onmodel.drivers.midi.takeover import Takeover
 from onmodel.drivers.midi.mapping import (
     DEFAULT_MAPPING_PATH,
     Button,
@@ -32,8 +31,10 @@ from onmodel.drivers.midi.mapping import (
     parse_mapping,
     save_mapping,
 )
+from onmodel.drivers.midi.takeover import Takeover
 from onmodel.errors import ConfigError, DeviceError
 from onmodel.schema import ARKIT_NAMES, INDEX
+from tests.drivers.helpers import ONMODEL, JackServer, LogReader, Subscriber, host_env
 
 # -- the mapping file ------------------------------------------------------------------------------------------------
 
@@ -62,9 +63,10 @@ _faders = st.one_of(
               invert=st.booleans()),
     st.builds(Fader, _channel_names, cc=st.integers(0, 31), midi_channel=_midi_channel, bits=st.just(14)),
     st.builds(Fader, _channel_names, cc=st.none(), midi_channel=_midi_channel, invert=st.booleans()))
+_commands = st.from_regex(COMMAND, fullmatch=True)
 _buttons = st.one_of(
-    st.builds(Button, st.text(min_size=1, max_size=20), cc=st.integers(0, 127), midi_channel=_midi_channel),
-    st.builds(Button, st.text(min_size=1, max_size=20), note=st.integers(0, 127), midi_channel=_midi_channel))
+    st.builds(Button, _commands, cc=st.integers(0, 127), midi_channel=_midi_channel),
+    st.builds(Button, _commands, note=st.integers(0, 127), midi_channel=_midi_channel))
 
 
 @settings(max_examples=60, deadline=None)
@@ -87,6 +89,7 @@ def test_any_mapping_round_trips_through_toml(port, soft, controls):
     ("[[fader]]\ncc = 1\nbits = 14\nchannels = ['jawOpen']\n[[button]]\ncc = 33\ncommand = 'mode:off'",
      "same MIDI message"),
     ("[[button]]\nnote = 3", "'command' is required"),
+    ("[[button]]\nnote = 3\ncommand = 'mode toggle'", "expected a command such as \"mode:toggle\", got 'mode toggle'"),
     ("port = 3", "wrong type"),
     ("fader = 3", "array of tables"),
 ])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.drivers.webcam.helpers import VARIANTS, astronaut, reference, reference_landmarks_px
 
 from onmodel.drivers.webcam.blendshapes import LANDMARK_SUBSET, BlendshapeModel, to_arkit
 from onmodel.drivers.webcam.detector import FaceDetector
@@ -12,6 +11,7 @@ from onmodel.drivers.webcam.landmarks import LandmarkModel
 from onmodel.drivers.webcam.models import load_face_models
 from onmodel.errors import BundleError
 from onmodel.schema import ARKIT_NAMES, INDEX, MEDIAPIPE_NAMES
+from tests.drivers.webcam.helpers import VARIANTS, astronaut, reference, reference_landmarks_px
 
 
 @pytest.fixture(scope="module")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.drivers.webcam.helpers import astronaut, on_canvas, reference_landmarks_px
 
 from onmodel.drivers.webcam.detector import FaceDetector, ssd_anchor_centres, weighted_nms
 from onmodel.drivers.webcam.models import load_face_models
+from tests.drivers.webcam.helpers import astronaut, on_canvas, reference_landmarks_px
 
 
 @pytest.fixture(scope="module")

@@ -12,15 +12,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zmq
-from tests.drivers.webcam.helpers import astronaut_video
 
 from onmodel.drivers.base import DeviceError
-from onmodel.drivers.webcam.calibration import NeutralCalibration
 from onmodel.drivers.host import Host, HostConfig
-from onmodel.drivers.webcam.driver import CALIBRATION_FRAMES, WEBCAM_CHANNELS, Source, WebcamDriver, parse_size, parse_source
+from onmodel.drivers.webcam.calibration import NeutralCalibration
+from onmodel.drivers.webcam.driver import (
+    CALIBRATION_FRAMES,
+    WEBCAM_CHANNELS,
+    Source,
+    WebcamDriver,
+    parse_size,
+    parse_source,
+)
 from onmodel.errors import ConfigError
 from onmodel.schema import INDEX, mask_of
 from onmodel.wire import RawFrame
+from tests.drivers.webcam.helpers import astronaut_video
 
 #: The installed console script, run as its own process the way a user runs it.
 ONMODEL = str(Path(sys.executable).with_name("onmodel"))

@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from tests.drivers.webcam.helpers import VARIANTS, astronaut, reference_landmarks_px
 
 from onmodel.drivers.webcam.detector import FaceDetector
 from onmodel.drivers.webcam.landmarks import LandmarkModel
 from onmodel.drivers.webcam.models import load_face_models
 from onmodel.drivers.webcam.roi import Roi, eye_line_angle, roi_around
+from tests.drivers.webcam.helpers import VARIANTS, astronaut, reference_landmarks_px
 
 
 @pytest.fixture(scope="module")

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.drivers.webcam.helpers import astronaut, on_canvas
 
 from onmodel.drivers.webcam.models import load_face_models
 from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.schema import INDEX
+from tests.drivers.webcam.helpers import astronaut, on_canvas
 
 BLANK = np.full((480, 640, 3), 90, np.uint8)
 
