@@ -1,4 +1,5 @@
-"""What several drivers share: the rules of a mapping file's names and commands, and a read's deadline.
+"""What several drivers share: the rules of a mapping file's names and commands, a read's deadline, and what to
+install when a device library is missing.
 
 A mapping (gamepad or MIDI) names face channels by their ARKit names and sends device commands that the daemon's
 control channel dispatches (``mode:toggle``, ``preset:next``, ...). Each mapping reports a bad name in its own error
@@ -12,6 +13,17 @@ import re
 import time
 
 from onmodel.schema import ARKIT_NAMES, INDEX
+
+#: The pip package behind each optional module a built-in driver imports (all in the ``drivers`` extra).
+PACKAGES = {"hid": "hidapi", "usb": "pyusb", "usb.core": "pyusb", "evdev": "evdev", "mido": "mido",
+            "rtmidi": "python-rtmidi", "cv2": "opencv-contrib-python-headless"}
+INSTALL = "pip install 'onmodel[drivers]'"
+
+
+def missing_message(packages: list[str]) -> str:
+    """One line naming the missing pip packages and the command that installs them."""
+    return f"{', '.join(packages)} {'is' if len(packages) == 1 else 'are'} not installed: {INSTALL}"
+
 
 #: A device command: a word, then ``:``-separated arguments (``mode:toggle``, ``preset:next``, ``preset:my-look``).
 COMMAND = re.compile(r"^[A-Za-z_][\w-]*(:[\w.+-]+)*$")

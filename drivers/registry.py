@@ -16,6 +16,7 @@ import logging
 from dataclasses import dataclass
 
 from onmodel.drivers.base import Driver
+from onmodel.drivers.common import PACKAGES, missing_message
 from onmodel.errors import ConfigError, DeviceError
 
 log = logging.getLogger(__name__)
@@ -47,6 +48,8 @@ def _load(ep: importlib.metadata.EntryPoint) -> DriverInfo:
     try:
         obj = ep.load()
     except ImportError as err:
+        if dist == "onmodel" and err.name in PACKAGES:  # a built-in driver whose device library is not installed
+            return DriverInfo(ep.name, ep.value, dist, error=missing_message([PACKAGES[err.name]]))
         missing = f" (missing module {err.name!r})" if err.name else ""
         return DriverInfo(ep.name, ep.value, dist, error=f"import failed{missing}: {err}")
     except Exception as err:  # a broken plugin must not break discovery of the others

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.drivers.common import Deadline
+from onmodel.drivers.common import PACKAGES, Deadline, missing_message
 from onmodel.drivers.gamepad.hid import find_hid_pads, open_hid_pad
 from onmodel.drivers.gamepad.linux.evdev import find_evdev_pads, open_evdev_pad
 from onmodel.drivers.gamepad.mapping import GamepadMapping, load_mapping
@@ -42,6 +42,8 @@ from onmodel.errors import ConfigError, DeviceError
 log = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "hid", "usb", "evdev")
+#: Each backend's library module.
+_MODULES = {"hid": "hid", "usb": "usb.core", "evdev": "evdev"}
 
 
 @dataclass(frozen=True)
@@ -106,13 +108,18 @@ class GamepadDriver(Driver):
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> GamepadDriver:
-        return cls(load_mapping(args.mapping), backend=args.backend, device=args.device, keepalive_s=args.keepalive)
+        driver = cls(load_mapping(args.mapping), backend=args.backend, device=args.device,
+                     keepalive_s=args.keepalive)
+        driver.check_libraries()
+        return driver
 
     @classmethod
     def run_tool(cls, args: argparse.Namespace) -> int | None:
         if not getattr(args, "list_devices", False):
             return None
-        pads = cls(load_mapping(args.mapping), backend=args.backend).candidates()
+        driver = cls(load_mapping(args.mapping), backend=args.backend)
+        driver.check_libraries()
+        pads = driver.candidates()
         for pad in pads:
             print(f"{pad.backend:<6} {pad.ids}  {pad.model}  [{pad.where}]")
         if not pads:
@@ -122,6 +129,33 @@ class GamepadDriver(Driver):
         return 0
 
     # -- discovery -----------------------------------------------------------------------------------------------
+
+    def _backends(self) -> tuple[str, ...]:
+        if self.backend != "auto":
+            return (self.backend,)
+        return ("hid", "usb", "evdev") if sys.platform.startswith("linux") or self._evdev_api else ("hid", "usb")
+
+    def missing_packages(self) -> list[str]:
+        """The pip packages of the selected backends that are not installed (a library given to the constructor is
+        there)."""
+        given = {"hid": self._hid_api, "usb": self._usb_core, "evdev": self._evdev_api}
+        missing = []
+        for backend in self._backends():
+            if given[backend] is None:
+                try:
+                    importlib.import_module(_MODULES[backend])
+                except ImportError:
+                    missing.append(PACKAGES[_MODULES[backend]])
+        return missing
+
+    def check_libraries(self) -> None:
+        """ConfigError when no selected backend's library is installed (waiting for a pad would never end); a
+        warning naming the backends that are off when only some are."""
+        missing = self.missing_packages()
+        if len(missing) == len(self._backends()):
+            raise ConfigError(f"gamepad: no backend library for --backend {self.backend}: {missing_message(missing)}")
+        if missing:
+            log.warning("gamepad: %s; the other backends still look for pads", missing_message(missing))
 
     def candidates(self) -> list[PadCandidate]:
         """The pads the selected backends see now, in the order they are tried."""

@@ -44,7 +44,8 @@ def test_the_example_is_listed(installed):
     out = subprocess.run([ONMODEL, "drive", "--list"], capture_output=True, text=True, timeout=60, env=host_env())
     assert out.returncode == 0, out.stderr
     line = next(ln for ln in out.stdout.splitlines() if ln.startswith("breathing"))
-    assert "available" in line and "breathing" in line
+    assert line.split(None, 2) == [
+        "breathing", "available", "example plugin: a slow breathing motion (sine wave on jawOpen and the nostrils)"]
     assert f"(from {DIST}, onmodel_example_driver:BreathingDriver)" in out.stdout
 
 

@@ -65,9 +65,11 @@ def test_drive_list_shows_availability(plugins):
                          timeout=60)
     assert out.returncode == 0, out.stderr
     lines = {line.split()[0]: line for line in out.stdout.splitlines() if line and not line.startswith(" ")}
-    assert "available" in lines["replay"] and "take" in lines["replay"]
-    assert "available" in lines["good"]
-    assert "unavailable" in lines["needsdep"] and "onmodel_no_such_dependency" in lines["needsdep"]
+    assert lines["replay"].split(None, 2) == ["replay", "available", ReplayDriver.description]
+    assert lines["good"].split(None, 2) == ["good", "available", "a good plugin"]
+    assert lines["needsdep"].split(None, 2) == [
+        "needsdep", "unavailable",
+        "import failed (missing module 'onmodel_no_such_dependency'): No module named 'onmodel_no_such_dependency'"]
     assert "(from test-plugins, good_plugin:Good)" in out.stdout
 
 
@@ -80,3 +82,23 @@ def test_drive_unknown_name_is_one_line_error(plugins):
 
 def test_a_plugin_cannot_take_a_builtin_name(plugins):
     assert registry.load("replay") is ReplayDriver
+
+
+@pytest.mark.parametrize("driver, module, package", [
+    ("midi", "mido", "mido"),
+    ("midi", "rtmidi", "python-rtmidi"),
+    ("webcam", "cv2", "opencv-contrib-python-headless"),
+])
+def test_a_builtin_driver_without_its_library_says_what_to_install(driver, module, package):
+    # The library is made unimportable at the import boundary, as in an install without the drivers extra.
+    code = (f"import sys; sys.modules[{module!r}] = None\n"
+            "from onmodel.cli import main\n"
+            f"sys.exit(main(['drive', {driver!r}]))\n")
+    missing = f"{package} is not installed: pip install 'onmodel[drivers]'"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=host_env(), timeout=60)
+    assert run.returncode == 2
+    assert run.stderr == f"onmodel drive: error: driver {driver!r} is unavailable: {missing}\n"
+    listed = subprocess.run([sys.executable, "-c", code.replace(f"'drive', {driver!r}", "'drive', '--list'")],
+                            capture_output=True, text=True, env=host_env(), timeout=60)
+    line = next(ln for ln in listed.stdout.splitlines() if ln.startswith(driver))
+    assert line.split(None, 2) == [driver, "unavailable", missing]

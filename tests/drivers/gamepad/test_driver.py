@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import subprocess
+import sys
 import threading
 
 import pytest
@@ -15,7 +16,7 @@ from onmodel.drivers import registry
 from onmodel.drivers.gamepad.driver import GamepadDriver
 from onmodel.drivers.gamepad.mapping import load_mapping, mapping_from_dict
 from onmodel.drivers.host import Host, HostConfig
-from onmodel.errors import DeviceError
+from onmodel.errors import ConfigError, DeviceError
 from onmodel.schema import INDEX, mask_of
 from tests.drivers.gamepad.fakes import (
     GENERIC_DESCRIPTOR,
@@ -210,3 +211,29 @@ def test_cli_lists_devices_and_rejects_a_bad_mapping(tmp_path) -> None:
 
 def test_default_mapping_is_the_driver_default() -> None:
     assert GamepadDriver(hid_api=FakeHid([], [])).channels == load_mapping().channels
+
+
+def _without(monkeypatch: pytest.MonkeyPatch, *modules: str) -> None:
+    """Make ``modules`` unimportable, as in an install without the drivers extra."""
+    for module in modules:
+        monkeypatch.setitem(sys.modules, module, None)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="evdev is a backend on Linux only")
+def test_no_backend_library_is_a_config_error_naming_the_packages(monkeypatch) -> None:
+    _without(monkeypatch, "hid", "usb", "usb.core", "evdev")
+    with pytest.raises(ConfigError) as info:
+        GamepadDriver(load_mapping()).check_libraries()
+    assert str(info.value) == ("gamepad: no backend library for --backend auto: hidapi, pyusb, evdev are not "
+                               "installed: pip install 'onmodel[drivers]'")
+    with pytest.raises(ConfigError, match=r"--backend usb: pyusb is not installed: pip install 'onmodel\[drivers\]'"):
+        GamepadDriver(load_mapping(), backend="usb").check_libraries()
+
+
+def test_a_missing_backend_library_is_named_and_the_others_still_run(monkeypatch, caplog) -> None:
+    _without(monkeypatch, "usb", "usb.core")
+    driver = GamepadDriver(load_mapping(), hid_api=FakeHid([], []), evdev_api=object())
+    with caplog.at_level(logging.WARNING, logger="onmodel.drivers.gamepad.driver"):
+        driver.check_libraries()
+    assert caplog.messages == [
+        "gamepad: pyusb is not installed: pip install 'onmodel[drivers]'; the other backends still look for pads"]
