@@ -20,6 +20,7 @@ from onmodel.errors import ConfigError
 
 if TYPE_CHECKING:
     from onmodel.drivers.base import Driver
+    from onmodel.drivers.host import HostConfig
     from onmodel.drivers.registry import DriverInfo
 
 log = logging.getLogger(__name__)
@@ -30,6 +31,7 @@ host flags (after NAME): --input ENDPOINT, --control ENDPOINT, --source-id ID, -
 `onmodel drive NAME --help` lists them with the driver's own flags. Examples:
   onmodel drive --list
   onmodel drive replay take.csv --rate 2 --loop --noise 0.02
+  onmodel drive replay alex_rom_3 --loop          (a bundled take: onmodel drive replay --list-takes)
   onmodel drive midi --learn
 """
 
@@ -77,7 +79,7 @@ def _drive(args: argparse.Namespace) -> int:
         _print_list(registry.discover())
         return 0
     if not args.name:
-        raise ConfigError("name a driver to run (e.g. `onmodel drive replay TAKE.csv`), or pass --list")
+        raise ConfigError("name a driver to run (e.g. `onmodel drive replay alex_rom_3`), or pass --list")
     cls = registry.load(args.name)
     parser = argparse.ArgumentParser(prog=f"onmodel drive {args.name}", description=cls.description)
     add_host_arguments(parser)
@@ -103,10 +105,21 @@ def _host(name: str, driver: Driver, opts: argparse.Namespace) -> int:
                             max_rate_hz=opts.max_rate, retry_max_s=max(opts.retry_max, 0.25), curve=curve)
     except ValueError as err:
         raise ConfigError(str(err)) from err
+    print(announcement(name, driver, config), file=sys.stderr, flush=True)
     stop = threading.Event()
     with _stop_on_signals(stop):
         Host(driver, config).run(stop)
     return 0
+
+
+def announcement(name: str, driver: Driver, config: HostConfig) -> str:
+    """The one line a driver prints at start-up: what it publishes, where, how often, and where commands go."""
+    rate = f"{driver.rate_hz:g} Hz" if driver.rate_hz else "on change"
+    if config.max_rate_hz:
+        rate += f", at most {config.max_rate_hz:g} Hz"
+    commands = f"; commands to {config.control_endpoint}" if config.control_endpoint else ""
+    return (f"onmodel drive {name}: publishing {len(driver.channels)} channels as {config.source_id!r} to "
+            f"{config.input_endpoint} ({rate}){commands}")
 
 
 @contextmanager

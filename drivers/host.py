@@ -193,7 +193,7 @@ class Host:
             self.config.curve.apply(pub)
         monitor = pub.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED | _HANDSHAKE_FAILED)
         pub.connect(self.config.input_endpoint)
-        log.info("publishing %s as %r to %s", self.driver.name or type(self.driver).__name__, self.config.source_id,
+        log.debug("publishing %s as %r to %s", self.driver.name or type(self.driver).__name__, self.config.source_id,
                  self.config.input_endpoint)
         control = (ControlForwarder(self._ctx, self.config.control_endpoint, self.config.control_timeout_s,
                                     self.stats, self.config.curve) if self.config.control_endpoint else None)

@@ -1,8 +1,9 @@
 """Take replay: play a recorded Live Link Face or ARKit CSV as if it were a device, for demos, tests and benchmarks.
 
-``onmodel drive replay TAKE.csv [--rate R] [--loop] [--noise σ] [--dropout p] [--seed S]`` paces frames at the take's
+``onmodel drive replay TAKE [--rate R] [--loop] [--noise σ] [--dropout p] [--seed S]`` paces frames at the take's
 frame rate times ``R`` (``--rate 0``: flat out), and can corrupt them like a noisy device: Gaussian noise of standard
-deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p.
+deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p. ``TAKE`` is a CSV file, or the
+name of a take bundled with onmodel (``alex_rom_3``; ``--list-takes`` shows them), found from any directory.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.errors import ConfigError
+from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES
 from onmodel.takes import read_take
 
@@ -49,7 +51,9 @@ class ReplayDriver(Driver):
     @classmethod
     def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
         g = parser.add_argument_group("replay")
-        g.add_argument("take", metavar="TAKE.csv", type=Path, help="a Live Link Face or ARKit CSV take")
+        g.add_argument("take", metavar="TAKE", nargs="?",
+                       help="a Live Link Face or ARKit CSV file, or the name of a bundled take (see --list-takes)")
+        g.add_argument("--list-takes", action="store_true", help="list the bundled takes, then exit")
         g.add_argument("--rate", type=float, default=1.0,
                        help="speed factor over the take's frame rate; 0 plays as fast as possible (default: 1)")
         g.add_argument("--fps", type=float, default=None,
@@ -63,8 +67,18 @@ class ReplayDriver(Driver):
         g.add_argument("--seed", type=int, default=None, help="random seed for noise and dropout")
 
     @classmethod
+    def run_tool(cls, args: argparse.Namespace) -> int | None:
+        if not args.list_takes:
+            return None
+        for path in bundled_takes():
+            print(f"{path.stem}  {path}")
+        return 0
+
+    @classmethod
     def from_args(cls, args: argparse.Namespace) -> ReplayDriver:
-        take = read_take(args.take)  # InputFormatError names the file, line and field
+        if args.take is None:
+            raise ConfigError("replay: name a take, a CSV file or a bundled take (see --list-takes)")
+        take = read_take(resolve_take(args.take))  # InputFormatError names the file, line and field
         try:
             return cls(take.weights, args.fps or take.fps or DEFAULT_FPS, rate=args.rate, loop=args.loop,
                        noise=args.noise, dropout=args.dropout, seed=args.seed)
@@ -96,3 +110,19 @@ class ReplayDriver(Driver):
             if self.noise:
                 row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
             return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns())
+
+
+def resolve_take(take: str) -> Path:
+    """``take`` as a file when one is there, else the bundled take of that name (with or without ``.csv``).
+
+    ConfigError naming both when it is neither.
+    """
+    path = Path(take)
+    if path.exists() or path.parent != Path("."):
+        return path  # a path: read_take reports a missing or malformed file
+    bundled = {p.stem: p for p in bundled_takes()}
+    found = bundled.get(path.stem if path.suffix == ".csv" else take)
+    if found is None:
+        raise ConfigError(f"replay: {take}: no such file, nor a bundled take of that name "
+                          f"(bundled: {', '.join(bundled) or 'none'}; see --list-takes)")
+    return found

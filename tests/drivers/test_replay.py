@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from onmodel.drivers.replay import DEFAULT_FPS, ReplayDriver
+from onmodel.errors import ConfigError
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import Take, read_take, write_take
@@ -118,3 +119,43 @@ def test_cli_errors_name_the_file(tmp_path):
                              timeout=60, env=host_env())
         assert out.returncode == 2, out.stderr
         assert needle in out.stderr and "Traceback" not in out.stderr
+
+
+def _replay_args(*args: str):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    ReplayDriver.add_arguments(parser)
+    return parser.parse_args(list(args))
+
+
+def test_a_bundled_take_is_found_by_name_from_any_directory(tmp_path, monkeypatch, take):
+    monkeypatch.chdir(tmp_path)
+    first = bundled_takes()[0]
+    for name in (first.stem, first.name):
+        np.testing.assert_array_equal(ReplayDriver.from_args(_replay_args(name)).weights, take.weights)
+    local = tmp_path / f"{first.stem}.csv"  # a file in the working directory wins over the bundled take
+    write_take(local, Take(weights=take.weights[:7], format="arkit"))
+    assert len(ReplayDriver.from_args(_replay_args(local.name)).weights) == 7
+    with pytest.raises(ConfigError, match=r"replay: nosuch: no such file, nor a bundled take of that name "
+                                          r"\(bundled: alex_rom_3, alex_rom_4; see --list-takes\)"):
+        ReplayDriver.from_args(_replay_args("nosuch"))
+    with pytest.raises(ConfigError, match="name a take"):
+        ReplayDriver.from_args(_replay_args())
+
+
+def test_list_takes_prints_the_bundled_takes(tmp_path):
+    out = subprocess.run([ONMODEL, "drive", "replay", "--list-takes"], capture_output=True, text=True, timeout=60,
+                         env=host_env(), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == [f"{p.stem}  {p}" for p in bundled_takes()]
+
+
+def test_the_cli_says_what_it_publishes_where(tmp_path):
+    endpoint = f"ipc://{tmp_path}/in.sock"
+    out = subprocess.run([ONMODEL, "drive", "replay", bundled_takes()[0].stem, "--fps", "500", "--rate", "2",
+                          "--max-rate", "100", "--input", endpoint, "--control", "", "--source-id", "cam"],
+                         capture_output=True, text=True, timeout=120, env=host_env(), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.splitlines()[0] == (f"onmodel drive replay: publishing 52 channels as 'cam' to {endpoint} "
+                                          "(1000 Hz, at most 100 Hz)")
