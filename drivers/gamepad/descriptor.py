@@ -8,6 +8,7 @@ and physical units are not needed to read a gamepad and are skipped.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from onmodel.errors import ProtocolError
@@ -123,96 +124,115 @@ def parse_report_descriptor(data: bytes | bytearray | list[int]) -> ReportDescri
 
     ProtocolError (reason ``bad_descriptor``) when an item runs past the end or the nesting is broken.
     """
-    data = bytes(data)
-    out = ReportDescriptor()
-    g = _Globals()
-    stack: list[_Globals] = []
-    # (page, usage); a 4-byte Usage item carries its own page, a shorter one (page None) takes the usage page in
-    # force at the main item, as Linux does, since some devices declare the page after the usages.
-    usages: list[tuple[int | None, int]] = []
-    usage_min: int | None = None
-    usage_max: int | None = None
-    depth = 0
-    bit_offsets: dict[int, int] = {}
+    parser = _Parser()
+    for kind, tag, size, payload in _items(bytes(data)):
+        if kind == _GLOBAL:
+            parser.global_item(tag, payload)
+        elif kind == _LOCAL:
+            parser.local_item(tag, size, payload)
+        elif kind == _MAIN:
+            parser.main_item(tag, payload)
+        # else: a reserved item type
+    if parser.depth != 0:
+        raise ProtocolError("report descriptor: a Collection is never closed", reason="bad_descriptor")
+    return parser.out
+
+
+def _items(data: bytes) -> Iterator[tuple[int, int, int, bytes]]:
+    """The short items of a descriptor as (type, tag, payload size, payload); long items are skipped (none is
+    defined for reports)."""
     i = 0
     while i < len(data):
         prefix = data[i]
-        if prefix == 0xFE:  # a long item: skip it (none is defined for reports)
+        if prefix == 0xFE:
             if i + 2 >= len(data):
                 raise ProtocolError(f"report descriptor: long item at byte {i} runs past the end",
                                     reason="bad_descriptor")
             i += 3 + data[i + 1]
             continue
         size = (0, 1, 2, 4)[prefix & 0x03]
-        kind, tag = (prefix >> 2) & 0x03, prefix >> 4
         if i + 1 + size > len(data):
             raise ProtocolError(f"report descriptor: item 0x{prefix:02x} at byte {i} runs past the end",
                                 reason="bad_descriptor")
-        payload = data[i + 1:i + 1 + size]
+        yield (prefix >> 2) & 0x03, prefix >> 4, size, data[i + 1:i + 1 + size]
         i += 1 + size
 
-        if kind == _GLOBAL:
-            if tag == _USAGE_PAGE:
-                g.usage_page = _unsigned(payload)
-            elif tag == _LOGICAL_MIN:
-                g.logical_min = _signed(payload)
-            elif tag == _LOGICAL_MAX:
-                g.logical_max, g.logical_max_unsigned = _signed(payload), _unsigned(payload)
-            elif tag == _REPORT_SIZE:
-                g.report_size = _unsigned(payload)
-            elif tag == _REPORT_ID:
-                g.report_id = _unsigned(payload)
-                out.uses_report_ids = True
-            elif tag == _REPORT_COUNT:
-                g.report_count = _unsigned(payload)
-            elif tag == _PUSH:
-                stack.append(g.copy())
-            elif tag == _POP:
-                if not stack:
-                    raise ProtocolError("report descriptor: Pop without Push", reason="bad_descriptor")
-                g = stack.pop()
-            continue
-        if kind == _LOCAL:
-            if tag == _USAGE:
-                value = _unsigned(payload)
-                usages.append((value >> 16, value & 0xFFFF) if size == 4 else (None, value))
-            elif tag == _USAGE_MIN:
-                usage_min = _unsigned(payload)
-            elif tag == _USAGE_MAX:
-                usage_max = _unsigned(payload)
-            continue
-        if kind != _MAIN:
-            continue  # reserved item type
 
+class _Parser:
+    """The parser's state between items: global state (with its Push/Pop stack), the local usages of the next
+    main item, the collection depth and each report's bit position so far."""
+
+    def __init__(self) -> None:
+        self.out = ReportDescriptor()
+        self.g = _Globals()
+        self.stack: list[_Globals] = []
+        # (page, usage); a 4-byte Usage item carries its own page, a shorter one (page None) takes the usage page
+        # in force at the main item, as Linux does, since some devices declare the page after the usages.
+        self.usages: list[tuple[int | None, int]] = []
+        self.usage_min: int | None = None
+        self.usage_max: int | None = None
+        self.depth = 0
+        self.bit_offsets: dict[int, int] = {}
+
+    def global_item(self, tag: int, payload: bytes) -> None:
+        g = self.g
+        if tag == _USAGE_PAGE:
+            g.usage_page = _unsigned(payload)
+        elif tag == _LOGICAL_MIN:
+            g.logical_min = _signed(payload)
+        elif tag == _LOGICAL_MAX:
+            g.logical_max, g.logical_max_unsigned = _signed(payload), _unsigned(payload)
+        elif tag == _REPORT_SIZE:
+            g.report_size = _unsigned(payload)
+        elif tag == _REPORT_ID:
+            g.report_id = _unsigned(payload)
+            self.out.uses_report_ids = True
+        elif tag == _REPORT_COUNT:
+            g.report_count = _unsigned(payload)
+        elif tag == _PUSH:
+            self.stack.append(g.copy())
+        elif tag == _POP:
+            if not self.stack:
+                raise ProtocolError("report descriptor: Pop without Push", reason="bad_descriptor")
+            self.g = self.stack.pop()
+
+    def local_item(self, tag: int, size: int, payload: bytes) -> None:
+        if tag == _USAGE:
+            value = _unsigned(payload)
+            self.usages.append((value >> 16, value & 0xFFFF) if size == 4 else (None, value))
+        elif tag == _USAGE_MIN:
+            self.usage_min = _unsigned(payload)
+        elif tag == _USAGE_MAX:
+            self.usage_max = _unsigned(payload)
+
+    def main_item(self, tag: int, payload: bytes) -> None:
         if tag == _COLLECTION:
-            if depth == 0 and _unsigned(payload) == _COLLECTION_APPLICATION and usages:
-                page, usage = usages[0]
-                out.applications.append((g.usage_page if page is None else page, usage))
-            depth += 1
+            if self.depth == 0 and _unsigned(payload) == _COLLECTION_APPLICATION and self.usages:
+                page, usage = self.usages[0]
+                self.out.applications.append((self.g.usage_page if page is None else page, usage))
+            self.depth += 1
         elif tag == _END_COLLECTION:
-            if depth == 0:
+            if self.depth == 0:
                 raise ProtocolError("report descriptor: End Collection without Collection", reason="bad_descriptor")
-            depth -= 1
+            self.depth -= 1
         elif tag == _INPUT:
-            flags = _unsigned(payload)
-            start = bit_offsets.get(g.report_id, 0)
-            if not flags & _CONSTANT and flags & _VARIABLE:
-                listed = [(g.usage_page if page is None else page, u) for page, u in usages]
-                if usage_min is not None and usage_max is not None:
-                    listed += [(g.usage_page, u) for u in range(usage_min, usage_max + 1)]
-                # A maximum written without room for its sign bit (0x25 0xFF for 255 over a minimum of 0) reads
-                # negative when taken as signed, as the spec says; devices mean it unsigned.
-                lmax = g.logical_max if g.logical_max >= g.logical_min else g.logical_max_unsigned
-                for n in range(g.report_count):
-                    if not listed:
-                        break
-                    page, usage = listed[min(n, len(listed) - 1)]
-                    out.fields.append(InputField(g.report_id, page, usage, start + n * g.report_size,
-                                                 g.report_size, g.logical_min, lmax))
-            bit_offsets[g.report_id] = start + g.report_size * g.report_count
+            self._input(_unsigned(payload))
         # Output and Feature items occupy other reports: nothing to record for reading input.
         if tag in (_INPUT, _OUTPUT, _FEATURE, _COLLECTION, _END_COLLECTION):
-            usages, usage_min, usage_max = [], None, None
-    if depth != 0:
-        raise ProtocolError("report descriptor: a Collection is never closed", reason="bad_descriptor")
-    return out
+            self.usages, self.usage_min, self.usage_max = [], None, None
+
+    def _input(self, flags: int) -> None:
+        g = self.g
+        start = self.bit_offsets.get(g.report_id, 0)
+        if not flags & _CONSTANT and flags & _VARIABLE:
+            listed = [(g.usage_page if page is None else page, u) for page, u in self.usages]
+            if self.usage_min is not None and self.usage_max is not None:
+                listed += [(g.usage_page, u) for u in range(self.usage_min, self.usage_max + 1)]
+            # A maximum written without room for its sign bit (0x25 0xFF for 255 over a minimum of 0) reads
+            # negative when taken as signed, as the spec says; devices mean it unsigned.
+            lmax = g.logical_max if g.logical_max >= g.logical_min else g.logical_max_unsigned
+            for n in range(g.report_count if listed else 0):
+                page, usage = listed[min(n, len(listed) - 1)]
+                self.out.fields.append(InputField(g.report_id, page, usage, start + n * g.report_size,
+                                                  g.report_size, g.logical_min, lmax))
+        self.bit_offsets[g.report_id] = start + g.report_size * g.report_count
