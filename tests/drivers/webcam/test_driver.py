@@ -15,6 +15,7 @@ import zmq
 
 from onmodel.drivers.base import DeviceError
 from onmodel.drivers.host import Host, HostConfig
+from onmodel.drivers.webcam.blendshapes import to_arkit
 from onmodel.drivers.webcam.calibration import NeutralCalibration
 from onmodel.drivers.webcam.driver import (
     CALIBRATION_FRAMES,
@@ -25,7 +26,7 @@ from onmodel.drivers.webcam.driver import (
     parse_source,
 )
 from onmodel.errors import ConfigError
-from onmodel.schema import INDEX, mask_of
+from onmodel.schema import ARKIT_NAMES, INDEX, MEDIAPIPE_NAMES, mask_of
 from onmodel.wire import RawFrame
 from tests.drivers.webcam.helpers import astronaut_video
 
@@ -63,8 +64,12 @@ def test_missing_camera_is_a_device_error():
     assert driver.closed
 
 
-def test_channels_are_mediapipes_51_without_tongue():
-    assert len(WEBCAM_CHANNELS) == 51 and "tongueOut" not in WEBCAM_CHANNELS
+def test_the_driver_claims_exactly_the_channels_the_network_scores():
+    # A channel claimed but never estimated would hold every other source's value of it at 0 in the daemon's merge;
+    # one estimated but not claimed would be lost. The mask must be what the blendshape head fills.
+    filled = to_arkit(np.linspace(0.01, 1.0, len(MEDIAPIPE_NAMES), dtype=np.float32))
+    assert {name for name in ARKIT_NAMES if filled[INDEX[name]] != 0} == set(WebcamDriver.channels)
+    assert mask_of(WebcamDriver.channels) == mask_of([n for n in MEDIAPIPE_NAMES if n in INDEX])
 
 
 def test_video_file_plays_at_its_own_rate_and_reads_the_smile(video):
