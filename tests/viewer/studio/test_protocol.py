@@ -72,5 +72,5 @@ def test_the_id_of_a_refused_message_comes_back_and_oversized_messages_are_not_p
 def test_every_message_type_is_documented() -> None:
     from pathlib import Path
 
-    doc = (Path(__file__).parents[2] / "docs" / "studio.md").read_text()
+    doc = (Path(__file__).parents[3] / "docs" / "studio.md").read_text()
     assert all(f"| `{kind}` |" in doc for kind in SPEC), [k for k in SPEC if f"| `{k}` |" not in doc]

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from studio_helpers import CHROMIUM_ARGS, Studio, chromium_path
+
+from tests.viewer.studio.helpers import CHROMIUM_ARGS, Studio, chromium_path
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
 if chromium_path() is None:

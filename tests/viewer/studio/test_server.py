@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from studio_helpers import ENV, Studio
+
+from tests.viewer.studio.helpers import ENV, Studio
 
 aiohttp = pytest.importorskip("aiohttp")
 

@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
-from studio_helpers import ENV
 
 from onmodel.viewer.studio.launch import FALLBACK_THRESHOLD, natural_threshold
+from tests.viewer.studio.helpers import ENV
 
 URL = re.compile(r"^http://127\.0\.0\.1:\d+/\?token=[\w-]{20,}$")
 
