@@ -275,7 +275,8 @@ function refine() {
   if (!conn.open) return;
   const t0 = performance.now();
   $("refine-info").textContent = "fitting the neighbourhood…";
-  const face = state.frame ? state.frame.corrected : Array.from(state.values);
+  const f = state.frame;  // the face shown: corrected, or raw while comparing
+  const face = f ? (state.compare ? f.raw : f.corrected) : Array.from(state.values);
   conn.request("refine", { face: face.map((v) => Math.min(1, Math.max(0, v))) }).then((r) => {
     showEmbedding(r);
     waiting.drawn.push(["refine", t0]);
