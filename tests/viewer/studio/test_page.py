@@ -308,3 +308,30 @@ def test_the_page_says_the_daemon_is_down_in_words_and_recovers_when_it_returns(
         finally:
             daemon.terminate()
             daemon.wait(timeout=15)
+
+
+def test_keys_compare_projection_undo_and_bookmark_and_a_random_face(page: Any) -> None:
+    move_slider(page, "jawOpen", 0.2)
+    move_slider(page, "jawOpen", 0.6)
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.6) < 1e-4")
+    page.keyboard.press("Space")
+    wait(page, "document.getElementById('face-caption').textContent.startsWith('raw')")
+    page.keyboard.press("Space")
+    wait(page, "document.getElementById('face-caption').textContent.startsWith('corrected')")
+    page.keyboard.press("p")
+    wait(page, "window.studio.state.frame.mode === 'off'")
+    page.keyboard.press("p")
+    wait(page, "window.studio.state.frame.mode === 'project'")
+    page.keyboard.press("z")  # back to before the last drag: jawOpen 0.2
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.2) < 1e-4")
+    n = page.eval_on_selector_all("#bookmarks li", "els => els.length")
+    page.keyboard.press("b")
+    wait(page, f"document.querySelectorAll('#bookmarks li').length === {n + 1}")
+
+    page.click("#random")
+    wait(page, "window.studio.state.driven.size === 52 && window.studio.state.frame.mask.length === 52")
+    values = np.array(page.evaluate("Array.from(window.studio.state.values)"))
+    wait(page, f"Math.abs(window.studio.state.frame.raw[0] - {values[0]}) < 1e-3")
+    frame = page.evaluate("window.studio.state.frame")
+    assert np.abs(np.array(frame["raw"]) - values).max() < 1e-3  # the random face went in as it was
+    assert np.abs(np.array(frame["corrected"]) - values).mean() > 0.05  # and came back snapped towards natural

@@ -164,6 +164,11 @@ def test_sliders_go_through_the_daemon_and_come_back_corrected(studio: Studio) -
             assert frame["corrected"][j] == pytest.approx(0.35, abs=1e-4)  # a pin comes back exactly
             released = await p.request("release")
             assert released["pins"] == {} and released["driven"] == []
+            raw = await p.request("preset", name="raw")
+            assert raw["mode"] == "off"
+            assert (await p.until(lambda m: m["type"] == "status" and m["daemon"].get("preset") == "raw"))
+            unknown = await p.request("preset", name="nonesuch")
+            assert unknown["type"] == "error" and "nonesuch" in unknown["message"]
     run(check())
 
 
