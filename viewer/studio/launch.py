@@ -35,9 +35,10 @@ DEFAULT_PORT = 8770
 FALLBACK_THRESHOLD = 0.5
 
 
-def natural_threshold(model_dir: Path | None, regions: list[str]) -> Any:
-    """The per-region natural threshold from the model's manifest (``natural_threshold``: a number or
-    {region: number}), else :data:`FALLBACK_THRESHOLD`; with where it came from."""
+def natural_threshold(model_dir: Path | None, regions: list[str], daemon_model: str | None = None) -> Any:
+    """Per region, the distance up to which a face counts as natural: the model manifest's calibrated
+    ``projection.natural_band`` where it has one (and it is the model the daemon runs, ``daemon_model`` its version),
+    else :data:`FALLBACK_THRESHOLD`; with where it came from."""
     from onmodel.viewer.studio.server import Threshold
 
     manifest = (model_dir / "manifest.json") if model_dir else \
@@ -47,14 +48,18 @@ def natural_threshold(model_dir: Path | None, regions: list[str]) -> Any:
     except (OSError, ValueError) as err:
         log.warning("cannot read %s (%s): using the fallback threshold", manifest, err)
         data = {}
-    found = data.get("natural_threshold", (data.get("metrics") or {}).get("natural_threshold"))
-    if isinstance(found, dict) and found:
-        return Threshold({r: float(found.get(r, FALLBACK_THRESHOLD)) for r in regions or found},
-                         f"calibrated natural threshold in {manifest}")
-    if isinstance(found, int | float):
-        return Threshold({r: float(found) for r in regions}, f"calibrated natural threshold in {manifest}")
-    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
-                     f"fallback {FALLBACK_THRESHOLD:g} (the model manifest has no calibrated natural threshold)")
+    band = (data.get("projection") or {}).get("natural_band") if isinstance(data, dict) else None
+    names = regions or (list(band) if isinstance(band, dict) else [])
+    sha = str(data.get("weights_sha256", "")) if isinstance(data, dict) else ""
+    if daemon_model and not sha.startswith(daemon_model):
+        return Threshold({r: FALLBACK_THRESHOLD for r in names},
+                         f"fallback {FALLBACK_THRESHOLD:g} (the daemon runs model {daemon_model}, not {manifest}'s; "
+                         "--model DIR names its bundle)")
+    if isinstance(band, dict) and all(isinstance(band.get(r), int | float) for r in names) and names:
+        return Threshold({r: float(band[r]) for r in names}, f"the model's calibrated natural band ({manifest.name}, "
+                                                             "projection.natural_band)")
+    return Threshold({r: FALLBACK_THRESHOLD for r in names},
+                     f"fallback {FALLBACK_THRESHOLD:g} (the model manifest has no calibrated natural band)")
 
 
 def _answers(endpoint: str, message: dict[str, Any], timeout_s: float) -> dict[str, Any] | None:
@@ -136,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     args.refine = args.refine or local_endpoint("refine")
     got, children = ensure_services(args)
     try:
-        asyncio.run(_serve(args, list(got.get("regions") or [])))
+        asyncio.run(_serve(args, list(got.get("regions") or []), got.get("model")))
     finally:
         stop_all(children)
     return 0
@@ -189,14 +194,14 @@ def _listen(host: str, port: int) -> socket.socket:
     return sock
 
 
-async def _serve(args: argparse.Namespace, regions: list[str]) -> None:
+async def _serve(args: argparse.Namespace, regions: list[str], model: str | None) -> None:
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
     from onmodel.viewer.studio.server import Access, Studio, build_app, host_names, new_token
 
     ctx = zmq.asyncio.Context()
     daemon = DaemonLink(args.control, args.input, args.output, ctx)
     refine = RefineLink(args.refine)
-    studio = Studio(daemon, refine, natural_threshold(args.model, regions), None)
+    studio = Studio(daemon, refine, natural_threshold(args.model, regions, model), None)
     runner: web.AppRunner | None = None
     tasks = [asyncio.create_task(loop()) for loop in (studio.frames_loop, studio.keepalive_loop,
                                                       studio.status_loop)]

@@ -25,17 +25,25 @@ def _model_with(tmp_path: Path, **fields: object) -> Path:
     from importlib import resources
 
     manifest = json.loads(resources.files("onmodel.projector").joinpath("models/default/manifest.json").read_text())
+    manifest.pop("projection", None)
     manifest.update(fields)
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
     return tmp_path
 
 
-def test_the_threshold_comes_from_the_manifest_when_it_has_one_else_the_fallback_says_so(tmp_path: Path) -> None:
+def test_the_threshold_comes_from_the_manifests_natural_band_else_the_fallback_says_so(tmp_path: Path) -> None:
     regions = ["top", "bottom"]
-    per_region = natural_threshold(_model_with(tmp_path, natural_threshold={"top": 0.21, "bottom": 0.34}), regions)
-    assert per_region.values == {"top": 0.21, "bottom": 0.34} and "calibrated" in per_region.source
-    one = natural_threshold(_model_with(tmp_path, natural_threshold=0.3), regions)
-    assert one.values == {"top": 0.3, "bottom": 0.3}
+    band = natural_threshold(_model_with(tmp_path, projection={"natural_band": {"top": 0.21, "bottom": 0.34}}),
+                             regions)
+    assert band.values == {"top": 0.21, "bottom": 0.34} and "calibrated natural band" in band.source
+    sha = json.loads((tmp_path / "manifest.json").read_text())["weights_sha256"]
+    assert natural_threshold(tmp_path, regions, daemon_model=sha[:12]).values == band.values
+    other = natural_threshold(tmp_path, regions, daemon_model="0123456789ab")
+    assert other.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD} and "0123456789ab" in other.source
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    lacking = natural_threshold(_model_with(partial, projection={"natural_band": {"top": 0.21}}), regions)
+    assert lacking.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD}
     bare = tmp_path / "bare"
     bare.mkdir()
     fallback = natural_threshold(_model_with(bare), regions)
