@@ -12,12 +12,15 @@ a slow page drops old frames instead of holding up the others. Messages are docs
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
+import hashlib
 import hmac
 import ipaddress
 import json
 import logging
 import math
+import re
 import secrets
 import tempfile
 from collections.abc import Awaitable, Callable
@@ -494,7 +497,17 @@ def _given_token(request: web.Request, access: Access) -> tuple[str | None, bool
     return request.cookies.get(access.cookie), False
 
 
+def content_policy(page: str) -> str:
+    """The Content-Security-Policy: this origin only, plus the page's inline import map by its hash (the one inline
+    script; an injected one would not match)."""
+    maps = re.findall(r'<script type="importmap">(.*?)</script>', page, re.S)
+    hashes = "".join(f" 'sha256-{base64.b64encode(hashlib.sha256(m.encode()).digest()).decode()}'" for m in maps)
+    return f"default-src 'self'; script-src 'self'{hashes}; img-src 'self' data: blob:; frame-ancestors 'none'"
+
+
 def make_middleware(access: Access) -> Any:
+    policy = content_policy((STATIC_DIR / "index.html").read_text())
+
     @web.middleware
     async def guard(request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
                     ) -> web.StreamResponse:
@@ -510,8 +523,7 @@ def make_middleware(access: Access) -> Any:
         if not response.prepared:
             response.headers.setdefault("Referrer-Policy", "no-referrer")  # the token must not leak in a Referer
             response.headers.setdefault("X-Content-Type-Options", "nosniff")
-            response.headers.setdefault("Content-Security-Policy", "default-src 'self'; img-src 'self' data: blob:; "
-                                                                   "frame-ancestors 'none'")
+            response.headers.setdefault("Content-Security-Policy", policy)
             response.headers.setdefault("Cache-Control", "no-store")
         return response
     return guard

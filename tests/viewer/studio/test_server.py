@@ -239,3 +239,16 @@ def test_a_non_loopback_bind_needs_the_explicit_flag() -> None:
     result = subprocess.run([sys.executable, "-m", "onmodel.cli", "studio", "--host", "0.0.0.0", "--no-start"],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "--allow-remote" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_the_content_policy_admits_the_pages_import_map_by_its_hash_and_nothing_else_inline() -> None:
+    import base64
+    import hashlib
+
+    from onmodel.viewer.studio.server import content_policy
+
+    body = '{"imports": {"three": "/static/vendor/three/build/three.module.js"}}'
+    policy = content_policy(f'<head><script type="importmap">{body}</script><script>alert(1)</script></head>')
+    digest = base64.b64encode(hashlib.sha256(body.encode()).digest()).decode()
+    assert f"script-src 'self' 'sha256-{digest}';" in policy and policy.count("sha256-") == 1
+    assert content_policy("<p>no scripts</p>").startswith("default-src 'self'; script-src 'self';")
