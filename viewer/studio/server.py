@@ -49,6 +49,10 @@ STATUS_INTERVAL_S = 1.0
 #: The neighbourhood the Refine button embeds: faces sampled, map cells a side.
 EMBED_SIZE, EMBED_GRID = 30, 48
 PREVIEW_MUSCLES = 5
+#: Requests that wait on the refinement service or the disk: answered from a task of their own, so slider messages
+#: that come after them are not held up (each answer carries its id).
+BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
+                        "bookmark.list", "bookmark.rename", "bookmark.delete"})
 _MODE_NAMES = {Mode.OFF: "off", Mode.PROJECT: "project", Mode.BLEND: "blend", Mode.PINNED: "pinned"}
 
 
@@ -118,6 +122,7 @@ class Studio:
         self._last_input = 0
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
+        self._background: set[asyncio.Task[None]] = set()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -137,7 +142,12 @@ class Studio:
         except MessageError as err:
             page.send(err.reply())
             return
-        await self.answer(page, request, self.handlers[request.type])
+        if request.type in BACKGROUND:  # slow requests run beside the sliders, which must never wait on them
+            task = asyncio.create_task(self.answer(page, request, self.handlers[request.type]))
+            self._background.add(task)
+            task.add_done_callback(self._background.discard)
+        else:
+            await self.answer(page, request, self.handlers[request.type])
 
     async def answer(self, page: Page, r: Request,
                      handler: Callable[[Page, Request], Awaitable[dict[str, Any] | None]]) -> None:

@@ -215,7 +215,11 @@ def test_refinement_embeds_decodes_and_previews_through_the_service(studio: Stud
             assert (await p.request("decode", point=[0, 0]))["code"] == "no_embedding"
             await p.frame_after(await p.send("set", values={"jawOpen": 0.5, "mouthSmileLeft": 0.6,
                                                             "mouthSmileRight": 0.6}))
-            e = await p.request("refine")
+            refine_id = await p.send("refine")
+            set_id = await p.send("set", values={"browInnerUp": 0.2})
+            first = await p.until(lambda m: m.get("id") == refine_id or (m["type"] == "frame" and m["input"] >= set_id))
+            assert first["type"] == "frame", "a slider waited for the refinement to finish"
+            e = await p.answer(refine_id)
             assert e["type"] == "reply", e
             n = e["grid"]
             assert len(e["map"]["distance"]) == n and len(e["map"]["distance"][0]) == n and e["samples"]
