@@ -68,6 +68,7 @@ export class RefineMap {
   }
 
   drawScale(min, max) {
+    this.scale.hidden = false;
     const ctx = this.scale.getContext("2d"), W = this.scale.width;
     ctx.clearRect(0, 0, W, this.scale.height);
     for (let x = 0; x < W; x++) {
