@@ -211,7 +211,7 @@ def _up(args: argparse.Namespace) -> int:
                   "Ctrl-C stops", flush=True)
             driver = spawn(["drive", *driver_args])
             if not args.no_studio:
-                studio = _start_studio(args.studio_port, control, reach)
+                studio = _start_studio(args.studio_port, args.model, control, reach)
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
                 stop_child(driver, "webcam driver")
@@ -232,10 +232,10 @@ def _up(args: argparse.Namespace) -> int:
     return 0 if all(c in (0, -15) for c in codes) else 1
 
 
-def _start_studio(port: int, control: str, reach: dict[str, str]) -> subprocess.Popen[bytes]:
+def _start_studio(port: int, model: str | None, control: str, reach: dict[str, str]) -> subprocess.Popen[bytes]:
     """``onmodel studio`` on this daemon; its lines (the URL among them) are printed as they come, each on its own."""
     studio = spawn(["studio", "--port", str(port), "--control", control, "--input", reach["input"], "--output",
-                    reach["output"]], stdout=subprocess.PIPE)
+                    reach["output"], *(["--model", model] if model else [])], stdout=subprocess.PIPE)
 
     def relay() -> None:  # a thread: the studio takes a few seconds to start the refinement service
         tty = sys.stdout.isatty()
