@@ -195,8 +195,10 @@ def _listen(host: str, port: int) -> socket.socket:
 
 
 async def _serve(args: argparse.Namespace, regions: list[str], model: str | None) -> None:
+    from onmodel.viewer.studio.access import Access, host_names, new_token
+    from onmodel.viewer.studio.app import build_app
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
-    from onmodel.viewer.studio.server import Access, Studio, build_app, host_names, new_token
+    from onmodel.viewer.studio.server import Studio
 
     ctx = zmq.asyncio.Context()
     daemon = DaemonLink(args.control, args.input, args.output, ctx)

@@ -1,27 +1,16 @@
-"""The studio's web server: the page, its static files, ``/bookmarks.csv`` and the WebSocket at ``/ws`` (aiohttp).
+"""What every studio page shares, and the answers to the page's messages (docs/studio.md).
 
-Every request needs the run's token (``?token=``, an ``Authorization: token …`` header, or the cookie the first
-request with it sets, as Jupyter does); without it the answer is 403. The WebSocket also checks ``Origin`` against
-the server's own origins, so a page from another site in the same browser can neither drive the face nor read it.
-
-:class:`Studio` holds what all pages share — the sliders the user set, the pins, the live embedding — and talks to
-the daemon and the refinement service through :mod:`.links`; each page is one :class:`Page` with its own sender, so
-a slow page drops old frames instead of holding up the others. Messages are docs/studio.md's.
+:class:`Studio` holds the sliders the user set, the pins and the live embedding, and talks to the daemon and the
+refinement service through :mod:`.links`; each page is one :class:`Page` with its own sender, so a slow page drops old
+frames instead of holding up the others. The routes are :mod:`.app`'s, the token and origin rules :mod:`.access`'s.
 """
 
 from __future__ import annotations
 
 import asyncio
-import base64
-import contextlib
-import hashlib
-import hmac
-import ipaddress
 import json
 import logging
 import math
-import re
-import secrets
 import tempfile
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -29,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from aiohttp import WSMsgType, web
+from aiohttp import web
 
 from onmodel.errors import OnmodelError
 from onmodel.paths import bundled_takes
@@ -456,134 +445,3 @@ class Studio:
 
         db = f" {shlex.quote(self.bookmarks_db)}" if self.bookmarks_db else ""
         return f"onmodel train -o my-model --with-bookmarks{db} && onmodel ctl reload my-model"
-
-
-# --- HTTP: the token, the origin, the routes
-@dataclass(frozen=True)
-class Access:
-    """Who may talk to this server: the token, and the host:port names that are ours (for Host and Origin)."""
-
-    token: str
-    port: int
-    hosts: frozenset[str]
-    check_host: bool
-
-    @property
-    def cookie(self) -> str:
-        return f"onmodel-studio-{self.port}"  # cookies ignore ports: one name per server, so two never clash
-
-    def origins(self) -> frozenset[str]:
-        return frozenset(f"http://{h}" for h in self.hosts)
-
-
-def host_names(host: str, port: int) -> frozenset[str]:
-    """``host:port`` spellings a browser may use for this server."""
-    names = {f"{host}:{port}" if ":" not in host else f"[{host}]:{port}"}
-    if _is_loopback(host):
-        names |= {f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"}
-    return frozenset(names)
-
-
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def new_token() -> str:
-    return secrets.token_urlsafe(24)
-
-
-def _given_token(request: web.Request, access: Access) -> tuple[str | None, bool]:
-    """The token the request carries and whether it came in the URL (then the cookie is set)."""
-    if "token" in request.query:
-        return request.query["token"], True
-    auth = request.headers.get("Authorization", "")
-    if auth.lower().startswith("token "):
-        return auth[6:].strip(), False
-    return request.cookies.get(access.cookie), False
-
-
-def content_policy(page: str) -> str:
-    """The Content-Security-Policy: this origin only, plus the page's inline import map by its hash (the one inline
-    script; an injected one would not match)."""
-    maps = re.findall(r'<script type="importmap">(.*?)</script>', page, re.S)
-    hashes = "".join(f" 'sha256-{base64.b64encode(hashlib.sha256(m.encode()).digest()).decode()}'" for m in maps)
-    return f"default-src 'self'; script-src 'self'{hashes}; img-src 'self' data: blob:; frame-ancestors 'none'"
-
-
-def make_middleware(access: Access) -> Any:
-    policy = content_policy((STATIC_DIR / "index.html").read_text())
-
-    @web.middleware
-    async def guard(request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
-                    ) -> web.StreamResponse:
-        if access.check_host and request.host not in access.hosts:
-            return web.Response(status=403, text=f"403: unknown host {request.host!r}")
-        token, in_url = _given_token(request, access)
-        if token is None or not hmac.compare_digest(token.encode(), access.token.encode()):
-            return web.Response(status=403, text="403: the studio needs its token: open the URL `onmodel studio` "
-                                                 "printed (http://127.0.0.1:PORT/?token=...)")
-        response = await handler(request)
-        if in_url and not response.prepared:
-            response.set_cookie(access.cookie, access.token, httponly=True, samesite="Strict", path="/")
-        if not response.prepared:
-            response.headers.setdefault("Referrer-Policy", "no-referrer")  # the token must not leak in a Referer
-            response.headers.setdefault("X-Content-Type-Options", "nosniff")
-            response.headers.setdefault("Content-Security-Policy", policy)
-            response.headers.setdefault("Cache-Control", "no-store")
-        return response
-    return guard
-
-
-def build_app(studio: Studio, access: Access) -> web.Application:
-    app = web.Application(middlewares=[make_middleware(access)], client_max_size=64 * 1024)
-
-    async def index(request: web.Request) -> web.StreamResponse:
-        return web.FileResponse(STATIC_DIR / "index.html")
-
-    async def bookmarks_csv(request: web.Request) -> web.StreamResponse:
-        try:
-            data = await studio.bookmarks_csv()
-        except (ServiceDown, Refused, MessageError) as err:
-            return web.Response(status=503 if isinstance(err, ServiceDown) else 404, text=str(err))
-        return web.Response(body=data, content_type="text/csv",
-                            headers={"Content-Disposition": 'attachment; filename="bookmarks.csv"'})
-
-    async def websocket(request: web.Request) -> web.StreamResponse:
-        origin = request.headers.get("Origin")
-        if origin is not None and origin not in access.origins():
-            log.warning("refused a WebSocket from origin %r", origin)
-            return web.Response(status=403, text=f"403: WebSocket from a foreign origin {origin!r}")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=256 * 1024)
-        await ws.prepare(request)
-        page = Page(ws)
-        studio.pages.add(page)
-        pump = asyncio.create_task(page.pump())
-        page.send(studio.hello())
-        if studio.status["refine"]["up"]:
-            with contextlib.suppress(ServiceDown, Refused):
-                page.send({"type": "bookmarks", "bookmarks": await studio.bookmarks()})
-        try:
-            async for msg in ws:
-                if msg.type == WSMsgType.TEXT:
-                    await studio.handle(page, msg.data)
-                elif msg.type == WSMsgType.BINARY:
-                    page.send(error_message("bad_json", "binary messages are not part of the protocol; send JSON "
-                                                        "text"))
-        finally:
-            studio.pages.discard(page)
-            page.wake.set()
-            pump.cancel()
-            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
-                await pump
-        return ws
-
-    app.router.add_get("/", index)
-    app.router.add_get("/bookmarks.csv", bookmarks_csv)
-    app.router.add_get("/ws", websocket)
-    app.router.add_static("/static", STATIC_DIR, follow_symlinks=False)
-    return app

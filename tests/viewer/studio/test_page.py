@@ -35,17 +35,6 @@ TIMEOUT_MS = 30_000
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("studio")
-
-
-@pytest.fixture(scope="module")
-def studio(folder: Path) -> Iterator[Studio]:
-    with Studio(folder) as s:
-        yield s
-
-
-@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     with playwright_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
@@ -190,8 +179,8 @@ def test_a_replay_driving_the_daemon_moves_face_and_bars_without_page_input(page
         replay.wait(timeout=10)
 
 
-def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser: Any, folder: Path) -> None:
-    with Studio(folder) as studio:
+def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser: Any, tmp_path: Path) -> None:
+    with Studio(tmp_path) as studio:
         page = open_page(browser, studio)
         move_slider(page, "jawOpen", 0.5)
         move_slider(page, "mouthSmileLeft", 0.6)
@@ -226,7 +215,7 @@ def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser
                                "'keeper')")
         assert "--with-bookmarks" in page.inner_text("#train-command")
         page.context.close()
-    with Studio(folder) as studio:  # a new server (and token), daemon and refinement service; the same store
+    with Studio(tmp_path) as studio:  # a new server (and token), daemon and refinement service; the same store
         page = open_page(browser, studio)
         wait(page, "[...document.querySelectorAll('#bookmarks .bname')].some(e => e.textContent === "
                                "'keeper')")
