@@ -148,7 +148,8 @@ def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> 
 def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]:
     """Seconds from spawning ``onmodel daemon`` to its first control reply (what a systemd restart costs, plus
     RestartSec), each start binding over the socket files the previous one left."""
-    from onmodel.daemon.client import ControlClient, DaemonUnreachable
+    from onmodel.daemon.client import ControlClient
+    from onmodel.errors import RequestTimeout
 
     inp, out, ctl = (f"ipc://{tmp}/st-{n}" for n in ("in", "out", "ctl"))
     cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
@@ -162,7 +163,7 @@ def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]
                 try:
                     c.request("ping", timeout_s=0.05)
                     break
-                except DaemonUnreachable:
+                except RequestTimeout:
                     continue
         times.append(time.monotonic() - t0)
         daemon.kill()  # like a crash: stale ipc files stay behind for the next start

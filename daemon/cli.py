@@ -5,14 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
 
+from onmodel import rpc
 from onmodel.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -139,22 +136,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
     return c.validate()
 
 
-@contextmanager
-def signals_to(stop: threading.Event, reload: threading.Event | None = None) -> Iterator[None]:
-    """SIGTERM/SIGINT set ``stop``, SIGHUP sets ``reload``; handlers do nothing else. Restored afterwards."""
-    wanted = {signal.SIGTERM: stop, signal.SIGINT: stop}
-    if reload is not None:
-        wanted[signal.SIGHUP] = reload
-    previous = {sig: signal.signal(sig, lambda *_, e=event: e.set()) for sig, event in wanted.items()}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def _daemon(args: argparse.Namespace) -> int:
     from onmodel.daemon.service import DaemonService
+    from onmodel.signals import signals_to
 
     logging.getLogger("onmodel").setLevel(args.log_level.upper())
     config = config_from_args(args)
@@ -196,7 +180,7 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
                      "gamepad's Y/X do); a name applies that preset (`onmodel ctl get` lists them)")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
     r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
-    raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"cmd\": \"mode:toggle\"}'")
+    raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"op\": \"mode:toggle\"}'")
     raw.add_argument("request")
     p.set_defaults(func=_ctl)
 
@@ -205,26 +189,26 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     """The JSON request that ``onmodel ctl`` arguments stand for."""
     cmd = args.ctl_command
     if cmd in ("ping", "get", "stats"):
-        return {"cmd": cmd}
+        return rpc.request(cmd)
     if cmd == "mode":
         if args.mode == "toggle":
-            return {"cmd": "mode:toggle"}
-        return {"cmd": "set_mode", "mode": args.mode, **({} if args.alpha is None else {"alpha": args.alpha})}
+            return rpc.request("mode:toggle")
+        return rpc.request("set_mode", mode=args.mode, **({} if args.alpha is None else {"alpha": args.alpha}))
     if cmd == "pin":
-        return {"cmd": "set_pins", "pins": _pairs(args.pins, "pin", float)}
+        return rpc.request("set_pins", pins=_pairs(args.pins, "pin", float))
     if cmd == "smoothing":
         fields = {k: getattr(args, k) for k in ("enabled", "stage", "min_cutoff", "beta", "d_cutoff")}
-        return {"cmd": "set_smoothing", **{k: v for k, v in fields.items() if v is not None}}
+        return rpc.request("set_smoothing", **{k: v for k, v in fields.items() if v is not None})
     if cmd == "preset":
-        return {"cmd": f"preset:{args.preset}"}
+        return rpc.request(f"preset:{args.preset}")
     if cmd == "reload":
-        return {"cmd": "reload", **({"model": args.model} if args.model else {})}
+        return rpc.request("reload", **({"model": args.model} if args.model else {}))
     try:
         request = json.loads(args.request)
     except json.JSONDecodeError as err:
         raise ConfigError(f"not JSON: {err}") from None
-    if not isinstance(request, dict) or "cmd" not in request:
-        raise ConfigError('a request is a JSON object with "cmd"')
+    if not isinstance(request, dict) or not {rpc.REQUEST_KEY, rpc.LEGACY_REQUEST_KEY} & request.keys():
+        raise ConfigError(f'a request is a JSON object with "{rpc.REQUEST_KEY}", e.g. \'{{"op": "stats"}}\'')
     return request
 
 
@@ -234,16 +218,17 @@ def _ctl(args: argparse.Namespace) -> int:
 
     request = ctl_request(args)
     with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout) as client:
-        reply = client.request(request.pop("cmd"), **request)
+        reply = client.send(request)
     if args.json:
         print(json.dumps(reply, indent=2))
-    elif not reply.get("ok"):
-        print(f"error: {reply.get('error')}", file=sys.stderr)
+    elif not isinstance(reply, dict) or not reply.get("ok"):
+        err = reply.get("error") if isinstance(reply, dict) else reply
+        print(f"error: {err.get('message', err) if isinstance(err, dict) else err}", file=sys.stderr)
     elif args.ctl_command == "stats":
         print(format_stats(reply))
     else:
-        print(json.dumps({k: v for k, v in reply.items() if k != "ok"}, indent=2))
-    return 0 if reply.get("ok") else 1
+        print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "version")}, indent=2))
+    return 0 if isinstance(reply, dict) and reply.get("ok") else 1
 
 
 def format_stats(s: dict[str, Any]) -> str:

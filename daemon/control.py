@@ -1,25 +1,27 @@
-"""The control channel's requests: JSON objects in, JSON objects out (docs/protocol.md, "Control channel").
+"""The control channel's operations (docs/protocol.md, "Control channel") behind the core request/reply layer.
 
-Every request is ``{"cmd": NAME, ...}``; every reply has ``"ok"``: true with the result, or false with ``"error"``.
-Bad requests get an error reply, never an exception: the daemon keeps serving whatever it is sent.
+Requests and replies are :mod:`onmodel.rpc`'s: ``{"op": NAME, ...}`` in, ``{"ok": true, ...}`` or
+``{"ok": false, "error": {"code", "message", "field"}}`` out. Bad requests get an error reply, never an exception:
+the daemon keeps serving whatever it is sent.
 """
 
 from __future__ import annotations
 
 import functools
-import json
 import logging
-from collections.abc import Callable
 from typing import Any, Protocol
 
-from onmodel import __version__
+from onmodel import __version__, rpc
 from onmodel.daemon.config import PresetConfig, default_presets
 from onmodel.daemon.filter import FrameFilter
-from onmodel.errors import OnmodelError
+from onmodel.errors import OnmodelError, RequestError
 
 log = logging.getLogger(__name__)
 
 Reply = dict[str, Any]
+#: Control requests are a few hundred bytes; larger ones are answered ``too_large`` unparsed (the socket cuts a
+#: peer off past service.SOCKET_MAX_MESSAGE_BYTES, above this).
+MAX_REQUEST_BYTES = 16 * 1024
 
 
 class Controlled(Protocol):
@@ -35,26 +37,16 @@ class Controlled(Protocol):
         """Start loading a model in the background; the service replies once it is swapped in (or failed)."""
 
 
-class ControlError(ValueError):
-    """A request that cannot be honoured; its message goes back as the reply's error."""
+class ControlError(RequestError):
+    """A control request the daemon refuses (code ``bad_argument`` unless given)."""
 
-
-def decode_request(data: bytes) -> dict[str, Any]:
-    try:
-        request = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ControlError(f"request is not JSON: {err}") from None
-    if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
-        raise ControlError('request must be a JSON object with a string "cmd", e.g. {"cmd": "stats"}')
-    return request
-
-
-def encode_reply(reply: Reply) -> bytes:
-    return json.dumps(reply, allow_nan=False, default=str).encode()
+    def __init__(self, message: str, field: str | None = None, code: str = "bad_argument") -> None:
+        super().__init__(code, message, field)
 
 
 class ControlHandler:
-    """Dispatches decoded requests to the service. ``handle`` returns None when the reply comes later (reload).
+    """The daemon's operations as an :class:`onmodel.rpc.Dispatcher`. ``handle`` returns None when the reply comes
+    later (reload: :meth:`onmodel.rpc.Dispatcher.deferred_reply` sends it).
 
     ``presets`` (default: the built-in list) are what ``preset:next``, ``preset:prev`` and ``preset:NAME`` apply.
     """
@@ -65,8 +57,8 @@ class ControlHandler:
         self._presets = default_presets() if presets is None else list(presets)
         # where next/prev step from: the preset the starting settings are, if any
         self._position = next((i for i, p in enumerate(self._presets) if self._matches(p)), None)
-        self._commands: dict[str, Callable[[dict[str, Any]], Reply | None]] = {
-            "ping": lambda r: {"version": __version__, "model": self.target.filter.manifold.version},
+        self._commands: dict[str, rpc.Handler] = {
+            "ping": lambda r: {"onmodel": __version__, "model": self.target.filter.manifold.version},
             "get": lambda r: {**self._state(), **self.target.info()},
             "stats": lambda r: {**self.target.stats(), "preset": self._current_preset()},
             "set_mode": self._set_mode,
@@ -86,35 +78,23 @@ class ControlHandler:
         for i, preset in enumerate(self._presets):
             self._commands[f"preset:{preset.name}"] = functools.partial(self._preset_command, i)
 
+        self.rpc = rpc.Dispatcher("control", self._commands, refusals=(OnmodelError, ValueError, TypeError),
+                                  unknown=self._unknown, max_request_bytes=MAX_REQUEST_BYTES)
+
     def handle_bytes(self, data: bytes) -> bytes | None:
         """The encoded reply to one raw request (None: the reply comes later)."""
-        try:
-            request = decode_request(data)
-        except ControlError as err:
-            return encode_reply({"ok": False, "error": str(err)})
-        reply = self.handle(request)
-        return None if reply is None else encode_reply(reply)
+        return self.rpc.handle_bytes(data)
 
-    def handle(self, request: dict[str, Any]) -> Reply | None:
-        cmd = request["cmd"]
-        action = self._commands.get(cmd)
-        if action is None and cmd.startswith("preset:"):
-            return {"ok": False, "error": f"unknown preset {cmd[7:]!r} (known: next, prev, "
-                                          f"{', '.join(p.name for p in self._presets) or 'none configured'})"}
-        if action is None:
-            return {"ok": False, "error": f"unknown command {cmd!r} (known: {', '.join(sorted(self._commands))})"}
-        try:
-            result = action(request)
-        except (ControlError, OnmodelError, ValueError, TypeError) as err:
-            log.info("control: %s refused: %s", cmd, err)
-            return {"ok": False, "error": str(err)}
-        except Exception as err:  # a bug of ours must not take the daemon down with it: report it, keep serving
-            log.exception("control: %s failed", cmd)
-            return {"ok": False, "error": f"internal error: {err!r}"}
-        if result is None:
-            return None
-        log.debug("control: %s -> ok", cmd)
-        return {"ok": True, **result}
+    def handle(self, request: Any) -> Reply | None:
+        """The reply to one decoded request (None: the reply comes later)."""
+        return self.rpc.handle(request)
+
+    def _unknown(self, op: str) -> RequestError | None:
+        if op.startswith("preset:"):
+            return ControlError(f"unknown preset {op[7:]!r} (known: next, prev, "
+                                f"{', '.join(p.name for p in self._presets) or 'none configured'})", "op",
+                                code="unknown_preset")
+        return None
 
     def _mode_command(self, mode: str, request: dict[str, Any]) -> Reply:
         return self._apply_mode(mode)
@@ -132,19 +112,19 @@ class ControlHandler:
     def _set_mode(self, r: dict[str, Any]) -> Reply:
         mode = r.get("mode")
         if not isinstance(mode, str):
-            raise ControlError('set_mode needs "mode": one of off, project, blend, pinned')
+            raise ControlError('set_mode needs "mode": one of off, project, blend, pinned', "mode")
         return self._apply_mode(mode, r.get("alpha"))
 
     def _set_pins(self, r: dict[str, Any]) -> Reply:
         pins = r.get("pins")
         if not isinstance(pins, dict):
-            raise ControlError('set_pins needs "pins": {arkit_name: value}, e.g. {"jawOpen": 0.3} ({} clears)')
+            raise ControlError('set_pins needs "pins": {arkit_name: value}, e.g. {"jawOpen": 0.3} ({} clears)', "pins")
         self.target.filter.set_pins(pins)
         log.info("pins set: %s", pins or "none")
         return self._state()
 
     def _set_smoothing(self, r: dict[str, Any]) -> Reply:
-        return self._smoothing(**{k: v for k, v in r.items() if k != "cmd"})
+        return self._smoothing(**rpc.fields(r))
 
     def _smoothing(self, **changes: Any) -> Reply:
         self.target.filter.set_smoothing(**changes)
@@ -189,6 +169,7 @@ class ControlHandler:
     def _reload(self, r: dict[str, Any]) -> None:
         model = r.get("model")
         if model is not None and not isinstance(model, str):
-            raise ControlError('reload: "model" must be a directory path (omit it to reload the current model)')
+            raise ControlError('reload: "model" must be a directory path (omit it to reload the current model)',
+                               "model")
         self.target.request_reload(model)
         return None

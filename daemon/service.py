@@ -27,7 +27,7 @@ import numpy as np
 import zmq
 
 from onmodel.daemon.config import DaemonConfig
-from onmodel.daemon.control import ControlHandler, encode_reply
+from onmodel.daemon.control import ControlError, ControlHandler
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
 from onmodel.daemon.merge import Merger
@@ -313,7 +313,7 @@ class DaemonService:
     def request_reload(self, model: str | None) -> None:
         """Load ``model`` (default: the configured one) in a background thread; swapped in between frames."""
         if self._loading is not None:
-            raise ValueError("a reload is already in progress")
+            raise ControlError("a reload is already in progress", code="busy")
         path = model if model is not None else self.config.model
 
         def load() -> None:
@@ -339,13 +339,13 @@ class DaemonService:
         if isinstance(loaded, Manifold):
             self.osc.set_regions(len(loaded.regions))
             log.info("model reloaded: %s -> %s", old, loaded.version)
-            reply: dict[str, Any] = {"ok": True, "model": loaded.version, "previous": old}
+            reply: dict[str, Any] | ControlError = {"model": loaded.version, "previous": old}
         else:
             log.error("model reload failed, still serving %s: %s", old, loaded)
-            reply = {"ok": False, "error": f"reload failed: {loaded}", "model": old}
+            reply = ControlError(f"reload failed, still serving {old}: {loaded}", "model", code="reload_failed")
         if self._reply_pending:
             ctl = self._sockets["control"]
-            ctl.send(encode_reply(reply))
+            ctl.send(self.control.rpc.deferred_reply(reply))
             self._reply_pending = False
             self._poller.register(ctl, zmq.POLLIN)
 

@@ -32,11 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
+from onmodel.daemon.client import ControlClient
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
-from onmodel.errors import ConfigError, DeviceError
+from onmodel.errors import ConfigError, DeviceError, RequestTimeout
 from onmodel.paths import bundled_takes
+from onmodel.subscriber import FrameSubscriber
 
 log = logging.getLogger(__name__)
 
@@ -204,13 +205,13 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
                               "port is in use, `onmodel up --no-tcp` binds ipc paths only)")
         try:
             return client.request("ping", timeout_s=0.5)
-        except DaemonUnreachable:
+        except RequestTimeout:
             continue
     raise DeviceError(f"the daemon did not answer within {timeout_s:g} s")
 
 
 def _up(args: argparse.Namespace) -> int:
-    from onmodel.daemon.cli import signals_to
+    from onmodel.signals import signals_to
 
     plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
     control = connect_to(plan["control"])
@@ -220,7 +221,7 @@ def _up(args: argparse.Namespace) -> int:
     with ControlClient(control, timeout_s=0.3) as probe:
         try:
             probe.request("ping")
-        except DaemonUnreachable:
+        except RequestTimeout:
             pass
         else:
             raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
@@ -262,7 +263,7 @@ def _up(args: argparse.Namespace) -> int:
             codes = [_stop(driver, "driver")] if driver is not None else []
             try:
                 final = client.request("stats", timeout_s=1.0) if daemon.poll() is None else None
-            except DaemonUnreachable:
+            except RequestTimeout:
                 final = None
             client.close()
             codes.append(_stop(daemon, "daemon"))
@@ -288,7 +289,7 @@ def _frames_arrive(client: ControlClient, driver: subprocess.Popen[bytes], stop:
         try:
             if client.request("stats", timeout_s=0.5)["frames_in"] > 0:
                 return True
-        except DaemonUnreachable:
+        except RequestTimeout:
             return False
         time.sleep(0.2)
     return stop.is_set()
@@ -309,7 +310,7 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
                 which = "daemon" if daemon.poll() is not None else "driver"
                 print(f"\nonmodel up: the {which} exited unexpectedly", file=sys.stderr)
                 break
-            frame = sub.recv(timeout_s=0.05)
+            frame = sub.next(timeout_s=0.05)
             if frame is not None:
                 t = time.time_ns()
                 window.add(frame, t)
@@ -317,7 +318,7 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
             if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
                 try:
                     rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
-                except DaemonUnreachable:
+                except RequestTimeout:
                     rate_in = float("nan")
                 text = window.line(now - last, rate_in)
                 print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)

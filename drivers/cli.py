@@ -9,14 +9,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
 from onmodel.errors import ConfigError
+from onmodel.signals import signals_to
 
 if TYPE_CHECKING:
     from onmodel.drivers.base import Driver
@@ -104,20 +102,9 @@ def _host(name: str, driver: Driver, opts: argparse.Namespace) -> int:
     except ValueError as err:
         raise ConfigError(str(err)) from err
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with signals_to(stop):
         Host(driver, config).run(stop)
     return 0
-
-
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGTERM and SIGINT set ``stop`` (and do nothing else); the previous handlers come back afterwards."""
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _print_list(infos: list[DriverInfo]) -> None:

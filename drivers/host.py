@@ -29,8 +29,9 @@ import zmq
 import zmq.auth
 from zmq.utils.monitor import recv_monitor_message
 
+from onmodel import rpc
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.errors import ConfigError, DeviceError
+from onmodel.errors import ConfigError, DeviceError, RequestError, RequestTimeout
 from onmodel.net import JsonRequester
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
 from onmodel.wire import SOURCE_ID_BYTES, RawFrame
@@ -120,7 +121,7 @@ def default_source_id(driver_name: str, pid: int) -> str:
 
 def control_request(command: str) -> dict[str, object]:
     """The JSON control request for a device command such as ``"mode:toggle"`` (docs/protocol.md)."""
-    return {"cmd": command}
+    return rpc.request(command)
 
 
 class ControlForwarder:
@@ -152,12 +153,11 @@ class ControlForwarder:
             while (command := self._queue.get()) is not None:
                 try:
                     reply = req.request(control_request(command))
-                except ValueError:
-                    log.warning("control: reply to %r is not JSON", command)
+                except RequestError as err:
+                    log.warning("control: reply to %r: %s", command, err)
                     continue
-                if reply is None:
-                    log.warning("control: no reply from %s within %d ms; command %r lost", self._endpoint,
-                                self._timeout_ms, command)
+                except RequestTimeout as err:
+                    log.warning("control: %s; command %r lost", err, command)
                     continue
                 self._stats.commands_sent += 1
                 if isinstance(reply, dict) and reply.get("ok") is False:

@@ -43,3 +43,16 @@ class DeviceError(OnmodelError, OSError):
 
 class SecurityError(OnmodelError, PermissionError):
     """A request would expose a socket without the protection it needs (e.g. a plaintext non-loopback bind)."""
+
+
+class RequestError(OnmodelError, ValueError):
+    """A request a service refuses (or a client was refused): ``code`` is a protocol error code (docs/protocol.md,
+    "Requests and replies"), ``field`` the request field at fault, if one is."""
+
+    def __init__(self, code: str, message: str, field: str | None = None) -> None:
+        self.code, self.message, self.field = code, message, field
+        super().__init__(message)
+
+
+class RequestTimeout(OnmodelError, TimeoutError):
+    """No reply to a request in time; every onmodel client raises this one (catch it as a TimeoutError too)."""

@@ -1,7 +1,8 @@
 """ZeroMQ helpers every onmodel process shares: the loopback rule for binds, and a JSON REQ client.
 
 The daemon's control channel, the refinement service and the driver host's command forwarding all speak JSON over
-REQ/REP; this is the one client side of that, so timeouts behave the same everywhere.
+REQ/REP (:mod:`onmodel.rpc`); this is the one client side of that, so timeouts behave the same everywhere: no reply
+in time raises :class:`~onmodel.errors.RequestTimeout`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 import zmq
 
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, RequestError, RequestTimeout
 
 
 def is_local(endpoint: str) -> bool:
@@ -49,18 +50,20 @@ class JsonRequester:
 
     REQ is lock-step: a socket whose reply never came cannot send again, so a timed-out exchange closes it and the
     next one opens a fresh socket. ``configure`` is applied to each new socket before it connects (e.g. CURVE keys).
+    ``peer`` names what answers there and ``hint`` what to check, for the timeout's message.
     """
 
     def __init__(self, endpoint: str, timeout_s: float, context: zmq.Context | None = None,
-                 configure: Callable[[zmq.Socket], None] | None = None) -> None:
-        self.endpoint = endpoint
+                 configure: Callable[[zmq.Socket], None] | None = None, *, peer: str = "the service",
+                 hint: str = "") -> None:
+        self.endpoint, self.peer, self.hint = endpoint, peer, hint
         self.timeout_s = timeout_s
         self._ctx = context or zmq.Context.instance()
         self._configure = configure
         self._sock: zmq.Socket | None = None
 
-    def exchange(self, data: bytes, timeout_s: float | None = None) -> bytes | None:
-        """Send ``data`` and return the reply's bytes, or None when none came within the timeout."""
+    def exchange(self, data: bytes, timeout_s: float | None = None) -> bytes:
+        """Send ``data`` and return the reply's bytes; RequestTimeout when none came within the timeout."""
         if self._sock is None:
             self._sock = self._ctx.socket(zmq.REQ)
             self._sock.setsockopt(zmq.LINGER, 0)
@@ -71,13 +74,22 @@ class JsonRequester:
         timeout = self.timeout_s if timeout_s is None else timeout_s
         if not self._sock.poll(int(timeout * 1000), zmq.POLLIN):
             self.close()
-            return None
+            raise RequestTimeout(f"no reply from {self.peer} at {self.endpoint} within {timeout * 1000:.0f} ms"
+                                 + (f" ({self.hint})" if self.hint else ""))
         return self._sock.recv()
 
     def request(self, message: dict[str, Any], timeout_s: float | None = None) -> Any:
-        """Send ``message`` as JSON; the decoded reply, or None on timeout. ValueError if the reply is not JSON."""
-        reply = self.exchange(json.dumps(message).encode(), timeout_s)
-        return None if reply is None else json.loads(reply)
+        """Send ``message`` as JSON and return the decoded reply. RequestTimeout when none came in time;
+        RequestError (code ``bad_reply``) when the reply is not JSON."""
+        return self.request_bytes(json.dumps(message).encode(), timeout_s)
+
+    def request_bytes(self, data: bytes, timeout_s: float | None = None) -> Any:
+        """As :meth:`request`, for a message already encoded (or deliberately malformed, in tests and tools)."""
+        reply = self.exchange(data, timeout_s)
+        try:
+            return json.loads(reply)
+        except (UnicodeDecodeError, ValueError, RecursionError) as err:
+            raise RequestError("bad_reply", f"the reply from {self.endpoint} is not JSON: {err}") from None
 
     def close(self) -> None:
         """Close the socket; safe to call twice."""

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Any
 
 from onmodel.errors import SecurityError
+from onmodel.signals import signals_to
 
 log = logging.getLogger(__name__)
 
@@ -73,15 +73,14 @@ def _serve(args: argparse.Namespace) -> int:
                             f"tcp:// address only")
     service = open_service(args.model, args.db, max_embeddings=args.max_embeddings)
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())  # the loop notices within one poll; no work in the handler
 
     def ready(bound: str) -> None:
         print(f"refine: serving on {bound} (model {service.manifold.version}, bookmarks {service.store.path})",
               flush=True)
 
     try:
-        serve(service, endpoint, stop, ready=ready)
+        with signals_to(stop):  # the loop notices within one poll
+            serve(service, endpoint, stop, ready=ready)
     finally:
         service.store.close()
     return 0

@@ -8,35 +8,31 @@
         rc.bookmark_add(embedding=e["embedding"], name="softer smile")
 
 Replies are the protocol's JSON objects (docs/protocol.md, "Refinement service") as dicts. An error reply raises
-:class:`RefineServiceError` with its ``code``; no reply within ``timeout`` raises :class:`RefineTimeout`, after which
-the client opens a fresh socket (a REQ socket that missed its reply cannot send again).
+:class:`RefineServiceError` (a :class:`~onmodel.errors.RequestError`) with its ``code``; no reply within ``timeout``
+raises :class:`~onmodel.errors.RequestTimeout`, after which the client opens a fresh socket (a REQ socket that missed
+its reply cannot send again).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from onmodel.errors import OnmodelError
+from onmodel import rpc
+from onmodel.errors import RequestError
 from onmodel.net import JsonRequester
 
 log = logging.getLogger(__name__)
 
 
-class RefineServiceError(OnmodelError, RuntimeError):
+class RefineServiceError(RequestError):
     """The service refused a request; ``code`` is the protocol's error code (``bad_face``, ``unknown_embedding``...)."""
 
-    def __init__(self, code: str, message: str, field: str | None = None) -> None:
-        self.code, self.field = code, field
-        super().__init__(f"{code}: {message}")
-
-
-class RefineTimeout(RefineServiceError, TimeoutError):
-    """No reply from the service in time (is ``onmodel refine serve`` running on that endpoint?)."""
+    def __str__(self) -> str:
+        return f"{self.code}: {self.message}"
 
 
 def _plain(value: Any) -> Any:
@@ -56,22 +52,17 @@ class RefineClient:
 
         self.endpoint = endpoint or default_endpoint()
         self.timeout = timeout
-        self._req = JsonRequester(self.endpoint, timeout)
+        self._req = JsonRequester(self.endpoint, timeout, peer="the refinement service",
+                                  hint="is `onmodel refine serve` running?")
 
     def request(self, op: str, **fields: Any) -> dict[str, Any]:
         """Send ``{"op": op, **fields}`` and return the reply; RefineServiceError on an error reply."""
-        msg = {"op": op, **{k: _plain(v) for k, v in fields.items() if v is not None}}
-        return self.send_raw(json.dumps(msg).encode())
+        msg = rpc.request(op, **{k: _plain(v) for k, v in fields.items() if v is not None})
+        return rpc.check_reply(self._req.request(msg, self.timeout), RefineServiceError)
 
     def send_raw(self, data: bytes) -> dict[str, Any]:
-        """Send one raw message (for tests and tools) and return the decoded reply."""
-        raw = self._req.exchange(data, self.timeout)
-        if raw is None:
-            raise RefineTimeout("timeout", f"no reply from {self.endpoint} within {self.timeout:g} s")
-        reply = json.loads(raw)
-        if not reply.get("ok"):
-            err = reply.get("error", {})
-            raise RefineServiceError(err.get("code", "unknown"), err.get("message", "no message"), err.get("field"))
+        """Send one raw message (for tests and tools) and return the decoded reply, ``ok`` true or false."""
+        reply: dict[str, Any] = self._req.request_bytes(data, self.timeout)
         return reply
 
     def close(self) -> None:

@@ -1,10 +1,10 @@
 """The refinement service (``onmodel refine serve``): embeddings, decoding, previews and bookmarks over ZeroMQ REQ/REP.
 
-Every request is one JSON object ``{"op": ..., ...}``; every reply is one JSON object, ``{"ok": true, ...}`` or
-``{"ok": false, "error": {"code": ..., "message": ...}}``. docs/protocol.md ("Refinement service") lists the
-operations. :class:`RefineService` maps a request dict to a reply dict and knows nothing of sockets; :func:`serve`
-is the thin ZeroMQ loop around it. No request can kill the service: bad input gets a structured error, and an
-unexpected exception is logged and answered with ``internal``.
+Requests and replies are :mod:`onmodel.rpc`'s: ``{"op": ..., ...}`` in, ``{"ok": true, ...}`` or
+``{"ok": false, "error": {"code", "message", "field"}}`` out. docs/protocol.md ("Refinement service") lists the
+operations. :class:`RefineService` maps a request to a reply through the core dispatcher and knows nothing of
+sockets; :func:`serve` is the thin ZeroMQ loop around it. No request can kill the service: bad input gets a
+structured error, and an unexpected exception is logged and answered with ``internal``.
 
 State: at most ``max_embeddings`` live embeddings (least recently used dropped first), each with its "current"
 face (the last point decoded), its "original" face (where the chain of re-embeddings started) and which of the
@@ -14,7 +14,6 @@ two the "compare with the original" toggle shows.
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import threading
 import time
@@ -27,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.errors import OnmodelError
+from onmodel import rpc
+from onmodel.errors import RequestError
 from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
 from onmodel.refine.previews import previews
@@ -38,9 +38,6 @@ from onmodel.schema import ARKIT_NAMES
 log = logging.getLogger(__name__)
 
 PROTOCOL = "onmodel-refine"
-PROTOCOL_VERSION = 1
-#: Requests larger than this are answered with ``too_large`` without being parsed.
-MAX_REQUEST_BYTES = 1 << 20
 #: Live embeddings kept by default.
 MAX_EMBEDDINGS = 16
 #: Bounds on the request options, so one request cannot stall the service for long.
@@ -49,23 +46,8 @@ GRID_RANGE = (8, 128)
 MAX_POINTS = 16384
 THUMB_RANGE = (16, 512)
 
-#: Error codes of the protocol.
-ERROR_CODES = ("bad_json", "too_large", "unknown_op", "bad_face", "bad_argument", "unknown_embedding",
-               "unknown_bookmark", "bookmark_exists", "internal")
-
-
-class RequestError(OnmodelError, ValueError):
-    """A request the service refuses; ``code`` is one of :data:`ERROR_CODES`."""
-
-    def __init__(self, code: str, message: str, field: str | None = None) -> None:
-        self.code, self.field = code, field
-        super().__init__(message)
-
-    def reply(self) -> dict[str, Any]:
-        err: dict[str, Any] = {"code": self.code, "message": str(self)}
-        if self.field is not None:
-            err["field"] = self.field
-        return {"ok": False, "error": err}
+#: Error codes of the protocol: the core's, and the service's own.
+ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists")
 
 
 @dataclass
@@ -165,9 +147,7 @@ class RefineService:
         self.thumbnailer = thumbnailer or Thumbnailer()
         self._sessions: OrderedDict[str, Session] = OrderedDict()
         self._ids = itertools.count(1)
-        self.requests: Counter[str] = Counter()
-        self.errors: Counter[str] = Counter()
-        self._ops: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
+        self._ops: dict[str, rpc.Handler] = {
             "ping": self.op_ping, "stats": self.op_stats,
             "embed": self.op_embed, "reembed": self.op_reembed, "close": self.op_close,
             "decode": self.op_decode, "previews": self.op_previews, "compare": self.op_compare,
@@ -175,55 +155,32 @@ class RefineService:
             "bookmark.rename": self.op_bookmark_rename, "bookmark.delete": self.op_bookmark_delete,
         }
 
+        self.rpc = rpc.Dispatcher("refine", self._ops)
+
     @property
     def operations(self) -> tuple[str, ...]:
         """The ``op`` names this service answers."""
-        return tuple(self._ops)
+        return self.rpc.operations
 
-    # -- dispatch ------------------------------------------------------------------------------------------------
+    @property
+    def requests(self) -> Counter[str]:
+        return self.rpc.requests
+
+    @property
+    def errors(self) -> Counter[str]:
+        return self.rpc.errors
+
     def handle_bytes(self, data: bytes) -> bytes:
         """One raw request message to one raw reply message; never raises."""
-        if len(data) > MAX_REQUEST_BYTES:
-            reply = self._error(RequestError("too_large", f"request is {len(data)} bytes, the limit is "
-                                                          f"{MAX_REQUEST_BYTES}"))
-        else:
-            try:
-                req = json.loads(data)
-            except (UnicodeDecodeError, ValueError, RecursionError) as err:
-                reply = self._error(RequestError("bad_json", f"request is not JSON: {err}"))
-            else:
-                reply = self.handle(req)
-        try:
-            return json.dumps(reply, allow_nan=False, separators=(",", ":")).encode()
-        except (TypeError, ValueError) as err:  # a NaN of ours: say so rather than send invalid JSON
-            log.exception("reply could not be encoded")
-            return json.dumps(self._error(RequestError("internal", f"reply could not be encoded: {err}"))).encode()
+        reply = self.rpc.handle_bytes(data)
+        assert reply is not None, "no refine operation defers its reply"
+        return reply
 
     def handle(self, req: Any) -> dict[str, Any]:
         """One decoded request to its reply; never raises."""
-        if not isinstance(req, dict):
-            return self._error(RequestError("bad_json", "a request is a JSON object with an 'op'"))
-        op = req.get("op")
-        fn = self._ops.get(op) if isinstance(op, str) else None
-        try:
-            if fn is None:
-                raise RequestError("unknown_op", f"unknown op {op!r}; known: {', '.join(self._ops)}", "op")
-            self.requests[str(op)] += 1
-            reply = fn(req)
-            reply["ok"] = True
-        except RequestError as err:
-            reply = self._error(err)
-        except Exception as err:  # noqa: BLE001 - the service outlives any request
-            log.exception("op %s failed", op)
-            reply = self._error(RequestError("internal", f"{type(err).__name__}: {err}"))
-        if isinstance(req.get("id"), (str, int)):  # the caller's tag, echoed so it can match replies to requests
-            reply["id"] = req["id"]
+        reply = self.rpc.handle(req)
+        assert reply is not None, "no refine operation defers its reply"
         return reply
-
-    def _error(self, err: RequestError) -> dict[str, Any]:
-        self.errors[err.code] += 1
-        log.info("refused request: %s: %s", err.code, err)
-        return err.reply()
 
     def close(self) -> None:
         self.thumbnailer.close()
@@ -371,7 +328,7 @@ class RefineService:
 
     # -- introspection -------------------------------------------------------------------------------------------
     def op_ping(self, req: dict[str, Any]) -> dict[str, Any]:
-        return {"protocol": PROTOCOL, "version": PROTOCOL_VERSION, "model_version": str(self.manifold.version),
+        return {"protocol": PROTOCOL, "model_version": str(self.manifold.version),
                 "bookmarks_db": str(self.store.path)}
 
     def op_stats(self, req: dict[str, Any]) -> dict[str, Any]:
@@ -398,7 +355,7 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
     ctx = zmq.Context()
     sock = ctx.socket(zmq.REP)
     sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.MAXMSGSIZE, 16 * MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
+    sock.setsockopt(zmq.MAXMSGSIZE, 16 * rpc.MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
     try:
         sock.bind(endpoint)
         bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
@@ -411,7 +368,7 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
             parts = sock.recv_multipart()
             t0 = time.perf_counter()
             if len(parts) != 1:
-                reply = json.dumps(service._error(RequestError("bad_json", "a request is one message part"))).encode()
+                reply = rpc.encode_reply(service.rpc.refused(RequestError("bad_json", "a request is one message part")))
             else:
                 reply = service.handle_bytes(parts[0])
             sock.send(reply)

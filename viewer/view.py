@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -18,11 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zmq
 
-from onmodel.errors import ConfigError, OnmodelError, ProtocolError
+from onmodel.errors import ConfigError, OnmodelError
 from onmodel.paths import local_endpoint
-from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
+from onmodel.signals import signals_to
+from onmodel.subscriber import FrameSubscriber
 
 log = logging.getLogger(__name__)
 
@@ -63,57 +62,6 @@ class ViewStats:
     skipped: int = 0
     malformed: int = 0
     render_ms: list[float] = field(default_factory=list)
-
-
-class FrameSource:
-    """The newest corrected frame from a ZeroMQ SUB socket. ``latest(timeout_s)`` returns None when none came."""
-
-    def __init__(self, endpoint: str, stats: ViewStats, context: zmq.Context | None = None) -> None:
-        self._context = context or zmq.Context.instance()
-        self._sock = self._context.socket(zmq.SUB)
-        self._sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)  # anything bigger is not ours: the peer is cut
-        self._sock.setsockopt(zmq.RCVHWM, 64)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.setsockopt(zmq.SUBSCRIBE, b"")
-        try:
-            self._sock.connect(endpoint)
-        except zmq.ZMQError as err:
-            self._sock.close()
-            raise ConfigError(f"cannot connect to {endpoint!r}: {err}") from err
-        self.endpoint, self.stats = endpoint, stats
-
-    def latest(self, timeout_s: float) -> CorrectedFrame | None:
-        """Wait up to ``timeout_s`` for a valid frame, then drain the queue and return the newest one."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            newest = self._drain()
-            if newest is not None:
-                return newest
-            left = deadline - time.monotonic()
-            if left <= 0 or not self._sock.poll(max(1, int(left * 1000))):
-                return None
-
-    def _drain(self) -> CorrectedFrame | None:
-        """Every message queued now; the newest valid frame among them (None when none was valid)."""
-        newest: CorrectedFrame | None = None
-        while True:
-            try:
-                data = self._sock.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                return newest
-            self.stats.received += 1
-            try:
-                frame = CorrectedFrame.from_bytes(data)
-            except ProtocolError as err:
-                self.stats.malformed += 1
-                log.warning("dropped a malformed frame from %s (%s): %s", self.endpoint, err.reason, err)
-                continue
-            if newest is not None:
-                self.stats.skipped += 1
-            newest = frame
-
-    def close(self) -> None:
-        self._sock.close()
 
 
 class Recorder:
@@ -175,30 +123,27 @@ class Window:
         self._window.close()
 
 
-def _stop_on_signals(stop: threading.Event) -> None:
-    """SIGTERM/SIGINT set ``stop`` so the loop ends and the snapshot and recording are written."""
-    if threading.current_thread() is not threading.main_thread():
-        return
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-
-
 def run_view(options: ViewOptions, stop: threading.Event | None = None, rig: Any = None) -> ViewStats:
     """Render the stream until ``options.frames`` frames were shown, ``stop`` is set, the window closes or, without
     a window, the stream goes quiet for ``options.timeout_s`` (an error when no frame came at all). ``rig``: a loaded
-    :class:`~onmodel.viewer.rig.Rig` (default: loaded from ``options.rig``)."""
+    :class:`~onmodel.viewer.rig.Rig` (default: loaded from ``options.rig``). SIGTERM/SIGINT stop it cleanly, so the
+    snapshot and the recording are written."""
+    stop = stop or threading.Event()
+    with signals_to(stop):
+        return _render_stream(options, stop, rig)
+
+
+def _render_stream(options: ViewOptions, stop: threading.Event, rig: Any) -> ViewStats:
     from onmodel.viewer.compose import side_by_side
     from onmodel.viewer.render import Renderer
     from onmodel.viewer.rig import Rig
 
     if not (options.window or options.snapshot or options.record):
         raise ConfigError("nothing to show: no display ($DISPLAY unset) and neither --snapshot nor --record given")
-    stop = stop or threading.Event()
-    _stop_on_signals(stop)
     stats = ViewStats()
     rig = rig if rig is not None else Rig.load(options.rig)
     renderer = Renderer(rig, width=options.width, height=options.height, identity=options.identity)
-    source = FrameSource(options.stream, stats)
+    source = FrameSubscriber(options.stream, hwm=64, counts=stats)
     sinks: list[Any] = []
     last: np.ndarray | None = None
     try:

@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.daemon.client import ControlClient, DaemonUnreachable
+from onmodel.daemon.client import ControlClient
+from onmodel.errors import RequestTimeout
 from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.schema import DEFAULT_REGIONS
 
@@ -81,7 +82,7 @@ class Daemon:
             try:
                 self.client.request("ping", timeout_s=0.3)
                 return self
-            except DaemonUnreachable:
+            except RequestTimeout:
                 continue
         self.proc.kill()  # never leave a daemon behind a failed test
         self.proc.wait()

@@ -31,13 +31,24 @@ def _ctl(d: Daemon, *args: str) -> subprocess.CompletedProcess[str]:
 
 def test_malformed_requests_get_error_replies(bundle: Path) -> None:
     with Daemon(bundle) as d:
-        for data, message in ((b"\xff\xfe", "not JSON"), (b"[1, 2]", "JSON object"), (b'{"cmd": 3}', "string"),
-                              (b'{"cmd": "set_mode"}', "needs \"mode\""), (b'{"cmd": "set_pins", "pins": 1}', "pins"),
-                              (b'{"cmd": "set_smoothing", "enabled": "yes"}', "true or false"),
-                              (b'{"cmd": "reload", "model": 5}', "directory path")):
+        for data, code, message in (
+                (b"\xff\xfe", "bad_json", "not JSON"), (b"[1, 2]", "bad_json", "JSON object"),
+                (b"[" * 10000, "bad_json", "not JSON"), (b" " * 40000, "too_large", "limit"),
+                (b'{"op": 3}', "unknown_op", "string"), (b'{"op": "ping", "version": 2}', "bad_version", "version"),
+                (b'{"op": "set_mode"}', "bad_argument", "needs \"mode\""),
+                (b'{"op": "set_pins", "pins": 1}', "bad_argument", "pins"),
+                (b'{"op": "set_smoothing", "enabled": "yes"}', "bad_argument", "true or false"),
+                (b'{"op": "reload", "model": 5}', "bad_argument", "directory path"),
+                (b'{"op": "frobnicate", "id": 7}', "unknown_op", "frobnicate")):
             reply = _raw_request(d.control, data)
-            assert reply["ok"] is False and message in reply["error"], (data, reply)
+            assert reply["ok"] is False and reply["version"] == 1, (data[:40], reply)
+            assert reply["error"]["code"] == code and message in reply["error"]["message"], (data[:40], reply)
+            assert set(reply["error"]) == {"code", "message", "field"}
+        assert _raw_request(d.control, b'{"op": "frobnicate", "id": 7}')["id"] == 7
         assert d.ctl("ping")["ok"]
+        # the former request key still works, for one release
+        legacy = _raw_request(d.control, b'{"cmd": "ping", "id": "a"}')
+        assert legacy["ok"] and legacy["id"] == "a" and legacy["model"]
 
 
 def test_ctl_cli_sets_and_reports(bundle: Path) -> None:
@@ -53,7 +64,7 @@ def test_ctl_cli_sets_and_reports(bundle: Path) -> None:
             assert json.loads(_ctl(d, "pin", "jawOpen=0.2").stdout)["pins"] == {"jawOpen": 0.2}
             assert json.loads(_ctl(d, "smoothing", "--on", "--beta", "0.5").stdout)["smoothing"]["beta"] == 0.5
             assert json.loads(_ctl(d, "mode", "toggle").stdout)["mode"] == "off"
-            assert json.loads(_ctl(d, "send", '{"cmd": "mode:toggle"}').stdout)["mode"] == "blend"
+            assert json.loads(_ctl(d, "send", '{"op": "mode:toggle"}').stdout)["mode"] == "blend"
             bad = _ctl(d, "pin", "noSuchShape=0.2")
             assert bad.returncode == 1 and "not an ARKit blendshape name" in bad.stderr
             stats = d.ctl("stats")

@@ -42,7 +42,7 @@ def manifold(bundle: Path) -> Manifold:
 
 
 def _ok(handler: ControlHandler, cmd: str) -> dict[str, Any]:
-    reply = handler.handle({"cmd": cmd})
+    reply = handler.handle({"op": cmd})
     assert reply is not None and reply["ok"], (cmd, reply)
     return reply
 
@@ -103,12 +103,12 @@ def test_preset_smoothing_keeps_the_parameters_it_does_not_name(manifold: Manifo
 
 def test_unknown_and_missing_presets_are_refused(manifold: Manifold) -> None:
     h = ControlHandler(Target(manifold))
-    reply = h.handle({"cmd": "preset:sideways"})
-    assert reply is not None and not reply["ok"] and "unknown preset 'sideways'" in reply["error"]
-    assert "natural" in reply["error"] and "unknown command" not in reply["error"]
+    reply = h.handle({"op": "preset:sideways"})
+    assert reply is not None and not reply["ok"] and reply["error"]["code"] == "unknown_preset"
+    assert "unknown preset 'sideways'" in reply["error"]["message"] and "natural" in reply["error"]["message"]
     empty = ControlHandler(Target(manifold), [])
-    reply = empty.handle({"cmd": "preset:next"})
-    assert reply is not None and not reply["ok"] and "no presets configured" in reply["error"]
+    reply = empty.handle({"op": "preset:next"})
+    assert reply is not None and not reply["ok"] and "no presets configured" in reply["error"]["message"]
     assert _ok(empty, "get")["preset"] is None and _ok(empty, "get")["presets"] == []
 
 

@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
-from onmodel.daemon.client import FrameSubscriber
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
+from onmodel.subscriber import FrameSubscriber
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
 
@@ -33,7 +33,7 @@ def _frames(sub: FrameSubscriber, n: int, timeout_s: float = 10.0) -> list:
     out = []
     deadline = time.monotonic() + timeout_s
     while len(out) < n and time.monotonic() < deadline:
-        f = sub.recv(timeout_s=0.2)
+        f = sub.next(timeout_s=0.2)
         if f is not None:
             out.append(f)
     return out
@@ -41,9 +41,9 @@ def _frames(sub: FrameSubscriber, n: int, timeout_s: float = 10.0) -> list:
 
 def _fresh(sub: FrameSubscriber):
     """The first frame sent after now (the subscriber's queue is emptied first)."""
-    while sub.recv(timeout_s=0) is not None:
+    while sub.next(timeout_s=0) is not None:
         pass
-    f = sub.recv(timeout_s=5.0)
+    f = sub.next(timeout_s=5.0)
     assert f is not None
     return f
 
@@ -165,7 +165,7 @@ def test_mode_switches_over_control(bundle: Path) -> None:
             assert d.ctl("mode:toggle")["mode"] == "off"  # a device command, as the driver host forwards it
             assert d.ctl("mode:toggle")["mode"] == "pinned"
             bad = d.ctl("set_mode", mode="sideways")
-            assert not bad["ok"] and "mode must be one of" in bad["error"]
+            assert not bad["ok"] and "mode must be one of" in bad["error"]["message"]
             assert not d.ctl("set_pins", pins={"noSuchShape": 0.1})["ok"]
             assert not d.ctl("frobnicate")["ok"]
             smooth = d.ctl("set_smoothing", enabled=True, min_cutoff=2.0)
@@ -177,7 +177,7 @@ def test_mode_switches_over_control(bundle: Path) -> None:
 
 def _next_with_mode(sub: FrameSubscriber, mode: Mode):
     for _ in range(200):
-        f = sub.recv(timeout_s=2.0)
+        f = sub.next(timeout_s=2.0)
         assert f is not None
         if f.mode == mode:
             return f
@@ -349,7 +349,8 @@ def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Pat
         assert stats["frames_out"] + superseded == 300 and len(frames) == stats["frames_out"]
         assert "model reloaded" in d.log_text()
         bad = d.ctl("reload", model="/nonexistent/model")
-        assert not bad["ok"] and d.ctl("ping")["model"] in (before, reply["model"])
+        assert not bad["ok"] and bad["error"]["code"] == "reload_failed"
+        assert d.ctl("ping")["model"] in (before, reply["model"])
 
 
 def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
@@ -407,7 +408,7 @@ def test_curve_remote_bind_serves_only_keyed_clients(bundle: Path, tmp_path: Pat
         if keyed:
             req.curve_serverkey, req.curve_publickey, req.curve_secretkey = server_public, client_public, client_secret
         req.connect(f"tcp://127.0.0.1:{port}")
-        req.send_json({"cmd": "ping"})
+        req.send_json({"op": "ping"})
         answered = bool(req.poll(1000))
         req.close()
         return answered

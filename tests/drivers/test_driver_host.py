@@ -190,7 +190,7 @@ def test_commands_are_forwarded_as_json_to_the_control_socket(sub):
     host = _run_host(ScriptDriver(script), sub.endpoint, control=f"tcp://127.0.0.1:{port}")
     server.join(timeout=15)
     rep.close(linger=0)
-    assert got == [{"cmd": "mode:toggle"}, {"cmd": "smoothing:off"}]
+    assert got == [{"op": "mode:toggle"}, {"op": "smoothing:off"}]
     assert host.stats.commands_sent == 2
 
 
@@ -290,16 +290,16 @@ def test_a_real_daemon_takes_the_frames_and_the_commands(tmp_path):
                                   stderr=subprocess.PIPE, text=True, env=host_env())
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            stats = json.dumps(_request(ctx, ep["control"], {"cmd": "stats"}))
+            stats = json.dumps(_request(ctx, ep["control"], {"op": "stats"}))
             if "take-1" in stats:
                 break
             time.sleep(0.2)
         assert "take-1" in stats, daemon_log.lines
-        before = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        before = _request(ctx, ep["control"], {"op": "get"})["mode"]
         host = _run_host(ScriptDriver([DriverFrame(values={}, commands=("mode:toggle",))]), ep["input"],
                          control=ep["control"])
         assert host.stats.commands_sent == 1
-        after = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        after = _request(ctx, ep["control"], {"op": "get"})["mode"]
         assert before != after and "off" in (before, after)
     finally:
         for proc in (driver, daemon):

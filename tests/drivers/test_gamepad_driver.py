@@ -188,7 +188,7 @@ def test_host_publishes_on_zeromq_forwards_commands_and_survives_replug(caplog) 
     smile = next(f for f in frames if f.weights[INDEX["mouthSmileLeft"]] == 1.0)
     assert smile.weights[INDEX["jawOpen"]] == 0.0  # the replugged pad's state, not a stale one
     assert [f.seq for f in frames] == sorted(f.seq for f in frames)
-    assert commands == [{"cmd": "mode:toggle"}]
+    assert commands == [{"op": "mode:toggle"}]
     assert host.stats.device_losses == 1
     messages = [r.getMessage() for r in caplog.records]
     assert any("device lost" in m and "unplugged" in m for m in messages)

@@ -320,7 +320,7 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
         assert frames[0].weights[jaw] < 0.05  # nothing was published before the fader reached the face
         board.send(cc(46, 127), cc(46, 0))
         server.join(timeout=20)
-        assert commands == [{"cmd": "mode:toggle"}]
+        assert commands == [{"op": "mode:toggle"}]
         board.unplug()
         at = log.wait_for("device lost", after=at)
         board.reopen()

@@ -22,11 +22,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from onmodel.errors import RequestTimeout
 from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.refine.client import RefineClient, RefineServiceError
 from onmodel.refine.embedding import EmbedConfig
-from onmodel.refine.service import ERROR_CODES, MAX_REQUEST_BYTES, RefineService
+from onmodel.refine.service import ERROR_CODES, RefineService
 from onmodel.refine.thumbnails import Thumbnailer
+from onmodel.rpc import MAX_REQUEST_BYTES
 
 
 class Server:
@@ -177,10 +179,9 @@ def test_garbage_bytes_oversized_and_multipart_messages_are_answered(server: Ser
 
 
 def _raw(client: RefineClient, data: bytes) -> dict:
-    try:
-        return client.send_raw(data)
-    except RefineServiceError as err:
-        return {"ok": False, "error": {"code": err.code, "message": str(err)}}
+    reply = client.send_raw(data)
+    assert reply["version"] == 1 and set(reply.get("error", {})) <= {"code", "message", "field"}, reply
+    return reply
 
 
 def test_kill_9_of_the_service_loses_no_committed_bookmark(tmp_path: Path, expressive: np.ndarray) -> None:
@@ -194,7 +195,7 @@ def test_kill_9_of_the_service_loses_no_committed_bookmark(tmp_path: Path, expre
             while not done.is_set():
                 try:
                     b = c.bookmark_add(expressive[i % len(expressive)], name=f"kept {i}")
-                except RefineServiceError:
+                except RequestTimeout:
                     return  # the service is gone
                 acked.append(b["id"])
                 i += 1
