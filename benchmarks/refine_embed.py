@@ -27,11 +27,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from onmodel.bookmarks import BookmarkStore  # noqa: E402
 from onmodel.paths import bundled_takes  # noqa: E402
+from onmodel.projector.distances import distances  # noqa: E402
 from onmodel.projector.manifold import Manifold  # noqa: E402
-from onmodel.refine.bookmarks import BookmarkStore  # noqa: E402
 from onmodel.refine.client import RefineClient  # noqa: E402
-from onmodel.refine.embedding import EmbedConfig, distances, embed, pca_init, square_extent  # noqa: E402
+from onmodel.refine.embedding import EmbedConfig, embed, pca_init, square_extent  # noqa: E402
 from onmodel.refine.sampling import DEFAULT_CHANNELS, TAU, sample_neighbourhood  # noqa: E402
 from onmodel.refine.service import RefineService, serve  # noqa: E402
 from onmodel.refine.thumbnails import Thumbnailer  # noqa: E402

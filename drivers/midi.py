@@ -9,7 +9,6 @@ interactively (move a fader, type the channel name; the mapping file is rewritte
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from onmodel.drivers.midi_mapper import MidiMapper
 from onmodel.drivers.midi_mapping import DEFAULT_MAPPING_PATH, MidiMapping, load_mapping
 from onmodel.drivers.midi_port import MidiInput, choose_api, input_names
 from onmodel.errors import ConfigError, DeviceError
+from onmodel.paths import config_dir
 
 #: How often a silent port is checked for having gone away (unplugged board), in seconds.
 ALIVE_CHECK_S = 0.5
@@ -28,8 +28,7 @@ ALIVE_CHECK_S = 0.5
 
 def user_mapping_path() -> Path:
     """``$XDG_CONFIG_HOME/onmodel/midi.toml`` (``~/.config`` when unset): where ``--learn`` writes by default."""
-    base = os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config"
-    return Path(base) / "onmodel" / "midi.toml"
+    return config_dir() / "midi.toml"
 
 
 def default_mapping_path() -> Path:

@@ -1,4 +1,7 @@
-"""Where bundled data lives and where run-time sockets go."""
+"""Every path onmodel uses: the bundled data, and the user's XDG directories (config, data, run-time sockets).
+
+Nothing else reads ``XDG_*`` or ``~``: a new kind of user file gets its function here.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +16,26 @@ CORPUS_DIR = PACKAGE_DIR / "data" / "corpus" / "livelinkface-rom"
 def bundled_takes() -> list[Path]:
     """The bundled corpus takes, sorted by name."""
     return sorted(CORPUS_DIR.glob("*.csv"))
+
+
+def _xdg(variable: str, fallback: str) -> Path:
+    """``$variable/onmodel`` (``~/fallback/onmodel`` when unset or empty, as the XDG spec says)."""
+    return Path(os.environ.get(variable) or Path.home() / fallback) / "onmodel"
+
+
+def config_dir() -> Path:
+    """``$XDG_CONFIG_HOME/onmodel`` (``~/.config/onmodel``): user settings such as a MIDI layout. Not created."""
+    return _xdg("XDG_CONFIG_HOME", ".config")
+
+
+def data_dir() -> Path:
+    """``$XDG_DATA_HOME/onmodel`` (``~/.local/share/onmodel``): what the user made, e.g. bookmarks. Not created."""
+    return _xdg("XDG_DATA_HOME", ".local/share")
+
+
+def bookmarks_db() -> Path:
+    """The user's bookmark database: ``bookmarks.sqlite`` in :func:`data_dir`."""
+    return data_dir() / "bookmarks.sqlite"
 
 
 def runtime_dir() -> Path:

@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from types import MappingProxyType
 
+import numpy as np
+
 #: Apple ARKit ``ARFaceAnchor.BlendShapeLocation`` names, in Apple's enum order.
 ARKIT_NAMES: tuple[str, ...] = (
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
@@ -106,3 +108,17 @@ def names_in_mask(mask: int) -> tuple[str, ...]:
 
 
 ALL_CHANNELS_MASK: int = (1 << N_CHANNELS) - 1
+
+
+def check_face(x: object, name: str = "face") -> np.ndarray:
+    """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers."""
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ValueError(f"{name} must be {N_CHANNELS} numbers") from err
+    if arr.shape != (N_CHANNELS,):
+        raise ValueError(f"{name} must have {N_CHANNELS} values, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise ValueError(f"{name} has a non-finite value at channel {bad}")
+    return np.clip(arr, 0.0, 1.0).astype(np.float32)

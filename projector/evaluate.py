@@ -41,7 +41,7 @@ from onmodel.schema import N_CHANNELS
 from onmodel.takes import read_take
 
 if TYPE_CHECKING:
-    from onmodel.refine.evaluation import BookmarkDistances
+    from onmodel.projector.bookmark_eval import BookmarkDistances
 
 log = logging.getLogger(__name__)
 
@@ -241,11 +241,8 @@ def measure_bookmarks(manifold: Manifold, db: str | Path | None, baseline: str |
         if recorded:
             log.warning("the model was trained with the bookmarks in %s, which is gone: not measuring them", recorded)
         return None
-    try:  # refine is optional for evaluation: only bookmarks need it
-        from onmodel.refine.bookmarks import DEFAULT_DB
-        from onmodel.refine.evaluation import bookmark_distances
-    except ImportError as err:
-        raise ConfigError(f"measuring bookmarks needs onmodel.refine, which cannot be imported: {err}") from err
+    from onmodel.bookmarks import DEFAULT_DB
+    from onmodel.projector.bookmark_eval import bookmark_distances
     path = Path(recorded if db is None else db or DEFAULT_DB)
     if not path.is_file():
         raise ConfigError(f"--bookmarks: no bookmark database at {path}")

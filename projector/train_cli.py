@@ -57,10 +57,7 @@ def load_extra(db: str | None) -> tuple[np.ndarray, Path] | None:
     ``--with-bookmarks``."""
     if db is None:
         return None
-    try:
-        from onmodel.refine.bookmarks import DEFAULT_DB, load_bookmark_frames
-    except ImportError as err:
-        raise ConfigError(f"--with-bookmarks needs onmodel.refine.bookmarks, which cannot be imported: {err}") from err
+    from onmodel.bookmarks import DEFAULT_DB, load_bookmark_frames
     path = (Path(db) if db else DEFAULT_DB).resolve()
     frames = np.asarray(load_bookmark_frames(path), dtype=np.float32)
     if len(frames) == 0:

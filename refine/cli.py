@@ -36,7 +36,7 @@ def _help(parser: argparse.ArgumentParser) -> int:
 
 
 def _add_db(p: argparse.ArgumentParser) -> None:
-    from onmodel.refine.bookmarks import default_db_path
+    from onmodel.bookmarks import default_db_path
 
     p.add_argument("--db", metavar="FILE", type=Path, default=None,
                    help=f"bookmark database (default: {default_db_path()})")
@@ -106,8 +106,8 @@ def _register_show(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _show(args: argparse.Namespace) -> int:
+    from onmodel.bookmarks import default_db_path, load_bookmark_frames
     from onmodel.projector.manifold import Manifold
-    from onmodel.refine.bookmarks import default_db_path, load_bookmark_frames
     from onmodel.refine.show import face_from_csv, show
 
     face = face_from_csv(args.face, args.row)
@@ -164,13 +164,13 @@ def _ref(text: str) -> int | str:
 
 
 def _store(args: argparse.Namespace, create: bool = False) -> Any:
-    from onmodel.refine.bookmarks import BookmarkStore
+    from onmodel.bookmarks import BookmarkStore
 
     return BookmarkStore(args.db, create=create)
 
 
 def _bookmark_list(args: argparse.Namespace) -> int:
-    from onmodel.refine.bookmarks import default_db_path
+    from onmodel.bookmarks import default_db_path
 
     db = args.db or default_db_path()
     if not Path(db).exists():

@@ -15,12 +15,14 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from onmodel.refine.sampling import DEFAULT_SIZE, TAU, Neighbourhood, check_face, sample_neighbourhood
+from onmodel.projector.distances import ManifoldLike, distances
+from onmodel.refine.sampling import DEFAULT_SIZE, TAU, Neighbourhood, sample_neighbourhood
+from onmodel.schema import check_face
 
 log = logging.getLogger(__name__)
 
@@ -32,17 +34,6 @@ MAX_ITERS = 200
 MARGIN = 0.15
 #: Where the GP's posterior variance is below this share of its prior variance, the embedding "has data".
 MIN_CONFIDENCE = 0.5
-
-
-class ManifoldLike(Protocol):
-    """What refine needs from the projector (``onmodel.projector.manifold.Manifold`` provides it)."""
-
-    version: str
-    regions: tuple[str, ...]
-
-    def project(self, x: Any) -> np.ndarray: ...
-
-    def distance(self, x: Any) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -221,13 +212,6 @@ def _cell_centres(extent: tuple[float, float, float, float], grid: int) -> tuple
     u0, u1, v0, v1 = extent
     steps = (np.arange(grid) + 0.5) / grid
     return u0 + steps * (u1 - u0), v0 + steps * (v1 - v0)
-
-
-def distances(manifold: ManifoldLike, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(total (n,), per region (n, n_regions)): the projector's distance of ``faces`` (n, 52); total is their L2."""
-    per = np.asarray(manifold.distance(np.asarray(faces, dtype=np.float32)), dtype=np.float32)
-    per = per.reshape(len(faces), -1)
-    return np.sqrt((per.astype(np.float64) ** 2).sum(axis=1)).astype(np.float32), per
 
 
 def embed_neighbourhood(neighbourhood: Neighbourhood, manifold: ManifoldLike,

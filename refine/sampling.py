@@ -20,7 +20,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS, PASSTHROUGH_REGIONS
+from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS, PASSTHROUGH_REGIONS, check_face
 
 log = logging.getLogger(__name__)
 
@@ -78,20 +78,6 @@ class Neighbourhood:
     def raw(self) -> np.ndarray:
         """(n,) bool: rows that are not projections."""
         return ~self.projected
-
-
-def check_face(x: object, name: str = "face") -> np.ndarray:
-    """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers."""
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError) as err:
-        raise ValueError(f"{name} must be {N_CHANNELS} numbers") from err
-    if arr.shape != (N_CHANNELS,):
-        raise ValueError(f"{name} must have {N_CHANNELS} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
-        raise ValueError(f"{name} has a non-finite value at channel {bad}")
-    return np.clip(arr, 0.0, 1.0).astype(np.float32)
 
 
 def active_channels(x0: np.ndarray, tau: float = TAU, channels: np.ndarray | None = None) -> np.ndarray:

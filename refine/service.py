@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from onmodel import rpc
+from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.errors import RequestError
-from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
-from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
+from onmodel.projector.distances import ManifoldLike, distances
+from onmodel.refine.embedding import EmbedConfig, Embedding, embed
 from onmodel.refine.previews import previews
-from onmodel.refine.sampling import MIN_SIZE, Kind, check_face
+from onmodel.refine.sampling import MIN_SIZE, Kind
 from onmodel.refine.thumbnails import THUMB_SIZE, Thumbnailer, png_base64
-from onmodel.schema import ARKIT_NAMES
+from onmodel.schema import ARKIT_NAMES, check_face
 
 log = logging.getLogger(__name__)
 

@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 from training_helpers import write_slices
 
+from onmodel.bookmarks import BookmarkStore
 from onmodel.cli import main
-from onmodel.errors import ConfigError
 from onmodel.paths import bundled_takes
 from onmodel.projector.evaluate import METRICS_FILE, REPORT_FILE, EvalConfig, evaluate, measure_bookmarks
 from onmodel.projector.manifold import Manifold
-from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.takes import read_take
 
 # Seconds on the slices, yet enough steps for four faces to be learned: the bookmarks get 0.3 of each region's
@@ -97,19 +96,24 @@ def test_bare_flag_reads_the_default_database(default_model_and_frames, tmp_path
     db = tmp_path / "default.sqlite"
     with BookmarkStore(db) as store:
         store.add(frames[0], "natural")
-    monkeypatch.setattr("onmodel.refine.bookmarks.DEFAULT_DB", db)
+    monkeypatch.setattr("onmodel.bookmarks.DEFAULT_DB", db)
     result = measure_bookmarks(manifold, "", None, frames)
     assert result is not None and result[1] == db.resolve()
     marks = result[0]
     assert marks.names == ["natural"] and marks.after.on_manifold is not None and marks.after.on_manifold.all()
 
 
-def test_without_bookmarks_refine_is_not_needed(default_model_and_frames, tmp_path, monkeypatch):
+def test_measuring_bookmarks_needs_nothing_of_refine(default_model_and_frames, tmp_path, monkeypatch):
     manifold, frames = default_model_and_frames
-    monkeypatch.setitem(sys.modules, "onmodel.refine.evaluation", None)  # importing it now raises ImportError
+    db = tmp_path / "marks.sqlite"
+    with BookmarkStore(db) as store:
+        store.add(frames[0], "natural")
+    for name in [m for m in sys.modules if m.startswith("onmodel.refine")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "onmodel.refine", None)  # importing anything of refine now raises ImportError
     assert measure_bookmarks(manifold, None, None, frames) is None
-    with pytest.raises(ConfigError, match="cannot be imported"):
-        measure_bookmarks(manifold, tmp_path / "any.sqlite", None, frames)
+    result = measure_bookmarks(manifold, db, None, frames)
+    assert result is not None and result[0].names == ["natural"]
 
 
 def test_missing_or_empty_databases_are_one_line_errors(trained, tmp_path, capsys):

@@ -47,7 +47,7 @@ def test_train_then_eval(corpus, tmp_path):
 
 
 def test_with_bookmarks_adds_the_bookmarked_faces(corpus, tmp_path, capsys):
-    from onmodel.refine.bookmarks import BookmarkStore
+    from onmodel.bookmarks import BookmarkStore
 
     db = tmp_path / "bookmarks.sqlite"
     face = np.zeros(52, dtype=np.float32)

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from onmodel.bookmarks import BookmarkStore
 from onmodel.paths import bundled_takes
-from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.takes import read_take
 
 

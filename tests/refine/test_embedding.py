@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from onmodel.refine.embedding import EmbedConfig, Embedding, distances, embed, pca_init
+from onmodel.projector.distances import distances
+from onmodel.refine.embedding import EmbedConfig, Embedding, embed, pca_init
 from onmodel.refine.sampling import Kind
 
 

@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from onmodel.bookmarks import BookmarkStore
 from onmodel.errors import RequestTimeout
-from onmodel.refine.bookmarks import BookmarkStore
 from onmodel.refine.client import RefineClient, RefineServiceError
 from onmodel.refine.embedding import EmbedConfig
 from onmodel.refine.service import ERROR_CODES, RefineService

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from onmodel.bookmarks import BookmarkStore
 from onmodel.cli import main
-from onmodel.refine.bookmarks import BookmarkStore
-from onmodel.refine.evaluation import bookmark_distances
+from onmodel.projector.bookmark_eval import bookmark_distances
 from onmodel.refine.sampling import DEFAULT_CHANNELS
 
 # Short: the default model's widths and epochs, 3000 instead of 10000 balanced samples, so fewer gradient steps; the

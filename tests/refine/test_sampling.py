@@ -11,13 +11,12 @@ from onmodel.refine.sampling import (
     TAU,
     Kind,
     active_channels,
-    check_face,
     sample_neighbourhood,
     sample_s1,
     sample_s2,
     select_bookmarks,
 )
-from onmodel.schema import INDEX
+from onmodel.schema import INDEX, check_face
 
 
 def _face(**values: float) -> np.ndarray:

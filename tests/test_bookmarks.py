@@ -8,20 +8,27 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from onmodel.errors import InputFormatError
-from onmodel.refine.bookmarks import (
+from onmodel.bookmarks import (
     EXPORT_NAME_COLUMN,
     BookmarkError,
     BookmarkStore,
     default_db_path,
     load_bookmark_frames,
 )
+from onmodel.errors import InputFormatError
 from onmodel.takes import read_take
+
+
+@pytest.fixture()
+def store(tmp_path: Path) -> Iterator[BookmarkStore]:
+    with BookmarkStore(tmp_path / "bookmarks.sqlite") as s:
+        yield s
 
 
 def _face(seed: int) -> np.ndarray:
@@ -117,7 +124,7 @@ def test_default_db_lives_under_the_users_data_dir(monkeypatch: pytest.MonkeyPat
 _WRITER = textwrap.dedent("""
     import sys
     import numpy as np
-    from onmodel.refine.bookmarks import BookmarkStore
+    from onmodel.bookmarks import BookmarkStore
     store = BookmarkStore(sys.argv[1])
     i = 0
     while True:

@@ -2,7 +2,7 @@
 
 ``onmodel train --with-bookmarks`` adds the bookmarked faces to the corpus; this tells whether it worked:
 
-    from onmodel.refine.evaluation import bookmark_distances
+    from onmodel.projector.bookmark_eval import bookmark_distances
     result = bookmark_distances("models/mine", db, baseline=None, reference=held_out_frames)
     report_md += result.markdown()
 
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.refine.bookmarks import BookmarkStore, default_db_path
-from onmodel.refine.embedding import ManifoldLike, distances
+from onmodel.bookmarks import BookmarkStore, default_db_path
+from onmodel.projector.distances import ManifoldLike, distances
 
 #: Percentile of natural frames' distances that bounds "on the manifold".
 ON_MANIFOLD_PERCENTILE = 95.0

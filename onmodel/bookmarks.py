@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from onmodel.errors import InputFormatError, OnmodelError
-from onmodel.refine.sampling import check_face
-from onmodel.schema import N_CHANNELS
+from onmodel.paths import bookmarks_db
+from onmodel.schema import N_CHANNELS, check_face
 from onmodel.takes import Take, write_take
 
 log = logging.getLogger(__name__)
@@ -53,9 +53,8 @@ CREATE TABLE IF NOT EXISTS bookmarks (
 
 
 def default_db_path() -> Path:
-    """``$XDG_DATA_HOME/onmodel/bookmarks.sqlite``, ``~/.local/share/onmodel/bookmarks.sqlite`` without it."""
-    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
-    return Path(base) / "onmodel" / "bookmarks.sqlite"
+    """The user's bookmark database, :func:`onmodel.paths.bookmarks_db` (read from the environment each call)."""
+    return bookmarks_db()
 
 
 #: The user's bookmark database (as the environment stood at import time; :func:`default_db_path` re-reads it).
@@ -271,9 +270,9 @@ class _Transaction:
 
 
 def load_bookmark_frames(db_path: str | Path | None = None) -> np.ndarray:
-    """(n, 52) float32 weights of every bookmark in ``db_path`` (default :data:`DEFAULT_DB`), for training.
+    """(n, 52) float32 weights of every bookmark in ``db_path`` (default :func:`default_db_path`), for training.
 
     InputFormatError if the database does not exist or is not one.
     """
-    with BookmarkStore(DEFAULT_DB if db_path is None else db_path, create=False) as store:
+    with BookmarkStore(default_db_path() if db_path is None else db_path, create=False) as store:
         return store.frames()
