@@ -56,6 +56,11 @@ def default_input_endpoint() -> str:
     return local_endpoint("input")
 
 
+def default_output_endpoint() -> str:
+    """The daemon's local output socket, where it publishes corrected frames (viewers and clients subscribe)."""
+    return local_endpoint("output")
+
+
 def default_control_endpoint() -> str:
     """The daemon's local control socket (JSON requests), where drivers forward device commands by default."""
     return local_endpoint("control")

@@ -64,3 +64,24 @@ def test_cli_help_lists_without_heavy_imports() -> None:
            "print(sorted(m for m in ('torch', 'GPy', 'pyrender', 'cv2') if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
+
+
+def test_import_onmodel_is_light_and_the_facade_resolves_every_name() -> None:
+    code = ("import sys, onmodel\n"
+            "print(sorted(m for m in sys.modules if m.startswith('onmodel') or m in ('numpy', 'zmq')))\n"
+            "assert set(onmodel.__all__) == {'__version__', *onmodel._EXPORTS}, 'spelled-out __all__ drifted'\n"
+            "for name in onmodel.__all__: getattr(onmodel, name)\n"
+            "print(sorted(m for m in ('torch', 'GPy', 'pyrender', 'cv2', 'sklearn', 'matplotlib') "
+            "if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["['onmodel']", "[]"]
+
+
+def test_onmodel_help_imports_nothing_heavy() -> None:
+    code = ("import sys\nfrom onmodel.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('torch', 'GPy', 'pyrender', 'cv2', 'sklearn', 'matplotlib', 'scipy') "
+            "if m in sys.modules), file=sys.stderr)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stderr.strip() == "[]", done.stderr

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from onmodel.errors import ConfigError, OnmodelError
-from onmodel.paths import local_endpoint
+from onmodel.paths import default_output_endpoint
 from onmodel.signals import signals_to
 from onmodel.subscriber import FrameSubscriber
 
@@ -31,7 +31,7 @@ WINDOW_POLL_S = 0.05
 
 def default_stream() -> str:
     """The daemon's default local output endpoint (its ipc path under the runtime directory)."""
-    return local_endpoint("output")
+    return default_output_endpoint()
 
 
 @dataclass
