@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from onmodel.extras import require
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
@@ -41,6 +43,7 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _train(args: argparse.Namespace) -> int:
+    require("train", "onmodel train")
     from onmodel.projector import train_cli
 
     return train_cli.run_train(args)
@@ -54,8 +57,9 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
                     "latent size, random faces, sparsity; with bookmarks, whether they are on the manifold. Writes "
                     "report.md, metrics.json and PNG figures.")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
-    p.add_argument("--out", type=Path, default=Path("onmodel-eval"), metavar="DIR",
+    p.add_argument("-o", "--output", type=Path, default=Path("onmodel-eval"), metavar="DIR",
                    help="report directory (default: ./onmodel-eval)")
+    p.add_argument("--out", type=Path, dest="output", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     p.add_argument("--corpus", nargs="+", type=Path, default=None, metavar="PATH",
                    help="where the model's training takes are, files or folders (default: the bundled corpus)")
     p.add_argument("--seed", type=int, default=0, help="seed of the corruptions and random faces (default: 0)")
@@ -69,6 +73,7 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
 
 
 def _eval(args: argparse.Namespace) -> int:
+    require("train", "onmodel eval", ("sklearn", "matplotlib"))
     from onmodel.projector import train_cli
 
     return train_cli.run_eval(args)
@@ -155,17 +160,24 @@ def _register_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         description="Export the projection as an ONNX graph for engines that run ONNX in-process (Unity Sentis, "
                     "Unreal NNE, onnxruntime). Input 'weights' float32 (N, 52) in ARKit order; outputs 'corrected' "
                     "(N, 52) and 'distance' (N, regions).")
-    p.add_argument("--onnx", required=True, type=Path, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("-o", "--output", type=Path, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("--onnx", type=Path, dest="onnx_output", help=argparse.SUPPRESS)  # the former spelling
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.set_defaults(func=_export)
 
 
 def _export(args: argparse.Namespace) -> int:
+    from onmodel.errors import ConfigError
+
+    output = args.output or args.onnx_output
+    if output is None:
+        raise ConfigError("say where to write the graph: -o OUT.onnx")
+    require("onnx", "onmodel export")
     from onmodel.projector.manifold import Manifold
     from onmodel.projector.onnx_export import export_onnx
 
     manifold = Manifold.load(args.model)
-    path = export_onnx(manifold, args.onnx)
+    path = export_onnx(manifold, output)
     print(f"wrote {path}: projection of model {manifold.version} ({', '.join(manifold.regions)} projected), "
           f"input 'weights' (N, 52), outputs 'corrected' (N, 52) and 'distance' (N, {len(manifold.regions)})")
     return 0

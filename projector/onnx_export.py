@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from onmodel import __version__
+from onmodel.extras import require
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import N_CHANNELS
 
@@ -89,12 +90,9 @@ def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported laz
 
 def export_onnx(manifold: Manifold, path: str | Path) -> Path:
     """Check and write the ONNX model of ``manifold``'s projection to ``path``."""
-    try:
-        import onnx
-    except ImportError as err:
-        from onmodel.errors import ConfigError
+    require("onnx", "ONNX export")
+    import onnx
 
-        raise ConfigError("ONNX export needs the onnx package: pip install 'onmodel[train]'") from err
     model = build_graph(manifold)
     onnx.checker.check_model(model, full_check=True)
     path = Path(path)

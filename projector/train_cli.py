@@ -99,7 +99,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     report = evaluate(args.model, expand_corpus(args.corpus or []), dataclasses.replace(EvalConfig(), seed=args.seed),
                       bookmarks=args.bookmarks, baseline=args.baseline)
-    path = write_report(report, args.out)
+    path = write_report(report, args.output)
     print(report.summary())
     print(f"wrote {path}")
     return 0

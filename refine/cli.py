@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from onmodel.errors import SecurityError
+from onmodel.extras import require
 from onmodel.signals import signals_to
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,7 @@ def _register_serve(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _serve(args: argparse.Namespace) -> int:
+    require("refine", "onmodel refine serve")
     from onmodel.net import is_local
     from onmodel.refine.service import default_endpoint, open_service, serve
 
@@ -106,6 +108,7 @@ def _register_show(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _show(args: argparse.Namespace) -> int:
+    require("refine", "onmodel refine show")
     from onmodel.bookmarks import default_db_path, load_bookmark_frames
     from onmodel.projector.manifold import Manifold
     from onmodel.refine.show import face_from_csv, show

@@ -8,22 +8,8 @@ import sys
 import zipfile
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ("projector", "daemon", "drivers", "viewer", "refine")
-
-
-@pytest.fixture(scope="module")
-def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("wheel")
-    build = tmp_path_factory.mktemp("build")
-    # Build from a copy so the build leaves nothing behind in the checkout.
-    subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(build / "src")], check=True)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "-w", str(out), str(build / "src")], check=True)
-    (found,) = out.glob("onmodel-*.whl")
-    return found
 
 
 def test_wheel_has_only_the_onmodel_namespace(wheel: Path) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.extras import require
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -127,6 +128,7 @@ def _identity(args: argparse.Namespace, n_identities: int) -> np.ndarray | None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel view")
     from onmodel.viewer.rig import Rig
     from onmodel.viewer.view import ViewOptions, default_stream, run_view
 

@@ -50,7 +50,7 @@ def trained(tmp_path_factory):
 def test_eval_shows_the_bookmarks_pulled_onto_the_retrained_manifold(trained, tmp_path):
     corpus, db, model = trained
     out = tmp_path / "report"
-    done = onmodel("eval", "--model", model, "--corpus", corpus, "--bookmarks", db, "--out", out)
+    done = onmodel("eval", "--model", model, "--corpus", corpus, "--bookmarks", db, "-o", out)
     assert done.returncode == 0, done.stderr
     assert "bookmarks (4): mean distance" in done.stdout
     metrics = json.loads((out / METRICS_FILE).read_text())

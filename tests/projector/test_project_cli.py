@@ -109,7 +109,7 @@ def test_missing_and_malformed_files_are_one_line_errors(tmp_path, bundle_dir, r
 def test_export_onnx_end_to_end(tmp_path, bundle_dir):
     ort = pytest.importorskip("onnxruntime")
     out = tmp_path / "projection.onnx"
-    run = onmodel("export", "--onnx", out, "--model", bundle_dir)
+    run = onmodel("export", "-o", out, "--model", bundle_dir)
     assert run.returncode == 0, run.stderr
     assert f"wrote {out}" in run.stdout
     x = read_take(bundled_takes()[0]).weights[:100]

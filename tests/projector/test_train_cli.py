@@ -39,7 +39,7 @@ def test_train_then_eval(corpus, tmp_path):
     assert (model / "training_curve.png").exists()
 
     out = tmp_path / "report"
-    done = onmodel("eval", "--model", model, "--corpus", corpus[0].parent, "--out", out)
+    done = onmodel("eval", "--model", model, "--corpus", corpus[0].parent, "-o", out)
     assert done.returncode == 0, done.stderr
     assert "gaussian" in done.stdout and (out / "report.md").exists()
     metrics = json.loads((out / "metrics.json").read_text())
@@ -78,5 +78,5 @@ def test_bad_flags_are_one_line_errors(corpus, tmp_path, capsys, args, message):
 def test_missing_takes_and_models_are_one_line_errors(tmp_path, capsys):
     assert main(["train", str(tmp_path / "nothing.csv"), "-o", str(tmp_path / "m")]) == 2
     assert "nothing.csv" in capsys.readouterr().err
-    assert main(["eval", "--model", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")]) == 2
+    assert main(["eval", "--model", str(tmp_path / "nowhere"), "-o", str(tmp_path / "r")]) == 2
     assert "nowhere" in capsys.readouterr().err
