@@ -91,8 +91,9 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     else:
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a VMC receiver that never reads: the send is real
         udp.bind(("127.0.0.1", 0))
-        cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "--log-level", "warning"]
+        cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+               "--control-endpoint", ctl,
+               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "-q"]
         server = subprocess.Popen(cmd + (["--model", model] if model else []))
     ctx = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
@@ -126,8 +127,8 @@ def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> 
     from onmodel.daemon.client import ControlClient
 
     inp, out, ctl = (f"ipc://{tmp}/tp-{n}" for n in ("in", "out", "ctl"))
-    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+           "--control-endpoint", ctl, "--no-osc", "-q"] + (["--model", model] if model else [])
     daemon = subprocess.Popen(cmd)
     time.sleep(1.5)
     pubs = [_spawn("--role", "publish", inp, "0", "100000000", f"src{i}") for i in range(n_sources)]
@@ -152,8 +153,8 @@ def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]
     from onmodel.errors import RequestTimeout
 
     inp, out, ctl = (f"ipc://{tmp}/st-{n}" for n in ("in", "out", "ctl"))
-    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+           "--control-endpoint", ctl, "--no-osc", "-q"] + (["--model", model] if model else [])
     times = []
     for _ in range(runs):
         t0 = time.monotonic()

@@ -98,7 +98,7 @@ def cold_snapshot_s(frame_bytes: bytes) -> float:
     thread.start()
     out = sock_dir / "snap.png"
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "onmodel.cli", "view", "--stream", endpoint, "--snapshot", str(out),
+    subprocess.run([sys.executable, "-m", "onmodel.cli", "view", "--output-endpoint", endpoint, "--snapshot", str(out),
                     "--no-window"], check=True, capture_output=True,
                    env=dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1"))
     elapsed = time.perf_counter() - t0

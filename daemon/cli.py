@@ -11,6 +11,7 @@ from typing import Any
 
 from onmodel import rpc
 from onmodel.errors import ConfigError
+from onmodel.pins import parse_pins
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path and a tcp 127.0.0.1 port)")
     for role, what in (("input", "drivers publish raw frames here"), ("output", "corrected frames are published "
                        "here"), ("control", "JSON requests (onmodel ctl)")):
-        g.add_argument(f"--{role}", action="append", metavar="ENDPOINT", help=what)
+        g.add_argument(f"--{role}-endpoint", dest=role, action="append", metavar="ENDPOINT", help=what)
     g.add_argument("--allow-remote", action="store_true", default=None,
                    help="allow non-loopback binds; needs CURVE keys, plaintext remote binds are refused")
     g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
@@ -67,10 +68,11 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--no-osc", action="store_true", help="no OSC output")
     g.add_argument("--record", metavar="FILE.csv", help="record corrected frames (Live Link Face CSV)")
     g.add_argument("--record-raw", metavar="FILE.csv", help="record the raw input frames too")
-    g.add_argument("--stream", help="source name of the corrected frames (default: face)")
-    p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"),
-                   help="daemon log level on stderr (default: info)")
-    p.set_defaults(func=_daemon)
+    g.add_argument("--stream-name", dest="stream", metavar="NAME",
+                   help="source name of the corrected frames on the wire (default: face)")
+    # The daemon logs at info by default (-v/-q move it); --log-level is the former spelling.
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help=argparse.SUPPRESS)
+    p.set_defaults(func=_daemon, log_default=logging.INFO)
 
 
 def _pairs(items: list[str] | None, what: str, cast: Any) -> dict[str, Any]:
@@ -111,7 +113,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     f = c.filter
     f.mode = args.mode or f.mode
     f.alpha = f.alpha if args.alpha is None else args.alpha
-    f.pins.update(_pairs(args.pin, "--pin", float))
+    f.pins.update(parse_pins(args.pin or []))
     s = c.smoothing
     s.enabled = s.enabled if args.smooth is None else args.smooth
     s.stage = args.smooth_stage or s.stage
@@ -140,7 +142,8 @@ def _daemon(args: argparse.Namespace) -> int:
     from onmodel.daemon.service import DaemonService
     from onmodel.signals import signals_to
 
-    logging.getLogger("onmodel").setLevel(args.log_level.upper())
+    if args.log_level:
+        logging.getLogger("onmodel").setLevel(args.log_level.upper())
     config = config_from_args(args)
     service = DaemonService(config)
     with signals_to(service.stop, service.reload):
@@ -195,7 +198,7 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
             return rpc.request("mode:toggle")
         return rpc.request("set_mode", mode=args.mode, **({} if args.alpha is None else {"alpha": args.alpha}))
     if cmd == "pin":
-        return rpc.request("set_pins", pins=_pairs(args.pins, "pin", float))
+        return rpc.request("set_pins", pins=parse_pins(args.pins, "pin"))
     if cmd == "smoothing":
         fields = {k: getattr(args, k) for k in ("enabled", "stage", "min_cutoff", "beta", "d_cutoff")}
         return rpc.request("set_smoothing", **{k: v for k, v in fields.items() if v is not None})

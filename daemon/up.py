@@ -76,7 +76,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     g.add_argument("--config", metavar="FILE", help="daemon TOML config, passed to the daemon (its [endpoints] "
                    "section is used; the flags below override it)")
     for role in ROLES:
-        g.add_argument(f"--{role}", action="append", metavar="ENDPOINT",
+        g.add_argument(f"--{role}-endpoint", dest=role, action="append", metavar="ENDPOINT",
                        help=f"bind the daemon's {role} socket here (repeatable; replaces the config's and defaults)")
     g.add_argument("--no-tcp", action="store_true", help="bind no default TCP port: sockets that neither a flag "
                    "nor the config sets bind only their ipc path (for when another daemon or program holds the ports)")
@@ -210,36 +210,45 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
     raise DeviceError(f"the daemon did not answer within {timeout_s:g} s")
 
 
-def _up(args: argparse.Namespace) -> int:
-    from onmodel.signals import signals_to
+def daemon_argv(args: argparse.Namespace, plan: dict[str, list[str]]) -> list[str]:
+    """The ``onmodel daemon`` arguments for ``up``'s flags, binding exactly the endpoints of ``plan``."""
+    argv = ["daemon", "-q"]
+    if args.config:
+        argv += ["--config", args.config]
+    for role in ROLES:  # always explicit, so the daemon binds exactly what up planned
+        for ep in plan[role]:
+            argv += [f"--{role}-endpoint", ep]
+    if args.model:
+        argv += ["--model", args.model]
+    for target in args.osc or []:
+        argv += ["--osc", target]
+    if args.no_osc:
+        argv.append("--no-osc")
+    return argv
 
-    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
+
+def _control_endpoint(plan: dict[str, list[str]]) -> str:
+    """Where up reaches the daemon it is about to start; ConfigError when it cannot, or a daemon already answers."""
     control = connect_to(plan["control"])
     if control is None:
         raise ConfigError(f"control endpoint(s) {', '.join(plan['control'])}: up cannot reach them before the daemon "
-                          "starts; give --control an ipc:// path or a tcp:// address with a fixed port")
+                          "starts; give --control-endpoint an ipc:// path or a tcp:// address with a fixed port")
     with ControlClient(control, timeout_s=0.3) as probe:
         try:
             probe.request("ping")
         except RequestTimeout:
-            pass
-        else:
-            raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
-                              "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
-    driver_args = choose_driver(args.driver, args.take)
-    daemon_args = ["daemon", "--log-level", "warning"]
-    if args.config:
-        daemon_args += ["--config", args.config]
-    for role in ROLES:  # always explicit, so the daemon binds exactly what up planned
-        for ep in plan[role]:
-            daemon_args += [f"--{role}", ep]
-    if args.model:
-        daemon_args += ["--model", args.model]
-    for target in args.osc or []:
-        daemon_args += ["--osc", target]
-    if args.no_osc:
-        daemon_args.append("--no-osc")
+            return control
+    raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
+                      "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
 
+
+def _up(args: argparse.Namespace) -> int:
+    from onmodel.signals import signals_to
+
+    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
+    control = _control_endpoint(plan)
+    driver_args = choose_driver(args.driver, args.take)
+    daemon_args = daemon_argv(args, plan)
     stop = threading.Event()
     with signals_to(stop):
         daemon = _spawn(daemon_args)

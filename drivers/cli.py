@@ -13,6 +13,7 @@ import sys
 import threading
 from typing import TYPE_CHECKING
 
+from onmodel import logs
 from onmodel.errors import ConfigError
 from onmodel.signals import signals_to
 
@@ -81,8 +82,8 @@ def _drive(args: argparse.Namespace) -> int:
     add_host_arguments(parser)
     cls.add_arguments(parser)
     opts = parser.parse_args(args.driver_args)
-    if opts.verbose:
-        logging.getLogger().setLevel(logging.WARNING - 10 * min(opts.verbose, 2))
+    if opts.verbose:  # -v after the driver's name: the driver's parser saw it, not the top one
+        logs.configure(opts.verbose)
     status = cls.run_tool(opts)
     if status is not None:
         return status

@@ -11,9 +11,9 @@ import importlib
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
-from onmodel import __version__
+from onmodel import __version__, logs
 from onmodel.errors import OnmodelError
 
 #: Packages whose ``cli`` module adds subcommands, in the order ``--help`` lists them.
@@ -27,16 +27,24 @@ def build_parser() -> argparse.ArgumentParser:
                     "onto it in real time, stream the result to viewers and engines, refine faces by hand.",
     )
     parser.add_argument("--version", action="version", version=f"onmodel {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    logs.add_verbosity(parser, defaults=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for package in SUBCOMMAND_PACKAGES:
         importlib.import_module(f"onmodel.{package}.cli").register(sub)
+    for leaf in _leaves(parser):  # -v/-q after any subcommand's name too
+        if leaf is not parser:
+            logs.add_verbosity(leaf)
     return parser
 
 
-def configure_logging(verbosity: int) -> None:
-    level = logging.WARNING - 10 * min(verbosity, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+def _leaves(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+    """The parsers of the commands that run (those without subcommands of their own)."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield parser
+    for action in subs:
+        for child in dict.fromkeys(action.choices.values()):  # aliases map to the same parser
+            yield from _leaves(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -48,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    configure_logging(args.verbose)
+    logs.configure(args.verbose, args.quiet, getattr(args, "log_default", logging.WARNING))
     try:
         return int(args.func(args) or 0)
     except OnmodelError as err:

@@ -38,7 +38,6 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="add the refine bookmarks (default database when DB is omitted) to the training set")
     p.add_argument("--bookmark-share", type=float, default=0.1,
                    help="share of each region's balanced samples given to bookmarks (default: 0.1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
 
@@ -103,6 +102,7 @@ def _project(args: argparse.Namespace) -> int:
     import numpy as np
 
     from onmodel.errors import ConfigError
+    from onmodel.pins import parse_pins
     from onmodel.projector.manifold import Manifold
     from onmodel.takes import read_take, write_take
 
@@ -128,30 +128,6 @@ def _project(args: argparse.Namespace) -> int:
           f"model {manifold.version}; mean distance to the manifold {np.mean(before):.3f} -> {np.mean(after):.3f} "
           f"({per_region}); wrote {args.output}")
     return 0
-
-
-def parse_pins(specs: list[str]) -> dict[str, float]:
-    """``["jawOpen=0.3", ...]`` -> {ARKit name: value}; Live Link (PascalCase) names are accepted too."""
-    from onmodel.errors import ConfigError
-    from onmodel.schema import INDEX, LIVELINK_NAMES
-
-    from_livelink = {v: k for k, v in LIVELINK_NAMES.items()}
-    pins: dict[str, float] = {}
-    for spec in specs:
-        name, sep, text = spec.partition("=")
-        name = from_livelink.get(name.strip(), name.strip())
-        if not sep or name not in INDEX:
-            raise ConfigError(f"--pin {spec!r}: expected NAME=VALUE with an ARKit name, e.g. jawOpen=0.3")
-        try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"--pin {spec!r}: {text.strip()!r} is not a number") from None
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"--pin {spec!r}: value must be in [0, 1]")
-        if name in pins:
-            raise ConfigError(f"--pin {spec!r}: {name} is pinned twice")
-        pins[name] = value
-    return pins
 
 
 def _register_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

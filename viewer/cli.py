@@ -42,8 +42,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
                           description="Subscribe to the daemon's corrected frames and render the face live: in a "
                                       "window when a display is there, else offscreen into --snapshot/--record.")
-    view.add_argument("--stream", metavar="ENDPOINT", default=None,
-                      help="the daemon's output endpoint (default: its ipc path under the runtime dir)")
+    view.add_argument("--output-endpoint", dest="stream", metavar="ENDPOINT", default=None,
+                      help="the daemon's output endpoint, as given to `onmodel daemon --output-endpoint` (default: "
+                           "its ipc path under the runtime dir)")
+    view.add_argument("--stream", dest="stream", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     view.add_argument("--side-by-side", action="store_true",
                       help="raw | corrected, each with its distance to the manifold")
     view.add_argument("--snapshot", metavar="OUT.png", type=Path, help="write the last frame as a PNG on exit")

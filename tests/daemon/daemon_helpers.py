@@ -65,8 +65,8 @@ class Daemon:
         self.dir = sock_dir or short_dir()
         self.input, self.output, self.control = (f"ipc://{self.dir}/{n}" for n in ("in", "out", "ctl"))
         self.log = log or self.dir / "daemon.log"
-        self.cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--model", str(model), "--input", self.input,
-                    "--output", self.output, "--control", self.control, "--log-level", "debug",
+        self.cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--model", str(model), "--input-endpoint",
+                    self.input, "--output-endpoint", self.output, "--control-endpoint", self.control, "-v",
                     *(["--osc", osc] if osc else ["--no-osc"]), *extra]
         self.env = child_env(self.dir)
         self.proc: subprocess.Popen[bytes] | None = None

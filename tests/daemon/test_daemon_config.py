@@ -60,7 +60,7 @@ def test_flags_over_file(tmp_path: Path) -> None:
     path.write_text(TOML)
     args = build_parser().parse_args(["daemon", "--config", str(path), "--mode", "pinned", "--pin", "jawOpen=0.3",
                                       "--osc", "10.0.0.5:39539", "--priority", "cam=1", "--no-smooth",
-                                      "--input", "ipc:///tmp/x"])
+                                      "--input-endpoint", "ipc:///tmp/x"])
     c = config_from_args(args)
     assert c.filter.mode == "pinned" and c.filter.pins == {"jawOpen": 0.3} and c.filter.alpha == 0.5
     assert [(t.host, t.port) for t in c.osc] == [("10.0.0.5", 39539)]

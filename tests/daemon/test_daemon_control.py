@@ -66,7 +66,8 @@ def test_ctl_cli_sets_and_reports(bundle: Path) -> None:
             assert json.loads(_ctl(d, "mode", "toggle").stdout)["mode"] == "off"
             assert json.loads(_ctl(d, "send", '{"op": "mode:toggle"}').stdout)["mode"] == "blend"
             bad = _ctl(d, "pin", "noSuchShape=0.2")
-            assert bad.returncode == 1 and "not an ARKit blendshape name" in bad.stderr
+            assert bad.returncode == 2 and "not an ARKit blendshape name" in bad.stderr  # refused before sending
+            assert json.loads(_ctl(d, "pin", "JawOpen=0.25").stdout)["pins"] == {"jawOpen": 0.25}  # Live Link name
             stats = d.ctl("stats")
             assert format_stats(stats).startswith(f"model {stats['model']}")
         finally:

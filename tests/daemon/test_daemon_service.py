@@ -372,7 +372,7 @@ def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
 
 
 def test_plaintext_non_loopback_bind_is_refused(bundle: Path) -> None:
-    d = Daemon(bundle, "--input", "tcp://0.0.0.0:0")
+    d = Daemon(bundle, "--input-endpoint", "tcp://0.0.0.0:0")
     result = subprocess.run(d.cmd, env=d.env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "refusing to bind tcp://0.0.0.0:0" in result.stderr and "--allow-remote" in result.stderr
@@ -396,7 +396,7 @@ def test_curve_remote_bind_serves_only_keyed_clients(bundle: Path, tmp_path: Pat
     port = int(sock.getsockopt_string(zmq.LAST_ENDPOINT).rsplit(":", 1)[1])
     sock.close()
     ctl = f"tcp://0.0.0.0:{port}"
-    d = Daemon(bundle, "--control", ctl, "--allow-remote", "--curve-secret-key", str(server_secret_file),
+    d = Daemon(bundle, "--control-endpoint", ctl, "--allow-remote", "--curve-secret-key", str(server_secret_file),
                "--curve-clients", str(clients))
     server_public, _ = zmq.auth.load_certificate(server_public_file)
     client_public, client_secret = zmq.auth.load_certificate(client_secret_file)

@@ -76,8 +76,8 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
         assert refused.returncode == 2, refused.stdout + refused.stderr
         assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr and "--no-tcp" in refused.stderr
         # Ephemeral ports for input and output (up connects where the daemon says it bound), ipc control.
-        result = _up("--model", str(bundle), "--duration", "3", "--input", "tcp://127.0.0.1:*", "--output",
-                     "tcp://127.0.0.1:*", "--control", f"ipc://{sock_dir}/ctl", env=env)
+        result = _up("--model", str(bundle), "--duration", "3", "--input-endpoint", "tcp://127.0.0.1:*",
+                     "--output-endpoint", "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
     finally:
         holder.close()
     assert result.returncode == 0, result.stdout + result.stderr
@@ -88,7 +88,7 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
 
 
 def test_up_refuses_a_control_endpoint_it_cannot_reach_first() -> None:
-    result = _up("--control", "tcp://127.0.0.1:*", "--duration", "1", env=child_env(short_dir()))
+    result = _up("--control-endpoint", "tcp://127.0.0.1:*", "--duration", "1", env=child_env(short_dir()))
     assert result.returncode == 2 and "fixed port" in result.stderr and "Traceback" not in result.stderr
 
 

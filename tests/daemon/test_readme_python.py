@@ -32,7 +32,7 @@ def test_the_readme_python_example_runs(tmp_path: Path) -> None:
     runtime = short_dir()
     (runtime / "onmodel").mkdir(mode=0o700)
     default_output = f"ipc://{runtime}/onmodel/output"  # where default_output_endpoint() points in this runtime dir
-    with Daemon(DEFAULT_MODEL_DIR, "--output", default_output, sock_dir=runtime) as d:
+    with Daemon(DEFAULT_MODEL_DIR, "--output-endpoint", default_output, sock_dir=runtime) as d:
         pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
         try:
             done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=d.env, capture_output=True,

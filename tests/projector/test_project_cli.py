@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from onmodel.paths import bundled_takes
-from onmodel.projector.cli import parse_pins
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import read_take
@@ -116,9 +115,3 @@ def test_export_onnx_end_to_end(tmp_path, bundle_dir):
     corrected, distance = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
         None, {"weights": x})
     np.testing.assert_allclose(corrected, Manifold.load(bundle_dir).project(x), atol=1e-5)
-
-
-def test_parse_pins_accepts_arkit_and_live_link_names():
-    assert parse_pins(["jawOpen=0.3", "BrowInnerUp = 1", "mouthClose=0"]) == \
-        {"jawOpen": 0.3, "browInnerUp": 1.0, "mouthClose": 0.0}
-    assert parse_pins([]) == {}

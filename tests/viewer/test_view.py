@@ -38,7 +38,8 @@ def daemon_stream() -> Iterator[str]:
     env = _env(sock_dir)
     log = (sock_dir / "procs.log").open("wb")
     procs = [
-        subprocess.Popen(_onmodel("daemon", "--input", inp, "--output", out, "--control", ctl, "--no-osc"),
+        subprocess.Popen(_onmodel("daemon", "--input-endpoint", inp, "--output-endpoint", out, "--control-endpoint",
+                                  ctl, "--no-osc"),
                          stdout=log, stderr=log, env=env),
         subprocess.Popen(_onmodel("drive", "replay", str(bundled_takes()[0]), "--loop", "--input", inp,
                                   "--control", ctl), stdout=log, stderr=log, env=env),
@@ -58,8 +59,8 @@ def daemon_stream() -> Iterator[str]:
 
 def test_view_renders_the_daemon_stream_to_a_snapshot(daemon_stream: str, tmp_path: Path) -> None:
     snap = tmp_path / "face.png"
-    done = subprocess.run(_onmodel("view", "--stream", daemon_stream, "--side-by-side", "--snapshot", str(snap),
-                                   "--frames", "3", "--timeout", "30", "--no-window"),
+    done = subprocess.run(_onmodel("view", "--output-endpoint", daemon_stream, "--side-by-side", "--snapshot",
+                                   str(snap), "--frames", "3", "--timeout", "30", "--no-window"),
                           capture_output=True, text=True, env=_env(tmp_path), timeout=120)
     assert done.returncode == 0, done.stderr
     assert "3 frames rendered" in done.stdout
