@@ -10,7 +10,7 @@ Then throughput with several sources publishing flat out at once, from the daemo
 
     python benchmarks/daemon_latency.py [--quick]
 
-Targets (issue 3): added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
+Targets: added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
 own receipt-to-send time (t_out - t_in from its stats). Flat out, the floor forwards and queues every frame while the
 daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work.
 """

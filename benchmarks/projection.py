@@ -5,7 +5,7 @@
 Every path computes the same projection of the same model (checked: max abs difference printed). Figures are µs per
 frame, median and p99 over N timed calls, for one frame per call and for a batch of 256 per call (divided by 256).
 The floor is a bare chain of numpy matmuls with the fused shapes of the model (both regions block-diagonal, no bias,
-no activation, no gather): what any numpy implementation of these layers must at least pay. Targets (issue 2):
+no activation, no gather): what any numpy implementation of these layers must at least pay. Targets:
 one frame, both regions, <= 10 µs and <= 1.5x the floor.
 """
 

@@ -56,7 +56,8 @@ FilterMode = Literal["off", "project", "blend", "pinned"]
 StalePolicy = Literal["hold", "ease"]
 SmoothingStage = Literal["before", "after"]
 
-#: Default TCP ports (loopback). Drivers, the viewer and ``onmodel ctl`` use the same numbers by default.
+#: Default TCP ports (loopback), bound beside the ipc paths; clients connect to the ipc paths by default
+#: (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
 DEFAULT_INPUT_PORT = 5560
 DEFAULT_OUTPUT_PORT = 5561
 DEFAULT_CONTROL_PORT = 5562

@@ -1,4 +1,4 @@
-"""The model bundle: a directory with ``manifest.json`` and ``weights.npz`` (format in coord's MANIFOLD_API.md).
+"""The model bundle: a directory with ``manifest.json`` and ``weights.npz`` (:func:`save_bundle` writes the format).
 
 Saving needs numpy only (the trainer converts its torch tensors first); loading needs numpy only and never unpickles.
 For region ``R`` and layer ``i`` the npz holds ``R.i.weight`` float32 (in, out) — forward is ``x @ W + b`` — and

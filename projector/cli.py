@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.projector (filled in by the projector work)."""
+"""Subcommands of onmodel.projector: ``onmodel train``, ``eval``, ``project`` and ``export``."""
 
 from __future__ import annotations
 

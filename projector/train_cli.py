@@ -1,4 +1,5 @@
-"""Handlers of ``onmodel train`` and ``onmodel eval`` (parsers in projector/cli.py; torch is imported only here)."""
+"""Handlers of ``onmodel train`` and ``onmodel eval`` (parsers in projector/cli.py). Their heavy imports (torch for
+training, scikit-learn and matplotlib for evaluation) happen inside the handlers, so importing this is light."""
 
 from __future__ import annotations
 

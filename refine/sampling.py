@@ -162,26 +162,24 @@ def sample_neighbourhood(x0: np.ndarray, project: ProjectFn | None, *, size: int
     raw = np.concatenate([x0[None, :], s1, s2])
     kinds = np.concatenate([[Kind.X0], np.full(len(s1), Kind.S1), np.full(len(s2), Kind.S2)]).astype(np.int8)
     axes = np.concatenate([[-1], s1_axes, np.full(len(s2), -1)]).astype(np.intp)
-    parts = [raw]
-    kind_parts, axis_parts = [kinds], [axes]
-    origin_parts = [np.arange(len(raw))]
-    proj_parts = [np.zeros(len(raw), bool)]
-    if project is not None:
-        projected = np.asarray(project(raw), dtype=np.float32).reshape(len(raw), N_CHANNELS)
-        parts.append(projected)
-        kind_parts.append(kinds)
-        axis_parts.append(axes)
-        origin_parts.append(np.arange(len(raw)))
-        proj_parts.append(np.ones(len(raw), bool))
-    start = sum(len(p) for p in parts)
-    parts.append(s3)
-    kind_parts.append(np.full(len(s3), Kind.S3, np.int8))
-    axis_parts.append(np.full(len(s3), -1, np.intp))
-    origin_parts.append(start + np.arange(len(s3)))
-    proj_parts.append(np.zeros(len(s3), bool))
+    projected = None if project is None else np.asarray(project(raw), dtype=np.float32).reshape(len(raw),
+                                                                                               N_CHANNELS)
+    return _assemble(x0, raw, kinds, axes, projected, s3, active, tau, fallback)
 
+
+def _assemble(x0: np.ndarray, raw: np.ndarray, kinds: np.ndarray, axes: np.ndarray, projected: np.ndarray | None,
+              s3: np.ndarray, active: np.ndarray, tau: float, fallback: bool) -> Neighbourhood:
+    """The neighbourhood's rows in order: the raw faces (x0 first), their projections (if any), the bookmarks."""
+    n = len(raw)
+    blocks = [(raw, kinds, axes, np.arange(n), False)]
+    if projected is not None:
+        blocks.append((projected, kinds, axes, np.arange(n), True))
+    start = n * len(blocks)
+    blocks.append((s3, np.full(len(s3), Kind.S3, np.int8), np.full(len(s3), -1, np.intp),
+                   start + np.arange(len(s3)), False))
     return Neighbourhood(
-        x0=x0, faces=np.clip(np.concatenate(parts), 0.0, 1.0).astype(np.float32),
-        kind=np.concatenate(kind_parts), projected=np.concatenate(proj_parts),
-        origin=np.concatenate(origin_parts), axis=np.concatenate(axis_parts), active=active, tau=tau,
-        fallback=fallback)
+        x0=x0, faces=np.clip(np.concatenate([b[0] for b in blocks]), 0.0, 1.0).astype(np.float32),
+        kind=np.concatenate([b[1] for b in blocks]),
+        projected=np.concatenate([np.full(len(b[0]), b[4]) for b in blocks]),
+        origin=np.concatenate([b[3] for b in blocks]), axis=np.concatenate([b[2] for b in blocks]),
+        active=active, tau=tau, fallback=fallback)

@@ -42,12 +42,20 @@ def draw(embedding: Embedding, found: list[Preview], thumbs: np.ndarray, thumb_k
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    hood = embedding.neighbourhood
-    n = len(found)
     fig = plt.figure(figsize=(15, 9), dpi=100)
-    grid = fig.add_gridspec(n + 1, 3, width_ratios=[3.3, 0.75, 1.45], wspace=0.08, hspace=0.25,
+    grid = fig.add_gridspec(len(found) + 1, 3, width_ratios=[3.3, 0.75, 1.45], wspace=0.08, hspace=0.25,
                             left=0.04, right=0.99, top=0.91, bottom=0.05)
-    ax = fig.add_subplot(grid[:, 0])
+    _draw_map(fig, fig.add_subplot(grid[:, 0]), embedding, found)
+    _draw_previews(fig, grid, embedding, found, thumbs)
+    fig.suptitle(title, fontsize=12)
+    fig.text(0.99, 0.005, f"thumbnails: {'rendered face' if thumb_kind == 'render' else 'weights as bars'}",
+             ha="right", fontsize=8, color="gray")
+    return fig
+
+
+def _draw_map(fig: Any, ax: Any, embedding: Embedding, found: list[Preview]) -> None:
+    """The latent plane coloured by distance, its sampled edge, the samples, x0 and arrows to the previews."""
+    hood = embedding.neighbourhood
     u0, u1, v0, v1 = embedding.extent
     image = ax.imshow(embedding.distance_map, origin="lower", extent=(u0, u1, v0, v1), cmap="magma",
                       interpolation="bilinear", aspect="equal")
@@ -90,7 +98,11 @@ def draw(embedding: Embedding, found: list[Preview], thumbs: np.ndarray, thumb_k
     ax.set_ylabel("latent v")
     ax.legend(loc="lower left", fontsize=8, framealpha=0.85)
 
-    x0_dist = float(embedding.map_at(x0p))
+
+def _draw_previews(fig: Any, grid: Any, embedding: Embedding, found: list[Preview], thumbs: np.ndarray) -> None:
+    """One row per face (x0, then each preview): its thumbnail, its distance and what changes most."""
+    hood = embedding.neighbourhood
+    x0_dist = float(embedding.map_at(embedding.x0_point))
     rows = [("x0", hood.x0, x0_dist, _x0_text(hood.x0))]
     rows += [(str(k), p.weights, p.distance, _changes_text(p)) for k, p in enumerate(found, start=1)]
     for r, (tag, _, dist, text) in enumerate(rows):
@@ -103,10 +115,6 @@ def draw(embedding: Embedding, found: list[Preview], thumbs: np.ndarray, thumb_k
         lax.axis("off")
         lax.text(0.0, 0.95, f"distance {dist:.3f}", fontsize=9, weight="bold", va="top", transform=lax.transAxes)
         lax.text(0.0, 0.75, text, fontsize=8.5, va="top", family="monospace", transform=lax.transAxes)
-    fig.suptitle(title, fontsize=12)
-    fig.text(0.99, 0.005, f"thumbnails: {'rendered face' if thumb_kind == 'render' else 'weights as bars'}",
-             ha="right", fontsize=8, color="gray")
-    return fig
 
 
 def _changes_text(p: Preview, top: int = 5) -> str:

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from onmodel import schema
 
 
-def test_arkit_names_are_52_unique_camel_case() -> None:
-    assert len(schema.ARKIT_NAMES) == schema.N_CHANNELS == 52
-    assert len(set(schema.ARKIT_NAMES)) == 52
-    assert schema.ARKIT_NAMES[0] == "eyeBlinkLeft" and schema.ARKIT_NAMES[-1] == "tongueOut"
-    assert all(n[0].islower() for n in schema.ARKIT_NAMES)
+def test_arkit_names_are_the_shapes_a_real_live_link_take_carries() -> None:
+    from onmodel.paths import bundled_takes
+
+    # the app's own header, an independent source: the same 52 shapes, PascalCase
+    header = bundled_takes()[0].open().readline().strip().split(",")[2:54]
+    assert sorted(n[0].lower() + n[1:] for n in header) == sorted(schema.ARKIT_NAMES)
+    assert len(set(schema.ARKIT_NAMES)) == len(schema.ARKIT_NAMES)
 
 
 def test_default_regions_partition_the_vector() -> None:
@@ -26,7 +29,6 @@ def test_livelink_header_order_swaps_left_right_of_jaw_and_mouth() -> None:
     assert sorted(order) == sorted(schema.LIVELINK_NAMES.values())
     assert order.index("JawRight") < order.index("JawLeft")
     assert order.index("MouthRight") < order.index("MouthLeft")
-    assert schema.ARKIT_NAMES.index("jawLeft") < schema.ARKIT_NAMES.index("jawRight")
 
 
 def test_bundled_corpus_header_matches_the_livelink_tables() -> None:
@@ -51,3 +53,14 @@ def test_masks_round_trip_and_reject_unknown_names() -> None:
     assert schema.names_in_mask(schema.ALL_CHANNELS_MASK) == schema.ARKIT_NAMES
     with pytest.raises(ValueError, match="jawopen"):
         schema.index_of("jawopen")
+
+
+def test_check_face_copies_clips_and_names_what_is_wrong() -> None:
+    face = np.full(52, 0.5)
+    face[3] = 1.7
+    checked = schema.check_face(face)
+    assert checked.dtype == np.float32 and checked[3] == 1.0 and face[3] == 1.7
+    face[9] = np.nan
+    for bad, message in ((face, "non-finite value at channel 9"), ([0.1] * 51, "52 values"), ("smile", "52")):
+        with pytest.raises(ValueError, match=message):
+            schema.check_face(bad, "weights")

@@ -14,7 +14,7 @@ from onmodel.refine.embedding import EmbedConfig, embed
 from onmodel.refine.previews import previews
 from onmodel.refine.show import draw, face_from_csv
 from onmodel.refine.thumbnails import Thumbnailer, bar_chart
-from onmodel.schema import INDEX
+from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import read_take
 
 
@@ -57,10 +57,18 @@ def test_a_bad_row_or_file_is_one_clear_error(tmp_path: Path, capsys: pytest.Cap
     assert not (tmp_path / "m.png").exists()
 
 
-def test_face_from_csv_reads_either_format_and_negative_rows() -> None:
-    take = bundled_takes()[0]
-    weights = read_take(take).weights
-    np.testing.assert_array_equal(face_from_csv(take, -1), weights[-1])
+def test_face_from_csv_reads_either_format_and_negative_rows(tmp_path: Path) -> None:
+    livelink = bundled_takes()[0]
+    take = read_take(livelink)
+    arkit = tmp_path / "arkit.csv"
+    rows = take.weights[[0, 7, -1]]
+    arkit.write_text("time," + ",".join(ARKIT_NAMES) + "\n"
+                     + "".join(f"{i / 60:.4f}," + ",".join(f"{v:.6f}" for v in row) + "\n"
+                               for i, row in enumerate(rows)))
+    assert read_take(arkit).format == "arkit" and take.format == "livelink"
+    for path, row, expected in ((livelink, -1, take.weights[-1]), (livelink, 7, take.weights[7]),
+                                (arkit, 1, rows[1]), (arkit, -1, rows[-1])):
+        np.testing.assert_allclose(face_from_csv(path, row), expected, atol=1e-6, err_msg=f"{path.name} row {row}")
 
 
 def test_bar_chart_thumbnail_shows_the_weights() -> None:
