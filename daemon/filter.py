@@ -43,7 +43,7 @@ class FrameFilter:
     def set_mode(self, mode: str, alpha: float | None = None) -> None:
         alpha = self.config.alpha if alpha is None else alpha
         validate_filter(mode, alpha, self.config.pins)
-        self.config.mode, self.config.alpha = mode, float(alpha)  # type: ignore[assignment]
+        self.config.mode, self.config.alpha = mode, float(alpha)
 
     def set_pins(self, pins: dict[str, float]) -> None:
         validate_filter(self.config.mode, self.config.alpha, pins)
@@ -56,7 +56,7 @@ class FrameFilter:
         """Mode, alpha, pins and smoothing changes at once (a preset): all validated before any is applied."""
         validate_filter(mode, alpha, pins)
         candidate = self._smoothing_with(smoothing)
-        self.config = FilterConfig(mode=mode, alpha=float(alpha),  # type: ignore[arg-type]
+        self.config = FilterConfig(mode=mode, alpha=float(alpha),
                                    pins={k: float(v) for k, v in pins.items()})
         self._use_smoothing(candidate)
 
@@ -64,7 +64,7 @@ class FrameFilter:
         unknown = set(changes) - set(asdict(self.smoothing))
         if unknown:
             raise ValueError(f"unknown smoothing setting(s): {', '.join(sorted(unknown))}")
-        candidate = SmoothingConfig(**{**asdict(self.smoothing), **changes})  # type: ignore[arg-type]
+        candidate = SmoothingConfig(**{**asdict(self.smoothing), **changes})
         validate_smoothing(candidate)
         return candidate
 

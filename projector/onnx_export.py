@@ -13,6 +13,7 @@ Built with the onnx helper API straight from the bundle's numpy weights (no torc
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,7 @@ OPSET = 17
 _ACTIVATIONS = {"relu": "Relu", "sigmoid": "Sigmoid"}
 
 
-def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported lazily: an optional dependency)
+def build_graph(manifold: Manifold) -> Any:  # an onnx.ModelProto (onnx is imported lazily: an optional extra)
     """The ONNX model of ``manifold``'s projection (see the module docstring)."""
     from onnx import TensorProto, helper, numpy_helper
 
@@ -36,7 +37,7 @@ def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported laz
         inits.append(numpy_helper.from_array(value, name))
         return name
 
-    def node(op: str, inputs: list[str], output: str, **attrs) -> str:
+    def node(op: str, inputs: list[str], output: str, **attrs: Any) -> str:
         nodes.append(helper.make_node(op, inputs, [output], name=output, **attrs))
         return output
 

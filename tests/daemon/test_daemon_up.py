@@ -17,9 +17,10 @@ from pathlib import Path
 import pytest
 from daemon_helpers import Daemon, Publisher, child_env, short_dir, wait_for
 
+from onmodel.cli import build_parser
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
-from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, plan_endpoints
+from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, daemon_argv, plan_endpoints
 from onmodel.paths import bundled_takes
 
 
@@ -157,3 +158,14 @@ def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
         for pid in children:  # never leave a daemon behind a failed test
             if not _gone(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_the_daemon_argv_binds_exactly_the_plan_and_parses_as_a_daemon_command() -> None:
+    args = build_parser().parse_args(["up", "--model", "/m", "--osc", "127.0.0.1:9000", "--config", "d.toml"])
+    plan = {"input": ["ipc:///r/in", "tcp://127.0.0.1:5560"], "output": ["ipc:///r/out"], "control": ["ipc:///r/c"]}
+    argv = daemon_argv(args, plan)
+    daemon = build_parser().parse_args(argv)
+    assert daemon.command == "daemon" and daemon.quiet == 1
+    assert (daemon.input, daemon.output, daemon.control) == (plan["input"], plan["output"], plan["control"])
+    assert daemon.model == "/m" and daemon.osc == ["127.0.0.1:9000"] and daemon.config == "d.toml"
+    assert "--no-osc" in daemon_argv(build_parser().parse_args(["up", "--no-osc"]), plan)
