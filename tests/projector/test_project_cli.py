@@ -74,7 +74,7 @@ def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--pin", "jawOpened=0.3"], "--pin 'jawOpened=0.3': expected NAME=VALUE"),
+    (["--pin", "jawOpened=0.3"], "--pin 'jawOpened=0.3': 'jawOpened' is not an ARKit blendshape name"),
     (["--pin", "jawOpen"], "expected NAME=VALUE"),
     (["--pin", "jawOpen=high"], "'high' is not a number"),
     (["--pin", "jawOpen=1.5"], "value must be in [0, 1]"),
