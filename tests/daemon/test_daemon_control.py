@@ -7,10 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import zmq
 from daemon_helpers import Daemon, Publisher, short_dir, wait_for
 
 from onmodel.daemon.cli import format_stats
+from onmodel.daemon.client import ControlClient
+from onmodel.errors import RequestError, RequestTimeout
 
 
 def _raw_request(endpoint: str, data: bytes) -> dict:
@@ -78,3 +81,14 @@ def test_ctl_without_a_daemon_says_so_in_one_line() -> None:
     out = subprocess.run([sys.executable, "-m", "onmodel.cli", "ctl", "--control", f"ipc://{short_dir()}/none",
                           "--timeout", "0.3", "ping"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "no reply from the daemon" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_control_client_raises_the_one_timeout_and_the_refusal_it_was_given(bundle: Path) -> None:
+    with ControlClient(f"ipc://{short_dir()}/nobody", timeout_s=0.2) as client, pytest.raises(RequestTimeout) as err:
+        client.request("ping")
+    assert isinstance(err.value, TimeoutError) and "is `onmodel daemon` running?" in str(err.value)
+    with Daemon(bundle) as d:
+        with pytest.raises(RequestError) as refused:
+            d.client.call("set_mode", mode="sideways")
+        assert refused.value.code == "bad_argument" and "sideways" in refused.value.message
+        assert d.client.call("ping")["ok"] is True  # the same socket still serves after a refusal

@@ -289,3 +289,10 @@ def test_any_bytes_get_a_json_reply(service: RefineService, data: bytes) -> None
     reply = json.loads(service.handle_bytes(data))
     assert isinstance(reply["ok"], bool)
     assert reply["ok"] or reply["error"]["code"] in ERROR_CODES and reply["error"]["code"] != "internal"
+
+
+def test_the_refine_client_raises_the_one_timeout_naming_the_service(tmp_path: Path) -> None:
+    with RefineClient(f"ipc://{tmp_path}/nobody", timeout=0.2) as rc, pytest.raises(RequestTimeout) as err:
+        rc.ping()
+    assert isinstance(err.value, TimeoutError) and "refinement service" in str(err.value)
+    assert "is `onmodel refine serve` running?" in str(err.value)
