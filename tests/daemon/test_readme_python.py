@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from daemon_helpers import Daemon, Publisher, short_dir
+from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir
 
 from onmodel.paths import bundled_takes
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR

@@ -11,7 +11,6 @@ import sys
 
 import numpy as np
 import pytest
-from training_helpers import write_slices
 
 from onmodel.bookmarks import BookmarkStore
 from onmodel.cli import main
@@ -19,6 +18,7 @@ from onmodel.paths import bundled_takes
 from onmodel.projector.evaluate import METRICS_FILE, REPORT_FILE, EvalConfig, evaluate, measure_bookmarks
 from onmodel.projector.manifold import Manifold
 from onmodel.takes import read_take
+from tests.projector.training_helpers import write_slices
 
 # Seconds on the slices, yet enough steps for four faces to be learned: the bookmarks get 0.3 of each region's
 # balanced samples (see tests/refine/test_retrain_bookmarks.py for why few faces need both steps and weight).
