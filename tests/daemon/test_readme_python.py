@@ -8,12 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir
-
 from onmodel.paths import bundled_takes
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR
 from onmodel.schema import INDEX
 from onmodel.takes import read_take
+from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
