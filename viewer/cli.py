@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.extras import require
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -41,8 +42,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
                           description="Subscribe to the daemon's corrected frames and render the face live: in a "
                                       "window when a display is there, else offscreen into --snapshot/--record.")
-    view.add_argument("--stream", metavar="ENDPOINT", default=None,
-                      help="the daemon's output endpoint (default: its ipc path under the runtime dir)")
+    view.add_argument("--output-endpoint", dest="stream", metavar="ENDPOINT", default=None,
+                      help="the daemon's output endpoint, as given to `onmodel daemon --output-endpoint` (default: "
+                           "its ipc path under the runtime dir)")
+    view.add_argument("--stream", dest="stream", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     view.add_argument("--side-by-side", action="store_true",
                       help="raw | corrected, each with its distance to the manifold")
     view.add_argument("--snapshot", metavar="OUT.png", type=Path, help="write the last frame as a PNG on exit")
@@ -65,7 +68,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from onmodel.viewer.studio.launch import DEFAULT_PORT
+    from onmodel.viewer.studio import DEFAULT_PORT
 
     p = sub.add_parser("studio", help="the studio in the browser: sliders, the face, the refinement map, bookmarks",
                        description="Serve the studio page on 127.0.0.1 and print its URL with the run's token. "
@@ -92,10 +95,9 @@ def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _studio(args: argparse.Namespace) -> int:
-    try:
-        from onmodel.viewer.studio.launch import run
-    except ImportError as err:
-        raise ConfigError(f"the studio needs the viewer extra (pip install 'onmodel[viewer]'): {err}") from err
+    require("viewer", "onmodel studio", modules=("aiohttp",))
+    from onmodel.viewer.studio.launch import run
+
     return run(args)
 
 
@@ -163,6 +165,7 @@ def _identity(args: argparse.Namespace, n_identities: int) -> np.ndarray | None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel view")
     from onmodel.viewer.rig import Rig
     from onmodel.viewer.view import ViewOptions, default_stream, run_view
 

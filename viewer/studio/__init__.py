@@ -3,3 +3,6 @@
 The page drives the daemon as one more source (``studio``) and shows its corrected stream; the refinement map comes
 from the refinement service. The server speaks to both through the core's wire protocol and request/reply client.
 """
+
+#: The port ``onmodel studio`` serves on unless told otherwise.
+DEFAULT_PORT = 8770

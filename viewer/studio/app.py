@@ -9,8 +9,8 @@ import logging
 
 from aiohttp import WSMsgType, web
 
+from onmodel.errors import RequestError, RequestTimeout
 from onmodel.viewer.studio.access import Access, make_middleware
-from onmodel.viewer.studio.links import Refused, ServiceDown
 from onmodel.viewer.studio.protocol import MessageError, error_message
 from onmodel.viewer.studio.server import STATIC_DIR, Page, Studio
 
@@ -26,8 +26,8 @@ def build_app(studio: Studio, access: Access) -> web.Application:
     async def bookmarks_csv(request: web.Request) -> web.StreamResponse:
         try:
             data = await studio.bookmarks_csv()
-        except (ServiceDown, Refused, MessageError) as err:
-            return web.Response(status=503 if isinstance(err, ServiceDown) else 404, text=str(err))
+        except (RequestTimeout, RequestError, MessageError) as err:
+            return web.Response(status=503 if isinstance(err, RequestTimeout) else 404, text=str(err))
         return web.Response(body=data, content_type="text/csv",
                             headers={"Content-Disposition": 'attachment; filename="bookmarks.csv"'})
 
@@ -43,7 +43,7 @@ def build_app(studio: Studio, access: Access) -> web.Application:
         pump = asyncio.create_task(page.pump())
         page.send(studio.hello())
         if studio.status["refine"]["up"]:
-            with contextlib.suppress(ServiceDown, Refused):
+            with contextlib.suppress(RequestTimeout, RequestError):
                 page.send({"type": "bookmarks", "bookmarks": await studio.bookmarks()})
         try:
             async for msg in ws:

@@ -19,18 +19,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import zmq
-import zmq.asyncio
 from aiohttp import web
 
+from onmodel import rpc
 from onmodel.children import spawn, stop
-from onmodel.errors import ConfigError, DeviceError, SecurityError
+from onmodel.errors import ConfigError, DeviceError, RequestError, RequestTimeout, SecurityError
 from onmodel.net import JsonRequester
 from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PORT = 8770
 #: Per-region distance used when the model's manifest has no calibrated natural threshold.
 FALLBACK_THRESHOLD = 0.5
 
@@ -62,22 +60,22 @@ def natural_threshold(model_dir: Path | None, regions: list[str], daemon_model: 
                      f"fallback {FALLBACK_THRESHOLD:g} (the model manifest has no calibrated natural band)")
 
 
-def _answers(endpoint: str, message: dict[str, Any], timeout_s: float) -> dict[str, Any] | None:
+def _answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
+    """The reply to ``op`` at ``endpoint``, or None when nothing there answers it."""
     with JsonRequester(endpoint, timeout_s) as req:
         try:
-            reply = req.request(message)
-        except ValueError:
+            return rpc.check_reply(req.request(rpc.request(op)))
+        except (RequestTimeout, RequestError):
             return None
-    return reply if isinstance(reply, dict) and reply.get("ok") else None
 
 
-def _wait_until_up(endpoint: str, message: dict[str, Any], proc: subprocess.Popen[bytes], what: str,
+def _wait_until_up(endpoint: str, op: str, proc: subprocess.Popen[bytes], what: str,
                    timeout_s: float) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise DeviceError(f"the {what} exited with status {proc.returncode} while starting (see above)")
-        reply = _answers(endpoint, message, 0.5)
+        reply = _answers(endpoint, op, 0.5)
         if reply is not None:
             return reply
     raise DeviceError(f"the {what} did not answer at {endpoint} within {timeout_s:g} s")
@@ -87,7 +85,7 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
     """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
     the children started, to stop at the end."""
     children: list[tuple[str, subprocess.Popen[bytes]]] = []
-    got = _answers(args.control, {"cmd": "get"}, 0.5)
+    got = _answers(args.control, "get", 0.5)
     try:
         if got is None:
             if args.no_start:
@@ -98,12 +96,12 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
             if args.model:
                 cmd += ["--model", str(args.model)]
             children.append(("daemon", spawn(cmd)))
-            _wait_until_up(args.control, {"cmd": "ping"}, children[-1][1], "daemon", args.start_timeout)
-            got = _answers(args.control, {"cmd": "get"}, 2.0)
+            _wait_until_up(args.control, "ping", children[-1][1], "daemon", args.start_timeout)
+            got = _answers(args.control, "get", 2.0)
             if got is None:
                 raise DeviceError(f"the daemon at {args.control} answers ping but not get")
             print(f"onmodel studio: started the daemon (model {got.get('model')})", flush=True)
-        if _answers(args.refine, {"op": "ping"}, 0.5) is None:
+        if _answers(args.refine, "ping", 0.5) is None:
             if args.no_start:
                 raise DeviceError(f"no refinement service answers at {args.refine} (start `onmodel refine serve`, "
                                   "or drop --no-start)")
@@ -113,7 +111,7 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
             if args.db:
                 cmd += ["--db", str(args.db)]
             children.append(("refinement service", spawn(cmd, stdout=subprocess.DEVNULL)))
-            _wait_until_up(args.refine, {"op": "ping"}, children[-1][1], "refinement service", args.start_timeout)
+            _wait_until_up(args.refine, "ping", children[-1][1], "refinement service", args.start_timeout)
             print("onmodel studio: started the refinement service", flush=True)
     except BaseException:
         stop_all(children)
@@ -200,8 +198,7 @@ async def _serve(args: argparse.Namespace, regions: list[str], model: str | None
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
     from onmodel.viewer.studio.server import Studio
 
-    ctx = zmq.asyncio.Context()
-    daemon = DaemonLink(args.control, args.input, args.output, ctx)
+    daemon = DaemonLink(args.control, args.input, args.output)
     refine = RefineLink(args.refine)
     studio = Studio(daemon, refine, natural_threshold(args.model, regions, model), None)
     runner: web.AppRunner | None = None
@@ -232,4 +229,3 @@ async def _serve(args: argparse.Namespace, regions: list[str], model: str | None
             await runner.cleanup()
         daemon.close()
         refine.close()
-        ctx.term()

@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 from aiohttp import web
 
-from onmodel.errors import OnmodelError
+from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
 from onmodel.takes import Take, read_take, write_take
-from onmodel.viewer.studio.links import DaemonLink, RefineLink, Refused, ServiceDown
+from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
 from onmodel.wire import CorrectedFrame, Mode
 
@@ -146,9 +146,9 @@ class Studio:
         except MessageError as err:
             page.send(err.reply(r.type))
             return
-        except ServiceDown as err:
+        except RequestTimeout as err:
             code, message, field = "service_down", str(err), None
-        except Refused as err:
+        except RequestError as err:
             code, message, field = err.code, str(err), err.field
         except OnmodelError as err:
             code, message, field = "refused", str(err), None
@@ -417,7 +417,7 @@ class Studio:
         try:
             got = await self.daemon.request("get")
             stats = await self.daemon.request("stats")
-        except (ServiceDown, Refused) as err:
+        except (RequestTimeout, RequestError) as err:
             return {"up": False, "error": str(err)}
         sources = [{"name": name, "rate_hz": s.get("rate_hz"), "stale": s.get("stale"), "channels": s.get("channels")}
                    for name, s in sorted((stats.get("sources") or {}).items())]
@@ -428,7 +428,7 @@ class Studio:
     async def _refine_status(self) -> dict[str, Any]:
         try:
             pong = await self.refine.request("ping", timeout_s=2.0)
-        except (ServiceDown, Refused) as err:
+        except (RequestTimeout, RequestError) as err:
             return {"up": False, "error": str(err)}
         self.bookmarks_db = str(pong.get("bookmarks_db") or self.bookmarks_db)
         return {"up": True, "model": pong.get("model_version"), "bookmarks_db": self.bookmarks_db}

@@ -118,7 +118,7 @@ def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -
 
 
 def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio) -> None:
-    from onmodel.daemon.client import FrameSubscriber
+    from onmodel.subscriber import FrameSubscriber
 
     with FrameSubscriber(studio.endpoints["output"]) as sub:
         move_slider(page, "jawOpen", 0.7)
@@ -126,7 +126,7 @@ def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio
         settle(page, "jawOpen")
         width, number = bar(page, "jawOpen")
         shown = corrected_now(page, "jawOpen")
-        daemon = [f.corrected[INDEX["jawOpen"]] for f in (sub.recv(timeout_s=5) for _ in range(10)) if f]
+        daemon = [f.corrected[INDEX["jawOpen"]] for f in (sub.next(timeout_s=5) for _ in range(10)) if f]
     assert width == pytest.approx(shown, abs=0.01) and number == pytest.approx(shown, abs=0.005)
     assert shown == pytest.approx(float(np.median(daemon)), abs=1e-4)  # the daemon's value, not the thumb's
     assert abs(shown - 0.7) > 0.05  # the manifold changed it: the bar is not the thumb

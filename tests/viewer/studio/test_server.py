@@ -92,7 +92,7 @@ def test_malformed_messages_get_errors_and_the_connection_keeps_working(studio: 
 
 
 def test_sliders_go_through_the_daemon_and_come_back_corrected(studio: Studio) -> None:
-    from onmodel.daemon.client import FrameSubscriber
+    from onmodel.subscriber import FrameSubscriber
 
     async def check() -> None:
         async with page(studio) as p:
@@ -103,7 +103,7 @@ def test_sliders_go_through_the_daemon_and_come_back_corrected(studio: Studio) -
                 assert frame["mask"] == ["jawOpen"] or "jawOpen" in frame["mask"]
                 assert frame["mode"] == "project" and frame["corrected"][j] != pytest.approx(0.6, abs=1e-3)
                 # what the page got is what the daemon published, read by an independent subscriber
-                seen = [sub.recv(timeout_s=5) for _ in range(5)]
+                seen = [sub.next(timeout_s=5) for _ in range(5)]
                 assert any(f is not None and f.corrected[j] == pytest.approx(frame["corrected"][j], abs=1e-4)
                            for f in seen)
             await p.request("mode", mode="off")
