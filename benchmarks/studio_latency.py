@@ -79,7 +79,7 @@ DRAG_JS = """async n => {
 }"""
 ECHO_JS = """async n => { const m = window.studio.metrics; m.echo.length = 0;
   for (let i = 0; i < n; i++) await window.studio.echo(); return m.echo.slice(); }"""
-RENDER_JS = """async n => { const f = window.studio.faces.mainFace, w = new Float32Array(52);
+RENDER_JS = """async n => { const f = window.studio.faces.main, w = new Float32Array(52);
   const t0 = performance.now();
   for (let i = 0; i < n; i++) { w[17] = (i % 20) / 20; f.setWeights(w); f.render(); }
   return {ms: (performance.now() - t0) / n, kind: (f.stats && f.stats().kind) || f.kind || 'webgl'}; }"""

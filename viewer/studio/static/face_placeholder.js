@@ -10,13 +10,23 @@ const NAMES = ["eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLe
   "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight", "cheekPuff",
   "cheekSquintLeft", "cheekSquintRight", "noseSneerLeft", "noseSneerRight", "tongueOut"];
 
-export async function createFace(canvas) {
+export async function loadFace() { return { info: { identityPresets: [] } }; }
+
+export async function createFace(canvas) { return makeFace(canvas); }
+
+function makeFace(canvas) {
   const ctx = canvas.getContext("2d");
   const w = new Float32Array(52);
   const at = (name) => w[NAMES.indexOf(name)];
   let frames = 0;
   return {
     kind: "placeholder",
+    canvas,
+    identityCount: 0,
+    setIdentity() {},
+    resize() {},
+    requestRender() { this.render(); },
+    clone(other) { return makeFace(other); },
     setWeights(values) {
       if (values instanceof Float32Array || Array.isArray(values)) w.set(values);
       else for (const [k, v] of Object.entries(values)) { const i = NAMES.indexOf(k); if (i >= 0) w[i] = v; }

@@ -137,9 +137,11 @@ export function showPreviews(root, previews, renderer, onPick) {
     card.title = "go there";
     const canvas = document.createElement("canvas");
     canvas.width = canvas.height = 96;
-    renderer.face.setWeights(Float32Array.from(p.weights));
-    renderer.face.render();
-    canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 96, 96);
+    if (renderer) {  // without a face (WebGL refused) the muscles still say what the direction does
+      renderer.face.setWeights(Float32Array.from(p.weights));
+      renderer.face.render();
+      canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 96, 96);
+    }
     const text = document.createElement("div");
     const head = document.createElement("div");
     head.innerHTML = `<span class="n">${k + 1}</span> ${Math.round(p.angle)}° · distance ${p.distance.toFixed(2)}`;

@@ -1,7 +1,7 @@
 // The studio page: the face, the sliders and the refinement pane, wired to the studio server's WebSocket
 // (docs/studio.md). What the page shows comes from the daemon's corrected stream; the sliders are one more source.
 import { Connection } from "./connection.js";
-import { createFace } from "./face_placeholder.js";
+import { createFace, loadFace } from "./face_placeholder.js";
 import { RefineMap, showPreviews } from "./refine.js";
 import { Sliders } from "./sliders.js";
 
@@ -104,13 +104,37 @@ function applyStatus(m) {
   for (const b of [$("refine"), $("bookmark-form").querySelector("button")]) b.disabled = !r.up;
 }
 
-// --- the face
-const mainFace = await createFace($("face"), { glbUrl: "/face.glb" });
-const rawFace = await createFace($("face-raw"), { glbUrl: "/face.glb" });
-const refineFace = await createFace($("refine-face"), { glbUrl: "/face.glb" });
-const previewRenderer = { canvas: $("preview-renderer"), face: await createFace($("preview-renderer"), { glbUrl: "/face.glb" }) };
-window.studio.faces = { mainFace, rawFace, refineFace };
-refineFace.render();  // the neutral face until a refinement gives it another
+// --- the faces: one download, a face for the main view, the raw side, the refined face and the preview renderer
+let faces = null;
+try {
+  const asset = await loadFace("/face.glb");
+  const main = await createFace($("face"), { asset });
+  faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }),
+    refine: main.clone($("refine-face")), preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
+  faces.refine.render();  // the neutral face until a refinement gives it another
+  buildIdentities(main.identityCount);
+} catch (err) {
+  showError(`The face could not be drawn (${err.message}); the sliders, bars and refinement work without it.`, true);
+}
+window.studio.faces = faces;
+const previewRenderer = faces && { canvas: $("preview-renderer"), face: faces.preview };
+
+function drawFace(face, weights) {
+  if (!face) return;
+  face.setWeights(Float32Array.from(weights));
+  face.render();  // now, not on the next animation frame: what the figures measure is what is on the canvas
+}
+
+function buildIdentities(count) {
+  const select = $("identity");
+  select.replaceChildren(...Array.from({ length: count }, (_, i) => new Option(i ? `face ${i}` : "generic", i)));
+  select.disabled = count < 2;
+}
+$("identity").addEventListener("change", () => {
+  if (!faces) return;
+  for (const face of Object.values(faces)) face.setIdentity(Number($("identity").value));
+  state.dirty = true;
+});
 
 function onFrame(m) {
   state.frame = m;
@@ -138,10 +162,9 @@ function draw() {
     const corrected = f ? f.corrected : Array.from(state.values);
     const raw = f ? f.raw : Array.from(state.values);
     sliders.update(state.channels, thumbs(), corrected, state.driven, state.pins);
-    mainFace.setWeights(Float32Array.from(state.compare ? raw : corrected));
-    mainFace.render();
+    drawFace(faces?.main, state.compare ? raw : corrected);
     $("face-caption").textContent = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
-    if (state.sideBySide) { rawFace.setWeights(Float32Array.from(raw)); rawFace.render(); }
+    if (state.sideBySide) drawFace(faces?.raw, raw);
     if (f) updateDistances(f);
     if (metrics.draw.push(performance.now() - start) > 1000) metrics.draw.shift();
   }
@@ -245,6 +268,7 @@ function toggleCompare() { state.compare = !state.compare; state.dirty = true; }
 $("side-by-side").addEventListener("change", () => {
   state.sideBySide = $("side-by-side").checked;
   $("raw-figure").hidden = !state.sideBySide;
+  if (faces && state.sideBySide) faces.raw.resize();  // it was laid out at no size while hidden
   state.dirty = true;
 });
 $("reset").addEventListener("click", () => {
@@ -290,8 +314,7 @@ function showEmbedding(e) {
   state.refineWeights = e.x0;
   state.refineShowing = "current";
   map.show(e);
-  refineFace.setWeights(Float32Array.from(e.x0));
-  refineFace.render();
+  drawFace(faces?.refine, e.x0);
   $("refine-caption").textContent = "refined face";
   const fit = e.timings ? ` · fit ${(1000 * e.timings.fit).toFixed(0)} ms` : "";
   $("refine-info").textContent = `${e.embedding}: ${e.samples.length} faces, active ${e.active.slice(0, 4).join(", ")}` +
@@ -310,8 +333,7 @@ function decode(point) {
     state.refineShowing = "current";
     state.values = Float32Array.from(r.weights);
     state.driven = new Set(state.channels);
-    refineFace.setWeights(Float32Array.from(r.weights));
-    refineFace.render();
+    drawFace(faces?.refine, r.weights);
     $("refine-caption").textContent = `refined face · d ${r.distance.toFixed(2)}${r.inside ? "" : " (outside the map)"}`;
     state.dirty = true;
     waiting.drawn.push(["decode", t0]);
@@ -336,8 +358,7 @@ $("compare-start").addEventListener("click", () => {
   const show = state.refineShowing === "current" ? "original" : "current";
   conn.request("compare_start", { show }).then((r) => {
     state.refineShowing = r.showing;
-    refineFace.setWeights(Float32Array.from(r.weights));
-    refineFace.render();
+    drawFace(faces?.refine, r.weights);
     $("refine-caption").textContent = r.showing === "original" ? "the face refinement started from" : "refined face";
     $("compare-start").textContent = r.showing === "original" ? "back to the refined face" : "compare with start";
   }).catch(() => {});
