@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.viewer: ``onmodel rig import|info`` and ``onmodel view``."""
+"""Subcommands of onmodel.viewer: ``onmodel rig import|info|export`` and ``onmodel view``."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ from onmodel.errors import ConfigError
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
-    rig = sub.add_parser("rig", help="import a blendshape rig from OBJs, or describe a rig bundle",
+    rig = sub.add_parser("rig", help="import a blendshape rig from OBJs, describe a rig bundle, export it as glTF",
                          description="Face rigs: build a compact rig bundle from a folder of blendshape OBJs that "
-                                     "share one topology (ICT-FaceKit layout), or show what a bundle holds.")
+                                     "share one topology (ICT-FaceKit layout), show what a bundle holds, or export "
+                                     "it as glTF binary with ARKit-named morph targets.")
     rig_sub = rig.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
 
     imp = rig_sub.add_parser("import", help="build a rig bundle (.npz) from a folder of OBJs",
@@ -37,6 +38,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                                           "shapes and which channels are unmapped.")
     info.add_argument("bundle", metavar="RIG.npz", type=Path, nargs="?", help="bundle (default: the ICT rig)")
     info.set_defaults(func=_rig_info)
+
+    export = rig_sub.add_parser("export", help="export a rig bundle as glTF binary (GLB) with ARKit-named morph "
+                                               "targets",
+                                description="Write the face the viewer draws (skin with painted brows and lips, eyes, "
+                                            "teeth, mouth, lashes; vertex colours and materials) as a GLB: one mesh, "
+                                            "a primitive per material, a morph target per ARKit channel the rig maps "
+                                            "(named in mesh.extras.targetNames, as Blender and three.js read them), "
+                                            "then the identity shapes as morph targets too.")
+    export.add_argument("bundle", metavar="RIG.npz", type=Path, nargs="?", help="bundle (default: the ICT rig)")
+    export.add_argument("-o", "--output", metavar="FACE.glb", type=Path, required=True, help="GLB to write")
+    export.add_argument("--identity", type=int, metavar="N", default=0,
+                        help="bake face number N (as onmodel view --identity) into the base mesh (default: 0, the "
+                             "generic neutral)")
+    export.set_defaults(func=_rig_export)
 
     view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
                           description="Subscribe to the daemon's corrected frames and render the face live: in a "
@@ -96,6 +111,20 @@ def _rig_info(args: argparse.Namespace) -> int:
     undriven = [n for i, n in enumerate(rig.shape_names) if i not in driven]
     print(f"unmapped ARKit channels: {', '.join(rig.unmapped()) or 'none'}")
     print(f"rig shapes no channel drives: {', '.join(undriven) or 'none'}")
+    return 0
+
+
+def _rig_export(args: argparse.Namespace) -> int:
+    from onmodel.viewer.gltf_export import export_glb
+    from onmodel.viewer.rig import Rig, identity_preset
+
+    if args.identity < 0:
+        raise ConfigError(f"--identity must be >= 0, got {args.identity}")
+    rig = Rig.load(args.bundle)
+    size = export_glb(rig, args.output, identity_preset(args.identity, len(rig.identity_names)))
+    print(f"wrote {args.output} ({size / 1e6:.1f} MB): {rig.n_vertices} vertices, "
+          f"{len(set(rig.map_channels.tolist()))} ARKit morph targets and "
+          f"{len(rig.identity_names)} identity targets")
     return 0
 
 

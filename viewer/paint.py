@@ -66,6 +66,16 @@ def part_style(part: str) -> PartStyle | None:
     return _STYLES[_PART_GROUP.get(part, "skin")]
 
 
+def style_groups(rig: Rig) -> dict[PartStyle, np.ndarray]:
+    """The visible parts' triangles (n, 3) grouped by material, in the order the parts come (hidden parts left out)."""
+    groups: dict[PartStyle, list[np.ndarray]] = {}
+    for name in rig.part_names:
+        style = part_style(name)
+        if style is not None:
+            groups.setdefault(style, []).append(rig.part_triangles(name))
+    return {style: np.concatenate(tris) for style, tris in groups.items()}
+
+
 def _smoothstep(edge0: float | np.ndarray, edge1: float | np.ndarray, x: np.ndarray) -> np.ndarray:
     t = np.clip((x - edge0) / (edge1 - edge0), 0.0, 1.0)
     return t * t * (3 - 2 * t)

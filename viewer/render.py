@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.viewer.paint import PartStyle, part_style, vertex_alpha, vertex_colours, vertex_occlusion
+from onmodel.viewer.paint import style_groups, vertex_alpha, vertex_colours, vertex_occlusion
 from onmodel.viewer.rig import Rig, VertexNormals
 from onmodel.viewer.shading import shade, srgb_to_linear
 
@@ -114,12 +114,8 @@ class Renderer:
         painted = srgb_to_linear(vertex_colours(rig, self.base))
         alpha = vertex_alpha(rig, self.base)
         occlusion = vertex_occlusion(rig, self.base)[:, None]
-        groups: dict[PartStyle, list[np.ndarray]] = {}
-        for name in rig.part_names:
-            style = part_style(name)
-            if style is not None:
-                groups.setdefault(style, []).append(rig.part_triangles(name))
-        self._triangles = np.concatenate([t for g in groups.values() for t in g])
+        groups = style_groups(rig)
+        self._triangles = np.concatenate(list(groups.values()))
         self._normals = VertexNormals(self._triangles, rig.n_vertices)
         self._prims: list[_Primitive] = []
         draw, albedo, specular, shininess = [], [], [], []
@@ -129,7 +125,7 @@ class Renderer:
                       for blend in (False, True)}
         row = 0
         for style, tris in groups.items():
-            verts, local = np.unique(np.concatenate(tris), return_inverse=True)
+            verts, local = np.unique(tris, return_inverse=True)
             colour = srgb_to_linear(style.colour) * (painted[verts] if style.painted else 1.0) * occlusion[verts]
             draw.append(verts)
             albedo.append(np.broadcast_to(colour, (len(verts), 3)))

@@ -1,0 +1,1 @@
+"""The browser studio: the page's static files (``static/``: the face module, the vendored three.js)."""

@@ -1,0 +1,255 @@
+// The face the studio draws: the rig exported by `onmodel rig export` (GLB with ARKit-named morph targets), lit like
+// the pyrender viewer (viewer/shading.py: a key, fill and bounce light that follow the camera, wrap diffuse, Blinn-Phong
+// highlights), orbited with the mouse, drawn only when something changed.
+//
+//   const face = await createFace(canvas, {glbUrl: "face.glb"});
+//   face.setWeights({jawOpen: 1});            // or a Float32Array(52) in ARKIT_NAMES order
+//   const twin = face.clone(otherCanvas);     // a second face on the same download (side by side, previews)
+//
+// The page maps the bare module name "three" with an import map (see face_demo.html).
+
+import * as THREE from "three";
+import { GLTFLoader } from "./vendor/three/examples/jsm/loaders/GLTFLoader.js";
+import { OrbitControls } from "./vendor/three/examples/jsm/controls/OrbitControls.js";
+
+/** The 52 ARKit blendshape names in Apple's order: onmodel/schema.py's ARKIT_NAMES (the wire's channel order). */
+export const ARKIT_NAMES = Object.freeze([
+  "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft", "eyeSquintLeft",
+  "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",
+  "eyeSquintRight", "eyeWideRight", "jawForward", "jawLeft", "jawRight", "jawOpen", "mouthClose", "mouthFunnel",
+  "mouthPucker", "mouthLeft", "mouthRight", "mouthSmileLeft", "mouthSmileRight", "mouthFrownLeft", "mouthFrownRight",
+  "mouthDimpleLeft", "mouthDimpleRight", "mouthStretchLeft", "mouthStretchRight", "mouthRollLower", "mouthRollUpper",
+  "mouthShrugLower", "mouthShrugUpper", "mouthPressLeft", "mouthPressRight", "mouthLowerDownLeft",
+  "mouthLowerDownRight", "mouthUpperUpLeft", "mouthUpperUpRight", "browDownLeft", "browDownRight", "browInnerUp",
+  "browOuterUpLeft", "browOuterUpRight", "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "noseSneerLeft",
+  "noseSneerRight", "tongueOut",
+]);
+
+// viewer/render.py's BACKGROUND (sRGB) and viewer/shading.py's lights: direction towards the light in the face's
+// frame (the camera looks along -z at the face), linear intensity; ambient and wrap.
+const BACKGROUND = [0.32, 0.35, 0.40];
+const LIGHTS = [[[-0.45, 0.5, 1.0], 0.95], [[0.7, 0.1, 0.8], 0.45], [[0.0, -0.7, 0.7], 0.15]];
+const AMBIENT = 0.16;
+const WRAP = 0.3;
+const FPS_WINDOW_MS = 1000;
+
+// three.js divides diffuse light by π (physically based light units): scale the viewer's intensities back up.
+const LIGHT_SCALE = Math.PI;
+
+function wrapDiffuse(shader) {
+  // The viewer's wrap lighting: diffuse light reaches a little past the terminator, as it does through skin.
+  const chunk = THREE.ShaderChunk.lights_phong_pars_fragment;
+  const lambert = "reflectedLight.directDiffuse += irradiance * BRDF_Lambert( material.diffuseColor );";
+  if (!chunk.includes(lambert)) {
+    console.warn("face.js: three.js's Phong chunk changed; drawing without wrap lighting");
+    return;
+  }
+  const wrapped = chunk.replace(lambert, "float wrapNL = saturate( ( dot( geometryNormal, directLight.direction ) + " +
+    `${WRAP.toFixed(3)} ) / ${(1 + WRAP).toFixed(3)} );\n\treflectedLight.directDiffuse += wrapNL * directLight.color * ` +
+    "BRDF_Lambert( material.diffuseColor );");
+  shader.fragmentShader = shader.fragmentShader.replace("#include <lights_phong_pars_fragment>", wrapped);
+}
+
+function phongFrom(standard) {
+  // The exported material carries the viewer's Blinn-Phong strength and exponent; three.js's Blinn-Phong BRDF is
+  // normalised (× (n/2 + 1) / 4 against the viewer's plain highlight), so the strength is divided by that.
+  const { specular = 0.05, shininess = 16 } = standard.userData;
+  const phong = new THREE.MeshPhongMaterial({
+    name: standard.name, color: standard.color.clone(), vertexColors: true,
+    specular: new THREE.Color().setScalar(specular / (0.25 * (shininess / 2 + 1))), shininess,
+    transparent: standard.transparent, depthWrite: standard.depthWrite, side: standard.side,
+  });
+  phong.onBeforeCompile = wrapDiffuse;
+  return phong;
+}
+
+/**
+ * Download and parse a face GLB once; any number of faces can share the result (createFace's `asset`).
+ * @param {string} glbUrl
+ * @returns {Promise<{gltf: object, info: object, template: THREE.Object3D}>} `info` is the file's
+ *   scene.extras.onmodel: {channels, identities, identityPresets, frame: {centre, height, yfovDeg}}.
+ */
+export async function loadFace(glbUrl) {
+  const gltf = await new GLTFLoader().loadAsync(glbUrl);
+  const info = gltf.parser.json.scenes?.[gltf.parser.json.scene ?? 0]?.extras?.onmodel;
+  if (!info) throw new Error(`${glbUrl}: not a face from 'onmodel rig export' (no scene.extras.onmodel)`);
+  const materials = new Map();
+  gltf.scene.traverse((node) => {
+    if (!node.isMesh) return;
+    if (!materials.has(node.material)) materials.set(node.material, phongFrom(node.material));
+    node.material = materials.get(node.material);
+    node.frustumCulled = false; // morph targets move vertices outside the base's bounding sphere
+  });
+  return { gltf, info, template: gltf.scene };
+}
+
+class Face {
+  constructor(canvas, asset, options = {}) {
+    this.canvas = canvas;
+    this.asset = asset;
+    this.renderer = new THREE.WebGLRenderer({
+      canvas, antialias: options.antialias ?? true, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
+    });
+    this.renderer.setPixelRatio(options.pixelRatio ?? window.devicePixelRatio ?? 1);
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color().setRGB(...BACKGROUND, THREE.SRGBColorSpace);
+    this.root = asset.template.clone(true); // shares geometry and materials; morph weights are its own
+    this.scene.add(this.root);
+    this.meshes = [];
+    this.root.traverse((node) => { if (node.isMesh && node.morphTargetInfluences) this.meshes.push(node); });
+    if (!this.meshes.length) throw new Error("face.js: the GLB has no morph targets");
+    const dictionary = this.meshes[0].morphTargetDictionary;
+    // ARKit channel c drives morph target slots[c] (-1 where the rig has no shape for it).
+    this.slots = Int32Array.from(ARKIT_NAMES, (name) => dictionary[name] ?? -1);
+    this.identitySlots = asset.info.identities.map((name) => dictionary[name]);
+    this.identity = 0;
+    this.weights = new Float32Array(ARKIT_NAMES.length);
+
+    const { centre, height, yfovDeg } = asset.info.frame;
+    this.root.updateMatrixWorld(true);
+    // The file's node scales the rig's units (cm) to the scene's metres.
+    const scale = new THREE.Vector3().setFromMatrixScale(this.meshes[0].matrixWorld).x;
+    const target = new THREE.Vector3(...centre).multiplyScalar(scale);
+    const distance = (height * scale) / 2 / Math.tan(THREE.MathUtils.degToRad(yfovDeg) / 2);
+    this.camera = new THREE.PerspectiveCamera(yfovDeg, 1, distance / 20, distance * 10);
+    this.camera.position.copy(target).add(new THREE.Vector3(0, 0, distance));
+    this.scene.add(this.camera);
+    this.scene.add(new THREE.AmbientLight(0xffffff, AMBIENT * LIGHT_SCALE));
+    for (const [direction, intensity] of LIGHTS) {
+      const light = new THREE.DirectionalLight(0xffffff, intensity * LIGHT_SCALE);
+      light.position.set(...direction); // in the camera's frame, which looks at the face along -z
+      this.camera.add(light);
+      light.target.position.set(0, 0, 0);
+      this.camera.add(light.target);
+    }
+    this.controls = new OrbitControls(this.camera, canvas);
+    this.controls.target.copy(target);
+    this.controls.update();
+    this.home = { position: this.camera.position.clone(), target: target.clone() };
+    this.controls.addEventListener("change", () => this.requestRender());
+
+    this.frames = 0;
+    this.times = [];
+    this.pending = 0;
+    this.resize(options.width ?? canvas.clientWidth ?? canvas.width, options.height ?? canvas.clientHeight
+      ?? canvas.height);
+  }
+
+  /** The ARKit channels this face can show (the others have no shape in the rig and are ignored). */
+  get channels() { return ARKIT_NAMES.filter((_, c) => this.slots[c] >= 0); }
+
+  /** How many identity presets the file holds (face numbers 0 .. identityCount-1, as `onmodel view --identity`). */
+  get identityCount() { return this.asset.info.identityPresets.length; }
+
+  /**
+   * Set the expression: a Float32Array/array of 52 weights in ARKIT_NAMES order, or an object {arkitName: weight}
+   * (channels it leaves out keep their value). Draws on the next animation frame.
+   */
+  setWeights(weights) {
+    if (ArrayBuffer.isView(weights) || Array.isArray(weights)) {
+      if (weights.length !== ARKIT_NAMES.length) {
+        throw new Error(`setWeights: expected ${ARKIT_NAMES.length} weights, got ${weights.length}`);
+      }
+      this.weights.set(weights);
+    } else {
+      for (const [name, value] of Object.entries(weights)) {
+        const c = ARKIT_NAMES.indexOf(name);
+        if (c < 0) throw new Error(`setWeights: ${name} is not an ARKit blendshape name`);
+        this.weights[c] = value;
+      }
+    }
+    for (const mesh of this.meshes) {
+      const influences = mesh.morphTargetInfluences;
+      for (let c = 0; c < this.slots.length; c++) if (this.slots[c] >= 0) influences[this.slots[c]] = this.weights[c];
+    }
+    this.requestRender();
+  }
+
+  /** Show face number `identity` (an identity preset of the file), or an array of identity-shape coefficients. */
+  setIdentity(identity) {
+    const presets = this.asset.info.identityPresets;
+    let coefficients = identity;
+    if (typeof identity === "number") {
+      if (!Number.isInteger(identity) || identity < 0 || identity >= presets.length) {
+        throw new Error(`setIdentity: face number must be 0..${presets.length - 1}, got ${identity}`);
+      }
+      coefficients = presets[identity];
+    } else if (!identity || identity.length !== this.identitySlots.length) {
+      throw new Error(`setIdentity: expected a face number or ${this.identitySlots.length} coefficients`);
+    }
+    for (const mesh of this.meshes) {
+      this.identitySlots.forEach((slot, i) => { mesh.morphTargetInfluences[slot] = coefficients[i]; });
+    }
+    this.identity = identity;
+    this.requestRender();
+  }
+
+  /** Size the drawing buffer to `width` × `height` CSS pixels (default: the canvas's layout size). */
+  resize(width = this.canvas.clientWidth, height = this.canvas.clientHeight) {
+    if (!width || !height) return;
+    this.renderer.setSize(width, height, false);
+    this.camera.aspect = width / height;
+    this.camera.updateProjectionMatrix();
+    this.requestRender();
+  }
+
+  /** Back to the viewer's front view. */
+  resetView() {
+    this.camera.position.copy(this.home.position);
+    this.controls.target.copy(this.home.target);
+    this.controls.update();
+  }
+
+  /** Draw once on the next animation frame, however many changes came before it. */
+  requestRender() {
+    if (this.pending || this.disposed) return;
+    this.pending = requestAnimationFrame(() => { this.pending = 0; this.render(); });
+  }
+
+  /** Draw now. */
+  render() {
+    if (this.disposed) return;
+    this.renderer.render(this.scene, this.camera);
+    const now = performance.now();
+    this.frames += 1;
+    this.times.push(now);
+    while (this.times.length && this.times[0] < now - FPS_WINDOW_MS) this.times.shift();
+  }
+
+  /** {fps: frames drawn per second over the last second, frames: frames drawn in all}. */
+  stats() {
+    const t = this.times;
+    const fps = t.length > 1 ? ((t.length - 1) * 1000) / (t[t.length - 1] - t[0]) : 0;
+    return { fps, frames: this.frames };
+  }
+
+  /** Another face on `canvas` sharing this one's download, with its own weights, identity and view. */
+  clone(canvas, options = {}) {
+    const twin = new Face(canvas, this.asset, options);
+    twin.setWeights(this.weights);
+    twin.setIdentity(this.identity);
+    return twin;
+  }
+
+  /** Release the WebGL context and the mouse handlers (the shared asset stays loaded). */
+  dispose() {
+    this.disposed = true;
+    if (this.pending) cancelAnimationFrame(this.pending);
+    this.controls.dispose();
+    this.renderer.dispose();
+  }
+}
+
+/**
+ * A face drawn on `canvas`.
+ * @param {HTMLCanvasElement} canvas
+ * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean,
+ *          pixelRatio?: number, preserveDrawingBuffer?: boolean}} options `asset` (from loadFace) or `glbUrl`.
+ * @returns {Promise<Face>}
+ */
+export async function createFace(canvas, { glbUrl, asset, ...options } = {}) {
+  if (!asset && !glbUrl) throw new Error("createFace: give glbUrl or a loaded asset");
+  const face = new Face(canvas, asset ?? (await loadFace(glbUrl)), options);
+  face.setIdentity(0);
+  return face;
+}
