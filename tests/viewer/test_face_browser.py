@@ -1,0 +1,85 @@
+"""The studio's face in a real browser: headless Chromium (SwiftShader WebGL) loads face_demo.html with a GLB from
+``onmodel rig export``, draws a face, and the face changes where it should when weights change."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser_helpers import STATIC_DIR, canvas_pixels, chromium, static_server, wait_for_face
+
+from onmodel.schema import ARKIT_NAMES
+
+BACKGROUND = np.array([0.32, 0.35, 0.40]) * 255
+
+
+@pytest.fixture(scope="module")
+def glb(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("face") / "face.glb"
+    subprocess.run([sys.executable, "-m", "onmodel.cli", "rig", "export", "-o", str(out)], check=True,
+                   capture_output=True, timeout=300)
+    return out
+
+
+@pytest.fixture(scope="module")
+def page(glb: Path):
+    with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium() as browser:
+        page = browser.new_page(viewport={"width": 1320, "height": 560})
+        errors: list[str] = []
+        page.on("pageerror", lambda err: errors.append(str(err)))
+        page.goto(url + "/face_demo.html?twin=1")
+        wait_for_face(page, 60_000)
+        yield page
+        assert not errors, errors
+
+
+def _draw(page, script: str) -> np.ndarray:
+    page.evaluate(f"() => {{ {script}; window.face.render(); window.twin.render(); }}")
+    return canvas_pixels(page, "#face")
+
+
+def _face_fraction(image: np.ndarray) -> float:
+    """Share of pixels that are not the background."""
+    return float((np.abs(image.astype(float) - BACKGROUND).max(axis=2) > 12).mean())
+
+
+def test_face_is_drawn_and_jaw_open_opens_the_mouth(page) -> None:
+    neutral = _draw(page, "window.face.setWeights(new Float32Array(52))")
+    assert 0.25 < _face_fraction(neutral) < 0.9, "the canvas shows no face"
+    assert neutral.std() > 20  # skin, brows, eyes, lips: not one flat colour
+    opened = _draw(page, "window.face.setWeights({jawOpen: 1})")
+    h, w = neutral.shape[:2]
+    changed = np.abs(opened.astype(int) - neutral.astype(int)).max(axis=2) > 30
+    mouth, top = changed[int(h * 0.6):, :], changed[: int(h * 0.35), :]
+    assert mouth.mean() > 0.02, "jawOpen did not change the lower face"
+    assert top.mean() < 0.002, "jawOpen changed the brows and forehead"
+    # Inside the open mouth it is dark (the mouth socket's occlusion), below the closed lips' line.
+    lower = opened[int(h * 0.6):, int(w * 0.4): int(w * 0.6)].astype(float).mean(axis=2)
+    assert (lower < 70).mean() > 0.05
+
+
+def test_weights_by_array_and_by_name_agree_and_unknown_names_fail(page) -> None:
+    by_name = _draw(page, "window.face.setWeights(new Float32Array(52)); window.face.setWeights({mouthSmileLeft: 1})")
+    index = ARKIT_NAMES.index("mouthSmileLeft")
+    by_array = _draw(page, f"const w = new Float32Array(52); w[{index}] = 1; window.face.setWeights(w)")
+    assert np.array_equal(by_name, by_array)
+    message = page.evaluate("() => { try { window.face.setWeights({jawOpenn: 1}); } catch (e) { return e.message; } }")
+    assert "jawOpenn is not an ARKit blendshape name" in message
+    assert page.evaluate("window.face.channels.length") == 51  # ICT has no tongueOut
+
+
+def test_twin_shares_the_download_but_not_the_weights_and_identity_changes_the_face(page) -> None:
+    page.evaluate("() => { window.face.setWeights(new Float32Array(52)); window.twin.setWeights({jawOpen: 1}); }")
+    left = _draw(page, "")
+    right = canvas_pixels(page, "#faces canvas:nth-of-type(2)")
+    assert np.abs(left.astype(int) - right.astype(int)).max(axis=2).mean() > 1
+    assert page.evaluate("window.face.asset === window.twin.asset")
+    other = _draw(page, "window.face.setIdentity(2)")
+    assert (np.abs(other.astype(int) - left.astype(int)).max(axis=2) > 30).mean() > 0.01
+    back = _draw(page, "window.face.setIdentity(0)")
+    assert np.abs(back.astype(int) - left.astype(int)).max() <= 2
+    stats = page.evaluate("window.face.stats()")
+    assert stats["frames"] >= 5 and stats["fps"] > 0
