@@ -1,0 +1,159 @@
+"""The studio's face in headless Chromium (SwiftShader's software WebGL, as the browser tests run it): GLB size and
+export time, load time (fetch + parse, and to the first frame drawn), and frames per second at 640×480 driven by a
+bundled take's frames, against two baselines in the same run: the same meshes without morph targets (what the
+morphing costs), and pyrender offscreen at the same size (the desktop viewer, viewer/render.py). Writes
+docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless --no-image.
+
+    python benchmarks/studio_face.py [--seconds S] [--size WxH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests" / "viewer"))
+
+from browser_helpers import STATIC_DIR, chromium, static_server, wait_for_face  # noqa: E402
+
+from onmodel.paths import bundled_takes  # noqa: E402
+from onmodel.takes import read_take  # noqa: E402
+
+#: rAF runs unthrottled, so the count is what the renderer manages, not the display's 60 Hz.
+UNCAPPED = ("--disable-frame-rate-limit", "--disable-gpu-vsync")
+
+# Draw for `seconds`, one frame per animation frame, each with the next take frame's weights (strip: the same meshes
+# with their morph targets removed, drawn the same way).
+FPS_SCRIPT = """async ([frames, seconds, strip]) => {
+  const face = window.face;
+  if (strip) {
+    for (const mesh of face.meshes) {
+      const g = mesh.geometry.clone();
+      g.morphAttributes = {};
+      mesh.geometry = g;
+      mesh.morphTargetInfluences = undefined;
+      mesh.morphTargetDictionary = undefined;
+    }
+  }
+  const gl = face.renderer.getContext();
+  const draw = (i) => { if (!strip) face.setWeights(frames[i % frames.length]); face.render(); };
+  draw(0); gl.finish();
+  let n = 0;
+  const t0 = performance.now();
+  await new Promise((done) => {
+    const step = () => { draw(++n); if (performance.now() - t0 < seconds * 1000) requestAnimationFrame(step);
+                         else { gl.finish(); done(); } };
+    requestAnimationFrame(step);
+  });
+  return n / ((performance.now() - t0) / 1000);
+}"""
+
+
+def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, height: int,
+                    image: Path | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    weights = frames.tolist()
+    with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium(UNCAPPED) as browser:
+        loads, firsts = [], []
+        for _ in range(3):  # a fresh page each time: nothing cached in the page, the best of three on a shared box
+            page = browser.new_page(viewport={"width": width + 40, "height": height + 120})
+            t0 = time.perf_counter()
+            page.goto(url + "/face_demo.html")
+            wait_for_face(page, 120_000)
+            page.evaluate("window.face.renderer.getContext().finish()")
+            firsts.append(time.perf_counter() - t0)
+            loads.append(page.evaluate("window.faceLoadMs") / 1000)
+            page.close()
+        out["load_s"], out["first_frame_s"] = min(loads), min(firsts)
+
+        page = browser.new_page(viewport={"width": 3 * width + 40, "height": height + 120})
+        page.goto(url + "/face_demo.html")
+        wait_for_face(page, 120_000)
+        page.evaluate(f"() => {{ const c = window.face.canvas; c.style.width = '{width}px'; "
+                      f"c.style.height = '{height}px'; window.face.resize({width}, {height}); }}")
+        out["fps_morph"] = page.evaluate(FPS_SCRIPT, [weights, seconds, False])
+        if image is not None:
+            shots = []
+            for script in ("window.face.setWeights(new Float32Array(52))", "window.face.setWeights({jawOpen: 1})",
+                           f"window.face.setWeights({weights[len(weights) // 2]})"):
+                # The canvas's own pixels (the demo keeps its drawing buffer): an element screenshot waits for the
+                # page to settle, which an unthrottled animation-frame loop may never let it do.
+                url_data = page.evaluate(f"() => {{ {script}; window.face.render(); "
+                                         "return window.face.canvas.toDataURL('image/png'); }")
+                shots.append(base64.b64decode(url_data.split(",", 1)[1]))
+            _write_strip(shots, image)
+        out["fps_static"] = page.evaluate(FPS_SCRIPT, [weights, seconds, True])
+        page.close()
+    return out
+
+
+def _write_strip(pngs: list[bytes], path: Path) -> None:
+    import io
+
+    from PIL import Image
+
+    images = [Image.open(io.BytesIO(p)).convert("RGB") for p in pngs]
+    strip = Image.new("RGB", (sum(i.width for i in images), images[0].height))
+    x = 0
+    for i in images:
+        strip.paste(i, (x, 0))
+        x += i.width
+    path.parent.mkdir(parents=True, exist_ok=True)
+    strip.save(path, optimize=True)
+
+
+def pyrender_fps(frames: np.ndarray, seconds: float, width: int, height: int) -> float:
+    from onmodel.viewer.render import Renderer
+
+    with Renderer(width=width, height=height) as r:
+        r.render(frames[0])
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            r.render(frames[n % len(frames)])
+            n += 1
+        return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=4.0, help="drawing time per fps figure")
+    parser.add_argument("--size", default="640x480")
+    parser.add_argument("--no-image", action="store_true", help="do not write docs/images/face.png")
+    args = parser.parse_args()
+    width, height = (int(x) for x in args.size.split("x"))
+    frames = read_take(bundled_takes()[0]).weights[:300].astype(np.float32)
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; {width}x{height}, "
+          f"{len(frames)} take frames")
+    glb = Path(tempfile.mkdtemp(prefix="omface")) / "face.glb"
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "onmodel.cli", "rig", "export", "-o", str(glb)], check=True,
+                   capture_output=True)
+    export_s = time.perf_counter() - t0
+    image = None if args.no_image else REPO / "docs" / "images" / "face.png"
+    b = browser_figures(glb, frames, args.seconds, width, height, image)
+    fps_pyrender = pyrender_fps(frames, args.seconds, width, height)
+    print(f"GLB: {glb.stat().st_size / 1e6:.2f} MB, exported in {export_s:.2f} s (a cold onmodel process)")
+    print(f"load in headless Chromium: fetch + parse {b['load_s'] * 1000:.0f} ms, page open to first frame "
+          f"{b['first_frame_s'] * 1000:.0f} ms (aim <= 1000 ms)")
+    print(f"face, morph targets driven by the take (SwiftShader): {b['fps_morph']:6.1f} fps (aim >= 30)")
+    print(f"same meshes, no morph targets (baseline):          {b['fps_static']:6.1f} fps "
+          f"-> morphing keeps {b['fps_morph'] / b['fps_static']:.2f}x of it")
+    print(f"pyrender offscreen, viewer/render.py (baseline):   {fps_pyrender:6.1f} fps "
+          f"-> browser / pyrender {b['fps_morph'] / fps_pyrender:.2f}x")
+    if image is not None:
+        print(f"wrote {image.relative_to(REPO)}")
+
+
+if __name__ == "__main__":
+    main()
