@@ -32,6 +32,15 @@ def test_wheel_has_only_the_onmodel_namespace(wheel: Path) -> None:
     assert tops == {"onmodel", next(t for t in tops if t.endswith(".dist-info"))}
 
 
+def test_wheel_carries_the_studios_static_files(wheel: Path) -> None:
+    with zipfile.ZipFile(wheel) as zf:
+        names = set(zf.namelist())
+    static = "onmodel/viewer/studio/static/"
+    for name in ("face.js", "vendor/three/LICENSE", "vendor/three/build/three.module.js",
+                 "vendor/three/examples/jsm/loaders/GLTFLoader.js"):
+        assert static + name in names, name
+
+
 def test_installed_package_imports_as_onmodel_folders(wheel: Path, tmp_path: Path) -> None:
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target),
