@@ -60,22 +60,32 @@ FPS_SCRIPT = """async ([frames, seconds, strip]) => {
 }"""
 
 
+# Page times from navigation start (ms): the scripts fetched, the GLB fetched, createFace done (fetch + parse +
+# materials), and the first frame drawn to the end (gl.finish: shaders compiled, morph textures uploaded).
+TIMING_SCRIPT = """() => {
+  window.face.renderer.getContext().finish();
+  const first = performance.now();
+  const entry = (name) => performance.getEntriesByType("resource").find((e) => e.name.endsWith(name));
+  const glb = entry("/face.glb");
+  return {scripts_ms: entry("/three.core.js").responseEnd, glb_fetch_ms: glb.responseEnd - glb.startTime,
+          load_ms: window.faceLoadMs, first_frame_ms: first};
+}"""
+
+
 def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, height: int,
                     image: Path | None) -> dict[str, float]:
     out: dict[str, float] = {}
     weights = frames.tolist()
     with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium(UNCAPPED) as browser:
-        loads, firsts = [], []
+        loads = []
         for _ in range(3):  # a fresh page each time: nothing cached in the page, the best of three on a shared box
             page = browser.new_page(viewport={"width": width + 40, "height": height + 120})
-            t0 = time.perf_counter()
             page.goto(url + "/face_demo.html")
             wait_for_face(page, 120_000)
-            page.evaluate("window.face.renderer.getContext().finish()")
-            firsts.append(time.perf_counter() - t0)
-            loads.append(page.evaluate("window.faceLoadMs") / 1000)
+            loads.append(page.evaluate(TIMING_SCRIPT))
             page.close()
-        out["load_s"], out["first_frame_s"] = min(loads), min(firsts)
+        best = min(loads, key=lambda t: t["first_frame_ms"])
+        out.update(best)
 
         page = browser.new_page(viewport={"width": 3 * width + 40, "height": height + 120})
         page.goto(url + "/face_demo.html")
@@ -144,8 +154,9 @@ def main() -> None:
     b = browser_figures(glb, frames, args.seconds, width, height, image)
     fps_pyrender = pyrender_fps(frames, args.seconds, width, height)
     print(f"GLB: {glb.stat().st_size / 1e6:.2f} MB, exported in {export_s:.2f} s (a cold onmodel process)")
-    print(f"load in headless Chromium: fetch + parse {b['load_s'] * 1000:.0f} ms, page open to first frame "
-          f"{b['first_frame_s'] * 1000:.0f} ms (aim <= 1000 ms)")
+    print(f"load in headless Chromium (best of 3 fresh pages): GLB fetch {b['glb_fetch_ms']:.0f} ms, "
+          f"fetch + parse + materials {b['load_ms']:.0f} ms (aim <= 1000 ms); from navigation: three.js "
+          f"fetched at {b['scripts_ms']:.0f} ms, first frame drawn at {b['first_frame_ms']:.0f} ms")
     print(f"face, morph targets driven by the take (SwiftShader): {b['fps_morph']:6.1f} fps (aim >= 30)")
     print(f"same meshes, no morph targets (baseline):          {b['fps_static']:6.1f} fps "
           f"-> morphing keeps {b['fps_morph'] / b['fps_static']:.2f}x of it")

@@ -71,6 +71,22 @@ def test_weights_by_array_and_by_name_agree_and_unknown_names_fail(page) -> None
     assert page.evaluate("window.face.channels.length") == 51  # ICT has no tongueOut
 
 
+def test_three_js_reads_the_names_and_vertices_the_rig_has(page) -> None:
+    from onmodel.viewer.paint import style_groups
+    from onmodel.viewer.rig import Rig
+
+    rig = Rig.load()
+    loaded = page.evaluate("""() => ({
+        names: Object.entries(window.face.meshes[0].morphTargetDictionary).sort((a, b) => a[1] - b[1])
+                   .map(([name]) => name),
+        vertices: window.face.meshes.map((m) => m.geometry.attributes.position.count).sort((a, b) => a - b),
+        targets: window.face.meshes.map((m) => m.geometry.morphAttributes.position.length)})""")
+    mapped = [n for n in ARKIT_NAMES if n not in rig.unmapped()]
+    assert loaded["names"] == mapped + list(rig.identity_names)
+    assert loaded["vertices"] == sorted(len(np.unique(t)) for t in style_groups(rig).values())
+    assert set(loaded["targets"]) == {len(mapped) + len(rig.identity_names)}
+
+
 def test_twin_shares_the_download_but_not_the_weights_and_identity_changes_the_face(page) -> None:
     page.evaluate("() => { window.face.setWeights(new Float32Array(52)); window.twin.setWeights({jawOpen: 1}); }")
     left = _draw(page, "")
@@ -83,3 +99,28 @@ def test_twin_shares_the_download_but_not_the_weights_and_identity_changes_the_f
     assert np.abs(back.astype(int) - left.astype(int)).max() <= 2
     stats = page.evaluate("window.face.stats()")
     assert stats["frames"] >= 5 and stats["fps"] > 0
+
+
+def test_draws_only_on_change_coalesced_and_orbits_with_the_mouse(page) -> None:
+    page.evaluate("() => { window.face.resetView(); window.face.setWeights(new Float32Array(52)); }")
+    page.wait_for_timeout(200)
+    idle = page.evaluate("window.face.stats().frames")
+    page.wait_for_timeout(300)
+    assert page.evaluate("window.face.stats().frames") == idle, "drew with nothing changed"
+    drawn = page.evaluate("""() => new Promise((done) => {
+        const before = window.face.stats().frames;
+        for (let i = 0; i < 5; i++) window.face.setWeights({jawOpen: i / 10});
+        requestAnimationFrame(() => requestAnimationFrame(() => done(window.face.stats().frames - before)));
+    })""")
+    assert drawn == 1, "five changes before a frame should draw once"
+    front = canvas_pixels(page, "#face")
+    box = page.locator("#face").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 150, y, steps=5)
+    page.mouse.up()
+    page.wait_for_timeout(200)
+    turned = canvas_pixels(page, "#face")
+    assert (np.abs(turned.astype(int) - front.astype(int)).max(axis=2) > 30).mean() > 0.05, "the drag did not orbit"
+    page.evaluate("window.face.resetView()")
