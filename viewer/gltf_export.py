@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pygltflib
 
 from onmodel.schema import ARKIT_NAMES
 from onmodel.viewer.paint import PartStyle, style_groups, vertex_alpha, vertex_colours, vertex_occlusion
@@ -86,39 +87,33 @@ class _Blob:
         self.parts: list[bytes] = []
         self.size = 0
 
-    def add(self, array: np.ndarray, gltf: object, target: int | None = None) -> int:
-        import pygltflib
-
+    def add(self, array: np.ndarray, gltf: pygltflib.GLTF2, target: int | None = None) -> int:
         data = np.ascontiguousarray(array).tobytes()
         view = pygltflib.BufferView(buffer=0, byteOffset=self.size, byteLength=len(data), target=target)
         pad = (-len(data)) % 4
         self.parts.append(data + b"\0" * pad)
         self.size += len(data) + pad
-        gltf.bufferViews.append(view)  # type: ignore[attr-defined]
-        return len(gltf.bufferViews) - 1  # type: ignore[attr-defined]
+        gltf.bufferViews.append(view)
+        return len(gltf.bufferViews) - 1
 
     def bytes(self) -> bytes:
         return b"".join(self.parts)
 
 
-def _accessor(gltf: object, **fields: object) -> int:
-    import pygltflib
-
-    gltf.accessors.append(pygltflib.Accessor(**fields))  # type: ignore[attr-defined]
-    return len(gltf.accessors) - 1  # type: ignore[attr-defined]
+def _accessor(gltf: pygltflib.GLTF2, **fields: object) -> int:
+    gltf.accessors.append(pygltflib.Accessor(**fields))
+    return len(gltf.accessors) - 1
 
 
-def _dense(gltf: object, blob: _Blob, values: np.ndarray, *, with_bounds: bool = False) -> int:
+def _dense(gltf: pygltflib.GLTF2, blob: _Blob, values: np.ndarray, *, with_bounds: bool = False) -> int:
     values = np.asarray(values, np.float32)
     bounds = {"min": values.min(axis=0).tolist(), "max": values.max(axis=0).tolist()} if with_bounds else {}
     return _accessor(gltf, bufferView=blob.add(values, gltf, _ARRAY_BUFFER), componentType=_FLOAT,
                      count=len(values), type="VEC3", **bounds)
 
 
-def _sparse(gltf: object, blob: _Blob, deltas: np.ndarray, tolerance: float) -> int:
+def _sparse(gltf: pygltflib.GLTF2, blob: _Blob, deltas: np.ndarray, tolerance: float) -> int:
     """A VEC3 float accessor of zeros with the rows of ``deltas`` above ``tolerance`` stored sparsely."""
-    import pygltflib
-
     deltas = np.asarray(deltas, np.float32)
     rows = np.flatnonzero(np.abs(deltas).max(axis=1) > tolerance)
     kept = np.zeros_like(deltas)
@@ -135,9 +130,7 @@ def _sparse(gltf: object, blob: _Blob, deltas: np.ndarray, tolerance: float) -> 
     return _accessor(gltf, **fields)
 
 
-def _material(gltf: object, style: PartStyle) -> int:
-    import pygltflib
-
+def _material(gltf: pygltflib.GLTF2, style: PartStyle) -> int:
     colour = [float(c) for c in srgb_to_linear(style.colour)] + [1.0]
     material = pygltflib.Material(
         name=style.name,
@@ -145,14 +138,12 @@ def _material(gltf: object, style: PartStyle) -> int:
                                                             roughnessFactor=roughness(style.shininess)),
         alphaMode="BLEND" if style.blend else "OPAQUE", doubleSided=style.blend,
         extras={"specular": style.specular, "shininess": style.shininess})
-    gltf.materials.append(material)  # type: ignore[attr-defined]
-    return len(gltf.materials) - 1  # type: ignore[attr-defined]
+    gltf.materials.append(material)
+    return len(gltf.materials) - 1
 
 
 def build_glb(rig: Rig, identity: np.ndarray | None = None) -> bytes:
     """The GLB bytes of ``rig`` on the base face ``identity`` (identity coefficients; None: the neutral)."""
-    import pygltflib
-
     base = rig.identity_base(identity)
     groups = style_groups(rig)
     normals_of = VertexNormals(np.concatenate(list(groups.values())), rig.n_vertices)
