@@ -1,8 +1,8 @@
 """The studio's face in headless Chromium (SwiftShader's software WebGL, as the browser tests run it): GLB size and
 export time, load time (fetch + parse, and to the first frame drawn), and frames per second at 640×480 driven by a
-bundled take's frames, against two baselines in the same run: the same meshes without morph targets (what the
-morphing costs), and pyrender offscreen at the same size (the desktop viewer, viewer/render.py). Writes
-docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless --no-image.
+bundled take's frames (the best of three passes), against two baselines in the same run: the same meshes without
+morph targets (what the morphing costs), and pyrender offscreen at the same size (the desktop viewer,
+viewer/render.py). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless --no-image.
 
     python benchmarks/studio_face.py [--seconds S] [--size WxH]
 """
@@ -30,13 +30,14 @@ from browser_helpers import STATIC_DIR, chromium, static_server, wait_for_face  
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
 
-#: rAF runs unthrottled, so the count is what the renderer manages, not the display's 60 Hz.
-UNCAPPED = ("--disable-frame-rate-limit", "--disable-gpu-vsync")
+ROUNDS = 3
 
-# Draw for `seconds`, one frame per animation frame, each with the next take frame's weights (strip: the same meshes
-# with their morph targets removed, drawn the same way).
-FPS_SCRIPT = """async ([frames, seconds, strip]) => {
+# Draw for `seconds`, each frame with the next take frame's weights and read back (one pixel: the draw is finished
+# before the next starts; an animation-frame loop was seen starving for minutes in headless Chromium on a loaded
+# machine); with `strip`, the same meshes with their morph targets taken off (put back afterwards).
+FPS_SCRIPT = """([frames, seconds, strip]) => {
   const face = window.face;
+  const saved = face.meshes.map((m) => [m.geometry, m.morphTargetInfluences, m.morphTargetDictionary]);
   if (strip) {
     for (const mesh of face.meshes) {
       const g = mesh.geometry.clone();
@@ -47,16 +48,22 @@ FPS_SCRIPT = """async ([frames, seconds, strip]) => {
     }
   }
   const gl = face.renderer.getContext();
-  const draw = (i) => { if (!strip) face.setWeights(frames[i % frames.length]); face.render(); };
-  draw(0); gl.finish();
+  const pixel = new Uint8Array(4);
+  const draw = (i) => {
+    if (!strip) face.setWeights(frames[i % frames.length]);
+    face.render();
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
+  };
+  draw(0);
   let n = 0;
   const t0 = performance.now();
-  await new Promise((done) => {
-    const step = () => { draw(++n); if (performance.now() - t0 < seconds * 1000) requestAnimationFrame(step);
-                         else { gl.finish(); done(); } };
-    requestAnimationFrame(step);
+  while (performance.now() - t0 < seconds * 1000) draw(++n);
+  const fps = n / ((performance.now() - t0) / 1000);
+  face.meshes.forEach((m, i) => {
+    if (m.geometry !== saved[i][0]) m.geometry.dispose();
+    [m.geometry, m.morphTargetInfluences, m.morphTargetDictionary] = saved[i];
   });
-  return n / ((performance.now() - t0) / 1000);
+  return fps;
 }"""
 
 
@@ -76,7 +83,7 @@ def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, h
                     image: Path | None) -> dict[str, float]:
     out: dict[str, float] = {}
     weights = frames.tolist()
-    with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium(UNCAPPED) as browser:
+    with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium() as browser:
         loads = []
         for _ in range(3):  # a fresh page each time: nothing cached in the page, the best of three on a shared box
             page = browser.new_page(viewport={"width": width + 40, "height": height + 120})
@@ -84,6 +91,7 @@ def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, h
             wait_for_face(page, 120_000)
             loads.append(page.evaluate(TIMING_SCRIPT))
             page.close()
+            print(f"  page load {len(loads)}: {loads[-1]}", flush=True)
         best = min(loads, key=lambda t: t["first_frame_ms"])
         out.update(best)
 
@@ -92,7 +100,12 @@ def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, h
         wait_for_face(page, 120_000)
         page.evaluate(f"() => {{ const c = window.face.canvas; c.style.width = '{width}px'; "
                       f"c.style.height = '{height}px'; window.face.resize({width}, {height}); }}")
-        out["fps_morph"] = page.evaluate(FPS_SCRIPT, [weights, seconds, False])
+        # Alternate the two, the best pass of each: both meet the same load on this shared machine.
+        out["fps_morph"] = out["fps_static"] = 0.0
+        for _ in range(ROUNDS):
+            out["fps_morph"] = max(out["fps_morph"], page.evaluate(FPS_SCRIPT, [weights, seconds, False]))
+            out["fps_static"] = max(out["fps_static"], page.evaluate(FPS_SCRIPT, [weights, seconds, True]))
+            print(f"  fps pass: morph {out['fps_morph']:.1f}, static {out['fps_static']:.1f} (best so far)", flush=True)
         if image is not None:
             shots = []
             for script in ("window.face.setWeights(new Float32Array(52))", "window.face.setWeights({jawOpen: 1})",
@@ -103,7 +116,6 @@ def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, h
                                          "return window.face.canvas.toDataURL('image/png'); }")
                 shots.append(base64.b64decode(url_data.split(",", 1)[1]))
             _write_strip(shots, image)
-        out["fps_static"] = page.evaluate(FPS_SCRIPT, [weights, seconds, True])
         page.close()
     return out
 
@@ -126,18 +138,21 @@ def _write_strip(pngs: list[bytes], path: Path) -> None:
 def pyrender_fps(frames: np.ndarray, seconds: float, width: int, height: int) -> float:
     from onmodel.viewer.render import Renderer
 
+    best = 0.0
     with Renderer(width=width, height=height) as r:
         r.render(frames[0])
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            r.render(frames[n % len(frames)])
-            n += 1
-        return n / (time.perf_counter() - t0)
+        for _ in range(ROUNDS):
+            n, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < seconds:
+                r.render(frames[n % len(frames)])
+                n += 1
+            best = max(best, n / (time.perf_counter() - t0))
+    return best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=4.0, help="drawing time per fps figure")
+    parser.add_argument("--seconds", type=float, default=2.0, help="drawing time of one fps pass")
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--no-image", action="store_true", help="do not write docs/images/face.png")
     args = parser.parse_args()
