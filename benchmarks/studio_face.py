@@ -23,12 +23,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests" / "viewer"))
-
-from browser_helpers import STATIC_DIR, chromium, static_server, wait_for_face  # noqa: E402
+sys.path.insert(0, str(REPO))  # the browser fixtures the tests use
 
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
+from tests.viewer.browser_helpers import STATIC_DIR, chromium, static_server, wait_for_face  # noqa: E402
 
 ROUNDS = 3
 

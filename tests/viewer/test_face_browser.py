@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser_helpers import STATIC_DIR, canvas_pixels, chromium, static_server, wait_for_face
 
 from onmodel.schema import ARKIT_NAMES
+from tests.viewer.browser_helpers import STATIC_DIR, canvas_pixels, chromium, static_server, wait_for_face
 
 BACKGROUND = np.array([0.32, 0.35, 0.40]) * 255
 
