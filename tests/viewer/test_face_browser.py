@@ -97,8 +97,12 @@ def test_twin_shares_the_download_but_not_the_weights_and_identity_changes_the_f
     assert (np.abs(other.astype(int) - left.astype(int)).max(axis=2) > 30).mean() > 0.01
     back = _draw(page, "window.face.setIdentity(0)")
     assert np.abs(back.astype(int) - left.astype(int)).max() <= 2
-    stats = page.evaluate("window.face.stats()")
-    assert stats["frames"] >= 5 and stats["fps"] > 0
+    stats = page.evaluate("""async () => {
+        for (let i = 0; i < 3; i++) { window.face.render(); await new Promise((r) => setTimeout(r, 50)); }
+        return window.face.stats(); }""")
+    assert stats["frames"] >= 5 and 1 < stats["fps"] < 25  # three frames 50 ms apart
+    page.wait_for_timeout(1100)
+    assert page.evaluate("window.face.stats().fps") == 0  # nothing drawn in the last second
 
 
 def test_draws_only_on_change_coalesced_and_orbits_with_the_mouse(page) -> None:

@@ -218,7 +218,8 @@ class Face {
 
   /** {fps: frames drawn per second over the last second, frames: frames drawn in all}. */
   stats() {
-    const t = this.times;
+    const now = performance.now();
+    const t = this.times.filter((time) => time >= now - FPS_WINDOW_MS);
     const fps = t.length > 1 ? ((t.length - 1) * 1000) / (t[t.length - 1] - t[0]) : 0;
     return { fps, frames: this.frames };
   }
