@@ -13,10 +13,12 @@ Built with the onnx helper API straight from the bundle's numpy weights (no torc
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from onmodel import __version__
+from onmodel.extras import require
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import N_CHANNELS
 
@@ -25,7 +27,7 @@ OPSET = 17
 _ACTIVATIONS = {"relu": "Relu", "sigmoid": "Sigmoid"}
 
 
-def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported lazily: an optional dependency)
+def build_graph(manifold: Manifold) -> Any:  # an onnx.ModelProto (onnx is imported lazily: an optional extra)
     """The ONNX model of ``manifold``'s projection (see the module docstring)."""
     from onnx import TensorProto, helper, numpy_helper
 
@@ -35,7 +37,7 @@ def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported laz
         inits.append(numpy_helper.from_array(value, name))
         return name
 
-    def node(op: str, inputs: list[str], output: str, **attrs) -> str:
+    def node(op: str, inputs: list[str], output: str, **attrs: Any) -> str:
         nodes.append(helper.make_node(op, inputs, [output], name=output, **attrs))
         return output
 
@@ -89,12 +91,9 @@ def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported laz
 
 def export_onnx(manifold: Manifold, path: str | Path) -> Path:
     """Check and write the ONNX model of ``manifold``'s projection to ``path``."""
-    try:
-        import onnx
-    except ImportError as err:
-        from onmodel.errors import ConfigError
+    require("onnx", "ONNX export")
+    import onnx
 
-        raise ConfigError("ONNX export needs the onnx package: pip install 'onmodel[train]'") from err
     model = build_graph(manifold)
     onnx.checker.check_model(model, full_check=True)
     path = Path(path)

@@ -1,4 +1,5 @@
-"""Handlers of ``onmodel train`` and ``onmodel eval`` (parsers in projector/cli.py; torch is imported only here)."""
+"""Handlers of ``onmodel train`` and ``onmodel eval`` (parsers in projector/cli.py). Their heavy imports (torch for
+training, scikit-learn and matplotlib for evaluation) happen inside the handlers, so importing this is light."""
 
 from __future__ import annotations
 
@@ -57,10 +58,7 @@ def load_extra(db: str | None) -> tuple[np.ndarray, Path] | None:
     ``--with-bookmarks``."""
     if db is None:
         return None
-    try:
-        from onmodel.refine.bookmarks import DEFAULT_DB, load_bookmark_frames
-    except ImportError as err:
-        raise ConfigError(f"--with-bookmarks needs onmodel.refine.bookmarks, which cannot be imported: {err}") from err
+    from onmodel.bookmarks import DEFAULT_DB, load_bookmark_frames
     path = (Path(db) if db else DEFAULT_DB).resolve()
     frames = np.asarray(load_bookmark_frames(path), dtype=np.float32)
     if len(frames) == 0:
@@ -102,7 +100,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     report = evaluate(args.model, expand_corpus(args.corpus or []), dataclasses.replace(EvalConfig(), seed=args.seed),
                       bookmarks=args.bookmarks, baseline=args.baseline)
-    path = write_report(report, args.out)
+    path = write_report(report, args.output)
     print(report.summary())
     print(f"wrote {path}")
     return 0

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.extras import require
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -56,8 +57,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
                           description="Subscribe to the daemon's corrected frames and render the face live: in a "
                                       "window when a display is there, else offscreen into --snapshot/--record.")
-    view.add_argument("--stream", metavar="ENDPOINT", default=None,
-                      help="the daemon's output endpoint (default: its ipc path under the runtime dir)")
+    view.add_argument("--output-endpoint", dest="stream", metavar="ENDPOINT", default=None,
+                      help="the daemon's output endpoint, as given to `onmodel daemon --output-endpoint` (default: "
+                           "its ipc path under the runtime dir)")
+    view.add_argument("--stream", dest="stream", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     view.add_argument("--side-by-side", action="store_true",
                       help="raw | corrected, each with its distance to the manifold")
     view.add_argument("--snapshot", metavar="OUT.png", type=Path, help="write the last frame as a PNG on exit")
@@ -115,6 +118,7 @@ def _rig_info(args: argparse.Namespace) -> int:
 
 
 def _rig_export(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel rig export", ("pygltflib", "scipy"))
     from onmodel.viewer.gltf_export import export_glb
     from onmodel.viewer.rig import Rig, identity_preset
 
@@ -156,6 +160,7 @@ def _identity(args: argparse.Namespace, n_identities: int) -> np.ndarray | None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel view")
     from onmodel.viewer.rig import Rig
     from onmodel.viewer.view import ViewOptions, default_stream, run_view
 
