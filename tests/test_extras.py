@@ -63,7 +63,7 @@ def test_a_missing_extra_is_one_actionable_line(core_python: Path, tmp_path: Pat
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert f"the '{extra}' extra" in lines[0] and lines[0].endswith(f"pip install 'onmodel[{extra}]'"), lines[0]
-    command = " ".join(argv[:2]) if argv[0] == "refine" else argv[0]
+    command = " ".join(argv[:2]) if argv[0] in ("refine", "rig") else argv[0]
     assert f"onmodel {command} needs" in lines[0], lines[0]
 
 
