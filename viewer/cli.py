@@ -98,6 +98,7 @@ def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                    "manifest gives the natural threshold (default: the bundled model)")
     p.add_argument("--db", metavar="FILE", type=Path, help="bookmark database of a refinement service the studio "
                    "starts (default: the service's default)")
+    p.add_argument("--rig", metavar="RIG.npz", type=Path, help="the face the page draws (default: the ICT rig)")
     p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path); "
                    "with --input/--output, where a daemon the studio starts binds")
     p.add_argument("--input", metavar="ENDPOINT", help="the daemon's input endpoint (default: its ipc path)")
@@ -110,7 +111,7 @@ def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _studio(args: argparse.Namespace) -> int:
-    require("viewer", "onmodel studio", modules=("aiohttp",))
+    require("viewer", "onmodel studio", modules=("aiohttp", "pygltflib"))
     from onmodel.viewer.studio.launch import run
 
     return run(args)

@@ -17,11 +17,21 @@ from onmodel.viewer.studio.server import STATIC_DIR, Page, Studio
 log = logging.getLogger(__name__)
 
 
-def build_app(studio: Studio, access: Access) -> web.Application:
+def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> web.Application:
+    """The routes; ``face`` resolves to the rig as GLB (built once, while the first page loads)."""
     app = web.Application(middlewares=[make_middleware(access, STATIC_DIR / "index.html")], client_max_size=64 * 1024)
 
     async def index(request: web.Request) -> web.StreamResponse:
         return web.FileResponse(STATIC_DIR / "index.html")
+
+    async def face_glb(request: web.Request) -> web.StreamResponse:
+        try:
+            data = await asyncio.shield(face)
+        except Exception as err:  # the page says it in words; the rest of the studio works without a face
+            log.error("the face could not be built: %s", err)
+            return web.Response(status=500, text=f"the face could not be built: {err}")
+        return web.Response(body=data, content_type="model/gltf-binary",
+                            headers={"Cache-Control": "private, max-age=86400"})
 
     async def bookmarks_csv(request: web.Request) -> web.StreamResponse:
         try:
@@ -61,6 +71,7 @@ def build_app(studio: Studio, access: Access) -> web.Application:
         return ws
 
     app.router.add_get("/", index)
+    app.router.add_get("/face.glb", face_glb)
     app.router.add_get("/bookmarks.csv", bookmarks_csv)
     app.router.add_get("/ws", websocket)
     app.router.add_static("/static", STATIC_DIR, follow_symlinks=False)

@@ -179,6 +179,17 @@ def start_child(args: list[str], env: dict[str, str] | None = None, timeout_s: f
     raise DeviceError("the studio did not start:\n" + "".join(kept))
 
 
+def face_glb(rig: Path | None) -> bytes:
+    """The rig (default: the bundled ICT head) as the GLB ``onmodel rig export`` writes, for the page's face."""
+    from onmodel.viewer.gltf_export import build_glb
+    from onmodel.viewer.rig import Rig
+
+    started = time.perf_counter()
+    data = build_glb(Rig.load(rig))
+    log.info("face: %.1f MB of GLB built in %.2f s", len(data) / 1e6, time.perf_counter() - started)
+    return data
+
+
 def _listen(host: str, port: int) -> socket.socket:
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -208,7 +219,8 @@ async def _serve(args: argparse.Namespace, regions: list[str], model: str | None
         sock = _listen(args.host, args.port)  # bound first: Access needs the port, and 0 picks a free one
         port = int(sock.getsockname()[1])
         access = Access(new_token(), port, host_names(args.host, port), check_host=not args.allow_remote)
-        runner = web.AppRunner(build_app(studio, access), access_log=None)
+        face = asyncio.ensure_future(asyncio.to_thread(face_glb, args.rig))
+        runner = web.AppRunner(build_app(studio, access, face), access_log=None)
         await runner.setup()
         await web.SockSite(runner, sock).start()
         token = access.token

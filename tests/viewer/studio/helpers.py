@@ -49,14 +49,3 @@ class Studio:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def chromium_path() -> str | None:
-    """Debian's chromium, which the browser tests drive (never a browser Playwright downloads)."""
-    import shutil
-
-    return shutil.which("chromium")
-
-
-#: Software WebGL (SwiftShader) on a machine without a GPU.
-CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]

@@ -4,7 +4,6 @@ the daemon's corrected values, refinement and bookmarks work, and the page survi
 
 from __future__ import annotations
 
-import io
 import os
 import signal
 import subprocess
@@ -18,17 +17,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.viewer.studio.helpers import CHROMIUM_ARGS, Studio, chromium_path
-
-playwright_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
-if chromium_path() is None:
-    pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does)",
-                allow_module_level=True)
-
-from PIL import Image  # noqa: E402
-
-from onmodel.paths import bundled_takes  # noqa: E402
-from onmodel.schema import INDEX  # noqa: E402
+from onmodel.paths import bundled_takes
+from onmodel.schema import INDEX
+from tests.viewer.browser_helpers import canvas_pixels, chromium
+from tests.viewer.studio.helpers import Studio
 
 pytestmark = pytest.mark.slow
 TIMEOUT_MS = 30_000
@@ -36,10 +28,8 @@ TIMEOUT_MS = 30_000
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    with playwright_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
+    with chromium() as b:  # skips, saying why, without chromium or Playwright
         yield b
-        b.close()
 
 
 def open_page(browser: Any, studio: Studio) -> Any:
@@ -50,6 +40,8 @@ def open_page(browser: Any, studio: Studio) -> Any:
     page.errors = errors
     page.goto(studio.url)
     wait(page, "window.studio && window.studio.state.channels.length === 52 && window.studio.state.connected")
+    wait(page, "window.studio.faces || window.studio.faceError", timeout=60_000)
+    assert page.evaluate("window.studio.faceError || null") is None, page.evaluate("window.studio.faceError")
     page.click("#reset")
     page.check("input[name=mode][value=project]")
     return page
@@ -70,8 +62,8 @@ def wait(page: Any, condition: str, timeout: float = TIMEOUT_MS) -> None:
 
 
 def pixels(page: Any, selector: str) -> np.ndarray:
-    """What the browser drew in an element, as an (h, w, 3) array (a screenshot: any canvas kind)."""
-    return np.asarray(Image.open(io.BytesIO(page.locator(selector).screenshot())).convert("RGB"), np.int16)
+    """What the browser shows of an element, as an (h, w, 3) array (signed, for differences)."""
+    return canvas_pixels(page, selector).astype(np.int16)
 
 
 def move_slider(page: Any, name: str, value: float) -> None:

@@ -1,7 +1,7 @@
 // The studio page: the face, the sliders and the refinement pane, wired to the studio server's WebSocket
 // (docs/studio.md). What the page shows comes from the daemon's corrected stream; the sliders are one more source.
 import { Connection } from "./connection.js";
-import { createFace, loadFace } from "./face_placeholder.js";
+import { createFace, loadFace } from "./face.js";
 import { RefineMap, showPreviews } from "./refine.js";
 import { Sliders } from "./sliders.js";
 
@@ -40,37 +40,29 @@ function setBanner(text) {
 // --- the connection
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
 if (new URLSearchParams(location.search).has("token")) history.replaceState(null, "", location.pathname);
-const conn = new Connection(wsUrl, {
-  onOpen: () => { state.connected = true; pill("connection", true, "connected"); setBanner(null); },
-  onClose: (delay) => {
-    state.connected = false;
-    pill("connection", false, "disconnected");
-    setBanner(`Lost the connection to the studio server; retrying in ${(delay / 1000).toFixed(1)} s. If it was ` +
-      "restarted, open the new URL it printed (the token changes every run).");
-  },
-});
-
 function pill(id, up, text) { const el = $(id); el.textContent = text; el.classList.toggle("down", !up); }
 
-conn.on("hello", (m) => {
-  state.channels = m.channels;
-  state.index = new Map(m.channels.map((n, i) => [n, i]));
-  state.groups = m.groups;
-  state.threshold = m.threshold;
-  sliders.build(m.groups);
-  $("train-command").textContent = m.train_command;
-  $("takes").replaceChildren(...(m.takes || []).map((t) => Object.assign(document.createElement("option"), { value: t })));
-  applyState(m.state);
-  applyStatus(m);
-  if (m.embedding && m.embedding.map) showEmbedding(m.embedding);
-  buildDistances();
-});
-conn.on("state", (m) => applyState(m));
-conn.on("status", (m) => applyStatus(m));
-conn.on("bookmarks", (m) => showBookmarks(m.bookmarks));
-conn.on("frame", (m) => onFrame(m));
-conn.on("reply", () => {});
-conn.on("error", (m) => showError(`${m.op ? m.op + ": " : ""}${m.message}`));
+function wireMessages() {
+  conn.on("hello", (m) => {
+    state.channels = m.channels;
+    state.index = new Map(m.channels.map((n, i) => [n, i]));
+    state.groups = m.groups;
+    state.threshold = m.threshold;
+    sliders.build(m.groups);
+    $("train-command").textContent = m.train_command;
+    $("takes").replaceChildren(...(m.takes || []).map((t) => Object.assign(document.createElement("option"), { value: t })));
+    applyState(m.state);
+    applyStatus(m);
+    if (m.embedding && m.embedding.map) showEmbedding(m.embedding);
+    buildDistances();
+  });
+  conn.on("state", (m) => applyState(m));
+  conn.on("status", (m) => applyStatus(m));
+  conn.on("bookmarks", (m) => showBookmarks(m.bookmarks));
+  conn.on("frame", (m) => onFrame(m));
+  conn.on("reply", () => {});
+  conn.on("error", (m) => showError(`${m.op ? m.op + ": " : ""}${m.message}`));
+}
 
 function applyState(s) {
   state.values = Float32Array.from(s.values);
@@ -104,20 +96,26 @@ function applyStatus(m) {
   for (const b of [$("refine"), $("bookmark-form").querySelector("button")]) b.disabled = !r.up;
 }
 
-// --- the faces: one download, a face for the main view, the raw side, the refined face and the preview renderer
+// --- the faces: one download, a face for the main view, the raw side, the refined face and the preview renderer.
+// They load beside the connection: sliders and bars work from the first frame, the faces join when ready.
 let faces = null;
-try {
-  const asset = await loadFace("/face.glb");
-  const main = await createFace($("face"), { asset });
-  faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }),
-    refine: main.clone($("refine-face")), preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
-  faces.refine.render();  // the neutral face until a refinement gives it another
-  buildIdentities(main.identityCount);
-} catch (err) {
-  showError(`The face could not be drawn (${err.message}); the sliders, bars and refinement work without it.`, true);
+let previewRenderer = null;
+async function loadFaces() {
+  try {
+    const asset = await loadFace("/face.glb");
+    const main = await createFace($("face"), { asset });
+    faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }),
+      refine: main.clone($("refine-face")), preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
+    previewRenderer = { canvas: $("preview-renderer"), face: faces.preview };
+    buildIdentities(main.identityCount);
+    drawFace(faces.refine, state.refineWeights || new Float32Array(52));
+    window.studio.faces = faces;
+    state.dirty = true;
+  } catch (err) {
+    window.studio.faceError = String(err.message || err);
+    showError(`The face could not be drawn (${err.message}); the sliders, bars and refinement work without it.`, true);
+  }
 }
-window.studio.faces = faces;
-const previewRenderer = faces && { canvas: $("preview-renderer"), face: faces.preview };
 
 function drawFace(face, weights) {
   if (!face) return;
@@ -427,4 +425,15 @@ window.studio.echo = async () => {
   await conn.request("ping", { t: t0 });
   metrics.echo.push(performance.now() - t0);
 };
+const conn = new Connection(wsUrl, {
+  onOpen: () => { state.connected = true; pill("connection", true, "connected"); setBanner(null); },
+  onClose: (delay) => {
+    state.connected = false;
+    pill("connection", false, "disconnected");
+    setBanner(`Lost the connection to the studio server; retrying in ${(delay / 1000).toFixed(1)} s. If it was ` +
+      "restarted, open the new URL it printed (the token changes every run).");
+  },
+});
+wireMessages();
+loadFaces();
 requestAnimationFrame(draw);
