@@ -6,7 +6,8 @@ what the user did.
 - refinement drag -> face updated: a pointer move over the map to the end of the animation frame after the decoded
   face was rendered; target p95 <= 30 ms;
 - "Refine" click -> the distance map drawn; target <= 1 s;
-- the face: renders a second in the page's canvas (whatever face module the page loaded).
+- the face: frames a second face.js draws in the page's main canvas (480x480, software WebGL), for context (the
+  face's own benchmark, studio_face.py, has its figures against baselines).
 
 Each in two browsers: compositing in SwiftShader's GL, and compositing on the CPU. Baselines in the same run: the
 bare WebSocket round trip of the same page (a ``ping``) for the two drags, and the refinement service's own ``embed``
@@ -82,7 +83,7 @@ ECHO_JS = """async n => { const m = window.studio.metrics; m.echo.length = 0;
 RENDER_JS = """async n => { const f = window.studio.faces.main, w = new Float32Array(52);
   const t0 = performance.now();
   for (let i = 0; i < n; i++) { w[17] = (i % 20) / 20; f.setWeights(w); f.render(); }
-  return {ms: (performance.now() - t0) / n, kind: (f.stats && f.stats().kind) || f.kind || 'webgl'}; }"""
+  return {ms: (performance.now() - t0) / n, kind: 'WebGL, face.js, 480x480'}; }"""
 
 
 def start_studio(folder: Path) -> tuple[subprocess.Popen[str], str]:
@@ -119,6 +120,9 @@ def measure(p: Any, chromium: str, flags: list[str], url: str, args: argparse.Na
     page.goto(url)
     page.wait_for_function("() => window.studio && window.studio.state.connected && "
                            "window.studio.state.channels.length === 52", timeout=60_000)
+    page.wait_for_function("() => window.studio.faces || window.studio.faceError", timeout=120_000)
+    if page.evaluate("() => window.studio.faceError || null"):
+        raise SystemExit(f"the page drew no face: {page.evaluate('() => window.studio.faceError')}")
     out: dict[str, Any] = {"echo": page.evaluate(ECHO_JS, args.moves)}
     out["slider"] = page.evaluate(SLIDERS_JS, args.moves)
     out["arrived"] = page.evaluate("() => window.studio.metrics.sliderArrived.slice()")
