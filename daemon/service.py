@@ -37,10 +37,11 @@ from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ProtocolError
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import (
+    ACCEPTED_VERSIONS,
     MAGIC,
     RAW_BYTES,
+    RAW_POSE_BYTES,
     SOURCE_ID_BYTES,
-    VERSION,
     Kind,
     RawFrame,
     encode_corrected,
@@ -61,7 +62,8 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
-_RAW_PREFIX = MAGIC + bytes([VERSION, Kind.RAW])
+_RAW_PREFIXES = tuple(MAGIC + bytes([v, Kind.RAW]) for v in ACCEPTED_VERSIONS)
+_RAW_SIZES = (RAW_BYTES, RAW_POSE_BYTES)
 
 
 class RateLimitedLog:
@@ -225,7 +227,7 @@ class DaemonService:
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
                 continue
-            if len(msg) != RAW_BYTES or not msg.startswith(_RAW_PREFIX):
+            if len(msg) not in _RAW_SIZES or not msg.startswith(_RAW_PREFIXES):
                 self._decode(msg, now)  # not a well-formed raw frame: decoding names the reason
                 continue
             key = msg[8:8 + SOURCE_ID_BYTES]

@@ -65,6 +65,8 @@ def _unit(q: Quaternion, name: str) -> Quaternion:
     norm = math.sqrt(sum(v * v for v in values))
     if norm < 1e-6:
         raise ValueError(f"{name} must be a rotation, got the zero quaternion")
+    if abs(norm - 1.0) < 1e-6:  # unit within float32 precision: keep it, so a decoded pose re-encodes to its bytes
+        norm = 1.0
     x, y, z, w = (v / norm for v in values)
     return (x, y, z, w)
 

@@ -7,6 +7,10 @@ Two message kinds share one 64-byte header:
 * ``CorrectedFrame`` (kind 2): what the daemon publishes: the raw and corrected weights, the distance to the manifold
   per region before and after correction, the mode, and receive/send timestamps so clients can measure latency.
 
+Either kind may end with an optional **pose block** (head rotation and position, each eye's rotation: see
+:mod:`onmodel.pose`); a frame without one is the same bytes as before. Version 2 added the block; version-1 frames
+(never with a pose) still decode.
+
 Times are nanoseconds since the Unix epoch (``time.time_ns()``), so latency can be measured across processes and,
 with synchronised clocks, across hosts. Decoding validates everything and raises ``ProtocolError`` with a short
 ``reason`` tag that the daemon counts in its stats.
@@ -23,10 +27,13 @@ from typing import TypeVar
 import numpy as np
 
 from onmodel.errors import ProtocolError
+from onmodel.pose import Pose
 from onmodel.schema import ALL_CHANNELS_MASK, N_CHANNELS, SCHEMA_ARKIT52
 
 MAGIC = b"ONMD"
-VERSION = 1
+VERSION = 2
+#: Versions a decoder accepts: 1 (no pose block) and 2.
+ACCEPTED_VERSIONS = (1, 2)
 SOURCE_ID_BYTES = 32
 #: Distance slots in a corrected frame; unused slots are NaN. Slot order is the model's region order.
 MAX_REGIONS = 4
@@ -73,6 +80,13 @@ _CORRECTED_FIELDS = _HEADER_FIELDS + [
     ("raw", "f", N_CHANNELS),
     ("corrected", "f", N_CHANNELS),
 ]
+#: The optional pose block after either kind's fields: quaternions (x, y, z, w), position in metres.
+_POSE_FIELDS = [
+    ("head_rotation", "f", 4),
+    ("head_position", "f", 3),
+    ("left_eye", "f", 4),
+    ("right_eye", "f", 4),
+]
 _NUMPY_CODES = {"B": "<u1", "H": "<u2", "Q": "<u8", "f": "<f4"}
 
 
@@ -89,14 +103,38 @@ def _struct(fields: list[tuple[str, str, int]]) -> struct.Struct:
 
 RAW_DTYPE = _dtype(_RAW_FIELDS)
 CORRECTED_DTYPE = _dtype(_CORRECTED_FIELDS)
+RAW_POSE_DTYPE = _dtype(_RAW_FIELDS + _POSE_FIELDS)
+CORRECTED_POSE_DTYPE = _dtype(_CORRECTED_FIELDS + _POSE_FIELDS)
 HEADER_BYTES = _dtype(_HEADER_FIELDS).itemsize
 RAW_BYTES = RAW_DTYPE.itemsize
 CORRECTED_BYTES = CORRECTED_DTYPE.itemsize
+POSE_BYTES = _dtype(_POSE_FIELDS).itemsize
+RAW_POSE_BYTES = RAW_BYTES + POSE_BYTES
+CORRECTED_POSE_BYTES = CORRECTED_BYTES + POSE_BYTES
+_POSE = _struct(_POSE_FIELDS)
 _HEADER = _struct(_HEADER_FIELDS)
 # The scalar fields of a corrected frame after the header; its float arrays follow, read with np.frombuffer.
 _CORRECTED_SCALARS = _struct(_CORRECTED_FIELDS[len(_HEADER_FIELDS):len(_HEADER_FIELDS) + 6])
 _DISTANCES_AT = HEADER_BYTES + _CORRECTED_SCALARS.size
 assert _struct(_RAW_FIELDS).size == RAW_BYTES and _struct(_CORRECTED_FIELDS).size == CORRECTED_BYTES
+assert _POSE.size == POSE_BYTES
+
+
+def encode_pose(pose: Pose | None) -> bytes:
+    """The pose block of ``pose`` (empty for None: the frame then ends where a version-1 frame ends)."""
+    if pose is None:
+        return b""
+    return _POSE.pack(*pose.head_rotation, *pose.head_position, *pose.left_eye, *pose.right_eye)
+
+
+def _decode_pose(data: bytes, offset: int) -> Pose | None:
+    if len(data) == offset:
+        return None
+    v = _POSE.unpack_from(data, offset)
+    try:
+        return Pose(v[0:4], v[4:7], v[7:11], v[11:15])
+    except ValueError as err:  # NaN, Inf or a zero quaternion
+        raise ProtocolError(f"pose block: {err}", reason="bad_pose") from None
 
 
 def _encode_source(source: str) -> bytes:
@@ -126,11 +164,11 @@ def _trusted(cls: type[_T], **fields: object) -> _T:
 
 def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarray, distance_raw: np.ndarray,
                      distance_corrected: np.ndarray, mode: Mode, alpha: float, mask: int, t_capture_ns: int,
-                     t_in_ns: int, t_out_ns: int, n_regions: int | None = None) -> bytes:
+                     t_in_ns: int, t_out_ns: int, n_regions: int | None = None, pose: Pose | None = None) -> bytes:
     """The bytes of a corrected frame from fields the caller vouches for, without building a ``CorrectedFrame``.
 
     The daemon's hot path. ``raw``/``corrected`` are float32 (52,); the distances have at most MAX_REGIONS slots
-    and are NaN-padded here; ``n_regions`` defaults to the number of slots given.
+    and are NaN-padded here; ``n_regions`` defaults to the number of slots given; ``pose`` adds the pose block.
     """
     n = distance_raw.shape[0]
     distances = np.full(2 * MAX_REGIONS, np.nan, "<f4")
@@ -140,12 +178,16 @@ def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarr
         _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52),
         _CORRECTED_SCALARS.pack(int(mode), n if n_regions is None else n_regions, 0, alpha, t_in_ns, t_out_ns),
         distances.tobytes(), raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
+        encode_pose(pose),
     ))
 
 
 @dataclass(frozen=True, slots=True)
 class RawFrame:
-    """One frame from a driver. ``weights`` is float32[52] in ARKit order; only channels set in ``mask`` count."""
+    """One frame from a driver. ``weights`` is float32[52] in ARKit order; only channels set in ``mask`` count.
+
+    ``pose``: the head and eye pose, for a source that tracks one (None: the frame carries no pose block).
+    """
 
     source: str
     seq: int
@@ -153,6 +195,7 @@ class RawFrame:
     mask: int = ALL_CHANNELS_MASK
     t_capture_ns: int = field(default_factory=time.time_ns)
     schema: int = SCHEMA_ARKIT52
+    pose: Pose | None = None
 
     def __post_init__(self) -> None:
         _encode_source(self.source)
@@ -162,7 +205,7 @@ class RawFrame:
 
     def to_bytes(self) -> bytes:
         return _pack_header(Kind.RAW, self.source, self.seq, self.t_capture_ns, self.mask, self.schema) \
-            + self.weights.astype("<f4", copy=False).tobytes()
+            + self.weights.astype("<f4", copy=False).tobytes() + encode_pose(self.pose)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> RawFrame:
@@ -170,12 +213,13 @@ class RawFrame:
         weights = np.frombuffer(data, "<f4", N_CHANNELS, HEADER_BYTES).astype(np.float32)
         _check_finite(weights, "weights")
         return _trusted(cls, source=source, seq=seq, weights=weights, mask=mask, t_capture_ns=t_capture_ns,
-                        schema=SCHEMA_ARKIT52)
+                        schema=SCHEMA_ARKIT52, pose=_decode_pose(data, RAW_BYTES))
 
 
 @dataclass(frozen=True, slots=True)
 class CorrectedFrame:
-    """One frame from the daemon: raw and corrected weights, distances per region (NaN-padded to MAX_REGIONS)."""
+    """One frame from the daemon: raw and corrected weights, distances per region (NaN-padded to MAX_REGIONS),
+    and the merged source's pose when one has a pose (passed through, smoothed but never projected)."""
 
     source: str
     seq: int
@@ -190,6 +234,7 @@ class CorrectedFrame:
     t_in_ns: int = 0
     t_out_ns: int = 0
     schema: int = SCHEMA_ARKIT52
+    pose: Pose | None = None
 
     def __post_init__(self) -> None:
         _encode_source(self.source)
@@ -211,7 +256,7 @@ class CorrectedFrame:
     def to_bytes(self) -> bytes:
         return encode_corrected(self.source, self.seq, self.raw, self.corrected, self.distance_raw,
                                 self.distance_corrected, self.mode, self.alpha, self.mask, self.t_capture_ns,
-                                self.t_in_ns, self.t_out_ns, self.n_regions)
+                                self.t_in_ns, self.t_out_ns, self.n_regions, self.pose)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> CorrectedFrame:
@@ -228,7 +273,7 @@ class CorrectedFrame:
         return _trusted(cls, source=source, seq=seq, raw=raw, corrected=corrected,
                         distance_raw=floats[:MAX_REGIONS], distance_corrected=floats[MAX_REGIONS:2 * MAX_REGIONS],
                         mode=mode, alpha=alpha, mask=mask, t_capture_ns=t_capture_ns, t_in_ns=t_in_ns,
-                        t_out_ns=t_out_ns, schema=SCHEMA_ARKIT52)
+                        t_out_ns=t_out_ns, schema=SCHEMA_ARKIT52, pose=_decode_pose(data, CORRECTED_BYTES))
 
 
 def _pack_header(kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int, schema: int) -> bytes:
@@ -236,7 +281,8 @@ def _pack_header(kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int
 
 
 def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
-    """Validate the header and size of ``data``; return its (source, seq, t_capture_ns, mask)."""
+    """Validate the header and size of ``data`` (``size`` without a pose block, or with one from version 2 on);
+    return its (source, seq, t_capture_ns, mask)."""
     if len(data) < HEADER_BYTES:
         raise ProtocolError(f"message of {len(data)} bytes is shorter than the {HEADER_BYTES}-byte header",
                             reason="short")
@@ -245,13 +291,15 @@ def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
     magic, version, got_kind, schema, source, seq, t_capture_ns, mask = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise ProtocolError(f"bad magic {magic!r}, expected {MAGIC!r}", reason="bad_magic")
-    if version != VERSION:
-        raise ProtocolError(f"unsupported protocol version {version} (this build speaks {VERSION})",
-                            reason="bad_version")
+    if version not in ACCEPTED_VERSIONS:
+        raise ProtocolError(f"unsupported protocol version {version} (this build reads "
+                            f"{', '.join(map(str, ACCEPTED_VERSIONS))})", reason="bad_version")
     if got_kind != kind:
         raise ProtocolError(f"expected message kind {int(kind)} ({kind.name}), got {got_kind}", reason="bad_kind")
-    if len(data) != size:
-        raise ProtocolError(f"{kind.name} message must be {size} bytes, got {len(data)}", reason="bad_size")
+    if len(data) != size and not (version >= 2 and len(data) == size + POSE_BYTES):
+        sizes = f"{size}" if version < 2 else f"{size} or {size + POSE_BYTES} (with a pose block)"
+        raise ProtocolError(f"{kind.name} version-{version} message must be {sizes} bytes, got {len(data)}",
+                            reason="bad_size")
     if schema != SCHEMA_ARKIT52:
         raise ProtocolError(f"unknown schema id {schema}", reason="bad_schema")
     if mask > ALL_CHANNELS_MASK:

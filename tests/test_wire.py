@@ -8,12 +8,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onmodel.errors import ProtocolError
-from onmodel.schema import ALL_CHANNELS_MASK, mask_of
+from onmodel.pose import Pose
+from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, mask_of
 from onmodel.wire import (
     CORRECTED_BYTES,
+    CORRECTED_POSE_BYTES,
     HEADER_BYTES,
     MAX_MESSAGE_BYTES,
+    POSE_BYTES,
     RAW_BYTES,
+    RAW_POSE_BYTES,
     CorrectedFrame,
     Mode,
     RawFrame,
@@ -58,9 +62,63 @@ def test_corrected_round_trip() -> None:
     assert np.isnan(g.distance_raw[2:]).all()
 
 
+POSE = Pose.from_euler((0.3, -0.2, 0.1), (0.05, 0.1, 0.0), (-0.05, 0.1, 0.0), head_position=(0.01, -0.02, 0.5))
+
+
+def _same_pose(a: Pose | None, b: Pose) -> None:
+    assert a is not None
+    for name in ("head_rotation", "head_position", "left_eye", "right_eye"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-6)
+
+
+def test_pose_block_round_trips_on_both_kinds() -> None:
+    f = RawFrame(source="webcam", seq=1, weights=W, pose=POSE)
+    data = f.to_bytes()
+    assert len(data) == RAW_POSE_BYTES == RAW_BYTES + POSE_BYTES == RAW_BYTES + 60
+    _same_pose(RawFrame.from_bytes(data).pose, POSE)
+    c = CorrectedFrame(source="face", seq=2, raw=W, corrected=W, distance_raw=[0.1], distance_corrected=[0.0],
+                       pose=POSE)
+    data = c.to_bytes()
+    assert len(data) == CORRECTED_POSE_BYTES == CORRECTED_BYTES + 60 <= MAX_MESSAGE_BYTES
+    _same_pose(CorrectedFrame.from_bytes(data).pose, POSE)
+    assert RawFrame.from_bytes(GOOD).pose is None and CorrectedFrame.from_bytes(corrected().to_bytes()).pose is None
+
+
+def test_pose_block_layout_is_the_documented_floats() -> None:
+    data = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
+    floats = np.frombuffer(data[RAW_BYTES:], "<f4")
+    np.testing.assert_allclose(floats, [*POSE.head_rotation, *POSE.head_position, *POSE.left_eye, *POSE.right_eye],
+                               atol=1e-7)
+
+
+def test_version_1_frames_still_decode() -> None:
+    old = _patched(GOOD, 4, b"\x01")
+    frame = RawFrame.from_bytes(old)
+    assert frame.pose is None and frame.seq == 7
+    np.testing.assert_array_equal(frame.weights, W)
+    old_corrected = _patched(corrected().to_bytes(), 4, b"\x01")
+    assert CorrectedFrame.from_bytes(old_corrected).mode == Mode.BLEND
+    with_pose = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
+    with pytest.raises(ProtocolError) as err:  # version 1 never had a pose block
+        RawFrame.from_bytes(_patched(with_pose, 4, b"\x01"))
+    assert err.value.reason == "bad_size"
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_bad_pose_is_refused(bad: float) -> None:
+    data = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
+    with pytest.raises(ProtocolError) as err:
+        RawFrame.from_bytes(_patched(data, RAW_BYTES + 4, np.float32(bad).tobytes()))
+    assert err.value.reason == "bad_pose"
+    zero_quaternion = _patched(data, RAW_BYTES, bytes(16))
+    with pytest.raises(ProtocolError) as err:
+        RawFrame.from_bytes(zero_quaternion)
+    assert err.value.reason == "bad_pose"
+
+
 def test_little_endian_layout() -> None:
     data = raw().to_bytes()
-    assert data[:4] == b"ONMD" and data[4] == 1 and data[5] == 1
+    assert data[:4] == b"ONMD" and data[4] == 2 and data[5] == 1
     assert int.from_bytes(data[6:8], "little") == 1  # schema
     assert data[8:17] == b"gamepad-1" and data[17:40] == bytes(23)
     assert int.from_bytes(data[40:48], "little") == 7
@@ -81,7 +139,7 @@ NAN = _patched(GOOD, 64, np.float32(np.nan).tobytes())
     (GOOD[:10], "short"),
     (GOOD + bytes(MAX_MESSAGE_BYTES), "oversized"),
     (b"XXXX" + GOOD[4:], "bad_magic"),
-    (_patched(GOOD, 4, b"\x02"), "bad_version"),
+    (_patched(GOOD, 4, b"\x03"), "bad_version"),
     (_patched(GOOD, 5, b"\x02"), "bad_kind"),
     (GOOD[:-4], "bad_size"),
     (_patched(GOOD, 6, b"\x09\x00"), "bad_schema"),
@@ -120,13 +178,16 @@ def test_encoding_refuses_bad_frames() -> None:
 
 
 _SPLICE = st.binary(min_size=1, max_size=16)
+GOOD_POSE = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
 
 
 @settings(max_examples=500, deadline=None)
 @given(st.one_of(st.binary(max_size=2 * MAX_MESSAGE_BYTES),
                  st.builds(lambda i, b: _patched(GOOD, i % RAW_BYTES, b), st.integers(0, RAW_BYTES), _SPLICE),
                  st.builds(lambda i, b: _patched(corrected().to_bytes(), i % CORRECTED_BYTES, b),
-                           st.integers(0, CORRECTED_BYTES), _SPLICE)))
+                           st.integers(0, CORRECTED_BYTES), _SPLICE),
+                 st.builds(lambda i, b: _patched(GOOD_POSE, i % RAW_POSE_BYTES, b), st.integers(0, RAW_POSE_BYTES),
+                           _SPLICE)))
 def test_decoding_garbage_raises_only_protocol_errors(data: bytes) -> None:
     for decode in (RawFrame.from_bytes, CorrectedFrame.from_bytes):
         try:
@@ -152,12 +213,32 @@ def _doc_table(text: str, heading: str) -> list[tuple[int, int, str]]:
 def test_protocol_doc_matches_the_dtypes() -> None:
     from pathlib import Path
 
-    from onmodel.wire import CORRECTED_DTYPE, RAW_DTYPE
+    from onmodel.wire import CORRECTED_DTYPE, CORRECTED_POSE_DTYPE, RAW_DTYPE, RAW_POSE_DTYPE
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
     header = _doc_table(text, "### Header")
-    for heading, dtype in (("### Raw frame", RAW_DTYPE), ("### Corrected frame", CORRECTED_DTYPE)):
+    pose_block = _doc_table(text, "### Pose block")
+    for heading, dtype, pose_dtype in (("### Raw frame", RAW_DTYPE, RAW_POSE_DTYPE),
+                                       ("### Corrected frame", CORRECTED_DTYPE, CORRECTED_POSE_DTYPE)):
         documented = header + _doc_table(text, heading)
         actual = [(dtype.fields[n][1], dtype.fields[n][0].itemsize, n) for n in dtype.names]
         assert documented == actual
         assert f"{dtype.itemsize} bytes" in heading + text.split(heading, 1)[1].split("\n", 1)[0]
+        # the pose block's offsets are relative to the end of the frame it follows
+        with_pose = [(dtype.itemsize + offset, size, name) for offset, size, name in pose_block]
+        assert documented + with_pose == [(pose_dtype.fields[n][1], pose_dtype.fields[n][0].itemsize, n)
+                                          for n in pose_dtype.names]
+    assert f"{POSE_BYTES} bytes" in text.split("### Pose block", 1)[1].split("\n", 1)[0]
+
+
+def test_protocol_doc_lists_the_52_names_with_their_indices() -> None:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    section = text.split("### Channel indices", 1)[1].split("\n## ", 1)[0].split("\n### ", 1)[0]
+    rows = []
+    for line in section.splitlines():
+        cells = [c.strip().strip("`") for c in line.strip().strip("|").split("|")]
+        # the table is laid out in column pairs: index | name | index | name ...
+        rows += [(int(cells[i]), cells[i + 1]) for i in range(0, len(cells) - 1, 2) if cells[i].isdigit()]
+    assert sorted(rows) == list(enumerate(ARKIT_NAMES))
