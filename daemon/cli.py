@@ -68,6 +68,7 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--osc", action="append", metavar="HOST:PORT",
                    help="OSC/VMC target (repeatable; replaces the config's; default 127.0.0.1:39539)")
     g.add_argument("--no-osc", action="store_true", help="no OSC output")
+    add_engine_flags(g)
     g.add_argument("--record", metavar="FILE.csv", help="record corrected frames (Live Link Face CSV)")
     g.add_argument("--record-raw", metavar="FILE.csv", help="record the raw input frames too")
     g.add_argument("--stream", help="source name of the corrected frames (default: face)")
@@ -89,6 +90,42 @@ def _pairs(items: list[str] | None, what: str, cast: Any) -> dict[str, Any]:
     return out
 
 
+def add_engine_flags(g: argparse._ArgumentGroup) -> None:
+    """The engine-protocol flags ``onmodel daemon`` and ``onmodel up`` share (``up`` passes them on)."""
+    g.add_argument("--livelink", action="append", metavar="[HOST:]PORT",
+                   help="Unreal Live Link target, sent as the Live Link Face app sends (repeatable; replaces the "
+                        "config's [[livelink]]; HOST defaults to 127.0.0.1, Live Link's port is 11111)")
+    g.add_argument("--livelink-subject", metavar="NAME",
+                   help="the subject name Unreal lists for every Live Link target (default: onmodel)")
+    g.add_argument("--vmc-names", metavar="arkit|perfectsync|FILE",
+                   help="blendshape names in the VMC bundle of every OSC target: arkit (camelCase, the default), "
+                        "perfectsync (PascalCase, VMagicMirror / VRM perfect sync) or a mapping file of "
+                        "'arkitName = avatarName' lines")
+
+
+def engine_flag_args(args: argparse.Namespace) -> list[str]:
+    """The engine flags that were given, as command-line arguments again (``onmodel up`` -> ``onmodel daemon``)."""
+    out: list[str] = []
+    for target in args.livelink or []:
+        out += ["--livelink", target]
+    for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names)):
+        if value is not None:
+            out += [flag, value]
+    return out
+
+
+def livelink_host_port(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` of a Live Link target (HOST defaults to loopback)."""
+    if text.isdigit():
+        return "127.0.0.1", int(text)
+    try:
+        host, port = host_port(text)
+    except ConfigError:
+        raise ConfigError(f"Live Link target {text!r}: expected [HOST:]PORT, e.g. 11111 or 192.168.1.20:11111") \
+            from None
+    return host.strip("[]"), port
+
+
 def host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
@@ -98,7 +135,7 @@ def host_port(text: str) -> tuple[str, int]:
 
 def config_from_args(args: argparse.Namespace) -> Any:
     """The daemon config: defaults, then the TOML file, then the flags that were given."""
-    from onmodel.daemon.config import OscTarget, load_config
+    from onmodel.daemon.config import LiveLinkTarget, OscTarget, load_config
 
     c = load_config(args.config)
     if args.model:
@@ -134,6 +171,12 @@ def config_from_args(args: argparse.Namespace) -> Any:
         c.osc = [OscTarget(host=h, port=p) for h, p in map(host_port, args.osc)]
     if args.no_osc:
         c.osc = []
+    if args.vmc_names is not None:
+        c.osc = [replace(t, names=args.vmc_names) for t in c.osc]
+    if args.livelink:
+        c.livelink = [LiveLinkTarget(host=h, port=p) for h, p in map(livelink_host_port, args.livelink)]
+    if args.livelink_subject is not None:
+        c.livelink = [replace(t, subject=args.livelink_subject) for t in c.livelink]
     c.record = replace(c.record, corrected=args.record or c.record.corrected, raw=args.record_raw or c.record.raw)
     c.stream = args.stream or c.stream
     return c.validate()
@@ -257,6 +300,10 @@ def format_stats(s: dict[str, Any]) -> str:
                      f"{', STALE' if src['stale'] else ''}")
     drops = ", ".join(f"{k} {v}" for k, v in sorted(s["drops"].items())) or "none"
     lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}")
+    for t in s.get("udp_targets", []):
+        state = "listening" if t["listening"] else "NOTHING LISTENING (connection refused)"
+        lines.append(f"  {t['kind']} target {t['target']}: {t['sent']} sent, {t['refused']} refused, "
+                     f"{t['errors']} failed; {state}")
     for key in ("latency_processing", "latency_end_to_end"):
         lat = s[key]
         if lat.get("n"):

@@ -37,6 +37,12 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     [[osc]]
     host = "127.0.0.1"
     port = 39539
+    names = "arkit"                    # VMC blendshape names: arkit | perfectsync | a mapping file
+
+    [[livelink]]                       # Unreal Live Link, as the Live Link Face app sends it
+    host = "127.0.0.1"
+    port = 11111
+    subject = "onmodel"
 
     [record]
     corrected = "take.csv"
@@ -49,6 +55,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from onmodel.daemon.vmc import blendshape_names
 from onmodel.errors import ConfigError
 from onmodel.schema import INDEX
 
@@ -147,12 +154,33 @@ RESERVED_PRESET_NAMES = ("next", "prev")
 
 @dataclass
 class OscTarget:
-    """One UDP destination. ``vmc``: the VMC blendshape bundle; ``face``: the compact ``/onmodel/face`` message."""
+    """One UDP destination. ``vmc``: the VMC bundle; ``face``: the compact ``/onmodel/face`` message.
+
+    ``names``: how the VMC bundle names the blendshapes: ``arkit`` (camelCase, ``eyeBlinkLeft``), ``perfectsync``
+    (PascalCase, ``EyeBlinkLeft``, as VMagicMirror and VRM perfect-sync avatars name them) or the path of a mapping
+    file (:mod:`onmodel.daemon.vmc`).
+    """
 
     host: str = "127.0.0.1"
     port: int = 39539
     vmc: bool = True
     face: bool = True
+    names: str = "arkit"
+
+
+#: Unreal's Live Link Face listening port (the app's default).
+DEFAULT_LIVELINK_PORT = 11111
+#: Unreal reads the subject name into a 256-character buffer; names this long are plenty.
+LIVELINK_SUBJECT_BYTES = 128
+
+
+@dataclass
+class LiveLinkTarget:
+    """One Unreal Live Link destination: the Live Link Face app's UDP packets, under ``subject``."""
+
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_LIVELINK_PORT
+    subject: str = "onmodel"
 
 
 @dataclass
@@ -171,6 +199,7 @@ class DaemonConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     osc: list[OscTarget] = field(default_factory=lambda: [OscTarget()])
+    livelink: list[LiveLinkTarget] = field(default_factory=list)
     presets: list[PresetConfig] = field(default_factory=default_presets)
     record: RecordConfig = field(default_factory=RecordConfig)
     #: Name of the merged output stream (the ``source`` of every corrected frame).
@@ -193,6 +222,15 @@ class DaemonConfig:
         for t in self.osc:
             if not 0 < t.port < 65536:
                 raise ConfigError(f"osc target {t.host}:{t.port}: port out of range")
+            if t.vmc:
+                blendshape_names(t.names)  # ConfigError naming the file and line of a bad mapping
+        for ll in self.livelink:
+            if not 0 < ll.port < 65536:
+                raise ConfigError(f"livelink target {ll.host}:{ll.port}: port out of range")
+            data = ll.subject.encode("utf-8")
+            if not 0 < len(data) <= LIVELINK_SUBJECT_BYTES or b"\x00" in data:
+                raise ConfigError(f"livelink target {ll.host}:{ll.port}: subject must be 1..{LIVELINK_SUBJECT_BYTES}"
+                                  f" UTF-8 bytes without NUL, got {ll.subject!r}")
         for name in ("input_hwm", "output_hwm"):
             if getattr(self.endpoints, name) < 1:
                 raise ConfigError(f"endpoints.{name} must be >= 1")
@@ -285,10 +323,11 @@ def _merge(obj: Any, data: dict[str, Any], prefix: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{where} must be a table")
             changes[key] = _merge(current, value, f"{where}.")
-        elif key == "osc":
+        elif key in ("osc", "livelink"):
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-                raise ConfigError("osc must be an array of tables ([[osc]])")
-            changes[key] = [_merge(OscTarget(), v, f"osc[{i}].") for i, v in enumerate(value)]
+                raise ConfigError(f"{key} must be an array of tables ([[{key}]])")
+            target = OscTarget if key == "osc" else LiveLinkTarget
+            changes[key] = [_merge(target(), v, f"{key}[{i}].") for i, v in enumerate(value)]
         elif key == "presets":
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
                 raise ConfigError("presets must be an array of tables ([[presets]] with name = ..., mode = ...)")

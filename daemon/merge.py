@@ -4,6 +4,10 @@ Each source drives the channels in its mask. Per channel the winner is, in order
 then the higher priority, then the source heard from most recently (latest wins). A source silent past
 ``stale_timeout_s`` is stale: its channels ``hold`` their last values, or ``ease`` linearly back to neutral (0) over
 ``ease_s`` and the source is then forgotten. Channels nobody drives are neutral.
+
+The pose (head and eyes) is not a channel: it comes whole from the source that would win a channel they all drove
+(live over stale, then priority, then the most recent) among those that send one, eased to the rest pose as its
+channels ease; None when no source has one.
 """
 
 from __future__ import annotations
@@ -14,7 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onmodel.daemon.config import MergeConfig
+from onmodel.daemon.pose_filter import toward_rest
 from onmodel.daemon.stats import RateMeter
+from onmodel.pose import Pose
 from onmodel.schema import ALL_CHANNELS_MASK, N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -43,6 +49,8 @@ class Source:
     lost: int = 0
     #: Frames received but replaced by a newer one from the same source before they were used (latest wins).
     superseded: int = 0
+    #: The pose of its newest frame (None: the source sends none).
+    pose: Pose | None = None
 
     def report(self, now_ns: int, stale: bool) -> dict[str, object]:
         return {"frames_in": self.rate.total, "rate_hz": round(self.rate.rate(now_ns), 1), "lost": self.lost,
@@ -65,7 +73,8 @@ class Merger:
     def __contains__(self, name: str) -> bool:
         return name in self._sources
 
-    def update(self, name: str, weights: np.ndarray, mask: int, seq: int, now_ns: int, received: int = 1) -> bool:
+    def update(self, name: str, weights: np.ndarray, mask: int, seq: int, now_ns: int, received: int = 1,
+               pose: Pose | None = None) -> bool:
         """Take the newest frame of ``name``; ``received`` counts it and the frames it superseded this tick.
 
         False (frame dropped) when the source is new and ``max_sources`` sources are live.
@@ -87,7 +96,7 @@ class Merger:
         # seq going backwards is a restarted driver, not an error: it simply continues from there
         if mask != src.mask:
             src.mask, src.channels = mask, mask_to_bool(mask)
-        src.values, src.last_seq, src.t_last_ns = weights, seq, now_ns
+        src.values, src.last_seq, src.t_last_ns, src.pose = weights, seq, now_ns, pose
         src.superseded += received - 1
         src.rate.add(received, now_ns)
         return True
@@ -108,6 +117,17 @@ class Merger:
             np.copyto(out, src.values if gain == 1.0 else src.values * np.float32(gain), where=src.channels)
             mask |= src.mask
         return out, mask & ALL_CHANNELS_MASK
+
+    def merged_pose(self, now_ns: int) -> Pose | None:
+        """The pose now: the winning source's among those with one (call after :meth:`merged`, which forgets
+        eased-out sources)."""
+        with_pose = [s for s in self._sources.values() if s.pose is not None]
+        if not with_pose:
+            return None
+        best = max(with_pose, key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns))
+        assert best.pose is not None
+        gain = self._gain(best, now_ns)
+        return best.pose if gain >= 1.0 else toward_rest(best.pose, gain)
 
     def easing(self, now_ns: int) -> bool:
         """True while some stale source is still easing to neutral (the face changes without input)."""

@@ -1,9 +1,8 @@
-"""OSC output: the VMC protocol's blendshape bundle and the compact ``/onmodel/face`` message, over UDP.
+"""OSC output over UDP: the VMC protocol's bundle (:mod:`onmodel.daemon.vmc`) and the compact ``/onmodel/face``
+message.
 
-VMC ("perfect sync" names, i.e. ARKit camelCase): one bundle holding ``/VMC/Ext/Blend/Val (s name)(f value)`` for each
-of the 52 shapes followed by ``/VMC/Ext/Blend/Apply``, so a receiver applies a whole face at once and a lost datagram
-loses a whole face, never half of one. ``/onmodel/face`` carries 52 corrected floats, then the distance to the manifold
-per region of the raw face, then per region of the corrected face (2 + 2 floats with the default model).
+``/onmodel/face`` carries 52 corrected floats, then the distance to the manifold per region of the raw face, then per
+region of the corrected face (2 + 2 floats with the default model).
 
 The packets are built once with python-osc; per frame only the float32 slots are overwritten in place (their byte
 offsets never change), which costs a few microseconds instead of python-osc's tens per message.
@@ -12,34 +11,20 @@ offsets never change), which costs a few microseconds instead of python-osc's te
 from __future__ import annotations
 
 import logging
-import socket
+import time
 
 import numpy as np
-from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.daemon.config import OscTarget
-from onmodel.schema import ARKIT_NAMES, N_CHANNELS
+from onmodel.daemon.udp_target import UdpTarget
+from onmodel.daemon.vmc import VmcEncoder, blendshape_names
+from onmodel.pose import Pose
+from onmodel.schema import N_CHANNELS
 
 log = logging.getLogger(__name__)
 
-VMC_VAL = "/VMC/Ext/Blend/Val"
-VMC_APPLY = "/VMC/Ext/Blend/Apply"
 FACE_ADDRESS = "/onmodel/face"
-#: Bytes before the first element of an OSC bundle: "#bundle\0" and the 8-byte time tag.
-_BUNDLE_HEAD = 16
-
-
-def build_vmc_bundle(values: np.ndarray) -> bytes:
-    """The VMC bundle for ``values`` (52,), built message by message with python-osc (the reference encoding)."""
-    bundle = OscBundleBuilder(IMMEDIATELY)
-    for name, value in zip(ARKIT_NAMES, values.tolist(), strict=True):
-        msg = OscMessageBuilder(VMC_VAL)
-        msg.add_arg(name, "s")
-        msg.add_arg(float(value), "f")
-        bundle.add_content(msg.build())
-    bundle.add_content(OscMessageBuilder(VMC_APPLY).build())
-    return bundle.build().dgram
 
 
 def build_face_message(values: np.ndarray, distance_raw: np.ndarray, distance_corrected: np.ndarray) -> bytes:
@@ -48,27 +33,6 @@ def build_face_message(values: np.ndarray, distance_raw: np.ndarray, distance_co
     for v in np.concatenate([values, distance_raw, distance_corrected]).tolist():
         msg.add_arg(float(v), "f")
     return msg.build().dgram
-
-
-class VmcEncoder:
-    """The VMC bundle with its 52 float slots patched in place. ``encode(values (52,)) -> bytes``."""
-
-    def __init__(self) -> None:
-        template = build_vmc_bundle(np.zeros(N_CHANNELS, np.float32))
-        offsets, pos = [], _BUNDLE_HEAD
-        for name in ARKIT_NAMES:  # each element: int32 size, then the message, whose last 4 bytes are the float
-            msg = OscMessageBuilder(VMC_VAL)
-            msg.add_arg(name, "s")
-            msg.add_arg(0.0, "f")
-            size = len(msg.build().dgram)
-            pos += 4 + size
-            offsets.append(pos - 4)
-        self._buf = np.frombuffer(bytearray(template), np.uint8).copy()
-        self._slots = (np.asarray(offsets)[:, None] + np.arange(4)).ravel()
-
-    def encode(self, values: np.ndarray) -> bytes:
-        self._buf[self._slots] = np.asarray(values, ">f4").view(np.uint8)
-        return self._buf.tobytes()
 
 
 class FaceEncoder:
@@ -90,15 +54,14 @@ class FaceEncoder:
 
 
 class OscSender:
-    """Sends each corrected face to every target over one non-blocking UDP socket. Never raises on send."""
+    """Sends each corrected face to every target, each on its own UDP socket (:class:`UdpTarget`: a target with
+    nothing listening is said once). Never raises on send."""
 
     def __init__(self, targets: list[OscTarget], n_regions: int) -> None:
-        self.targets = [(t, (t.host, t.port)) for t in targets]
-        self._vmc = VmcEncoder() if any(t.vmc for t in targets) else None
+        self.targets = [(t, UdpTarget(t.host, t.port, "OSC")) for t in targets]
+        self._vmc = {t.names: VmcEncoder(blendshape_names(t.names)) for t in targets if t.vmc}
         self._face = FaceEncoder(n_regions) if any(t.face for t in targets) else None
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if targets else None
-        if self._sock is not None:
-            self._sock.setblocking(False)
+        self._t0_ns: int | None = None
         self.errors = 0
 
     def set_regions(self, n_regions: int) -> None:
@@ -106,25 +69,33 @@ class OscSender:
         if self._face is not None and self._face.n_regions != n_regions:
             self._face = FaceEncoder(n_regions)
 
-    def send(self, values: np.ndarray, distance_raw: np.ndarray, distance_corrected: np.ndarray) -> int:
-        """Send one face; returns the number of datagrams that failed (counted in ``errors``, logged by caller)."""
-        if self._sock is None:
+    def send(self, values: np.ndarray, distance_raw: np.ndarray, distance_corrected: np.ndarray,
+             pose: Pose | None = None, t_ns: int | None = None) -> int:
+        """Send one face; returns the number of datagrams that failed (counted in ``errors``, logged by caller).
+
+        ``t_ns`` (default: now) stamps ``/VMC/Ext/T`` as seconds since the first frame sent.
+        """
+        if not self.targets:
             return 0
-        vmc = self._vmc.encode(values) if self._vmc is not None else b""
+        t_ns = time.time_ns() if t_ns is None else t_ns
+        if self._t0_ns is None:
+            self._t0_ns = t_ns
+        t_s = (t_ns - self._t0_ns) / 1e9
+        vmc = {names: enc.encode(values, pose, t_s) for names, enc in self._vmc.items()}
         face = self._face.encode(values, distance_raw, distance_corrected) if self._face is not None else b""
         failed = 0
-        for target, addr in self.targets:
-            for wanted, packet in ((target.vmc, vmc), (target.face, face)):
-                if not wanted:
-                    continue
-                try:
-                    self._sock.sendto(packet, addr)
-                except OSError:  # no listener (ICMP refused), full buffer, unresolvable host: a frame lost, not us
-                    failed += 1
+        for target, udp in self.targets:
+            if target.vmc and not udp.send(vmc[target.names]):
+                failed += 1
+            if target.face and not udp.send(face):
+                failed += 1
         self.errors += failed
         return failed
 
+    def report(self) -> list[dict[str, object]]:
+        """Per target: datagrams sent, refused (nothing listening), failed otherwise, and whether it listens."""
+        return [udp.report() for _, udp in self.targets]
+
     def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        for _, udp in self.targets:
+            udp.close()

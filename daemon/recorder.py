@@ -1,7 +1,8 @@
 """Record frames to Live Link Face CSV as they go out, one flushed row per frame, so a crash loses nothing written.
 
 The layout is the app's own (``Timecode,BlendShapeCount``, the 52 shapes in its header order, the 9 head/eye angle
-columns, written as 0 since the bus carries no angles), so :func:`onmodel.takes.read_take` and the replay driver read
+columns in the app's radians and signs, :mod:`onmodel.livelink_pose`; 0 for a frame without a pose, as the app writes
+with head rotation off), so :func:`onmodel.takes.read_take` and the replay driver read
 a recording back like any take. The timecode is the frame's capture time of day (UTC) as ``HH:MM:SS:FF.mmm`` at a
 nominal 60 frames per second.
 """
@@ -15,6 +16,8 @@ from typing import TextIO
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.livelink_pose import livelink_angles
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES
 
 log = logging.getLogger(__name__)
@@ -24,7 +27,7 @@ _HEADER = ("Timecode", "BlendShapeCount", *LIVELINK_HEADER_ORDER, *LIVELINK_ANGL
 # Column j of the 52 written comes from canonical channel _ORDER[j].
 _ARKIT_OF = {pascal: arkit for arkit, pascal in LIVELINK_NAMES.items()}
 _ORDER = np.array([INDEX[_ARKIT_OF[h]] for h in LIVELINK_HEADER_ORDER])
-_ROW_TAIL = "," + ",".join(["0.0000000000"] * len(LIVELINK_ANGLE_COLUMNS)) + "\n"
+_NO_POSE_TAIL = "," + ",".join(["0.0000000000"] * len(LIVELINK_ANGLE_COLUMNS)) + "\n"
 _BLENDSHAPE_COUNT = str(len(ARKIT_NAMES) + len(LIVELINK_ANGLE_COLUMNS))
 
 
@@ -50,11 +53,13 @@ class TakeRecorder:
         self._fh.flush()
         self.rows = 0
 
-    def write(self, values: np.ndarray, t_ns: int) -> None:
+    def write(self, values: np.ndarray, t_ns: int, pose: Pose | None = None) -> None:
         if self._fh is None:
             raise ValueError(f"{self.path}: recorder is closed")
         cells = ",".join(f"{v:.10f}" for v in np.clip(values[_ORDER], 0.0, 1.0).tolist())
-        self._fh.write(f"{timecode(t_ns)},{_BLENDSHAPE_COUNT},{cells}{_ROW_TAIL}")
+        tail = _NO_POSE_TAIL if pose is None else \
+            "," + ",".join(f"{v:.10f}" for v in livelink_angles(pose).tolist()) + "\n"
+        self._fh.write(f"{timecode(t_ns)},{_BLENDSHAPE_COUNT},{cells}{tail}")
         self._fh.flush()
         self.rows += 1
 

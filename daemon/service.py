@@ -30,8 +30,10 @@ from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlHandler, encode_reply
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
+from onmodel.daemon.livelink import LiveLinkSender
 from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
+from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ProtocolError
@@ -94,6 +96,8 @@ class DaemonService:
         self.counters = DaemonStats()
         self.received = RateMeter()
         self.osc = OscSender(config.osc, len(manifold.regions))
+        self.livelink = LiveLinkSender(config.livelink)
+        self._pose_smoothing = SmoothedPose()
         self.recorders = {kind: TakeRecorder(path) for kind, path in
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
         self.stop = threading.Event()
@@ -166,6 +170,7 @@ class DaemonService:
                     Path(ep[len("ipc://"):]).unlink(missing_ok=True)
         self.bound.clear()
         self.osc.close()
+        self.livelink.close()
         for rec in self.recorders.values():
             rec.close()
 
@@ -245,14 +250,15 @@ class DaemonService:
             frame = self._decode(msg, now)
             if frame is None:
                 continue
-            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count):
+            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
+                                      pose=frame.pose):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
                                          "(merge.max_sources)", now)
                 continue
             captured = self._believable(frame.t_capture_ns, now)
             t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
-                self.recorders["raw"].write(frame.weights, captured)
+                self.recorders["raw"].write(frame.weights, captured, frame.pose)
         if t_capture:
             self._emit(now, now, t_capture)
 
@@ -284,15 +290,17 @@ class DaemonService:
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
         x, mask = self.merger.merged(now)
         c = self.filter(x, now / 1e9)
+        pose = self._pose_smoothing(self.merger.merged_pose(now), self.filter.smoothing, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
         data = encode_corrected(self.config.stream, self._seq, c.raw, c.corrected, c.distance_raw,
-                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out)
+                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose)
         self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
-        if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected):
+        if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected, pose, t_capture):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)
+        self.livelink.send(c.corrected, pose, t_capture)
         if "corrected" in self.recorders:
-            self.recorders["corrected"].write(c.corrected, t_capture)
+            self.recorders["corrected"].write(c.corrected, t_capture, pose)
         self.counters.frames_out.add(1, t_out)
         self.counters.processing.add(t_out - t_in)
         self.counters.end_to_end.add(t_out - t_capture)
@@ -356,9 +364,11 @@ class DaemonService:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
-                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version}
+                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
+                "udp_targets": self.osc.report() + self.livelink.report()}
 
     def info(self) -> dict[str, Any]:
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
                 "record": {k: str(r.path) for k, r in self.recorders.items()}}

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from onmodel.daemon.cli import add_engine_flags, engine_flag_args
 from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
@@ -63,6 +64,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--take", metavar="FILE.csv", help="take to replay (default: the first bundled take)")
     p.add_argument("--osc", action="append", metavar="HOST:PORT", help="OSC/VMC target (default 127.0.0.1:39539)")
     p.add_argument("--no-osc", action="store_true", help="no OSC output")
+    add_engine_flags(p.add_argument_group("engine protocols (passed to the daemon)"))
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
@@ -238,6 +240,7 @@ def _up(args: argparse.Namespace) -> int:
         daemon_args += ["--osc", target]
     if args.no_osc:
         daemon_args.append("--no-osc")
+    daemon_args += engine_flag_args(args)
 
     stop = threading.Event()
     with signals_to(stop):

@@ -24,6 +24,7 @@ from types import MappingProxyType
 from typing import ClassVar
 
 from onmodel.errors import DeviceError
+from onmodel.pose import Pose
 from onmodel.schema import INDEX
 
 __all__ = ["Driver", "DriverFrame", "DeviceError"]
@@ -36,12 +37,15 @@ class DriverFrame:
     ``values`` maps ARKit names to weights in [0, 1]; it may hold only the channels the device moved (a MIDI fader)
     or all it drives (a webcam). ``t_capture_ns`` is ``time.time_ns()`` when the device produced the data.
     ``commands`` are control requests from the device (e.g. ``"mode:toggle"``, ``"preset:next"``) that the host
-    forwards to the daemon's control channel; a frame may carry commands and no values.
+    forwards to the daemon's control channel; a frame may carry commands and no values. ``pose`` is the head and eye
+    pose for a device that tracks one (a webcam, a take with angle columns); None leaves the pose the host last
+    published unchanged (a driver without pose never sets it, and its frames carry none).
     """
 
     values: Mapping[str, float]
     t_capture_ns: int = field(default_factory=time.time_ns)
     commands: tuple[str, ...] = ()
+    pose: Pose | None = None
 
     def __post_init__(self) -> None:
         # A read-only copy: the driver may reuse its dict for the next frame.

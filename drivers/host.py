@@ -4,8 +4,8 @@ Everything that is not particular to a device lives here, so a driver holds only
 
 * each :class:`~onmodel.drivers.base.DriverFrame` updates the host's copy of the driver's channels, and the host
   publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, the host's own
-  sequence numbers) through a ZeroMQ PUB that *connects* (the daemon binds; ZeroMQ reconnects by itself, the host
-  logs when the daemon comes and goes);
+  sequence numbers, and the last pose the driver gave, if any) through a ZeroMQ PUB that *connects* (the daemon
+  binds; ZeroMQ reconnects by itself, the host logs when the daemon comes and goes);
 * ``max_rate_hz`` coalesces bursts: at most one frame per interval, always the latest state, never a stale one;
 * hot-plug: a ``DeviceError`` from open ("absent") or read ("unplugged") closes the driver and retries with
   exponential backoff, logging "waiting for device…" once and "device back" when it returns;
@@ -32,6 +32,7 @@ from zmq.utils.monitor import recv_monitor_message
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.errors import ConfigError, DeviceError
 from onmodel.net import JsonRequester
+from onmodel.pose import Pose
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
 from onmodel.wire import SOURCE_ID_BYTES, RawFrame
 
@@ -174,6 +175,7 @@ class Host:
         self.stats = HostStats()
         self._ctx = context or zmq.Context.instance()
         self._weights = np.zeros(N_CHANNELS, np.float32)
+        self._pose: Pose | None = None  # the last pose the driver gave: published with every frame, like weights
         self._seq = 0
         self._mask_for: tuple[tuple[str, ...], int] = ((), 0)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
@@ -271,7 +273,7 @@ class Host:
                 if control is not None:
                     for command in frame.commands:
                         control.send(command)
-                if frame.values:
+                if frame.values or frame.pose is not None:
                     if pending is not None:
                         self.stats.frames_coalesced += 1
                     pending = frame
@@ -284,6 +286,8 @@ class Host:
     # -- frames --------------------------------------------------------------------------------------------------
 
     def _apply(self, frame: DriverFrame) -> None:
+        if frame.pose is not None:
+            self._pose = frame.pose
         values = frame.values
         if not values:
             return
@@ -306,7 +310,7 @@ class Host:
     def encode(self, frame: DriverFrame) -> bytes:
         """The wire bytes of the current state, stamped with ``frame``'s capture time; advances the sequence."""
         data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=self._mask(),
-                        t_capture_ns=frame.t_capture_ns).to_bytes()
+                        t_capture_ns=frame.t_capture_ns, pose=self._pose).to_bytes()
         self._seq += 1
         return data
 

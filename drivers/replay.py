@@ -2,7 +2,9 @@
 
 ``onmodel drive replay TAKE.csv [--rate R] [--loop] [--noise σ] [--dropout p] [--seed S]`` paces frames at the take's
 frame rate times ``R`` (``--rate 0``: flat out), and can corrupt them like a noisy device: Gaussian noise of standard
-deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p.
+deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p. A Live Link Face take's head and
+eye angle columns play as the frames' pose (:mod:`onmodel.livelink_pose`); a take without them, or with them all
+zero, plays without a pose.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import numpy as np
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.errors import ConfigError
+from onmodel.livelink_pose import poses_from_take
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES
 from onmodel.takes import read_take
 
@@ -23,17 +27,21 @@ DEFAULT_FPS = 60.0
 
 
 class ReplayDriver(Driver):
-    """Plays ``weights`` (n_frames, 52) in ARKit order at ``fps * rate`` frames per second."""
+    """Plays ``weights`` (n_frames, 52) in ARKit order at ``fps * rate`` frames per second, with ``poses`` (one per
+    frame) when given."""
 
     name = "replay"
     description = "play a recorded Live Link Face / ARKit CSV take at its frame rate, optionally noisy"
     channels = ARKIT_NAMES
 
     def __init__(self, weights: np.ndarray, fps: float = DEFAULT_FPS, *, rate: float = 1.0, loop: bool = False,
-                 noise: float = 0.0, dropout: float = 0.0, seed: int | None = None) -> None:
+                 noise: float = 0.0, dropout: float = 0.0, seed: int | None = None,
+                 poses: list[Pose] | None = None) -> None:
         weights = np.asarray(weights, np.float32)
         if weights.ndim != 2 or weights.shape[1] != len(ARKIT_NAMES) or weights.shape[0] == 0:
             raise ValueError(f"weights must have shape (n_frames>0, {len(ARKIT_NAMES)}), got {weights.shape}")
+        if poses is not None and len(poses) != weights.shape[0]:
+            raise ValueError(f"{len(poses)} poses for {weights.shape[0]} frames")
         if not fps > 0:
             raise ValueError(f"fps must be positive, got {fps}")
         if not rate >= 0:
@@ -44,6 +52,7 @@ class ReplayDriver(Driver):
             raise ValueError(f"dropout must be a probability in [0, 1), got {dropout}")
         self.weights, self.fps, self.rate, self.loop = weights, float(fps), float(rate), loop
         self.noise, self.dropout, self.seed = float(noise), float(dropout), seed
+        self.poses = poses
         self.rate_hz = self.fps * self.rate if self.rate > 0 else None
 
     @classmethod
@@ -67,7 +76,7 @@ class ReplayDriver(Driver):
         take = read_take(args.take)  # InputFormatError names the file, line and field
         try:
             return cls(take.weights, args.fps or take.fps or DEFAULT_FPS, rate=args.rate, loop=args.loop,
-                       noise=args.noise, dropout=args.dropout, seed=args.seed)
+                       noise=args.noise, dropout=args.dropout, seed=args.seed, poses=poses_from_take(take.angles))
         except ValueError as err:
             raise ConfigError(f"replay: {err}") from err
 
@@ -89,10 +98,12 @@ class ReplayDriver(Driver):
                         time.sleep(timeout)
                         return None
                     time.sleep(wait)
-            row = self.weights[self._index % len(self.weights)]
+            at = self._index % len(self.weights)
+            row = self.weights[at]
             self._index += 1
             if self.dropout and self._rng.random() < self.dropout:
                 continue  # lost: its time slot passes without a frame
             if self.noise:
                 row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
-            return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns())
+            return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns(),
+                               pose=self.poses[at] if self.poses is not None else None)

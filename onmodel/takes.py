@@ -25,7 +25,7 @@ from typing import Literal, TextIO
 import numpy as np
 
 from onmodel.errors import InputFormatError
-from onmodel.schema import ARKIT_NAMES, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
+from onmodel.schema import ARKIT_NAMES, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +61,9 @@ class Take:
     fps: float | None = None
     header: tuple[str, ...] | None = None
     source_values: np.ndarray | None = field(default=None, repr=False)
+    #: (n_frames, 9) float64 of a Live Link Face take's head and eye angle columns (radians, the app's order
+    #: ``LIVELINK_ANGLE_COLUMNS``), None when the file lacks them. The columns stay in ``extra_columns`` verbatim.
+    angles: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:
@@ -112,13 +115,18 @@ def read_take(path: str | Path) -> Take:
         log.info("%s: clipped %d of %d values to [0, 1]", path, n_clipped, values.size)
     np.clip(values, 0.0, 1.0, out=values)
 
+    angles = None
+    if fmt == "livelink" and all(c in columns for c in LIVELINK_ANGLE_COLUMNS):
+        angles = _parse_numbers([[row[columns[c]] for c in LIVELINK_ANGLE_COLUMNS] for _, row in data],
+                                LIVELINK_ANGLE_COLUMNS, data, path)
+
     time_col = _find_time_column(header, fmt)
     timecodes = [row[columns[time_col]] for _, row in data] if time_col is not None else None
     weight_cols = set(names)
     extra = {h: [row[i] for _, row in data] for i, h in enumerate(header) if h not in weight_cols and h != time_col}
     return Take(weights=values.astype(np.float32), format=fmt, path=path, timecodes=timecodes, extra_columns=extra,
                 fps=_fps(timecodes) if timecodes else None, header=header,
-                source_values=values)
+                source_values=values, angles=angles)
 
 
 def read_takes(paths: Iterable[str | Path]) -> list[Take]:
@@ -209,7 +217,7 @@ def _find_time_column(header: Sequence[str], fmt: TakeFormat) -> str | None:
 
 def _parse_numbers(cells: list[list[str]], names: tuple[str, ...], data: list[tuple[int, list[str]]],
                    path: Path) -> np.ndarray:
-    """(n_frames, 52) float64 from text; the first bad cell is reported by line and column name."""
+    """(n_frames, len(names)) float64 from text; the first bad cell is reported by line and column name."""
     try:
         values = np.array(cells, dtype=np.float64)
     except ValueError:

@@ -9,17 +9,24 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
 from onmodel.daemon.config import OscTarget
-from onmodel.daemon.osc_out import FaceEncoder, OscSender, VmcEncoder, build_face_message, build_vmc_bundle
+from onmodel.daemon.osc_out import FaceEncoder, OscSender, build_face_message
+from onmodel.daemon.vmc import VmcEncoder, blendshape_names, build_vmc_bundle
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES
 
 
 def test_patched_packets_equal_python_osc_encoding() -> None:
     rng = np.random.default_rng(0)
-    vmc, face = VmcEncoder(), FaceEncoder(2)
-    for _ in range(20):
+    encoders = {spec: VmcEncoder(blendshape_names(spec)) for spec in ("arkit", "perfectsync")}
+    face = FaceEncoder(2)
+    for i in range(20):
         x = rng.random(52).astype(np.float32)
         d1, d2 = rng.random(2).astype(np.float32), rng.random(2).astype(np.float32)
-        assert vmc.encode(x) == build_vmc_bundle(x)
+        pose = None if i % 2 else Pose.from_euler(tuple(rng.uniform(-0.5, 0.5, 3)), tuple(rng.uniform(-0.3, 0.3, 3)),
+                                                   tuple(rng.uniform(-0.3, 0.3, 3)))
+        t_s = float(rng.uniform(0, 1000))
+        for spec, vmc in encoders.items():
+            assert vmc.encode(x, pose, t_s) == build_vmc_bundle(x, blendshape_names(spec), pose, t_s)
         assert face.encode(x, d1, d2) == build_face_message(x, d1, d2)
 
 
@@ -40,7 +47,7 @@ def test_a_real_osc_server_receives_vmc_names_values_then_apply() -> None:
     vals = [m for m in got if m[0] == "/VMC/Ext/Blend/Val"]
     assert [m[1] for m in vals] == list(ARKIT_NAMES)
     np.testing.assert_allclose([m[2] for m in vals], x, atol=1e-7)
-    assert got.index(("/VMC/Ext/Blend/Apply",)) == 52  # Apply closes the bundle, after every value
+    assert got[-2] == ("/VMC/Ext/Blend/Apply",)  # Apply closes the bundle, after every value (the face follows)
     face = next(m for m in got if m[0] == "/onmodel/face")
     np.testing.assert_allclose(face[1:], np.concatenate([x, [0.1, 0.2, 0.01, 0.02]]), atol=1e-7)
 
