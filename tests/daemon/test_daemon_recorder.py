@@ -29,3 +29,19 @@ def test_recording_reads_back_as_a_live_link_take_while_still_open(tmp_path: Pat
 def test_timecode_is_time_of_day_frames_and_fraction() -> None:
     t = (13 * 3600 + 13 * 60 + 4) * 10**9 + 10**9 // 2 + 10**9 // 200
     assert timecode(t) == "13:13:04:30.300"
+
+
+def test_the_pose_is_recorded_in_the_angle_columns_and_reads_back(tmp_path: Path) -> None:
+    from onmodel.livelink_pose import livelink_angles
+    from onmodel.pose import Pose
+
+    rec = TakeRecorder(tmp_path / "pose.csv")
+    poses = [Pose.from_euler((0.1 * i, -0.05 * i, 0.02 * i), (0.2, 0.1, 0.0), (0.15, 0.1, 0.0)) for i in range(5)]
+    for i, pose in enumerate(poses):
+        rec.write(np.full(52, 0.1, np.float32), 1_700_000_000_000_000_000 + i * 16_666_667, pose)
+    rec.write(np.full(52, 0.1, np.float32), 1_700_000_000_100_000_000)  # no pose: zeros, as the app writes
+    rec.close()
+    take = read_take(tmp_path / "pose.csv")
+    assert take.angles is not None
+    np.testing.assert_allclose(take.angles[:5], [livelink_angles(p) for p in poses], atol=1e-9)
+    assert not take.angles[5].any()

@@ -17,6 +17,7 @@ from driver_helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.host import Host, HostConfig, default_source_id
 from onmodel.errors import DeviceError
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import Take, write_take
 
@@ -339,3 +340,19 @@ def test_bad_host_flags_are_one_line_errors(tmp_path):
     out = subprocess.run([ONMODEL, "drive", "replay", str(take), "--source-id", "x" * 40], capture_output=True,
                          text=True, timeout=60, env=host_env())
     assert out.returncode == 2 and "source id" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_pose_a_driver_gives_is_published_with_every_frame_after_it(sub):
+    time.sleep(0.2)
+    pose = Pose.from_euler((0.2, -0.1, 0.05), (0.1, 0.0, 0.0), (0.1, 0.0, 0.0))
+    driver = ScriptDriver([{"jawOpen": 0.1}] * 10 + [DriverFrame({"jawOpen": 0.2}, pose=pose)]
+                          + [{"jawOpen": 0.3}] * 10)
+    _run_host(driver, sub.endpoint)
+    frames = sub.wait_for(lambda fs: any(f.weights[INDEX["jawOpen"]] > 0.25 for f in fs))
+    first_posed = next(i for i, f in enumerate(frames) if f.pose is not None)
+    assert frames[first_posed].weights[INDEX["jawOpen"]] == pytest.approx(0.2)
+    assert all(f.pose is None for f in frames[:first_posed])
+    # frames after it carry the same pose: the host's state, like the weights the driver did not move
+    for f in frames[first_posed:]:
+        assert f.pose is not None
+        np.testing.assert_allclose(f.pose.head_rotation, pose.head_rotation, atol=1e-6)

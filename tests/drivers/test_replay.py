@@ -118,3 +118,34 @@ def test_cli_errors_name_the_file(tmp_path):
                              timeout=60, env=host_env())
         assert out.returncode == 2, out.stderr
         assert needle in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_live_link_take_plays_its_eye_angles_as_the_pose_and_zero_head_as_no_head_turn():
+    take = read_take(bundled_takes()[0])
+    assert take.angles is not None and not take.angles[:, :3].any() and take.angles[:, 3:].any()
+    driver = ReplayDriver.from_args(_replay_args(bundled_takes()[0]))
+    with driver as d:
+        frames = list(d)
+    assert len(frames) == take.n_frames and all(f.pose is not None for f in frames)
+    for f, angles in zip(frames[::50], take.angles[::50], strict=True):
+        assert f.pose is not None
+        assert f.pose.head_rotation == pytest.approx((0.0, 0.0, 0.0, 1.0))
+        (ly, lp, lr), (ry, rp, rr) = f.pose.eye_euler()
+        # onmodel's yaw and roll are the app's mirrored, pitch agrees (onmodel.livelink_pose)
+        np.testing.assert_allclose([ly, lp, lr, ry, rp, rr], angles[3:] * [-1, 1, -1, -1, 1, -1], atol=1e-6)
+
+
+def test_a_take_without_angle_columns_plays_without_a_pose(tmp_path, take):
+    plain = tmp_path / "plain.csv"
+    write_take(plain, Take(weights=take.weights[:20], format="arkit"))
+    assert read_take(plain).angles is None
+    with ReplayDriver.from_args(_replay_args(plain)) as d:
+        assert all(f.pose is None for f in d)
+
+
+def _replay_args(path):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    ReplayDriver.add_arguments(parser)
+    return parser.parse_args([str(path), "--rate", "0"])
