@@ -58,7 +58,7 @@ class TakeRecorder:
             raise ValueError(f"{self.path}: recorder is closed")
         cells = ",".join(f"{v:.10f}" for v in np.clip(values[_ORDER], 0.0, 1.0).tolist())
         tail = _NO_POSE_TAIL if pose is None else \
-            "," + ",".join(f"{v:.10f}" for v in livelink_angles(pose).tolist()) + "\n"
+            "," + ",".join(f"{v:.10f}" for v in livelink_angles(pose)) + "\n"
         self._fh.write(f"{timecode(t_ns)},{_BLENDSHAPE_COUNT},{cells}{tail}")
         self._fh.flush()
         self.rows += 1

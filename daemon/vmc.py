@@ -107,8 +107,8 @@ def unity_rotation(q: Sequence[float]) -> tuple[float, float, float, float]:
     return (x, -y, -z, w)
 
 
-def _messages(names: Names, values: Sequence[float], pose: Pose | None, t_s: float) -> list[OscMessageBuilder]:
-    """The bundle's messages; every message's float arguments come after its others (the encoder relies on it)."""
+def vmc_messages(names: Names, values: Sequence[float], pose: Pose | None, t_s: float) -> list[OscMessageBuilder]:
+    """The bundle's messages, python-osc builders; float arguments come after the others (PatchedBundle's rule)."""
     def message(address: str, *args: tuple[str, str | int | float]) -> OscMessageBuilder:
         msg = OscMessageBuilder(address)
         for kind, value in args:
@@ -132,16 +132,16 @@ def build_vmc_bundle(values: np.ndarray, names: Names | None = None, pose: Pose 
                      t_s: float = 0.0) -> bytes:
     """The VMC bundle of one frame, built message by message with python-osc (the reference encoding)."""
     bundle = OscBundleBuilder(IMMEDIATELY)
-    for msg in _messages(names if names is not None else blendshape_names("arkit"), values.tolist(), pose, t_s):
+    for msg in vmc_messages(names if names is not None else blendshape_names("arkit"), values.tolist(), pose, t_s):
         bundle.add_content(msg.build())
     return bundle.build().dgram
 
 
-class _Template:
-    """One bundle layout with the byte indices of its float arguments, in message order."""
+class PatchedBundle:
+    """An OSC bundle of ``msgs`` built once; :attr:`floats` (every float argument, in message order) is written into
+    its bytes by :meth:`encode`. Each message's float arguments must come after its others."""
 
-    def __init__(self, names: Names, pose: Pose | None) -> None:
-        msgs = _messages(names, [0.0] * len(ARKIT_NAMES), pose, 0.0)
+    def __init__(self, msgs: list[OscMessageBuilder]) -> None:
         bundle = OscBundleBuilder(IMMEDIATELY)
         slots, pos = [], _BUNDLE_HEAD
         for msg in msgs:
@@ -151,9 +151,14 @@ class _Template:
             slots.append((first + 4 * np.arange(n_floats)[:, None] + np.arange(4)).ravel())
             pos += 4 + len(dgram)
             bundle.add_content(msg.build())
-        self.buf = np.frombuffer(bytearray(bundle.build().dgram), np.uint8).copy()
-        self.slots = np.concatenate(slots)
-        self.floats = np.zeros(len(self.slots) // 4, ">f4")
+        self._buf = np.frombuffer(bytearray(bundle.build().dgram), np.uint8).copy()
+        self._slots = np.concatenate(slots)
+        self.floats = np.zeros(len(self._slots) // 4, ">f4")
+        self.floats[:] = np.frombuffer(self._buf[self._slots].tobytes(), ">f4")  # the values it was built with
+
+    def encode(self) -> bytes:
+        self._buf[self._slots] = self.floats.view(np.uint8)
+        return self._buf.tobytes()
 
 
 class VmcEncoder:
@@ -162,20 +167,18 @@ class VmcEncoder:
     def __init__(self, names: Names | None = None) -> None:
         self.names = names if names is not None else blendshape_names("arkit")
         self._channels = np.array([i for i, _ in self.names], np.intp)
-        self._plain = _Template(self.names, None)
-        self._posed = _Template(self.names, Pose())
-        # float layout: T, root (7), [3 bones x 7], values; the root and the bones' positions are constant
-        self._plain.floats[1:8] = (0, 0, 0, 0, 0, 0, 1)
-        self._posed.floats[1:8] = (0, 0, 0, 0, 0, 0, 1)
+        zeros = [0.0] * len(ARKIT_NAMES)
+        # float layout: T, root (7), [3 bones x 7], values; the root and the bones' positions stay as built
+        self._plain = PatchedBundle(vmc_messages(self.names, zeros, None, 0.0))
+        self._posed = PatchedBundle(vmc_messages(self.names, zeros, Pose(), 0.0))
 
     def encode(self, values: np.ndarray, pose: Pose | None = None, t_s: float = 0.0) -> bytes:
-        t = self._plain if pose is None else self._posed
-        f = t.floats
+        bundle = self._plain if pose is None else self._posed
+        f = bundle.floats
         f[0] = t_s
         if pose is not None:
             for k, q in enumerate((pose.head_rotation, pose.left_eye, pose.right_eye)):
                 at = 8 + 7 * k
                 f[at + 3:at + 7] = unity_rotation(q)
         f[-len(self._channels):] = values[self._channels]
-        t.buf[t.slots] = f.view(np.uint8)
-        return t.buf.tobytes()
+        return bundle.encode()

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from onmodel.pose import Pose
+from onmodel.pose import Pose, euler_from_quaternion
 
 #: The Euler sign of each Live Link Face angle against onmodel.pose's (yaw, pitch, roll).
 _SIGNS = np.array([-1.0, 1.0, -1.0])
@@ -36,13 +36,16 @@ def pose_from_livelink(angles: Sequence[float] | np.ndarray) -> Pose:
     return Pose.from_euler((hy, hp, hr), (ly, lp, lr), (ry, rp, rr))
 
 
-def livelink_angles(pose: Pose | None) -> np.ndarray:
-    """The nine Live Link Face angles (radians, float64) of ``pose``; zeros for None (what the app writes with
-    head and eye tracking off)."""
+def livelink_angles(pose: Pose | None) -> list[float]:
+    """The nine Live Link Face angles (radians) of ``pose``; zeros for None (what the app writes with head and eye
+    tracking off). Plain floats: every output calls this every frame."""
     if pose is None:
-        return np.zeros(9)
-    left, right = pose.eye_euler()
-    return (np.array([pose.head_euler(), left, right]) * _SIGNS).ravel()
+        return [0.0] * 9
+    out: list[float] = []
+    for q in (pose.head_rotation, pose.left_eye, pose.right_eye):
+        yaw, pitch, roll = euler_from_quaternion(q)
+        out += (-yaw, pitch, -roll)  # _SIGNS
+    return out
 
 
 def poses_from_take(angles: np.ndarray | None) -> list[Pose] | None:

@@ -37,7 +37,7 @@ def test_angles_and_pose_round_trip():
     for _ in range(50):
         angles = rng.uniform(-0.6, 0.6, 9)
         np.testing.assert_allclose(livelink_angles(pose_from_livelink(angles)), angles, atol=1e-9)
-    assert not livelink_angles(None).any()
+    assert livelink_angles(None) == [0.0] * 9
 
 
 def test_zero_head_is_no_head_turn_and_all_zero_takes_carry_no_pose():
