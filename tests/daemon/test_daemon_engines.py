@@ -314,3 +314,18 @@ def test_replayed_take_reaches_unreal_and_vmc_receivers_through_the_daemon(bundl
     assert recorded.angles is not None and not recorded.angles[:, :3].any()
     for row in recorded.angles[:20]:  # the first rows: the take playing (later ones may be easing out)
         assert np.abs(take.angles - row).max(axis=1).min() < 1e-5
+
+
+def test_every_onmodel_command_in_the_engines_guide_parses() -> None:
+    import re
+    import shlex
+
+    from onmodel.cli import build_parser
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "engines.md").read_text()
+    commands = re.findall(r"`(onmodel (?:up|daemon) [^`]+)`", text)
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        commands += [line.split("#")[0] for line in block.splitlines() if line.startswith("onmodel ")]
+    assert len(commands) >= 8
+    for command in commands:
+        build_parser().parse_args(shlex.split(command)[1:])  # argparse exits (SystemExit) on an unknown flag
