@@ -253,7 +253,8 @@ def _up(args: argparse.Namespace) -> int:
             driver_args += ["--input", reach["input"], "--control", control]
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
-                  "Ctrl-C stops", flush=True)
+                  f"{'Live Link to ' + ', '.join(args.livelink) + '; ' if args.livelink else ''}Ctrl-C stops",
+                  flush=True)
             driver = _spawn(["drive", *driver_args])
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)

@@ -329,3 +329,15 @@ def test_every_onmodel_command_in_the_engines_guide_parses() -> None:
     assert len(commands) >= 8
     for command in commands:
         build_parser().parse_args(shlex.split(command)[1:])  # argparse exits (SystemExit) on an unknown flag
+
+
+def test_up_passes_the_engine_flags_on_to_the_daemon() -> None:
+    from onmodel.cli import build_parser
+    from onmodel.daemon.cli import engine_flag_args
+
+    flags = ["--livelink", "11111", "--livelink", "10.0.0.2:11111", "--livelink-subject", "Face",
+             "--vmc-names", "perfectsync"]
+    up = build_parser().parse_args(["up", *flags])
+    assert engine_flag_args(up) == flags
+    assert build_parser().parse_args(["daemon", *engine_flag_args(up)]).livelink == ["11111", "10.0.0.2:11111"]
+    assert engine_flag_args(build_parser().parse_args(["up"])) == []
