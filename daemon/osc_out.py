@@ -72,6 +72,7 @@ class OscSender:
     def send(self, values: np.ndarray, distance_raw: np.ndarray, distance_corrected: np.ndarray,
              pose: Pose | None = None, t_ns: int | None = None) -> int:
         """Send one face; returns the number of datagrams that failed (counted in ``errors``, logged by caller).
+        A target with nothing listening is not a failure of ours: its refusals are counted and said per target.
 
         ``t_ns`` (default: now) stamps ``/VMC/Ext/T`` as seconds since the first frame sent.
         """
@@ -83,12 +84,13 @@ class OscSender:
         t_s = (t_ns - self._t0_ns) / 1e9
         vmc = {names: enc.encode(values, pose, t_s) for names, enc in self._vmc.items()}
         face = self._face.encode(values, distance_raw, distance_corrected) if self._face is not None else b""
-        failed = 0
+        errors_before = sum(udp.errors for _, udp in self.targets)
         for target, udp in self.targets:
-            if target.vmc and not udp.send(vmc[target.names]):
-                failed += 1
-            if target.face and not udp.send(face):
-                failed += 1
+            if target.vmc:
+                udp.send(vmc[target.names])
+            if target.face:
+                udp.send(face)
+        failed = sum(udp.errors for _, udp in self.targets) - errors_before
         self.errors += failed
         return failed
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 from pythonosc.dispatcher import Dispatcher
@@ -56,7 +57,12 @@ def test_send_to_nobody_counts_errors_and_never_raises() -> None:
     sender = OscSender([OscTarget("127.0.0.1", 9, vmc=True, face=False), OscTarget("256.0.0.1", 9)], n_regions=2)
     for _ in range(3):
         sender.send(np.zeros(52, np.float32), np.zeros(2, np.float32), np.zeros(2, np.float32))
-    assert sender.errors >= 6  # the bad address fails both packets each time
+        time.sleep(0.01)
+    assert sender.errors == 6  # the bad address fails both packets each time
+    nobody, bad = sender.report()
+    # a port with nothing listening is no error of ours: its refusals are counted on the target
+    assert nobody["refused"] >= 1 and nobody["errors"] == 0 and nobody["listening"] is False
+    assert bad["errors"] == 6 and bad["sent"] == 0
     sender.set_regions(3)
     sender.send(np.zeros(52, np.float32), np.zeros(3, np.float32), np.zeros(3, np.float32))
     sender.close()
