@@ -39,7 +39,8 @@ class DriverFrame:
     ``commands`` are control requests from the device (e.g. ``"mode:toggle"``, ``"preset:next"``) that the host
     forwards to the daemon's control channel; a frame may carry commands and no values. ``pose`` is the head and eye
     pose for a device that tracks one (a webcam, a take with angle columns); None leaves the pose the host last
-    published unchanged (a driver without pose never sets it, and its frames carry none).
+    published unchanged (a driver without pose never sets it, and its frames carry none); ``Pose()``, the rest
+    pose, lets go of the head (a face lost).
     """
 
     values: Mapping[str, float]
