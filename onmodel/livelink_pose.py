@@ -1,14 +1,22 @@
 """Live Link Face's nine head and eye angles (``HeadYaw, HeadPitch, HeadRoll, LeftEyeYaw, ... RightEyeRoll``) and
 :class:`onmodel.pose.Pose`, both ways.
 
-The app writes the same nine numbers into its CSV takes and its UDP packets (the last 9 of its 61 values). They are
-radians: the bundled takes' eye angles span about ±0.6 (±35°, an eye's range) and follow their ``eyeLook*`` weights
-one for one. Their signs, measured on those takes: an eye's yaw is positive when it looks to the subject's **right**
-(``eyeLookInLeft`` / ``eyeLookOutRight`` up), its pitch positive when it looks **down** (``eyeLookDown*`` up). So
-yaw is mirrored against :mod:`onmodel.pose` (yaw > 0 there turns to the subject's left) and pitch agrees. A
-left-right mirror flips roll with yaw, so roll is mirrored too, and the head columns are taken to follow the eyes'
-convention (the app derives both from ARKit transforms; the bundled takes hold zeros there, as the app writes with
-head rotation off, so the head's signs could not be measured here)::
+The app writes the same nine numbers into its CSV takes and its UDP packets (the last 9 of its 61 values; Unreal's
+CSV writer and its network publisher take them from one blend-shape map). What they mean, and how it was found:
+
+* **Signs, measured** on the bundled takes (real captures): an eye's yaw is positive when it looks to the subject's
+  **right** (``eyeLookInLeft`` / ``eyeLookOutRight`` up), its pitch positive when it looks **down**
+  (``eyeLookDown*`` up); ``tests/test_livelink_pose.py`` checks it on every frame that looks far one way. So yaw is
+  mirrored against :mod:`onmodel.pose` (yaw > 0 there turns to the subject's left) and pitch agrees.
+* **Head like eyes, from the source**: Unreal's ARKit face support (``ToBlendShapeMap``) derives the head's three
+  values and each eye's the same way, negating yaw and roll of an unmirrored face alike. So the head follows the
+  eyes' signs, and roll, which flips with yaw under a left-right mirror, is mirrored too. (The bundled takes hold
+  zero head angles, as the app writes with head rotation off, so the head could not be measured here.)
+* **Units: radians**. The takes' eye angles follow their ``eyeLook*`` weights linearly, 0.6 per unit of weight, and
+  span ±0.6: ±34° in radians, an eye's range. Unreal's in-engine code divides degrees by 180 instead (1 = 180°); on
+  that scale these takes' eyes would turn ±108°, which no eye does, so the app's numbers are taken as radians.
+
+::
 
     onmodel yaw   = -HeadYaw      onmodel pitch = HeadPitch      onmodel roll = -HeadRoll   (eyes likewise)
 """
