@@ -1,11 +1,11 @@
-"""The VMC protocol's performer side (protocol.vmc.info), as one OSC bundle per frame.
+"""The VMC protocol's performer side (protocol.vmc.info, the Marionette receiving spec), as one OSC bundle per frame.
 
 Each bundle, time tag "immediately", holds in order:
 
 * ``/VMC/Ext/OK (i)1 (i)3 (i)0 (i)1``: model loaded, calibrated, normal calibration mode, tracking OK (v2.7 form);
 * ``/VMC/Ext/T (f)seconds``: the sender's time, seconds since it started;
-* ``/VMC/Ext/Root/Pos (s)"root" (f)px py pz qx qy qz qw``: the avatar's root, at the origin, unrotated (a face
-  tracker does not move the body);
+* ``/VMC/Ext/Root/Pos (s)"root" (f)px py pz qx qy qz qw``: the avatar's root (the spec fixes the name "root"),
+  at the origin, unrotated (a face tracker does not move the body);
 * with a pose, ``/VMC/Ext/Bone/Pos (s)bone (f)px py pz qx qy qz qw`` for ``Head``, ``LeftEye`` and ``RightEye``: local
   rotations in Unity's frame, which the VMC spec prescribes (left-handed: +x the avatar's right, +y up, +z its
   forward). onmodel's frame (:mod:`onmodel.pose`) has +x to the subject's left, so a rotation ``(x, y, z, w)`` is sent
