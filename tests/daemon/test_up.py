@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
+from onmodel.cli import build_parser
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
-from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, plan_endpoints
+from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, daemon_argv, plan_endpoints
 from onmodel.paths import bundled_takes
 from tests.daemon.daemon_helpers import Daemon, Publisher, child_env, short_dir, wait_for
 
@@ -76,8 +77,8 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
         assert refused.returncode == 2, refused.stdout + refused.stderr
         assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr and "--no-tcp" in refused.stderr
         # Ephemeral ports for input and output (up connects where the daemon says it bound), ipc control.
-        result = _up("--model", str(bundle), "--duration", "3", "--input", "tcp://127.0.0.1:*", "--output",
-                     "tcp://127.0.0.1:*", "--control", f"ipc://{sock_dir}/ctl", env=env)
+        result = _up("--model", str(bundle), "--duration", "3", "--input-endpoint", "tcp://127.0.0.1:*",
+                     "--output-endpoint", "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
     finally:
         holder.close()
     assert result.returncode == 0, result.stdout + result.stderr
@@ -88,7 +89,7 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
 
 
 def test_up_refuses_a_control_endpoint_it_cannot_reach_first() -> None:
-    result = _up("--control", "tcp://127.0.0.1:*", "--duration", "1", env=child_env(short_dir()))
+    result = _up("--control-endpoint", "tcp://127.0.0.1:*", "--duration", "1", env=child_env(short_dir()))
     assert result.returncode == 2 and "fixed port" in result.stderr and "Traceback" not in result.stderr
 
 
@@ -157,3 +158,14 @@ def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
         for pid in children:  # never leave a daemon behind a failed test
             if not _gone(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_the_daemon_argv_binds_exactly_the_plan_and_parses_as_a_daemon_command() -> None:
+    args = build_parser().parse_args(["up", "--model", "/m", "--osc", "127.0.0.1:9000", "--config", "d.toml"])
+    plan = {"input": ["ipc:///r/in", "tcp://127.0.0.1:5560"], "output": ["ipc:///r/out"], "control": ["ipc:///r/c"]}
+    argv = daemon_argv(args, plan)
+    daemon = build_parser().parse_args(argv)
+    assert daemon.command == "daemon" and daemon.quiet == 1
+    assert (daemon.input, daemon.output, daemon.control) == (plan["input"], plan["output"], plan["control"])
+    assert daemon.model == "/m" and daemon.osc == ["127.0.0.1:9000"] and daemon.config == "d.toml"
+    assert "--no-osc" in daemon_argv(build_parser().parse_args(["up", "--no-osc"]), plan)
