@@ -44,18 +44,21 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 from onmodel.errors import ConfigError
+from onmodel.files import read_toml
 from onmodel.schema import INDEX
 
 FilterMode = Literal["off", "project", "blend", "pinned"]
 StalePolicy = Literal["hold", "ease"]
 SmoothingStage = Literal["before", "after"]
 
+#: ZeroMQ takes high-water marks as a C int.
+MAX_HWM = 2**31 - 1
 #: Default TCP ports (loopback). Drivers, the viewer and ``onmodel ctl`` use the same numbers by default.
 DEFAULT_INPUT_PORT = 5560
 DEFAULT_OUTPUT_PORT = 5561
@@ -177,40 +180,65 @@ class DaemonConfig:
     stream: str = "face"
 
     def validate(self) -> DaemonConfig:
-        """Check values that types alone do not; ConfigError naming the field otherwise. Returns self."""
+        """Check every value, types included (flags and control requests bypass the file's type checks); ConfigError
+        naming the field otherwise. Returns self."""
+        if self.model is not None and not isinstance(self.model, str):
+            raise ConfigError(f"model must be a directory path, got {self.model!r}")
         validate_filter(self.filter.mode, self.filter.alpha, self.filter.pins)
         validate_smoothing(self.smoothing)
         validate_presets(self.presets)
         m = self.merge
-        if not m.stale_timeout_s > 0:
-            raise ConfigError(f"merge.stale_timeout_s must be > 0, got {m.stale_timeout_s}")
-        if not m.ease_s >= 0:
-            raise ConfigError(f"merge.ease_s must be >= 0, got {m.ease_s}")
+        if not _positive(m.stale_timeout_s):
+            raise ConfigError(f"merge.stale_timeout_s must be a finite number > 0, got {m.stale_timeout_s!r}")
+        if not (_number(m.ease_s) and m.ease_s >= 0):
+            raise ConfigError(f"merge.ease_s must be a finite number >= 0, got {m.ease_s!r}")
         if m.stale_policy not in get_args(StalePolicy):
             raise ConfigError(f"merge.stale_policy must be one of {get_args(StalePolicy)}, got {m.stale_policy!r}")
-        if m.max_sources < 1:
-            raise ConfigError(f"merge.max_sources must be >= 1, got {m.max_sources}")
-        for t in self.osc:
-            if not 0 < t.port < 65536:
-                raise ConfigError(f"osc target {t.host}:{t.port}: port out of range")
+        _check_int("merge.max_sources", m.max_sources, 1, 1 << 16)
+        if not isinstance(m.priorities, dict):
+            raise ConfigError("merge.priorities must be a table of source = integer")
+        for source, priority in m.priorities.items():
+            _check_int(f"merge.priorities.{source}", priority, -(2**31), 2**31 - 1)
+        for i, t in enumerate(self.osc):
+            if not isinstance(t.host, str) or not t.host:
+                raise ConfigError(f"osc[{i}].host must be a host name or address, got {t.host!r}")
+            _check_int(f"osc[{i}].port ({t.host})", t.port, 1, 65535)
+            for flag in ("vmc", "face"):
+                if not isinstance(getattr(t, flag), bool):
+                    raise ConfigError(f"osc[{i}].{flag} must be true or false")
         for name in ("input_hwm", "output_hwm"):
-            if getattr(self.endpoints, name) < 1:
-                raise ConfigError(f"endpoints.{name} must be >= 1")
-        if not self.stream or len(self.stream.encode()) > 32:
+            _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
+        if not isinstance(self.stream, str) or not self.stream or len(self.stream.encode()) > 32:
             raise ConfigError(f"stream name must be 1..32 bytes, got {self.stream!r}")
         return self
+
+
+def _number(value: object) -> bool:
+    """A finite int or float, and not a bool (True is 1 to Python, not to a config file)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _positive(value: object) -> bool:
+    return _number(value) and value > 0  # type: ignore[operator]
+
+
+def _check_int(where: str, value: object, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{where} must be an integer in [{lo}, {hi}], got {value!r}")
 
 
 def validate_filter(mode: str, alpha: float, pins: dict[str, float]) -> None:
     """ConfigError unless mode, alpha and pins make sense (shared by the config file and the control channel)."""
     if mode not in get_args(FilterMode):
         raise ConfigError(f"mode must be one of {', '.join(get_args(FilterMode))}, got {mode!r}")
-    if not (isinstance(alpha, int | float) and 0.0 <= alpha <= 1.0):
+    if not (_number(alpha) and 0.0 <= alpha <= 1.0):
         raise ConfigError(f"alpha must be a number in [0, 1], got {alpha!r}")
+    if not isinstance(pins, dict):
+        raise ConfigError(f"pins must be a table of ARKit name = value, got {pins!r}")
     for name, value in pins.items():
         if name not in INDEX:
             raise ConfigError(f"pin {name!r} is not an ARKit blendshape name (e.g. 'jawOpen')")
-        if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+        if not (_number(value) and 0.0 <= value <= 1.0):
             raise ConfigError(f"pin {name}: value must be a number in [0, 1], got {value!r}")
 
 
@@ -219,8 +247,8 @@ def validate_smoothing(s: SmoothingConfig) -> None:
         raise ConfigError(f"smoothing.enabled must be true or false, got {s.enabled!r}")
     for name in ("min_cutoff", "d_cutoff", "beta"):
         value = getattr(s, name)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"smoothing.{name} must be a number, got {value!r}")
+        if not _number(value):  # inf or NaN here turns every smoothed frame into NaN
+            raise ConfigError(f"smoothing.{name} must be a finite number, got {value!r}")
     if s.stage not in get_args(SmoothingStage):
         raise ConfigError(f"smoothing.stage must be 'before' or 'after', got {s.stage!r}")
     for name in ("min_cutoff", "d_cutoff"):
@@ -259,13 +287,7 @@ def load_config(path: str | Path | None) -> DaemonConfig:
     if path is None:
         return config
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as err:
-        raise ConfigError(f"{path}: no such config file") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    data = read_toml(path, ConfigError, what="config file")
     try:
         return _merge(config, data, "").validate()
     except ConfigError as err:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
 import pytest
@@ -77,7 +79,7 @@ def test_flags_over_file(tmp_path: Path) -> None:
     ("[filter]\npins = { notAShape = 0.1 }", "not an ARKit blendshape name"),
     ("[smoothing]\nbeta = -1", "smoothing.beta must be >= 0"),
     ("[smoothing]\nenabled = 1", "smoothing.enabled must be true or false"),
-    ("[[osc]]\nport = 70000", "port out of range"),
+    ("[[osc]]\nport = 70000", "osc[0].port (127.0.0.1) must be an integer in [1, 65535]"),
     ("[endpoints]\ninput = 'tcp://x'", "endpoints.input must be a list of strings"),
     ("osc = 3", "osc must be an array of tables"),
     ("[merge\n", "not valid TOML"),
@@ -96,3 +98,54 @@ def test_missing_file_and_bad_flags_are_config_errors(tmp_path: Path) -> None:
     for argv in (["daemon", "--pin", "jawOpen"], ["daemon", "--osc", "nohost"], ["daemon", "--pin", "jawOpen=x"]):
         with pytest.raises(ConfigError):
             config_from_args(build_parser().parse_args(argv))
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    # non-finite numbers: each used to pass, then kill the daemon or turn its output into NaN
+    ("[smoothing]\nbeta = inf", "smoothing.beta must be a finite number"),
+    ("[smoothing]\nmin_cutoff = inf", "smoothing.min_cutoff must be a finite number"),
+    ("[smoothing]\nd_cutoff = nan", "smoothing.d_cutoff must be a finite number"),
+    ("[merge]\nstale_timeout_s = inf", "merge.stale_timeout_s must be a finite number > 0"),
+    ("[merge]\nease_s = inf", "merge.ease_s must be a finite number >= 0"),
+    ("[[presets]]\nname = 'x'\nsmoothing = { beta = inf }", "presets[0] (x): smoothing.beta must be a finite"),
+    # types the dataclass defaults do not carry
+    ("[merge]\npriorities = { drv = 'high' }", "merge.priorities.drv must be an integer"),
+    ("[merge]\npriorities = { drv = true }", "merge.priorities.drv must be an integer"),
+    ("[merge]\npriorities = { drv = 1.5 }", "merge.priorities.drv must be an integer"),
+    ("[filter]\npins = { jawOpen = true }", "pin jawOpen: value must be a number"),
+    ("[endpoints]\ninput_hwm = 3000000000", "endpoints.input_hwm must be an integer in [1, 2147483647]"),
+    ("[endpoints]\noutput_hwm = 0", "endpoints.output_hwm must be an integer in [1, 2147483647]"),
+    ("[merge]\nmax_sources = 0", "merge.max_sources must be an integer in [1, 65536]"),
+    # files tomllib cannot take
+    ("x = " + "[" * 5000 + "]" * 5000, "nested too deeply"),
+])
+def test_every_value_is_checked_at_load(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert str(path) in str(err.value) and message in str(err.value)
+
+
+def test_non_utf8_and_non_regular_config_files_are_clear_errors(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b"stream = '\xe9t\xe9'\n")
+    with pytest.raises(ConfigError, match=r"latin1.toml: not UTF-8 text \(byte 10\)"):
+        load_config(path)
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="fifo.toml: not a regular file"):
+        load_config(fifo)
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * (2 << 20))
+    with pytest.raises(ConfigError, match="big.toml: .* more than the"):
+        load_config(big)
+
+
+@pytest.mark.parametrize("flag", ["--beta", "--min-cutoff", "--d-cutoff", "--alpha", "--stale-timeout", "--ease"])
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan", "1e999"])
+def test_non_finite_flags_are_refused_with_the_field_named(flag: str, value: str) -> None:
+    field = {"--beta": "smoothing.beta", "--min-cutoff": "smoothing.min_cutoff", "--d-cutoff": "smoothing.d_cutoff",
+             "--alpha": "alpha", "--stale-timeout": "merge.stale_timeout_s", "--ease": "merge.ease_s"}[flag]
+    with pytest.raises(ConfigError, match=re.escape(field)):
+        config_from_args(build_parser().parse_args(["daemon", f"{flag}={value}"]))
