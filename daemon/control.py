@@ -42,7 +42,7 @@ class ControlError(ValueError):
 def decode_request(data: bytes) -> dict[str, Any]:
     try:
         request = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:  # "[" * 50000 recurses past the limit
         raise ControlError(f"request is not JSON: {err}") from None
     if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
         raise ControlError('request must be a JSON object with a string "cmd", e.g. {"cmd": "stats"}')

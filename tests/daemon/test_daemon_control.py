@@ -3,14 +3,22 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import zmq
 from daemon_helpers import Daemon, Publisher, short_dir, wait_for
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from onmodel.daemon.cli import format_stats
+from onmodel.daemon.config import DaemonConfig
+from onmodel.daemon.control import ControlHandler
+from onmodel.daemon.service import DaemonService
+from onmodel.projector.manifold import Manifold
 
 
 def _raw_request(endpoint: str, data: bytes) -> dict:
@@ -66,3 +74,80 @@ def test_ctl_without_a_daemon_says_so_in_one_line() -> None:
     out = subprocess.run([sys.executable, "-m", "onmodel.cli", "ctl", "--control", f"ipc://{short_dir()}/none",
                           "--timeout", "0.3", "ping"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "no reply from the daemon" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_one_request_never_kills_the_daemon(bundle: Path) -> None:
+    """Each of these used to end the daemon: RecursionError, or a reply json.dumps could not encode."""
+    with Daemon(bundle) as d:
+        for data, field in ((b"[" * 50000, "not JSON"), (b'{"cmd": "set_smoothing", "beta": Infinity}', "beta"),
+                            (b'{"cmd": "set_smoothing", "min_cutoff": 1e999}', "min_cutoff"),
+                            (b'{"cmd": "set_smoothing", "d_cutoff": NaN}', "d_cutoff"),
+                            (b'{"cmd": "set_mode", "mode": "blend", "alpha": true}', "alpha"),
+                            (b'{"cmd": "set_pins", "pins": {"jawOpen": true}}', "jawOpen")):
+            reply = _raw_request(d.control, data)
+            assert reply["ok"] is False and field in reply["error"], (data[:40], reply)
+        out = _ctl(d, "smoothing", "--beta", "inf")
+        assert out.returncode == 1 and "smoothing.beta must be a finite number" in out.stderr
+        got = d.ctl("get")  # the state still encodes: nothing non-finite got in
+        assert got["ok"] and got["smoothing"]["beta"] == 0.05 and got["alpha"] == 1.0
+        assert d.alive()
+
+
+def test_smoothing_never_sends_nan(bundle: Path) -> None:
+    """``--smooth --beta inf`` used to be accepted and put NaN in 119 of 120 frames; it is refused at start now."""
+    d = Daemon(bundle, "--smooth", "--beta", "inf")
+    out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
+    assert out.returncode == 2 and "smoothing.beta must be a finite number" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+_json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
+                                                                                  max_size=4), max_leaves=12)
+_COMMANDS = ["ping", "get", "stats", "set_mode", "set_pins", "set_smoothing", "mode:toggle", "smoothing:toggle",
+             "preset:next", "preset:prev", "preset:natural", "preset:nope", "mode:blend", "nope"]
+_FIELDS = ["mode", "alpha", "pins", "enabled", "stage", "min_cutoff", "beta", "d_cutoff", "model"]
+
+
+@pytest.fixture(scope="module")
+def handler(bundle: Path) -> ControlHandler:
+    """The control channel's handler on a real service and model (sockets not opened: the bytes go straight in)."""
+    service = DaemonService(DaemonConfig(osc=[]), Manifold.load(bundle))
+    return service.control
+
+
+def _check_reply(data: bytes | None) -> None:
+    assert data is not None
+    reply = json.loads(data)  # strict JSON: Infinity or NaN would not parse in most clients
+    assert isinstance(reply["ok"], bool)
+    assert reply["ok"] or "internal error" not in reply["error"], reply
+    if reply["ok"]:
+        json.dumps(reply, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cmd=st.sampled_from(_COMMANDS), fields=st.dictionaries(st.sampled_from(_FIELDS), _json, max_size=4))
+def test_no_request_kills_the_control_channel(handler: ControlHandler, cmd: str, fields: dict) -> None:
+    _check_reply(handler.handle_bytes(json.dumps({"cmd": cmd, **fields}).encode()))
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cmd=st.sampled_from(["set_smoothing", "set_mode", "set_pins"]),
+       field=st.sampled_from(["min_cutoff", "beta", "d_cutoff", "alpha", "jawOpen"]),
+       value=st.sampled_from([math.inf, -math.inf, math.nan, 1e308]) | st.floats() | st.booleans()
+       | st.integers(-(2**70), 2**70))
+def test_numbers_of_every_kind_are_checked(handler: ControlHandler, cmd: str, field: str, value: object) -> None:
+    request: dict = {"cmd": cmd, field: value}
+    if cmd == "set_mode":
+        request["mode"] = "blend"
+    if cmd == "set_pins":
+        request = {"cmd": cmd, "pins": {field: value}}
+    _check_reply(handler.handle_bytes(json.dumps(request).encode()))
+    handler.handle({"cmd": "preset:natural"})
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=300) | st.text(max_size=200).map(str.encode)
+       | st.integers(1, 100_000).map(lambda n: b"[" * n) | st.integers(1, 100_000).map(lambda n: b'{"a":' * n))
+def test_any_bytes_get_a_json_reply_from_the_control_channel(handler: ControlHandler, data: bytes) -> None:
+    _check_reply(handler.handle_bytes(data))
