@@ -34,7 +34,7 @@ from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
-from onmodel.errors import ProtocolError
+from onmodel.errors import ConfigError, ProtocolError
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import (
     MAGIC,
@@ -135,16 +135,21 @@ class DaemonService:
                  self.bound["input"], self.bound["output"], self.bound["control"])
 
     def _socket(self, kind: int, rcvhwm: int | None = None, sndhwm: int | None = None) -> zmq.Socket:
+        """A socket with its options set; closed again if one is refused (a socket left open hangs ``ctx.term``)."""
         assert self._ctx is not None
         sock = self._ctx.socket(kind)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.setsockopt(zmq.MAXMSGSIZE, SOCKET_MAX_MESSAGE_BYTES)
-        if rcvhwm is not None:
-            sock.setsockopt(zmq.RCVHWM, rcvhwm)
-        if sndhwm is not None:
-            sock.setsockopt(zmq.SNDHWM, sndhwm)
-        if self._curve is not None:
-            self._curve.apply(sock)
+        try:
+            sock.setsockopt(zmq.LINGER, 0)
+            sock.setsockopt(zmq.MAXMSGSIZE, SOCKET_MAX_MESSAGE_BYTES)
+            if rcvhwm is not None:
+                sock.setsockopt(zmq.RCVHWM, rcvhwm)
+            if sndhwm is not None:
+                sock.setsockopt(zmq.SNDHWM, sndhwm)
+            if self._curve is not None:
+                self._curve.apply(sock)
+        except (zmq.ZMQError, TypeError, ValueError, OverflowError) as err:
+            sock.close(linger=0)
+            raise ConfigError(f"socket option refused (high-water marks {rcvhwm or sndhwm}): {err}") from err
         return sock
 
     def close(self) -> None:

@@ -20,6 +20,9 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
 from onmodel.daemon.client import FrameSubscriber
+from onmodel.daemon.config import DaemonConfig, EndpointsConfig
+from onmodel.daemon.service import DaemonService
+from onmodel.errors import ConfigError
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import read_take
@@ -459,3 +462,33 @@ def test_unknown_source_flood_is_capped(bundle: Path) -> None:
         assert stats["drops"]["source_cap"] == 496
         assert "source_cap" in d.log_text() and d.log_text().count("dropped input (source_cap)") < 20  # rate-limited
         pub.close()
+
+
+def test_an_out_of_range_hwm_is_a_clear_error_and_the_daemon_exits(bundle: Path, tmp_path: Path) -> None:
+    """It used to print a traceback and then never exit: the socket whose setsockopt failed kept the context alive."""
+    config = tmp_path / "hwm.toml"
+    config.write_text("[endpoints]\ninput_hwm = 3000000000\n")
+    d = Daemon(bundle, "--config", str(config))
+    out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
+    assert out.returncode == 2 and "endpoints.input_hwm must be an integer in [1, 2147483647]" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_a_refused_socket_option_closes_the_socket(bundle: Path) -> None:
+    """Past the config's checks (a service built in code), libzmq's own refusal must still let close() finish."""
+    config = DaemonConfig(osc=[], endpoints=EndpointsConfig(input=[f"ipc://{short_dir()}/in"],
+                                                            output=[f"ipc://{short_dir()}/out"],
+                                                            control=[f"ipc://{short_dir()}/ctl"]))
+    service = DaemonService(config, Manifold.load(bundle))
+    service.config.endpoints.input_hwm = 3_000_000_000
+    closed = threading.Event()
+
+    def attempt() -> None:
+        with pytest.raises(ConfigError, match="socket option refused"):
+            service.open()
+        closed.set()
+
+    thread = threading.Thread(target=attempt, daemon=True)
+    thread.start()
+    thread.join(20)
+    assert closed.is_set(), "open() did not return: a socket was left open and the context never terminated"
