@@ -2,9 +2,9 @@
 
 One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
 
-1. drain up to ``input_hwm`` messages (or for ``DRAIN_BUDGET_NS``) without blocking, keeping only the newest frame of
-   each source (latest wins: older ones are counted as ``superseded``), so at any overload the work per tick is
-   bounded and latency with it;
+1. drain up to ``input_hwm`` messages (or for ``DRAIN_BUDGET_NS``) without blocking, decoding and validating each,
+   keeping only the newest valid frame of each source (latest wins: older ones are counted as ``superseded``), so
+   at any overload the work per tick is bounded and latency with it;
 2. merge, filter and send one corrected frame (ZeroMQ PUB, then OSC, then the recorders);
 3. answer at most one control request.
 
@@ -36,15 +36,7 @@ from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import (
-    MAGIC,
-    RAW_BYTES,
-    SOURCE_ID_BYTES,
-    VERSION,
-    Kind,
-    RawFrame,
-    encode_corrected,
-)
+from onmodel.wire import RawFrame, encode_corrected
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +53,6 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
-_RAW_PREFIX = MAGIC + bytes([VERSION, Kind.RAW])
 
 
 class RateLimitedLog:
@@ -214,10 +205,16 @@ class DaemonService:
         return timeout
 
     def _tick(self, now: int) -> None:
-        """Drain the input socket and send one frame for what it held."""
+        """Drain the input socket and send one frame for what it held.
+
+        Every message is decoded and validated first, so each bad one is counted under its own reason and only
+        valid frames compete: the newest valid frame of each source wins (older valid ones are ``superseded``).
+        Sources the merger already tracks always get in; at most ``max_sources`` new ones per tick do, so a flood
+        of unknown ids never displaces a known source.
+        """
         sock = self._sockets["input"]
-        newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
-        n = 0
+        newest: dict[str, tuple[RawFrame, int]] = {}  # source -> (newest valid frame, valid frames this tick)
+        n = new_sources = 0
         cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
         while n < cap and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
@@ -230,24 +227,23 @@ class DaemonService:
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
                 continue
-            if len(msg) != RAW_BYTES or not msg.startswith(_RAW_PREFIX):
-                self._decode(msg, now)  # not a well-formed raw frame: decoding names the reason
-                continue
-            key = msg[8:8 + SOURCE_ID_BYTES]
-            seen = newest.get(key)
-            if seen is None and len(newest) >= self.config.merge.max_sources:
-                self._drop("source_cap", "more sources in one tick than merge.max_sources", now)
-                continue
-            newest[key] = (msg, seen[1] + 1 if seen else 1)
-        self.received.add(n, now)
-        self.counters.drained(n)
-        t_capture = 0
-        for msg, count in newest.values():
-            if count > 1:
-                self.counters.drops["superseded"] += count - 1
             frame = self._decode(msg, now)
             if frame is None:
                 continue
+            seen = newest.get(frame.source)
+            if seen is None and frame.source not in self.merger:
+                if new_sources >= self.config.merge.max_sources:
+                    self._drop("source_cap", "more new sources in one tick than merge.max_sources", now)
+                    continue
+                new_sources += 1
+            newest[frame.source] = (frame, seen[1] + 1 if seen else 1)
+        self.received.add(n, now)
+        self.counters.drained(n)
+        t_capture = 0
+        # known sources first: a new one may evict a stale source, never one that has just spoken again
+        for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
+            if count > 1:
+                self.counters.drops["superseded"] += count - 1
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
                                          "(merge.max_sources)", now)

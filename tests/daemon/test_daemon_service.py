@@ -492,3 +492,62 @@ def test_a_refused_socket_option_closes_the_socket(bundle: Path) -> None:
     thread.start()
     thread.join(20)
     assert closed.is_set(), "open() did not return: a socket was left open and the context never terminated"
+
+
+def _with_schema(frame: bytes, schema: int) -> bytes:
+    return frame[:6] + schema.to_bytes(2, "little") + frame[8:]
+
+
+def _with_nan(frame: bytes) -> bytes:
+    return frame[:-4] + np.float32(np.nan).tobytes()
+
+
+def test_every_bad_frame_is_counted_as_what_it_is(bundle: Path) -> None:
+    """Decoded before deduplicated: 100 bad-schema frames of one source used to count as 2 bad_schema + 98
+    superseded, and a valid frame followed by a NaN frame of the same source was thrown away with it."""
+    with Daemon(bundle) as d:
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        for i in range(100):
+            pub.send(_with_schema(RawFrame("drv", i, np.full(52, 0.2, np.float32)).to_bytes(), 7))
+        for i in range(50):
+            good = RawFrame("drv", 100 + i, np.full(52, 0.3, np.float32)).to_bytes()
+            pub.send(good)
+            pub.send(_with_nan(RawFrame("drv", 100 + i, np.full(52, 0.3, np.float32)).to_bytes()))
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] >= 200 and s)
+        pub.close()
+    drops = stats["drops"]
+    assert drops.get("bad_schema") == 100 and drops.get("non_finite") == 50, drops
+    src = stats["sources"]["drv"]
+    assert src["frames_in"] == 50  # every valid frame reached the merger, used or superseded by a later valid one
+    assert drops.get("superseded", 0) == src["superseded"]
+
+
+def test_a_known_source_is_never_displaced_by_unknown_ones(bundle: Path) -> None:
+    """Invalid frames over 1,000 ids, and valid ones from 1,000 new ids, used to take the tick's source slots first:
+    an already-known source fell from 57 to 21 frames/s accepted."""
+    with Daemon(bundle, "--max-sources", "8", "--stale-policy", "hold") as d:
+        legit = Publisher(d.input, "legit", "--rate", "200", env=d.env)
+        wait_for(lambda: "legit" in d.ctl("stats")["sources"])
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.setsockopt(zmq.SNDHWM, 100_000)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        frames = [RawFrame(f"intruder-{i}", 0, np.full(52, 0.1, np.float32)).to_bytes() for i in range(1000)]
+        flood = [_with_schema(f, 9) for f in frames] + frames
+        end = time.monotonic() + 2.0
+        sent = 0
+        while time.monotonic() < end:
+            for f in flood[sent % 2000: sent % 2000 + 200]:
+                pub.send(f)
+            sent += 200
+        time.sleep(0.3)  # the last of the flood drained, legit's frames after it arrived
+        stats = d.ctl("stats")
+        legit.stop()
+        pub.close()
+    assert stats["drops"].get("bad_schema", 0) > 1000 and stats["drops"].get("source_cap", 0) > 100, stats["drops"]
+    legit_stats = stats["sources"]["legit"]
+    # none of the known source's frames was dropped for a slot (a seq gap): any it lost, it lost in transport
+    assert legit_stats["lost"] <= 0.02 * legit_stats["frames_in"], legit_stats
+    assert len(stats["sources"]) <= 8
