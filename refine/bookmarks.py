@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 _BLOB_BYTES = N_CHANNELS * 4
 _DTYPE = np.dtype("<f4")
+#: The largest id SQLite can hold (a signed 64-bit rowid).
+_MAX_ID = 2**63 - 1
 #: Longest bookmark name accepted.
 MAX_NAME = 200
 #: Column of the exported CSV that holds each bookmark's name.
@@ -169,6 +171,8 @@ class BookmarkStore:
 
     def _find(self, ref: int | str) -> tuple[Any, ...]:
         if isinstance(ref, (int, np.integer)):
+            if not 1 <= int(ref) <= _MAX_ID:  # SQLite ids are positive int64: anything else names no bookmark
+                raise UnknownBookmark(f"no bookmark {ref!r} in {self.path}")
             row = self._db.execute("SELECT * FROM bookmarks WHERE id = ?", (int(ref),)).fetchone()
         else:
             row = self._db.execute("SELECT * FROM bookmarks WHERE name = ?", (str(ref).strip(),)).fetchone()

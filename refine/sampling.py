@@ -81,7 +81,12 @@ class Neighbourhood:
 
 
 def check_face(x: object, name: str = "face") -> np.ndarray:
-    """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers."""
+    """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers.
+
+    Booleans are not numbers here, though numpy would take ``True`` as 1.0: a face of ``[true] * 52`` is refused.
+    """
+    if has_booleans(x):
+        raise ValueError(f"{name} must be {N_CHANNELS} numbers, not booleans")
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError, OverflowError) as err:
@@ -92,6 +97,17 @@ def check_face(x: object, name: str = "face") -> np.ndarray:
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ValueError(f"{name} has a non-finite value at channel {bad}")
     return np.clip(arr, 0.0, 1.0).astype(np.float32)
+
+
+def has_booleans(x: object) -> bool:
+    """Whether ``x`` (a sequence or array, perhaps nested once) holds a boolean anywhere."""
+    if isinstance(x, bool | np.bool_):
+        return True
+    if isinstance(x, np.ndarray):
+        return x.dtype == np.bool_ or (x.dtype == object and any(has_booleans(v) for v in x.ravel()))
+    if isinstance(x, list | tuple):
+        return any(has_booleans(v) for v in x)
+    return False
 
 
 def active_channels(x0: np.ndarray, tau: float = TAU, channels: np.ndarray | None = None) -> np.ndarray:

@@ -31,7 +31,7 @@ from onmodel.errors import OnmodelError
 from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
 from onmodel.refine.previews import previews
-from onmodel.refine.sampling import MIN_SIZE, Kind, check_face
+from onmodel.refine.sampling import MIN_SIZE, Kind, check_face, has_booleans
 from onmodel.refine.thumbnails import THUMB_SIZE, Thumbnailer, png_base64
 from onmodel.schema import ARKIT_NAMES
 
@@ -48,6 +48,9 @@ MAX_SIZE = 240
 GRID_RANGE = (8, 128)
 MAX_POINTS = 16384
 THUMB_RANGE = (16, 512)
+#: Latent coordinates beyond this are refused: a GPLVM map spans a few units, and much larger values overflow the
+#: rounding of a reply (1e308 * 1e6 is inf) long before they mean anything.
+MAX_LATENT = 1e6
 
 #: Error codes of the protocol.
 ERROR_CODES = ("bad_json", "too_large", "unknown_op", "bad_face", "bad_argument", "unknown_embedding",
@@ -97,22 +100,30 @@ def _face(req: dict[str, Any], key: str) -> np.ndarray:
         raise RequestError("bad_face", str(err), key) from None
 
 
-def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
+def _latent(value: Any, key: str, what: str) -> np.ndarray:
+    """``value`` as float64 latent coordinates, each finite and within ±MAX_LATENT; bad_argument otherwise."""
+    if has_booleans(value):
+        raise RequestError("bad_argument", f"{key!r} must be {what} of numbers, not booleans", key)
     try:
-        p = np.asarray(req[key], dtype=np.float64)
+        p = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
-        raise RequestError("bad_argument", f"{key!r} must be a latent point [u, v]", key) from None
-    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise RequestError("bad_argument", f"{key!r} must be {what}", key) from None
+    if not np.all(np.isfinite(p)) or np.any(np.abs(p) > MAX_LATENT):
+        raise RequestError("bad_argument", f"{key!r}: latent coordinates must be finite and within "
+                                           f"±{MAX_LATENT:g}", key)
+    return p
+
+
+def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
+    p = _latent(req.get(key), key, "a latent point [u, v]")
+    if p.shape != (2,):
         raise RequestError("bad_argument", f"{key!r} must be two finite numbers [u, v]", key)
     return p
 
 
 def _points(req: dict[str, Any]) -> np.ndarray:
-    try:
-        p = np.asarray(req["points"], dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise RequestError("bad_argument", "'points' must be a list of [u, v]", "points") from None
-    if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS or not np.all(np.isfinite(p)):
+    p = _latent(req.get("points"), "points", "a list of [u, v]")
+    if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS:
         raise RequestError("bad_argument", f"'points' must be 1 to {MAX_POINTS} finite [u, v] pairs", "points")
     return p
 

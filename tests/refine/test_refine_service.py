@@ -288,3 +288,56 @@ def test_any_bytes_get_a_json_reply(service: RefineService, data: bytes) -> None
     reply = json.loads(service.handle_bytes(data))
     assert isinstance(reply["ok"], bool)
     assert reply["ok"] or reply["error"]["code"] in ERROR_CODES and reply["error"]["code"] != "internal"
+
+
+def test_a_point_at_huge_coordinates_is_refused_and_the_current_point_stays(service: RefineService,
+                                                                           expressive: np.ndarray) -> None:
+    """``decode`` at [1e308, -1e308] used to fail with ``internal`` after moving the current point there, so the
+    next ``previews`` failed too."""
+    e = service.handle({"op": "embed", "face": expressive[0].tolist(), "map": False})
+    sid = e["embedding"]
+    for point in ([1e308, -1e308], [1e300, 0.0], [0.0, -1e20]):
+        reply = service.handle_bytes(json.dumps({"op": "decode", "embedding": sid, "point": point}).encode())
+        err = json.loads(reply)["error"]
+        assert err["code"] == "bad_argument" and err["field"] == "point", err
+    many = json.loads(service.handle_bytes(json.dumps({"op": "decode", "embedding": sid,
+                                                       "points": [[0, 0], [1e308, 1]]}).encode()))
+    assert many["error"]["code"] == "bad_argument"
+    previews = service.handle({"op": "previews", "embedding": sid})
+    assert previews["ok"] and np.allclose(previews["point"], e["x0_point"], atol=1e-6)
+
+
+@pytest.mark.parametrize("ref", [10**30, 2**63, -(2**63) - 1, 2**64])
+def test_bookmark_ids_out_of_range_are_unknown_bookmarks(service: RefineService, ref: int) -> None:
+    """``delete`` with id 10^30 and ``rename`` with 2^63 used to be ``internal: OverflowError``."""
+    for request in ({"op": "bookmark.delete", "bookmark": ref}, {"op": "bookmark.rename", "bookmark": ref,
+                                                                  "name": "x"}):
+        reply = json.loads(service.handle_bytes(json.dumps(request).encode()))
+        assert reply["error"]["code"] == "unknown_bookmark", reply
+
+
+@pytest.mark.parametrize("request_", [
+    {"op": "embed", "face": [True] * 52},
+    {"op": "embed", "face": [0.2] * 51 + [False]},
+    {"op": "bookmark.add", "weights": [True] * 52},
+])
+def test_booleans_are_not_numbers(service: RefineService, request_: dict) -> None:
+    reply = service.handle(request_)
+    assert reply["error"]["code"] == "bad_face" and "number" in reply["error"]["message"], reply
+
+
+def test_a_boolean_point_is_refused(service: RefineService, expressive: np.ndarray) -> None:
+    sid = service.handle({"op": "embed", "face": expressive[0].tolist(), "map": False})["embedding"]
+    reply = service.handle({"op": "decode", "embedding": sid, "point": [True, False]})
+    assert reply["error"]["code"] == "bad_argument"
+
+
+def test_a_request_over_the_socket_limit_still_gets_too_large(server: Server) -> None:
+    """Requests over 16 MiB used to get no reply at all: libzmq dropped the connection and the client timed out."""
+    ctx = zmq.Context.instance()
+    with ctx.socket(zmq.REQ) as sock:
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(server.endpoint)
+        sock.send(b" " * (17 << 20))
+        assert sock.poll(30000), "no reply to a 17 MiB request"
+        assert json.loads(sock.recv())["error"]["code"] == "too_large"
