@@ -14,6 +14,7 @@ numpy only: drivers use this module too, and drivers never import the projector.
 from __future__ import annotations
 
 import csv
+import itertools
 import logging
 import math
 import re
@@ -25,6 +26,7 @@ from typing import Literal, TextIO
 import numpy as np
 
 from onmodel.errors import InputFormatError
+from onmodel.files import open_regular
 from onmodel.schema import ARKIT_NAMES, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -40,6 +42,11 @@ _FORMAT_NAMES: dict[str, tuple[str, ...]] = {
     "livelink": tuple(LIVELINK_NAMES[n] for n in ARKIT_NAMES),
     "arkit": ARKIT_NAMES,
 }
+#: Takes larger than this are refused before reading (over 3 hours of Live Link Face at 60 fps).
+MAX_TAKE_BYTES = 512 << 20
+#: No row of a take is near this long (a Live Link Face row is about 700 characters); a longer line is refused
+#: before the CSV parser splits it into millions of cells.
+MAX_LINE_CHARS = 1 << 16
 _TIMECODE_RE = re.compile(r"^(\d+):(\d{2}):(\d{2})[:;.](\d+)(?:\.(\d+))?$")
 
 
@@ -80,15 +87,14 @@ class Take:
 def read_take(path: str | Path) -> Take:
     """Read one take, sniffing its format from the header. InputFormatError on anything malformed."""
     path = Path(path)
+    if not path.exists():
+        raise InputFormatError("no such file", path=path)
+    fd = open_regular(path, lambda problem: InputFormatError(problem, path=path), MAX_TAKE_BYTES)
     try:
-        with path.open(newline="", encoding="utf-8-sig") as fh:
-            rows = list(_numbered_rows(fh))
-    except FileNotFoundError as err:
-        raise InputFormatError("no such file", path=path) from err
+        with open(fd, newline="", encoding="utf-8-sig") as fh:
+            rows = list(_numbered_rows(fh, path))
     except UnicodeDecodeError as err:
         raise InputFormatError(f"not UTF-8 text (byte {err.start})", path=path) from err
-    except csv.Error as err:
-        raise InputFormatError(f"malformed CSV: {err}", path=path) from err
     except OSError as err:
         raise InputFormatError(f"cannot read: {err.strerror}", path=path) from err
     if not rows:
@@ -171,10 +177,28 @@ def write_take(path: str | Path, take: Take, weights: np.ndarray | None = None) 
         writer.writerows(zip(*columns, strict=True))
 
 
-def _numbered_rows(fh: TextIO) -> Iterator[tuple[int, list[str]]]:
+def _bounded_lines(fh: TextIO, path: Path) -> Iterator[str]:
+    """The lines of ``fh``, refusing one longer than MAX_LINE_CHARS before it is held whole."""
+    for number in itertools.count(1):
+        line = fh.readline(MAX_LINE_CHARS + 1)
+        if not line:
+            return
+        if len(line) > MAX_LINE_CHARS:
+            raise InputFormatError(f"line longer than {MAX_LINE_CHARS} characters: not a take", path=path,
+                                   line=number)
+        yield line
+
+
+def _numbered_rows(fh: TextIO, path: Path) -> Iterator[tuple[int, list[str]]]:
     """(line number, row) for each non-blank row; line numbers are 1-based physical lines where the row ends."""
-    reader = csv.reader(fh)
-    for row in reader:
+    reader = csv.reader(_bounded_lines(fh, path))
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as err:  # e.g. a field over the parser's limit: say where
+            raise InputFormatError(f"malformed CSV: {err}", path=path, line=reader.line_num) from err
         if row and any(cell.strip() for cell in row):
             yield reader.line_num, row
 
@@ -209,13 +233,20 @@ def _find_time_column(header: Sequence[str], fmt: TakeFormat) -> str | None:
 
 def _parse_numbers(cells: list[list[str]], names: tuple[str, ...], data: list[tuple[int, list[str]]],
                    path: Path) -> np.ndarray:
-    """(n_frames, 52) float64 from text; the first bad cell is reported by line and column name."""
+    """(n_frames, 52) float64 from text; the first bad cell is reported by line and column name.
+
+    Numbers are CSV numbers: Python's ``0_5`` (which float() reads as 5.0) is not one.
+    """
     try:
+        if any("_" in cell for row in cells for cell in row):
+            raise ValueError("an underscore in a number")
         values = np.array(cells, dtype=np.float64)
     except ValueError:
         for (line, _), row in zip(data, cells, strict=True):
             for name, cell in zip(names, row, strict=True):
                 try:
+                    if "_" in cell:
+                        raise ValueError(cell)
                     float(cell)
                 except ValueError:
                     raise InputFormatError(f"not a number: {cell!r}", path=path, line=line, field=name) from None

@@ -228,3 +228,49 @@ def test_blank_lines_are_skipped_and_line_numbers_stay_physical(tmp_path, rows):
     with pytest.raises(InputFormatError) as info:
         read_take(_write(tmp_path, text))
     assert info.value.line == 6
+
+
+def test_python_numeric_underscores_are_not_numbers(tmp_path, rows):
+    """float('0_5') is 5.0 to Python; in a CSV it is a typo, never five."""
+    cells = [ln.split(",") for ln in _lines(rows)]
+    cells[2][cells[0].index("mouthClose")] = "0_5"
+    path = _write(tmp_path, "\n".join(",".join(c) for c in cells))
+    with pytest.raises(InputFormatError, match="not a number: '0_5'") as info:
+        read_take(path)
+    assert info.value.line == 3 and info.value.field == "mouthClose"
+
+
+def test_a_field_over_the_csv_limit_names_file_and_line(tmp_path, rows):
+    lines = _lines(rows)
+    lines[3] = '"' + "x" * 200_000 + '"' + lines[3][lines[3].index(","):]
+    path = _write(tmp_path, "\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError) as info:
+        read_take(path)
+    assert info.value.path == path and info.value.line == 4, str(info.value)
+
+
+def test_a_huge_line_is_refused_with_bounded_memory(tmp_path):
+    """A 300 MB single CSV line used to peak at 5.8 GB: the parser split it into cells before anything checked it."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "one_line.csv"
+    with path.open("w") as fh:
+        for _ in range(100):
+            fh.write("0," * 500_000)  # 100 MB, one line, 50 million cells
+    code = ("import resource, sys\nfrom onmodel.takes import read_take\nfrom onmodel.errors import InputFormatError\n"
+            "try:\n    read_take(sys.argv[1])\nexcept InputFormatError as err:\n    print(err)\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
+    message, peak_mib = out.stdout.splitlines()
+    assert f"{path}:1: line longer than" in message, out.stdout + out.stderr
+    assert int(peak_mib) < 200, f"peak RSS {peak_mib} MiB reading a 100 MB line"
+
+
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    import os
+
+    fifo = tmp_path / "take.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(InputFormatError, match="not a regular file"):
+        read_take(fifo)
