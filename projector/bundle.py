@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -23,6 +24,7 @@ import numpy as np
 
 from onmodel import __version__
 from onmodel.errors import BundleError
+from onmodel.files import open_regular, read_regular
 from onmodel.schema import ARKIT_NAMES, INDEX
 
 FORMAT = "onmodel-manifold"
@@ -32,6 +34,12 @@ MANIFEST_FILE = "manifest.json"
 WEIGHTS_FILE = "weights.npz"
 #: The committed default model, loaded when no model is named.
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models" / "default"
+
+#: Bundles are small (the default is 20 kB): larger files are refused before they are read.
+MAX_MANIFEST_BYTES = 16 << 20
+MAX_WEIGHTS_BYTES = 256 << 20
+#: Room for a .npy member's magic and header besides its data.
+_NPY_HEADER_MAX = 4096
 
 #: Activations the run time implements: ReLU (or identity) hidden layers, a sigmoid output keeping weights in (0, 1).
 HIDDEN_ACTIVATIONS = frozenset({"relu", "linear"})
@@ -107,32 +115,83 @@ def save_bundle(path: str | Path, regions: Sequence[RegionSpec], weights: Mappin
 
 
 def load_bundle(path: str | Path) -> tuple[dict[str, Any], Weights]:
-    """Read and check a bundle: (manifest, {region: [(W (in, out) float32, b (out,) float32), ...]})."""
+    """Read and check a bundle: (manifest, {region: [(W (in, out) float32, b (out,) float32), ...]}).
+
+    Both files must be regular files within :data:`MAX_MANIFEST_BYTES` / :data:`MAX_WEIGHTS_BYTES` (a FIFO or a
+    link to ``/dev/zero`` is refused before it is read), and every archive member is checked against the manifest
+    by name, size and array header before its data is read.
+    """
     path = Path(path)
     manifest_path = path / MANIFEST_FILE
     if not path.is_dir():
         raise BundleError(f"{path}: no such model directory")
+    if not manifest_path.exists():
+        raise BundleError(f"{manifest_path}: missing (not a model bundle)")
+    raw = read_regular(manifest_path, lambda problem: BundleError(f"{manifest_path}: {problem}"),
+                       MAX_MANIFEST_BYTES)
     try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise BundleError(f"{manifest_path}: missing (not a model bundle)") from err
+        manifest = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise BundleError(f"{manifest_path}: not valid JSON: {err}") from err
+    except RecursionError:
+        raise BundleError(f"{manifest_path}: nested too deeply to be a manifest") from None
     _check_manifest(manifest, manifest_path)
     weights_path = path / manifest["weights_file"]
-    try:
-        digest = _sha256(weights_path)
-    except FileNotFoundError as err:
-        raise BundleError(f"{weights_path}: missing (named by {MANIFEST_FILE})") from err
-    if digest != manifest["weights_sha256"]:
-        raise BundleError(f"{weights_path}: sha256 {digest[:12]}... does not match the manifest's "
-                          f"{str(manifest['weights_sha256'])[:12]}... (corrupt or replaced)")
-    try:
-        with np.load(weights_path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as err:
-        raise BundleError(f"{weights_path}: cannot read as a numpy archive without pickle: {err}") from err
+    if not weights_path.exists():
+        raise BundleError(f"{weights_path}: missing (named by {MANIFEST_FILE})")
+    fd = open_regular(weights_path, lambda problem: BundleError(f"{weights_path}: {problem}"), MAX_WEIGHTS_BYTES)
+    with os.fdopen(fd, "rb") as fh:
+        digest = _sha256_of(fh)
+        if digest != manifest["weights_sha256"]:
+            raise BundleError(f"{weights_path}: sha256 {digest[:12]}... does not match the manifest's "
+                              f"{str(manifest['weights_sha256'])[:12]}... (corrupt or replaced)")
+        fh.seek(0)
+        arrays = _read_members(fh, _expected_shapes(manifest), weights_path)
     return manifest, _check_weights(manifest, arrays, weights_path)
+
+
+def _read_members(fh: Any, expected: Mapping[str, tuple[int, ...]], where: Path) -> dict[str, np.ndarray]:
+    """The archive's arrays, each checked before its data is read: a ``.npy`` member the manifest names, whose
+    header's size fits the manifest's shape (as float64 at most), and which needs no pickle."""
+    try:
+        with zipfile.ZipFile(fh) as zf:
+            members = {}
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    raise BundleError(f"{where}: member {info.filename!r} is not a .npy array")
+                members[info.filename[:-4]] = info
+            unexpected = sorted(set(members) - set(expected))
+            if unexpected:
+                raise BundleError(f"{where}: arrays the manifest does not describe: {', '.join(unexpected[:5])}")
+            arrays = {}
+            for key, info in members.items():
+                limit = 8 * math.prod(expected[key]) + _NPY_HEADER_MAX
+                if info.file_size > limit:
+                    raise BundleError(f"{where}: {key} is {info.file_size} bytes, more than its manifest shape "
+                                      f"{expected[key]} can hold")
+                with zf.open(info) as member:
+                    arrays[key] = _read_npy(member, key, limit, where)
+            return arrays
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        if isinstance(err, BundleError):
+            raise
+        raise BundleError(f"{where}: cannot read as a numpy archive without pickle: {err}") from err
+
+
+def _read_npy(member: Any, key: str, limit: int, where: Path) -> np.ndarray:
+    """One ``.npy`` member: its header read and checked first (dtype, size), then exactly its data."""
+    fmt = np.lib.format
+    version = fmt.read_magic(member)
+    shape, fortran, dtype = (fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0)(member)
+    if dtype.hasobject:
+        raise BundleError(f"{where}: {key} holds Python objects: cannot read as a numpy archive without pickle")
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > limit:
+        raise BundleError(f"{where}: {key} has shape {shape}, more than its manifest shape can hold")
+    data = member.read(nbytes)
+    if len(data) != nbytes:
+        raise BundleError(f"{where}: {key} is truncated ({len(data)} of {nbytes} bytes)")
+    return np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def region_specs(manifest: Mapping[str, Any]) -> list[RegionSpec]:
@@ -221,39 +280,51 @@ def _int(value: Any, fail: Any, who: str) -> int:
     return value
 
 
+def _expected_shapes(manifest: Mapping[str, Any]) -> dict[str, tuple[int, ...]]:
+    """Archive key -> array shape, for every array a checked manifest describes (weights then biases per layer)."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    for r in manifest["regions"]:
+        for i, a in enumerate(r["layers"]):
+            shapes[f"{r['name']}.{i}.weight"] = (a["in"], a["out"])
+            shapes[f"{r['name']}.{i}.bias"] = (a["out"],)
+    return shapes
+
+
 def _check_weights(manifest: Mapping[str, Any], arrays: Mapping[str, np.ndarray], where: Path) -> Weights:
     out: Weights = {}
-    expected: set[str] = set()
-    for r in manifest["regions"]:
-        layers = []
-        for i, a in enumerate(r["layers"]):
-            pair = []
-            for kind, shape in (("weight", (a["in"], a["out"])), ("bias", (a["out"],))):
-                key = f"{r['name']}.{i}.{kind}"
-                expected.add(key)
-                if key not in arrays:
-                    raise BundleError(f"{where}: missing array {key!r}")
-                arr = arrays[key]
-                if arr.shape != shape:
-                    raise BundleError(f"{where}: {key} has shape {arr.shape}, the manifest says {shape}")
-                if not np.issubdtype(arr.dtype, np.floating):
-                    raise BundleError(f"{where}: {key} has dtype {arr.dtype}, expected float32")
-                if not np.all(np.isfinite(arr)):
-                    raise BundleError(f"{where}: {key} has non-finite values")
-                pair.append(np.ascontiguousarray(arr, dtype=np.float32))
-            layers.append((pair[0], pair[1]))
-        out[r["name"]] = layers
-    unexpected = sorted(set(arrays) - expected)
+    expected = _expected_shapes(manifest)
+    for key, shape in expected.items():
+        if key not in arrays:
+            raise BundleError(f"{where}: missing array {key!r}")
+        arr = arrays[key]
+        if arr.shape != shape:
+            raise BundleError(f"{where}: {key} has shape {arr.shape}, the manifest says {shape}")
+        if not np.issubdtype(arr.dtype, np.floating):
+            raise BundleError(f"{where}: {key} has dtype {arr.dtype}, expected float32")
+        if not np.all(np.isfinite(arr)):
+            raise BundleError(f"{where}: {key} has non-finite values")
+    unexpected = sorted(set(arrays) - set(expected))
     if unexpected:
         raise BundleError(f"{where}: arrays the manifest does not describe: {', '.join(unexpected[:5])}")
+    for r in manifest["regions"]:
+        out[r["name"]] = [(_float32(arrays[f"{r['name']}.{i}.weight"]), _float32(arrays[f"{r['name']}.{i}.bias"]))
+                          for i in range(len(r["layers"]))]
     return out
 
 
+def _float32(arr: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
     with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
+        return _sha256_of(fh)
+
+
+def _sha256_of(fh: Any) -> str:
+    h = hashlib.sha256()
+    for chunk in iter(lambda: fh.read(1 << 20), b""):
+        h.update(chunk)
     return h.hexdigest()
 
 

@@ -155,3 +155,70 @@ def test_bundle_files_are_readable_by_others(bundle_dir):
     # Written through temporary files (mkstemp makes 0600): a model is meant to be shared and committed.
     for name in (MANIFEST_FILE, WEIGHTS_FILE):
         assert (bundle_dir / name).stat().st_mode & 0o644 == 0o644
+
+
+def _resign(path):
+    import hashlib
+    _edit_manifest(path, weights_sha256=hashlib.sha256((path / WEIGHTS_FILE).read_bytes()).hexdigest())
+
+
+def test_a_huge_member_is_refused_before_it_is_read(bundle_dir):
+    """A 1 MB bundle holding a 1 GiB member (zeros compress well) used to peak at 1 GiB before it was rejected."""
+    import subprocess
+    import sys
+    import zipfile
+
+    with zipfile.ZipFile(bundle_dir / WEIGHTS_FILE, "a", compression=zipfile.ZIP_DEFLATED) as zf:
+        with zf.open("extra.npy", "w", force_zip64=True) as member:
+            header = np.lib.format.header_data_from_array_1_0(np.zeros(0, np.float32))
+            header["shape"] = (1 << 28,)
+            np.lib.format.write_array_header_1_0(member, header)
+            chunk = bytes(1 << 24)
+            for _ in range(64):
+                member.write(chunk)
+    _resign(bundle_dir)
+    assert (bundle_dir / WEIGHTS_FILE).stat().st_size < 4 << 20
+    code = ("import resource, sys\nfrom onmodel.projector.bundle import load_bundle\n"
+            "from onmodel.errors import BundleError\ntry:\n    load_bundle(sys.argv[1])\n"
+            "except BundleError as err:\n    print(err)\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(bundle_dir)], capture_output=True, text=True, timeout=300)
+    message, peak_mib = out.stdout.splitlines()
+    assert "does not describe: extra" in message, out.stdout + out.stderr
+    assert int(peak_mib) < 200, f"peak RSS {peak_mib} MiB"
+
+
+def test_a_member_larger_than_its_manifest_shape_is_refused_unread(bundle_dir):
+    import zipfile
+
+    with np.load(bundle_dir / WEIGHTS_FILE) as npz:
+        data = {k: npz[k] for k in npz.files}
+    data["top.0.bias"] = np.zeros(1 << 20, np.float32)
+    np.savez(bundle_dir / WEIGHTS_FILE, **data)
+    _resign(bundle_dir)
+    with pytest.raises(BundleError, match="top.0.bias is .* bytes, more than its manifest shape"):
+        load_bundle(bundle_dir)
+    with zipfile.ZipFile(bundle_dir / WEIGHTS_FILE, "w") as zf:
+        zf.writestr("top.0.weight", b"not an array")
+    _resign(bundle_dir)
+    with pytest.raises(BundleError, match="member 'top.0.weight' is not a .npy array"):
+        load_bundle(bundle_dir)
+
+
+def test_a_deeply_nested_manifest_is_a_bundle_error(bundle_dir):
+    (bundle_dir / MANIFEST_FILE).write_text('{"corpus": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(BundleError, match="nested too deeply"):
+        load_bundle(bundle_dir)
+
+
+def test_only_regular_files_are_read(bundle_dir):
+    import os
+
+    (bundle_dir / WEIGHTS_FILE).unlink()
+    (bundle_dir / WEIGHTS_FILE).symlink_to("/dev/zero")
+    with pytest.raises(BundleError, match="weights.npz: not a regular file"):
+        load_bundle(bundle_dir)
+    (bundle_dir / MANIFEST_FILE).unlink()
+    os.mkfifo(bundle_dir / MANIFEST_FILE)
+    with pytest.raises(BundleError, match="manifest.json: not a regular file"):
+        load_bundle(bundle_dir)
