@@ -12,6 +12,7 @@ import numpy as np
 
 from onmodel.daemon.config import FilterConfig, SmoothingConfig, validate_filter, validate_smoothing
 from onmodel.daemon.smoothing import OneEuroFilter
+from onmodel.errors import BundleError
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import MAX_REGIONS, Mode
 
@@ -74,8 +75,10 @@ class FrameFilter:
             self._euro = self._make_euro()
 
     def swap_model(self, manifold: Manifold) -> None:
+        """Serve ``manifold`` from the next frame on; BundleError if the wire cannot carry its regions."""
         if len(manifold.regions) > MAX_REGIONS:
-            raise ValueError(f"model has {len(manifold.regions)} regions; the wire carries at most {MAX_REGIONS}")
+            raise BundleError(f"model {manifold.version} has {len(manifold.regions)} regions; the wire carries at "
+                              f"most {MAX_REGIONS}")
         self.manifold = manifold
 
     def state(self) -> dict[str, object]:

@@ -23,8 +23,9 @@ from onmodel.daemon.client import FrameSubscriber
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
 from onmodel.errors import ConfigError
+from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.projector.manifold import Manifold
-from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
+from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS, INDEX, mask_of
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
 
@@ -551,3 +552,21 @@ def test_a_known_source_is_never_displaced_by_unknown_ones(bundle: Path) -> None
     # none of the known source's frames was dropped for a slot (a seq gap): any it lost, it lost in transport
     assert legit_stats["lost"] <= 0.02 * legit_stats["frames_in"], legit_stats
     assert len(stats["sources"]) <= 8
+
+
+def test_a_model_with_more_regions_than_the_wire_carries_is_a_clear_error(tmp_path: Path) -> None:
+    """A five-region bundle given to ``onmodel daemon --model`` used to end in a ValueError traceback."""
+    rng = np.random.default_rng(0)
+    names = [n for n in ARKIT_NAMES if n not in DEFAULT_REGIONS["gaze"]]
+    specs, weights = [], {}
+    for k, channels in enumerate(np.array_split(np.array(names), 5)):
+        spec = RegionSpec(name=f"r{k}", channels=tuple(channels.tolist()), hidden=(4, 2, 4))
+        sizes = (len(channels), 4, 2, 4, len(channels))
+        specs.append(spec)
+        weights[spec.name] = [(rng.normal(0, 0.5, (a, b)), np.zeros(b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    model = save_bundle(tmp_path / "five", specs, weights, passthrough=DEFAULT_REGIONS["gaze"], corpus=[],
+                        training={}, metrics={})
+    d = Daemon(model)
+    out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
+    assert out.returncode == 2 and "has 5 regions; the wire carries at most 4" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
