@@ -72,6 +72,36 @@ class RateLimitedLog:
             self._held[reason] = self._held.get(reason, 0) + 1
 
 
+#: A reload that has not finished by then is abandoned (the old model keeps serving) and its request answered.
+RELOAD_TIMEOUT_S = 30.0
+
+
+class Reload:
+    """One model load in a background thread, with a deadline. The result is the Manifold or the error."""
+
+    def __init__(self, path: str | None, timeout_s: float = RELOAD_TIMEOUT_S) -> None:
+        self.path = path
+        self._deadline = time.monotonic() + timeout_s
+        self._outcome: list[Manifold | Exception] = []  # filled by the thread; a late one lands here, unread
+        self._thread = threading.Thread(target=self._load, name="onmodel-reload", daemon=True)
+        self._thread.start()
+
+    def _load(self) -> None:
+        try:
+            self._outcome.append(Manifold.load(self.path))
+        except Exception as err:  # reported to the requester, the old model keeps serving
+            self._outcome.append(err)
+
+    def settled(self) -> bool:
+        """Finished, or past its deadline."""
+        return bool(self._outcome) or time.monotonic() > self._deadline
+
+    def result(self) -> Manifold | Exception:
+        if self._outcome:
+            return self._outcome[0]
+        return TimeoutError(f"loading {self.path} took more than {RELOAD_TIMEOUT_S:g} s (abandoned)")
+
+
 class DaemonService:
     """The projection daemon. ``open()`` binds, ``run()`` serves until :attr:`stop` is set, ``close()`` cleans up."""
 
@@ -96,8 +126,7 @@ class DaemonService:
         self._seq = 0
         self._started_ns = time.time_ns()
         self._drop_log = RateLimitedLog()
-        self._loading: threading.Thread | None = None
-        self._loaded: Manifold | Exception | None = None
+        self._loading: Reload | None = None
         self._reply_pending = False
         self._stream = config.stream
 
@@ -181,7 +210,7 @@ class DaemonService:
                     self.request_reload(None)
                 else:
                     log.warning("reload requested while one is in progress: ignored")
-            if self._loading is not None and not self._loading.is_alive():
+            if self._loading is not None and self._loading.settled():
                 self._finish_reload()
             events = dict(self._poller.poll(int(self._poll_timeout_ms())))
             now = time.time_ns()
@@ -316,21 +345,12 @@ class DaemonService:
         if self._loading is not None:
             raise ValueError("a reload is already in progress")
         path = model if model is not None else self.config.model
-
-        def load() -> None:
-            try:
-                self._loaded = Manifold.load(path)
-            except Exception as err:  # reported to the requester, the old model keeps serving
-                self._loaded = err
-
-        self._loaded = None
-        self._loading = threading.Thread(target=load, name="onmodel-reload", daemon=True)
-        self._loading.start()
+        self._loading = Reload(path)
         log.info("reloading model from %s", path or "the bundled default")
 
     def _finish_reload(self) -> None:
-        self._loading = None
-        loaded, self._loaded = self._loaded, None
+        assert self._loading is not None
+        loaded, self._loading = self._loading.result(), None
         old = self.filter.manifold.version
         if isinstance(loaded, Manifold):
             try:

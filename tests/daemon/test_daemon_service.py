@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -570,3 +571,26 @@ def test_a_model_with_more_regions_than_the_wire_carries_is_a_clear_error(tmp_pa
     out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
     assert out.returncode == 2 and "has 5 regions; the wire carries at most 4" in out.stderr, out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_reload_of_a_fifo_or_dev_zero_fails_fast_and_the_old_model_keeps_serving(bundle: Path, tmp_path: Path) -> None:
+    """A manifest.json that is a FIFO, or weights linked to /dev/zero, used to block the control channel for ever."""
+    fifo_dir, zero_dir = tmp_path / "fifo", tmp_path / "zero"
+    fifo_dir.mkdir()
+    os.mkfifo(fifo_dir / "manifest.json")
+    shutil.copytree(bundle, zero_dir)
+    (zero_dir / "weights.npz").unlink()
+    (zero_dir / "weights.npz").symlink_to("/dev/zero")
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        before = d.ctl("ping")["model"]
+        pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
+        try:
+            for bad in (fifo_dir, zero_dir):
+                t0 = time.monotonic()
+                reply = d.ctl("reload", model=str(bad))
+                assert not reply["ok"] and "not a regular file" in reply["error"] and reply["model"] == before
+                assert time.monotonic() - t0 < 5.0
+            assert d.ctl("ping")["model"] == before
+            assert len(_frames(sub, 5)) == 5  # still serving
+        finally:
+            pub.stop()
