@@ -63,6 +63,9 @@ def check_binds(config: EndpointsConfig) -> bool:
     """SecurityError unless every bind is local or remote binds are allowed *and* keyed. True when CURVE is needed."""
     remote = [ep for role in _PORTS for ep in resolved(config, role) if not is_local(ep)]
     if not remote:
+        if config.curve_secret_key or config.curve_clients_dir:
+            log.warning("CURVE keys given, but every bind is local (ipc or loopback): the keys are not used and "
+                        "local clients connect without them. CURVE protects non-loopback binds (--allow-remote).")
         return False
     if not config.allow_remote:
         raise SecurityError(

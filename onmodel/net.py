@@ -18,17 +18,29 @@ from onmodel.errors import ConfigError
 
 
 def is_local(endpoint: str) -> bool:
-    """True for ipc/inproc endpoints and tcp endpoints on a loopback address."""
+    """True for ipc paths, inproc endpoints and tcp endpoints on a loopback address.
+
+    An abstract ipc socket (``ipc://@name``) is not local in this sense: it has no file, so no permissions, and
+    any process on the machine may connect to it.
+    """
     scheme, sep, rest = endpoint.partition("://")
     if not sep:
         raise ConfigError(f"endpoint {endpoint!r} lacks a transport (e.g. 'tcp://127.0.0.1:5560' or 'ipc:///path')")
-    if scheme in ("ipc", "inproc"):
+    if scheme == "ipc":
+        return not rest.startswith("@")
+    if scheme == "inproc":
         return True
     if scheme != "tcp":
         return False  # udp, pgm, ws...: network transports
     host = rest.rsplit(":", 1)[0].strip("[]")
     if ";" in host:  # "source;destination" syntax: judge the address bound to
         host = host.split(";")[-1]
+    return is_loopback_host(host)
+
+
+def is_loopback_host(host: str) -> bool:
+    """True when ``host`` (a name or address) means this machine's loopback interface only."""
+    host = host.strip("[]")
     if host == "localhost":
         return True
     try:

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
+
+from onmodel.errors import SecurityError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: The bundled real corpus (Live Link Face range-of-motion takes; MIT, see its LICENSE and SOURCE.md).
@@ -16,11 +19,31 @@ def bundled_takes() -> list[Path]:
 
 
 def runtime_dir() -> Path:
-    """``$XDG_RUNTIME_DIR/onmodel`` (created, mode 0700), falling back to ``/tmp/onmodel-$UID``."""
+    """``$XDG_RUNTIME_DIR/onmodel`` (created, mode 0700), falling back to ``/tmp/onmodel-$UID``.
+
+    The sockets in it are authenticated by its permissions alone, so, as OpenSSH and tmux do for theirs, a directory
+    that is not ours, is a symlink, or is group- or world-writable is refused (SecurityError): someone else made it
+    and could read, replace or intercept every socket put there.
+    """
     base = os.environ.get("XDG_RUNTIME_DIR")
     path = Path(base) / "onmodel" if base else Path(f"/tmp/onmodel-{os.getuid()}")
     path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_private_dir(path)
     return path
+
+
+def check_private_dir(path: Path) -> None:
+    """SecurityError unless ``path`` is a real directory owned by this user and writable by nobody else."""
+    st = path.lstat()
+    if not stat.S_ISDIR(st.st_mode):
+        raise SecurityError(f"{path}: runtime directory is not a directory (a symlink?): refusing to put sockets "
+                            "there; remove it and run again")
+    if st.st_uid != os.getuid():
+        raise SecurityError(f"{path}: runtime directory belongs to uid {st.st_uid}, not to you ({os.getuid()}): "
+                            "refusing to put sockets there; remove it or set XDG_RUNTIME_DIR")
+    if st.st_mode & 0o022:
+        raise SecurityError(f"{path}: runtime directory is writable by group or others (mode "
+                            f"{stat.S_IMODE(st.st_mode):o}): refusing to put sockets there; chmod 700 it")
 
 
 def local_endpoint(name: str) -> str:

@@ -23,7 +23,7 @@ def test_local(ep: str) -> None:
 
 @pytest.mark.parametrize("ep", ["tcp://0.0.0.0:5560", "tcp://*:5560", "tcp://192.168.1.4:5560", "tcp://[::]:1",
                                 "tcp://eth0:5560", "udp://127.0.0.1:5560", "ws://127.0.0.1:5560",
-                                "tcp://127.0.0.1;10.0.0.1:5560"])
+                                "tcp://127.0.0.1;10.0.0.1:5560", "ipc://@onmodel-input"])
 def test_not_local(ep: str) -> None:
     assert not is_local(ep)
 
@@ -63,3 +63,17 @@ def test_bind_all_names_the_failing_endpoint_and_never_steals_a_live_ipc_socket(
         a.close(0)
         b.close(0)
         ctx.term()
+
+
+def test_curve_keys_with_only_local_binds_are_said_to_be_unused(tmp_path: Path,
+                                                                caplog: pytest.LogCaptureFixture) -> None:
+    keys = {"curve_secret_key": str(tmp_path / "s.key_secret"), "curve_clients_dir": str(tmp_path)}
+    with caplog.at_level("WARNING", logger="onmodel.daemon.endpoints"):
+        assert check_binds(EndpointsConfig(output=["tcp://127.0.0.1:5561"], **keys)) is False
+    assert "CURVE keys given, but every bind is local" in caplog.text
+
+
+def test_an_abstract_ipc_socket_is_refused_as_remote() -> None:
+    """``ipc://@name`` has no file and so no permissions: any local user could connect."""
+    with pytest.raises(SecurityError, match="refusing to bind ipc://@onmodel"):
+        check_binds(EndpointsConfig(control=["ipc://@onmodel"]))
