@@ -45,7 +45,8 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                        "here"), ("control", "JSON requests (onmodel ctl)")):
         g.add_argument(f"--{role}", action="append", metavar="ENDPOINT", help=what)
     g.add_argument("--allow-remote", action="store_true", default=None,
-                   help="allow non-loopback binds; needs CURVE keys, plaintext remote binds are refused")
+                   help="allow non-loopback binds (they need CURVE keys: plaintext remote binds are refused) and "
+                        "non-loopback OSC targets (plaintext UDP)")
     g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
     g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in")
     g = p.add_argument_group("filtering")
@@ -93,7 +94,7 @@ def host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ConfigError(f"OSC target {text!r}: expected HOST:PORT, e.g. 127.0.0.1:39539")
-    return host, int(port)
+    return host.strip("[]"), int(port)  # [::1]:39539 names an IPv6 host
 
 
 def config_from_args(args: argparse.Namespace) -> Any:

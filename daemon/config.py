@@ -49,8 +49,9 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, SecurityError
 from onmodel.files import read_toml
+from onmodel.net import is_loopback_host
 from onmodel.schema import INDEX
 
 FilterMode = Literal["off", "project", "blend", "pinned"]
@@ -73,6 +74,7 @@ class EndpointsConfig:
     output: list[str] = field(default_factory=list)
     control: list[str] = field(default_factory=list)
     #: Binding a non-loopback address needs this flag *and* CURVE keys; plaintext remote binds are refused.
+    #: Sending OSC to a non-loopback target needs this flag too (OSC has no encryption).
     allow_remote: bool = False
     #: A ZeroMQ certificate file holding the server's secret key (``zmq.auth.create_certificates``).
     curve_secret_key: str | None = None
@@ -203,6 +205,10 @@ class DaemonConfig:
             if not isinstance(t.host, str) or not t.host:
                 raise ConfigError(f"osc[{i}].host must be a host name or address, got {t.host!r}")
             _check_int(f"osc[{i}].port ({t.host})", t.port, 1, 65535)
+            if not self.endpoints.allow_remote and not is_loopback_host(t.host):
+                raise SecurityError(f"refusing OSC target {t.host}:{t.port}: not a loopback address. OSC is plaintext "
+                                    "UDP: every face would cross the network readable by anyone on it. Send to "
+                                    "127.0.0.1, or pass --allow-remote (endpoints.allow_remote = true) to mean it.")
             for flag in ("vmc", "face"):
                 if not isinstance(getattr(t, flag), bool):
                     raise ConfigError(f"osc[{i}].{flag} must be true or false")

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import logging
 import socket
+from typing import Any
 
 import numpy as np
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.daemon.config import OscTarget
+from onmodel.net import is_loopback_host
 from onmodel.schema import ARKIT_NAMES, N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -90,15 +92,24 @@ class FaceEncoder:
 
 
 class OscSender:
-    """Sends each corrected face to every target over one non-blocking UDP socket. Never raises on send."""
+    """Sends each corrected face to every target over non-blocking UDP sockets. Never raises on send.
+
+    One socket per address family the targets use. A socket whose targets are all loopback is bound to the loopback
+    address (127.0.0.1 or ::1), never to every interface, so nothing off the machine can reach it. A target whose
+    host does not resolve counts an error on each send.
+    """
 
     def __init__(self, targets: list[OscTarget], n_regions: int) -> None:
-        self.targets = [(t, (t.host, t.port)) for t in targets]
+        self.targets = [(t, _resolve(t)) for t in targets]
         self._vmc = VmcEncoder() if any(t.vmc for t in targets) else None
         self._face = FaceEncoder(n_regions) if any(t.face for t in targets) else None
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if targets else None
-        if self._sock is not None:
-            self._sock.setblocking(False)
+        self._socks: dict[int, socket.socket] = {}
+        for family in {addr[0] for _, addr in self.targets if addr is not None}:
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            sock.setblocking(False)
+            if all(is_loopback_host(str(addr[1][0])) for _, addr in self.targets if addr and addr[0] == family):
+                sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0))
+            self._socks[family] = sock
         self.errors = 0
 
     def set_regions(self, n_regions: int) -> None:
@@ -108,7 +119,7 @@ class OscSender:
 
     def send(self, values: np.ndarray, distance_raw: np.ndarray, distance_corrected: np.ndarray) -> int:
         """Send one face; returns the number of datagrams that failed (counted in ``errors``, logged by caller)."""
-        if self._sock is None:
+        if not self.targets:
             return 0
         vmc = self._vmc.encode(values) if self._vmc is not None else b""
         face = self._face.encode(values, distance_raw, distance_corrected) if self._face is not None else b""
@@ -117,14 +128,31 @@ class OscSender:
             for wanted, packet in ((target.vmc, vmc), (target.face, face)):
                 if not wanted:
                     continue
+                if addr is None:
+                    failed += 1
+                    continue
                 try:
-                    self._sock.sendto(packet, addr)
+                    self._socks[addr[0]].sendto(packet, addr[1])
                 except OSError:  # no listener (ICMP refused), full buffer, unresolvable host: a frame lost, not us
                     failed += 1
         self.errors += failed
         return failed
 
+    def bound(self) -> list[tuple[str, int]]:
+        """The local (address, port) of each socket."""
+        return [sock.getsockname()[:2] for sock in self._socks.values()]
+
     def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        for sock in self._socks.values():
+            sock.close()
+        self._socks.clear()
+
+
+def _resolve(target: OscTarget) -> tuple[int, tuple[Any, ...]] | None:
+    """(address family, socket address) of ``target``; None when its host does not resolve."""
+    try:
+        family, _, _, _, sockaddr = socket.getaddrinfo(target.host, target.port, type=socket.SOCK_DGRAM)[0]
+    except (OSError, UnicodeError):
+        log.warning("OSC target %s:%d does not resolve: its packets are counted as errors", target.host, target.port)
+        return None
+    return family, sockaddr

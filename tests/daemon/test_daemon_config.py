@@ -11,7 +11,7 @@ import pytest
 from onmodel.cli import build_parser
 from onmodel.daemon.cli import config_from_args
 from onmodel.daemon.config import DaemonConfig, load_config
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, SecurityError
 
 TOML = """
 model = "/models/alice"
@@ -61,7 +61,8 @@ def test_flags_over_file(tmp_path: Path) -> None:
     path = tmp_path / "d.toml"
     path.write_text(TOML)
     args = build_parser().parse_args(["daemon", "--config", str(path), "--mode", "pinned", "--pin", "jawOpen=0.3",
-                                      "--osc", "10.0.0.5:39539", "--priority", "cam=1", "--no-smooth",
+                                      "--osc", "10.0.0.5:39539", "--allow-remote", "--priority", "cam=1",
+                                      "--no-smooth",
                                       "--input", "ipc:///tmp/x"])
     c = config_from_args(args)
     assert c.filter.mode == "pinned" and c.filter.pins == {"jawOpen": 0.3} and c.filter.alpha == 0.5
@@ -149,3 +150,14 @@ def test_non_finite_flags_are_refused_with_the_field_named(flag: str, value: str
              "--alpha": "alpha", "--stale-timeout": "merge.stale_timeout_s", "--ease": "merge.ease_s"}[flag]
     with pytest.raises(ConfigError, match=re.escape(field)):
         config_from_args(build_parser().parse_args(["daemon", f"{flag}={value}"]))
+
+
+@pytest.mark.parametrize("target", ["10.0.0.5:39539", "0.0.0.0:39539", "192.168.1.20:9000", "[2001:db8::1]:9000"])
+def test_a_non_loopback_osc_target_needs_the_explicit_opt_in(target: str) -> None:
+    """A config test used to accept ``--osc 10.0.0.5``: faces sent in plaintext off the machine without a word."""
+    with pytest.raises(SecurityError, match="refusing OSC target .* not a loopback address.*--allow-remote"):
+        config_from_args(build_parser().parse_args(["daemon", "--osc", target]))
+    c = config_from_args(build_parser().parse_args(["daemon", "--osc", target, "--allow-remote"]))
+    assert c.osc[0].port in (39539, 9000)
+    assert config_from_args(build_parser().parse_args(["daemon", "--osc", "localhost:39539"])).osc[0].host == \
+        "localhost"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import threading
 
 import numpy as np
@@ -53,3 +54,19 @@ def test_send_to_nobody_counts_errors_and_never_raises() -> None:
     sender.set_regions(3)
     sender.send(np.zeros(52, np.float32), np.zeros(3, np.float32), np.zeros(3, np.float32))
     sender.close()
+
+
+def test_a_loopback_target_is_sent_from_a_loopback_socket() -> None:
+    """The sender used to bind UDP on 0.0.0.0 (every interface) even for a loopback target."""
+    got: list[bytes] = []
+    for family, host in ((socket.AF_INET, "127.0.0.1"), (socket.AF_INET6, "::1")):
+        server = socket.socket(family, socket.SOCK_DGRAM)
+        server.bind((host, 0))
+        server.settimeout(5)
+        sender = OscSender([OscTarget(host, server.getsockname()[1], vmc=False)], n_regions=2)
+        assert sender.send(np.zeros(52, np.float32), np.zeros(2, np.float32), np.zeros(2, np.float32)) == 0
+        got.append(server.recvfrom(4096)[1][0])
+        assert [addr for addr, _ in sender.bound()] == [host]
+        sender.close()
+        server.close()
+    assert got == ["127.0.0.1", "::1"]
