@@ -42,11 +42,33 @@ def _check_sparse(arrays: dict[str, np.ndarray], prefix: str, n_vertices: int) -
         raise BundleError(f"{prefix}_deltas hold NaN or Inf")
 
 
+#: What each bundle array must be before its values are looked at: (numpy kinds, number of dimensions).
+_TEXT, _INT, _NUMBER = "US", "iu", "iuf"
+_ARRAY_TYPES = {
+    "format": (_TEXT, 0), "version": (_INT, 0), "source": (_TEXT, 0), "max_error_cm": (_NUMBER, 0),
+    "tolerance_cm": (_NUMBER, 0), "neutral": (_NUMBER, 2), "triangles": (_INT, 2), "part_names": (_TEXT, 1),
+    "part_triangle_ranges": (_INT, 2), "map_channels": (_INT, 1), "map_shapes": (_INT, 1), "landmarks": (_INT, 1),
+    **{f"{p}_{k}": t for p in ("shape", "identity") for k, t in (("names", (_TEXT, 1)), ("offsets", (_INT, 1)),
+                                                                 ("vertices", (_INT, 1)), ("deltas", (_NUMBER, 2)))},
+}
+_KIND_NAMES = {_TEXT: "text", _INT: "integers", _NUMBER: "numbers"}
+
+
+def _check_types(arrays: dict[str, np.ndarray]) -> None:
+    """BundleError naming the first array of the wrong kind or rank (a string neutral, 0-d names, text versions)."""
+    for key, (kinds, ndim) in _ARRAY_TYPES.items():
+        arr = arrays[key]
+        if arr.dtype.kind not in kinds or arr.ndim != ndim:
+            want = f"a single {_KIND_NAMES[kinds][:-1]}" if ndim == 0 else f"a {ndim}-d array of {_KIND_NAMES[kinds]}"
+            raise BundleError(f"{key} must be {want}, got {arr.dtype} with shape {arr.shape}")
+
+
 def validate(arrays: dict[str, np.ndarray]) -> None:
     """Raise :class:`BundleError` unless ``arrays`` is a consistent rig bundle."""
     missing = [k for k in BUNDLE_KEYS if k not in arrays]
     if missing:
         raise BundleError(f"not a rig bundle: missing {', '.join(missing)}")
+    _check_types(arrays)
     if str(arrays["format"]) != FORMAT or int(arrays["version"]) != VERSION:
         raise BundleError(f"unsupported rig bundle {arrays['format']} v{arrays['version']} (expected {FORMAT} "
                           f"v{VERSION})")
@@ -54,8 +76,9 @@ def validate(arrays: dict[str, np.ndarray]) -> None:
     if neutral.ndim != 2 or neutral.shape[1] != 3 or not np.isfinite(neutral).all():
         raise BundleError("neutral must be finite (n_vertices, 3)")
     n = len(neutral)
-    if triangles.ndim != 2 or triangles.shape[1] != 3 or triangles.min() < 0 or triangles.max() >= n:
-        raise BundleError("triangles must be (n_triangles, 3) vertex indices")
+    if (not len(triangles) or triangles.shape[1] != 3 or triangles.min() < 0 or triangles.max() >= n
+            or not np.isfinite(arrays["max_error_cm"])):
+        raise BundleError("triangles must be (n_triangles >= 1, 3) vertex indices, with a finite max_error_cm")
     ranges = arrays["part_triangle_ranges"]
     if ranges.shape != (len(arrays["part_names"]), 2) or (ranges < 0).any() or (ranges > len(triangles)).any():
         raise BundleError("part_triangle_ranges must give one [start, end) triangle range per part")

@@ -158,3 +158,25 @@ def test_pickled_arrays_are_refused(tmp_path: Path) -> None:
     assert zipfile.is_zipfile(path)
     with pytest.raises(BundleError, match="not a readable rig bundle"):
         Rig.load(path)
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [
+    ("triangles", np.zeros((0, 3), np.int32), "triangles must be"),
+    ("version", np.array("1"), "version must be a single integer"),
+    ("max_error_cm", np.array("small"), "max_error_cm must be a single number"),
+    ("part_names", np.array("face"), "part_names must be a 1-d array of text"),
+    ("shape_names", np.array("jaw"), "shape_names must be a 1-d array of text"),
+    ("neutral", np.array([["a", "b", "c"]]), "neutral must be a 2-d array of numbers"),
+])
+def test_rig_info_on_a_malformed_rig_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                       key: str, value: np.ndarray, message: str) -> None:
+    """Each of these used to end ``onmodel rig info`` in a traceback (min of an empty array, int('1'), len of 0-d)."""
+    from onmodel.cli import main
+
+    arrays = _arrays()
+    arrays[key] = value
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    assert main(["rig", "info", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: {message}" in err and "Traceback" not in err
