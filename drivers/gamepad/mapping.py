@@ -34,6 +34,7 @@ from typing import Any
 from onmodel.drivers.common import channel_problem, command_problem
 from onmodel.drivers.gamepad.reports import BUTTON_ALIASES, BUTTONS, DPAD_BUTTONS, GamepadState, canonical_button
 from onmodel.errors import ConfigError
+from onmodel.files import read_toml
 from onmodel.schema import ARKIT_NAMES
 
 __all__ = ["AXIS_SOURCES", "CURVES", "AxisBinding", "ButtonBinding", "GamepadMapping", "load_mapping",
@@ -139,18 +140,9 @@ def load_mapping(path: str | Path | None = None) -> GamepadMapping:
     """Read a mapping file; None reads the packaged default. ConfigError naming file and key when it is bad."""
     if path is None:
         text = resources.files("onmodel.drivers.gamepad").joinpath(DEFAULT_MAPPING).read_text(encoding="utf-8")
-        origin = DEFAULT_MAPPING
-    else:
-        origin = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as err:
-            raise ConfigError(f"{origin}: cannot read gamepad mapping: {err.strerror or err}") from err
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{origin}: not valid TOML: {err}") from err
-    return mapping_from_dict(data, origin=origin)
+        return mapping_from_dict(tomllib.loads(text), origin=DEFAULT_MAPPING)
+    # a user's file: bounded, regular, UTF-8, not nested past the parser's recursion (each a one-line error)
+    return mapping_from_dict(read_toml(path, ConfigError, what="gamepad mapping"), origin=str(path))
 
 
 def mapping_from_dict(data: Mapping[str, Any], *, origin: str = "<mapping>") -> GamepadMapping:

@@ -28,13 +28,13 @@ MIDI channels are 1..16 in the file (as printed on devices) and 0..15 in code (a
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from onmodel.drivers.common import channel_problem, command_problem
 from onmodel.errors import ConfigError
+from onmodel.files import read_toml
 from onmodel.schema import ARKIT_NAMES
 
 #: The mapping shipped with onmodel: a Korg nanoKONTROL2 in its factory CC mode (8 faders, 8 knobs, transport).
@@ -128,14 +128,7 @@ _BUTTON_KEYS = {"cc", "note", "command", "midi_channel"}
 
 def load_mapping(path: str | Path) -> MidiMapping:
     """Read a mapping file; ConfigError naming the file and the entry on anything wrong."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read MIDI mapping: {err.strerror or err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from err
-    return parse_mapping(data, str(path))
+    return parse_mapping(read_toml(path, ConfigError, what="MIDI mapping"), str(path))
 
 
 def parse_mapping(data: dict[str, Any], where: str = "<mapping>") -> MidiMapping:

@@ -564,7 +564,8 @@ def test_a_model_with_more_regions_than_the_wire_carries_is_a_clear_error(tmp_pa
         spec = RegionSpec(name=f"r{k}", channels=tuple(channels.tolist()), hidden=(4, 2, 4))
         sizes = (len(channels), 4, 2, 4, len(channels))
         specs.append(spec)
-        weights[spec.name] = [(rng.normal(0, 0.5, (a, b)), np.zeros(b)) for a, b in zip(sizes[:-1], sizes[1:])]
+        weights[spec.name] = [(rng.normal(0, 0.5, (a, b)), np.zeros(b))
+                              for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
     model = save_bundle(tmp_path / "five", specs, weights, passthrough=DEFAULT_REGIONS["gaze"], corpus=[],
                         training={}, metrics={})
     d = Daemon(model)

@@ -127,5 +127,17 @@ def test_toml_syntax_error_and_missing_file(tmp_path: Path) -> None:
     f.write_text("[axes\n")
     with pytest.raises(ConfigError, match=r"broken\.toml: not valid TOML"):
         load_mapping(f)
-    with pytest.raises(ConfigError, match=r"absent\.toml: cannot read"):
+    with pytest.raises(ConfigError, match=r"absent\.toml: no such gamepad mapping"):
         load_mapping(tmp_path / "absent.toml")
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"[axes]\nleft_x = '\xe9'\n", "not UTF-8 text"),
+    (b"x = " + b"[" * 5000 + b"]" * 5000, "nested too deeply to be a gamepad mapping"),
+])
+def test_non_utf8_and_deeply_nested_mappings_are_config_errors(tmp_path: Path, content: bytes, message: str) -> None:
+    """Each used to be a traceback: UnicodeDecodeError, RecursionError."""
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=message):
+        load_mapping(path)

@@ -105,8 +105,20 @@ def test_unreadable_mapping_is_a_config_error(tmp_path):
     (tmp_path / "broken.toml").write_text("[[fader]\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_mapping(tmp_path / "broken.toml")
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="absent.toml: no such MIDI mapping"):
         load_mapping(tmp_path / "absent.toml")
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"[[fader]]\nname = '\xe9'\n", "not UTF-8 text"),
+    (b"x = " + b"[" * 5000 + b"]" * 5000, "nested too deeply to be a MIDI mapping"),
+])
+def test_non_utf8_and_deeply_nested_mappings_are_config_errors(tmp_path, content, message):
+    """Each used to be a traceback: UnicodeDecodeError, RecursionError."""
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=message):
+        load_mapping(path)
 
 
 def test_a_learned_control_replaces_the_one_on_the_same_message():
