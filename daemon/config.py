@@ -83,6 +83,9 @@ class EndpointsConfig:
     #: ZeroMQ high-water marks: messages queued per peer before ZeroMQ drops (PUB) or stops reading (SUB).
     input_hwm: int = 1000
     output_hwm: int = 1000
+    #: Memory (MiB over the daemon's size once started) ZeroMQ may hold for peers' unfinished multipart messages
+    #: before every socket is closed and bound again (``socket_resets`` in stats): no socket option bounds it.
+    max_buffered_mib: int = 64
 
 
 @dataclass
@@ -214,6 +217,7 @@ class DaemonConfig:
                     raise ConfigError(f"osc[{i}].{flag} must be true or false")
         for name in ("input_hwm", "output_hwm"):
             _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
+        _check_int("endpoints.max_buffered_mib", self.endpoints.max_buffered_mib, 8, 1 << 20)
         if not isinstance(self.stream, str) or not self.stream or len(self.stream.encode()) > 32:
             raise ConfigError(f"stream name must be 1..32 bytes, got {self.stream!r}")
         return self

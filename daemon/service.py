@@ -35,6 +35,7 @@ from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
+from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import RawFrame, encode_corrected
 
@@ -123,6 +124,7 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
+        self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
         self._drop_log = RateLimitedLog()
@@ -138,21 +140,46 @@ class DaemonService:
         try:
             if needs_curve:
                 self._curve = start_curve(self._ctx, self.config.endpoints)
-            ep = self.config.endpoints
-            self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
-            self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
-            self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
-            self._sockets["control"] = self._socket(zmq.REP)
-            for role, sock in self._sockets.items():
-                self.bound[role] = bind_all(sock, resolved(ep, role))
+            self._make_sockets({role: resolved(self.config.endpoints, role) for role in ("input", "output", "control")})
         except BaseException:
             self.close()
             raise
-        self._poller.register(self._sockets["input"], zmq.POLLIN)
-        self._poller.register(self._sockets["control"], zmq.POLLIN)
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
+        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
+
+    def _make_sockets(self, endpoints: dict[str, list[str]]) -> None:
+        """Create, configure and bind the input, output and control sockets (registered with the poller)."""
+        ep = self.config.endpoints
+        self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
+        self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
+        self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
+        self._sockets["control"] = self._socket(zmq.REP)
+        for role, sock in self._sockets.items():
+            self.bound[role] = bind_all(sock, endpoints[role])
+        self._poller = zmq.Poller()
+        self._poller.register(self._sockets["input"], zmq.POLLIN)
+        self._poller.register(self._sockets["control"], zmq.POLLIN)
+
+    def _reset_sockets(self) -> None:
+        """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
+
+        Drivers and subscribers reconnect by themselves; a control request in flight gets no reply (its client times
+        out), and a reload's reply, if one is pending, is not sent.
+        """
+        endpoints = {role: list(eps) for role, eps in self.bound.items()}
+        for sock in self._sockets.values():
+            sock.close(linger=0)
+        self._sockets.clear()
+        time.sleep(0.05)  # let the I/O thread finish closing, so the ports and ipc paths are free again
+        release_freed_memory()
+        self._reply_pending = False
+        self._make_sockets(endpoints)
+        self.counters.socket_resets += 1
+        self._memory.rebase()
+        log.warning("sockets reset and bound again (%d so far); memory now %d MiB", self.counters.socket_resets,
+                    self._memory.baseline >> 20)
 
     def _socket(self, kind: int, rcvhwm: int | None = None, sndhwm: int | None = None) -> zmq.Socket:
         """A socket with its options set; closed again if one is refused (a socket left open hangs ``ctx.term``)."""
@@ -202,8 +229,10 @@ class DaemonService:
     # --- the loop
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
-        inp, ctl = self._sockets["input"], self._sockets["control"]
         while not self.stop.is_set():
+            if self._memory.exceeded():
+                self._reset_sockets()
+            inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
                 self.reload.clear()
                 if self._loading is None:

@@ -67,6 +67,8 @@ class DaemonStats:
         #: Messages waiting in the input socket at the last drain, and the most seen.
         self.queue_depth = 0
         self.queue_depth_max = 0
+        #: Times every socket was closed and bound again because peers' unfinished messages held too much memory.
+        self.socket_resets = 0
 
     def drained(self, n: int) -> None:
         self.queue_depth = n
@@ -83,4 +85,5 @@ class DaemonStats:
             "latency_end_to_end": self.end_to_end.summary(),
             "queue_depth": self.queue_depth,
             "queue_depth_max": self.queue_depth_max,
+            "socket_resets": self.socket_resets,
         }

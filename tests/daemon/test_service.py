@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
-from onmodel.daemon.client import FrameSubscriber
+from onmodel.daemon.client import DaemonUnreachable, FrameSubscriber
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
 from onmodel.errors import ConfigError
@@ -29,6 +29,7 @@ from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS, INDEX, mask_of
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
 from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
+from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 TAKE = sorted((Path(__file__).resolve().parents[2] / "onmodel" / "data" / "corpus" / "livelinkface-rom")
               .glob("*.csv"))[0]
@@ -595,3 +596,38 @@ def test_reload_of_a_fifo_or_dev_zero_fails_fast_and_the_old_model_keeps_serving
             assert len(_frames(sub, 5)) == 5  # still serving
         finally:
             pub.stop()
+
+
+def _stats_if_reachable(d: Daemon) -> dict | None:
+    """Stats, or None when the request was lost (a control connection reset by the daemon is one such loss)."""
+    try:
+        return d.client.request("stats", timeout_s=1.0)
+    except DaemonUnreachable:
+        return None
+
+
+@pytest.mark.parametrize(("role", "socket_type"), [("input", "PUB"), ("control", "REQ")])
+def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role: str, socket_type: str) -> None:
+    """Raw ZMTP: parts each under the 64 KiB limit, the last one never sent. libzmq holds them all before the daemon
+    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back."""
+    with Daemon(bundle) as d:
+        assert d.proc is not None
+        start = rss_bytes(d.proc.pid)
+        peak, sent = start, 0
+        part = frame(b"x" * 60_000, FLAG_MORE) * 16
+        with RawPeer(d.input if role == "input" else d.control, socket_type) as peer:
+            while sent < 600 << 20 and peer.send(part):
+                sent += len(part)
+                peak = max(peak, rss_bytes(d.proc.pid))
+        stats = wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1 and s)
+        time.sleep(0.5)
+        after = rss_bytes(d.proc.pid)
+        # the budget (64 MiB) plus what one check interval lets through
+        assert peak - start < 200 << 20, f"grew {(peak - start) >> 20} MiB while {sent >> 20} MiB were sent"
+        assert after - start < 80 << 20, f"{(after - start) >> 20} MiB not given back"
+        with FrameSubscriber(d.output) as sub:  # and it serves again: drivers and subscribers reconnected
+            pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
+            try:
+                assert len(_frames(sub, 3)) == 3
+            finally:
+                pub.stop()
