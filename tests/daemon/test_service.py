@@ -619,7 +619,7 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
             while sent < 600 << 20 and peer.send(part):
                 sent += len(part)
                 peak = max(peak, rss_bytes(d.proc.pid))
-        stats = wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1 and s)
+        wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1)  # counted, and answering
         time.sleep(0.5)
         after = rss_bytes(d.proc.pid)
         # the budget (64 MiB) plus what one check interval lets through
