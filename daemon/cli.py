@@ -40,10 +40,12 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                     "next|prev|NAME` or a gamepad's Y/X buttons.")
     p.add_argument("--config", metavar="FILE", help="TOML config file (see docs/protocol.md for its sections)")
     p.add_argument("--model", metavar="DIR", help="model bundle directory (default: the bundled model)")
-    g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path and a tcp 127.0.0.1 port)")
+    g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path in the private runtime dir)")
     for role, what in (("input", "drivers publish raw frames here"), ("output", "corrected frames are published "
                        "here"), ("control", "JSON requests (onmodel ctl)")):
         g.add_argument(f"--{role}", action="append", metavar="ENDPOINT", help=what)
+    g.add_argument("--tcp", action="store_true", default=None,
+                   help="also bind the loopback TCP ports 5560/5561/5562 (any local user can reach those)")
     g.add_argument("--allow-remote", action="store_true", default=None,
                    help="allow non-loopback binds (they need CURVE keys: plaintext remote binds are refused) and "
                         "non-loopback OSC targets (plaintext UDP)")
@@ -110,6 +112,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
             setattr(ep, role, getattr(args, role))
     if args.allow_remote:
         ep.allow_remote = True
+    if args.tcp:
+        ep.tcp = True
     ep.curve_secret_key = args.curve_secret_key or ep.curve_secret_key
     ep.curve_clients_dir = args.curve_clients or ep.curve_clients_dir
     f = c.filter

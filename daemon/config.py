@@ -6,6 +6,7 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
 
     [endpoints]
     input = ["ipc:///run/user/1000/onmodel/input", "tcp://127.0.0.1:5560"]
+    tcp = false                        # true: the defaults add loopback TCP ports 5560-5562
     allow_remote = false
 
     [merge]
@@ -60,7 +61,7 @@ SmoothingStage = Literal["before", "after"]
 
 #: ZeroMQ takes high-water marks as a C int.
 MAX_HWM = 2**31 - 1
-#: Default TCP ports (loopback). Drivers, the viewer and ``onmodel ctl`` use the same numbers by default.
+#: TCP ports (loopback) bound with ``--tcp`` / ``endpoints.tcp``.
 DEFAULT_INPUT_PORT = 5560
 DEFAULT_OUTPUT_PORT = 5561
 DEFAULT_CONTROL_PORT = 5562
@@ -73,6 +74,9 @@ class EndpointsConfig:
     input: list[str] = field(default_factory=list)
     output: list[str] = field(default_factory=list)
     control: list[str] = field(default_factory=list)
+    #: Default endpoints are ipc paths in the private runtime directory only; this adds the loopback TCP ports,
+    #: which every local user can reach.
+    tcp: bool = False
     #: Binding a non-loopback address needs this flag *and* CURVE keys; plaintext remote binds are refused.
     #: Sending OSC to a non-loopback target needs this flag too (OSC has no encryption).
     allow_remote: bool = False

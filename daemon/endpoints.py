@@ -1,7 +1,9 @@
 """Where the daemon's sockets live, and the rule that keeps them local unless the user asks otherwise.
 
-Defaults: each socket binds an ``ipc://`` path under :func:`onmodel.paths.runtime_dir` and a ``tcp://127.0.0.1``
-port. A non-loopback bind (``tcp://0.0.0.0``, ``tcp://*``, a LAN address, any other transport) is refused with
+Defaults: each socket binds an ``ipc://`` path under :func:`onmodel.paths.runtime_dir`, a directory only this user
+can enter, so its permissions are the authentication. ``endpoints.tcp`` (``--tcp``) adds a ``tcp://127.0.0.1`` port
+per socket, which any local user can reach (there is no authentication on loopback TCP). A non-loopback bind
+(``tcp://0.0.0.0``, ``tcp://*``, a LAN address, any other transport) is refused with
 :class:`~onmodel.errors.SecurityError` unless ``allow_remote`` is set *and* CURVE keys are configured: a plaintext
 face stream on the network is never the default, and never an accident.
 """
@@ -32,14 +34,15 @@ log = logging.getLogger(__name__)
 _PORTS = {"input": DEFAULT_INPUT_PORT, "output": DEFAULT_OUTPUT_PORT, "control": DEFAULT_CONTROL_PORT}
 
 
-def default_endpoints(role: str) -> list[str]:
-    """The default bind list of one socket role (``input``, ``output``, ``control``): an ipc path and a tcp port."""
-    return [local_endpoint(role), f"tcp://127.0.0.1:{_PORTS[role]}"]
+def default_endpoints(role: str, tcp: bool = False) -> list[str]:
+    """The default bind list of one socket role (``input``, ``output``, ``control``): its ipc path, and with ``tcp``
+    its loopback port too."""
+    return [local_endpoint(role)] + ([f"tcp://127.0.0.1:{_PORTS[role]}"] if tcp else [])
 
 
 def resolved(config: EndpointsConfig, role: str) -> list[str]:
     """The configured endpoints of ``role``, or its defaults when none are configured."""
-    return list(getattr(config, role)) or default_endpoints(role)
+    return list(getattr(config, role)) or default_endpoints(role, config.tcp)
 
 
 @dataclass

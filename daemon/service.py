@@ -49,8 +49,9 @@ IDLE_POLL_MS = 50
 #: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
 #: receive time stands in for them, and they are counted as ``bad_timestamps``.
 CLOCK_TOLERANCE_NS = 3600 * 10**9
-#: Longest a tick spends draining input before it sends a frame: under a flood the output keeps a steady rate
-#: (about 1 / (budget + one frame's work)) rather than one frame per ``input_hwm`` messages.
+#: Longest a tick spends draining input before it sends a frame: under a flood a frame still goes out at least once
+#: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
+#: overload it follows how the ticks fall (docs/protocol.md, "Overload"), not a fixed clock.
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0

@@ -7,8 +7,8 @@ reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTE
 chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``), so none is left serving.
 The status line comes from subscribing to the daemon's output.
 
-Endpoints: by default the daemon binds its defaults (an ipc path under the runtime dir and a loopback TCP port per
-socket); ``--config``, ``--input/--output/--control`` and ``--no-tcp`` choose others. ``up`` works out the bind
+Endpoints: by default the daemon binds its defaults (an ipc path under the private runtime dir per socket; ``--tcp``
+adds a loopback TCP port each); ``--config`` and ``--input/--output/--control`` choose others. ``up`` works out the bind
 lists itself (:func:`plan_endpoints`), hands them to the daemon, and connects its driver and status subscriber to
 what the daemon reports it bound (ipc preferred), so ephemeral ports (``tcp://127.0.0.1:*``) work too.
 """
@@ -67,8 +67,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
     g = p.add_argument_group(
-        "endpoints", "Where the daemon binds (default: per socket an ipc path under $XDG_RUNTIME_DIR/onmodel/ and "
-        f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}/{DEFAULT_OUTPUT_PORT}/{DEFAULT_CONTROL_PORT} for input/output/"
+        "endpoints", "Where the daemon binds (default: per socket an ipc path under $XDG_RUNTIME_DIR/onmodel/; --tcp "
+        f"adds tcp://127.0.0.1:{DEFAULT_INPUT_PORT}/{DEFAULT_OUTPUT_PORT}/{DEFAULT_CONTROL_PORT} for input/output/"
         "control). The driver and the status line connect to what "
         "the daemon bound, preferring ipc; ephemeral ports (tcp://127.0.0.1:*) work for input and output, while "
         "control needs an ipc path or a fixed port, since up must reach it before the daemon can say.")
@@ -77,26 +77,23 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     for role in ROLES:
         g.add_argument(f"--{role}", action="append", metavar="ENDPOINT",
                        help=f"bind the daemon's {role} socket here (repeatable; replaces the config's and defaults)")
-    g.add_argument("--no-tcp", action="store_true", help="bind no default TCP port: sockets that neither a flag "
-                   "nor the config sets bind only their ipc path (for when another daemon or program holds the ports)")
+    g.add_argument("--tcp", action="store_true", help="sockets that neither a flag nor the config sets also bind "
+                   "their loopback TCP port (for clients that cannot use ipc; any local user can reach those ports)")
     p.set_defaults(func=_up)
 
 
 def plan_endpoints(config_file: str | None, given: dict[str, list[str] | None],
-                   no_tcp: bool = False) -> dict[str, list[str]]:
+                   tcp: bool = False) -> dict[str, list[str]]:
     """What the daemon will bind, per role: ``given`` (flags), else the config file's, else the defaults.
 
-    ``no_tcp`` leaves the loopback TCP port out of the defaults (ipc only). Reads the config, binds nothing.
+    ``tcp`` (or the config's ``endpoints.tcp``) adds the loopback TCP port to the defaults. Reads the config, binds
+    nothing.
     """
     from onmodel.daemon.config import load_config
 
     configured = load_config(config_file).endpoints
-    plan = {}
-    for role in ROLES:
-        chosen = given.get(role) or getattr(configured, role)
-        defaults = default_endpoints(role)
-        plan[role] = list(chosen) if chosen else [ep for ep in defaults if not (no_tcp and ep.startswith("tcp://"))]
-    return plan
+    return {role: list(given.get(role) or getattr(configured, role))
+            or default_endpoints(role, tcp or configured.tcp) for role in ROLES}
 
 
 def connect_to(endpoints: list[str]) -> str | None:
@@ -200,8 +197,7 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if daemon.poll() is not None:
-            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above; if a "
-                              "port is in use, `onmodel up --no-tcp` binds ipc paths only)")
+            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
         try:
             return client.request("ping", timeout_s=0.5)
         except DaemonUnreachable:
@@ -212,7 +208,7 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
 def _up(args: argparse.Namespace) -> int:
     from onmodel.daemon.cli import signals_to
 
-    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
+    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.tcp)
     control = connect_to(plan["control"])
     if control is None:
         raise ConfigError(f"control endpoint(s) {', '.join(plan['control'])}: up cannot reach them before the daemon "

@@ -9,7 +9,7 @@ import zmq
 import zmq.auth
 
 from onmodel.daemon.config import EndpointsConfig
-from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints
+from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints, resolved
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.net import is_local
 from onmodel.paths import default_control_endpoint, default_input_endpoint
@@ -77,3 +77,11 @@ def test_an_abstract_ipc_socket_is_refused_as_remote() -> None:
     """``ipc://@name`` has no file and so no permissions: any local user could connect."""
     with pytest.raises(SecurityError, match="refusing to bind ipc://@onmodel"):
         check_binds(EndpointsConfig(control=["ipc://@onmodel"]))
+
+
+def test_no_tcp_port_by_default_and_loopback_ports_with_tcp() -> None:
+    """Loopback TCP has no authentication: any local user could reconfigure the daemon through its control port.
+    The defaults are the private runtime dir's ipc paths; TCP is an opt-in."""
+    for role in ("input", "output", "control"):
+        assert [ep.partition("://")[0] for ep in resolved(EndpointsConfig(), role)] == ["ipc"]
+        assert resolved(EndpointsConfig(tcp=True), role)[1].startswith("tcp://127.0.0.1:")

@@ -440,9 +440,9 @@ def test_daemon_never_imports_torch() -> None:
 def test_up_runs_bounded_on_the_bundled_model_with_the_replay_driver() -> None:
     runtime = short_dir()
     env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    # --no-tcp: the private runtime dir's ipc paths only, never the fixed default ports a user's daemon may hold
+    # the defaults: the private runtime dir's ipc paths only, never the fixed ports a user's daemon may hold
     result = subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--duration", "4", "--driver", "replay",
-                             "--no-osc", "--no-tcp"], env=env, capture_output=True, text=True, timeout=120)
+                             "--no-osc"], env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.strip().splitlines()
     assert lines[0].startswith("onmodel up: daemon ready")

@@ -31,19 +31,22 @@ def test_choose_driver() -> None:
     assert choose_driver("auto", None)[0] == ("webcam" if glob.glob("/dev/video*") else "replay")
 
 
-def test_plan_endpoints_defaults_config_flags_and_no_tcp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_plan_endpoints_defaults_config_flags_and_tcp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """What up has the daemon bind, worked out without binding anything (the defaults are checked, not bound)."""
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
     ipc = {role: f"ipc://{tmp_path}/onmodel/{role}" for role in ("input", "output", "control")}
     ports = {"input": DEFAULT_INPUT_PORT, "output": DEFAULT_OUTPUT_PORT, "control": DEFAULT_CONTROL_PORT}
     defaults = plan_endpoints(None, {})
-    assert defaults == {role: [ipc[role], f"tcp://127.0.0.1:{port}"] for role, port in ports.items()}
+    assert defaults == {role: [ep] for role, ep in ipc.items()}  # private ipc paths only: no port anyone can reach
     assert defaults == {role: default_endpoints(role) for role in ports}  # unchanged: the daemon's own defaults
-    assert plan_endpoints(None, {}, no_tcp=True) == {role: [ep] for role, ep in ipc.items()}
+    with_tcp = {role: [ipc[role], f"tcp://127.0.0.1:{port}"] for role, port in ports.items()}
+    assert plan_endpoints(None, {}, tcp=True) == with_tcp
     config = tmp_path / "d.toml"
     config.write_text('[endpoints]\ninput = ["tcp://127.0.0.1:7000"]\noutput = ["ipc:///tmp/o"]\n')
-    plan = plan_endpoints(str(config), {"output": ["tcp://127.0.0.1:*"], "control": None}, no_tcp=True)
+    plan = plan_endpoints(str(config), {"output": ["tcp://127.0.0.1:*"], "control": None})
     assert plan == {"input": ["tcp://127.0.0.1:7000"], "output": ["tcp://127.0.0.1:*"], "control": [ipc["control"]]}
+    config.write_text("[endpoints]\ntcp = true\n")
+    assert plan_endpoints(str(config), {}) == with_tcp
 
 
 def test_connect_to_prefers_ipc_then_a_fixed_port() -> None:
@@ -71,10 +74,10 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
     sock_dir = short_dir()
     env = child_env(sock_dir)
     try:
-        # The defaults fail on the held port (the daemon binds TCP first, so nothing else was bound), with a hint.
-        refused = _up("--model", str(bundle), "--duration", "1", env=env)
+        # --tcp fails on the held port (the daemon binds TCP first, so nothing else was bound), naming it.
+        refused = _up("--model", str(bundle), "--duration", "1", "--tcp", env=env)
         assert refused.returncode == 2, refused.stdout + refused.stderr
-        assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr and "--no-tcp" in refused.stderr
+        assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr
         # Ephemeral ports for input and output (up connects where the daemon says it bound), ipc control.
         result = _up("--model", str(bundle), "--duration", "3", "--input", "tcp://127.0.0.1:*", "--output",
                      "tcp://127.0.0.1:*", "--control", f"ipc://{sock_dir}/ctl", env=env)
@@ -126,9 +129,9 @@ def _gone(pid: int) -> bool:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
 def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
-    env = child_env(short_dir())  # a private runtime dir for up's ipc paths; --no-tcp: no fixed port
+    env = child_env(short_dir())  # a private runtime dir for up's ipc paths (the default: no fixed port)
     up = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "up", "--model", str(bundle), "--driver", "replay",
-                           "--no-osc", "--no-tcp", "--duration", "60"], stdout=subprocess.PIPE,
+                           "--no-osc", "--duration", "60"], stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, env=env, text=True)
     lines: queue.Queue[str] = queue.Queue()
 
