@@ -30,8 +30,8 @@ import zmq.auth
 from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.errors import ConfigError, DeviceError
-from onmodel.net import JsonRequester
+from onmodel.errors import ConfigError, DeviceError, SecurityError
+from onmodel.net import JsonRequester, is_local
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
 from onmodel.wire import SOURCE_ID_BYTES, RawFrame
 
@@ -97,6 +97,11 @@ class HostConfig:
         if not 0 < self.retry_initial_s <= self.retry_max_s:
             raise ValueError("retry delays must satisfy 0 < initial <= max")
         RawFrame(source=self.source_id, seq=0, weights=np.zeros(N_CHANNELS))  # the wire's rule for source ids
+        remote = [ep for ep in (self.input_endpoint, self.control_endpoint) if ep and not is_local(ep)]
+        if remote and self.curve is None:  # the same rule as the daemon's binds: off the machine only with CURVE
+            raise SecurityError(f"refusing to send frames or commands to {', '.join(remote)} in plaintext: not a "
+                                "loopback address. Give the daemon's key and ours (--curve-server-key server.key "
+                                "--curve-key client.key_secret), or use a local endpoint.")
 
 
 @dataclass

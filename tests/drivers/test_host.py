@@ -15,7 +15,7 @@ import zmq
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.host import Host, HostConfig, default_source_id
-from onmodel.errors import DeviceError
+from onmodel.errors import DeviceError, SecurityError
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import Take, write_take
 from tests.drivers.helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write_plugin
@@ -331,6 +331,15 @@ def test_config_is_validated():
         HostConfig(input_endpoint="ipc:///x", control_endpoint=None, source_id="x" * 40)
     with pytest.raises(ValueError, match="max rate"):
         HostConfig(input_endpoint="ipc:///x", control_endpoint=None, source_id="x", max_rate_hz=-1)
+
+
+@pytest.mark.parametrize(("inp", "control"), [("tcp://10.0.0.5:5560", None), ("ipc:///x", "tcp://192.168.1.2:5562"),
+                                              ("ipc://@abstract", None)])
+def test_sending_off_the_machine_needs_curve(inp, control):
+    """``--input`` and ``--control`` used to be connected wherever they pointed, in plaintext."""
+    with pytest.raises(SecurityError, match="refusing to send frames or commands to .* in plaintext"):
+        HostConfig(input_endpoint=inp, control_endpoint=control, source_id="x")
+    assert HostConfig(input_endpoint="tcp://127.0.0.1:5560", control_endpoint="ipc:///c", source_id="x")
 
 
 def test_bad_host_flags_are_one_line_errors(tmp_path):
