@@ -137,6 +137,13 @@ def _int(req: dict[str, Any], key: str, default: int, lo: int, hi: int) -> int:
     return v
 
 
+def _flag(req: dict[str, Any], key: str, default: bool) -> bool:
+    v = req.get(key, default)
+    if not isinstance(v, bool):  # 0, "no" or [] are not false here: say so rather than guess
+        raise RequestError("bad_argument", f"{key!r} must be true or false", key)
+    return v
+
+
 def _str(req: dict[str, Any], key: str, default: str | None = None) -> str:
     v = req.get(key, default)
     if not isinstance(v, str):
@@ -290,16 +297,16 @@ class RefineService:
         face = _face(req, "face")
         config = self._config(req, self.defaults)
         s = self._new_session(face, config, original=face, parent=None,
-                              use_bookmarks=bool(req.get("bookmarks", True)))
-        return self._describe(s, bool(req.get("map", True)))
+                              use_bookmarks=_flag(req, "bookmarks", True))
+        return self._describe(s, _flag(req, "map", True))
 
     def op_reembed(self, req: dict[str, Any]) -> dict[str, Any]:
         parent = self._session(req)
         point = _point(req) if "point" in req else parent.current_point
         x0 = parent.embedding.decode(point)
         s = self._new_session(x0, self._config(req, parent.config), original=parent.original, parent=parent.id,
-                              use_bookmarks=bool(req.get("bookmarks", True)))
-        return self._describe(s, bool(req.get("map", True)))
+                              use_bookmarks=_flag(req, "bookmarks", True))
+        return self._describe(s, _flag(req, "map", True))
 
     def op_close(self, req: dict[str, Any]) -> dict[str, Any]:
         s = self._session(req)
@@ -329,7 +336,7 @@ class RefineService:
                   "distance": p.distance, "changes": [{"name": c.name, "delta": round(c.delta, 6)}
                                                       for c in p.changes], "label": p.label()} for p in found]
         out: dict[str, Any] = {"embedding": s.id, "point": _floats(point), "previews": items}
-        if req.get("thumbnails", False):
+        if _flag(req, "thumbnails", False):
             size = _int(req, "thumb_size", THUMB_SIZE, *THUMB_RANGE)
             if size != self.thumbnailer.size:
                 self.thumbnailer.close()

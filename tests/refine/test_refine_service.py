@@ -326,6 +326,13 @@ def test_booleans_are_not_numbers(service: RefineService, request_: dict) -> Non
     assert reply["error"]["code"] == "bad_face" and "number" in reply["error"]["message"], reply
 
 
+@pytest.mark.parametrize("flag", ["map", "bookmarks"])
+def test_flags_are_booleans(service: RefineService, expressive: np.ndarray, flag: str) -> None:
+    """``"map": "no"`` used to be true (any non-empty value was)."""
+    reply = service.handle({"op": "embed", "face": expressive[0].tolist(), flag: "no"})
+    assert reply["error"]["code"] == "bad_argument" and reply["error"]["field"] == flag
+
+
 def test_a_boolean_point_is_refused(service: RefineService, expressive: np.ndarray) -> None:
     sid = service.handle({"op": "embed", "face": expressive[0].tolist(), "map": False})["embedding"]
     reply = service.handle({"op": "decode", "embedding": sid, "point": [True, False]})
