@@ -53,6 +53,10 @@ class MemoryGuard:
     def rebase(self) -> None:
         self.baseline = rss_bytes()
 
+    def absorb(self, grown_bytes: int) -> None:
+        """Count ``grown_bytes`` of growth as the process's own (a request's work), not a peer's: raise the baseline."""
+        self.baseline += max(0, grown_bytes)
+
     def exceeded(self) -> bool:
         now = time.monotonic_ns()
         if now < self._next_ns:

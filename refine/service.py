@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from onmodel.errors import OnmodelError
+from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
 from onmodel.refine.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.refine.embedding import EmbedConfig, Embedding, ManifoldLike, distances, embed
 from onmodel.refine.previews import previews
@@ -41,6 +42,9 @@ PROTOCOL = "onmodel-refine"
 PROTOCOL_VERSION = 1
 #: Requests larger than this are answered with ``too_large`` without being parsed.
 MAX_REQUEST_BYTES = 1 << 20
+#: Memory (over the service's size once answering) ZeroMQ may hold for a peer's unfinished multipart request before
+#: the socket is closed and bound again (``socket_resets`` in stats): no socket option bounds a message's parts.
+MAX_BUFFERED_BYTES = 256 << 20
 #: Live embeddings kept by default.
 MAX_EMBEDDINGS = 16
 #: Bounds on the request options, so one request cannot stall the service for long.
@@ -185,6 +189,8 @@ class RefineService:
         self._ids = itertools.count(1)
         self.requests: Counter[str] = Counter()
         self.errors: Counter[str] = Counter()
+        #: Times the socket was reset because a peer's unfinished message held too much memory.
+        self.socket_resets = 0
         self._ops: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
             "ping": self.op_ping, "stats": self.op_stats,
             "embed": self.op_embed, "reembed": self.op_reembed, "close": self.op_close,
@@ -394,7 +400,8 @@ class RefineService:
 
     def op_stats(self, req: dict[str, Any]) -> dict[str, Any]:
         return {"requests": dict(self.requests), "errors": dict(self.errors),
-                "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings}
+                "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings,
+                "socket_resets": self.socket_resets}
 
 
 def default_endpoint() -> str:
@@ -414,18 +421,32 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
 
     stop = stop or threading.Event()
     ctx = zmq.Context()
+
+    def bind(sock: zmq.Socket, where: str) -> zmq.Socket:
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, 16 * MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
+        sock.bind(where)
+        return sock
+
     sock = ctx.socket(zmq.REP)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.MAXMSGSIZE, 16 * MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
     try:
-        sock.bind(endpoint)
+        bind(sock, endpoint)
         bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         log.info("refinement service on %s (model %s)", bound, service.manifold.version)
         if ready is not None:
             ready(bound)
+        guard = MemoryGuard(MAX_BUFFERED_BYTES)
         while not stop.is_set():
-            if not sock.poll(poll_ms):
+            if guard.exceeded():  # a peer's unfinished multipart request: close the socket, which frees it
+                sock.close(linger=0)
+                time.sleep(0.05)
+                release_freed_memory()
+                sock = bind(ctx.socket(zmq.REP), bound)
+                service.socket_resets += 1
+                guard.rebase()
+            if not sock.poll(min(poll_ms, 50)):
                 continue
+            before = rss_bytes()
             parts = sock.recv_multipart()
             t0 = time.perf_counter()
             if len(parts) != 1:
@@ -433,6 +454,7 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
             else:
                 reply = service.handle_bytes(parts[0])
             sock.send(reply)
+            guard.absorb(rss_bytes() - before)  # what answering cost is the service's own memory, not a peer's
             log.debug("request answered in %.1f ms", 1e3 * (time.perf_counter() - t0))
     finally:
         sock.close()

@@ -27,6 +27,7 @@ from onmodel.refine.client import RefineClient, RefineServiceError
 from onmodel.refine.embedding import EmbedConfig
 from onmodel.refine.service import ERROR_CODES, MAX_REQUEST_BYTES, RefineService
 from onmodel.refine.thumbnails import Thumbnailer
+from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 
 class Server:
@@ -348,3 +349,23 @@ def test_a_request_over_the_socket_limit_still_gets_too_large(server: Server) ->
         sock.send(b" " * (17 << 20))
         assert sock.poll(30000), "no reply to a 17 MiB request"
         assert json.loads(sock.recv())["error"]["code"] == "too_large"
+
+
+def test_an_endless_multipart_request_cannot_grow_the_service(tmp_path: Path) -> None:
+    """Raw ZMTP: 15 MiB parts (each under the socket's part limit), the last never sent; 30 of them used to take the
+    service to 1.2 GiB. Now its memory budget resets the socket, and it answers again."""
+    srv = Server(tmp_path, f"ipc://{tmp_path / 'refine'}")
+    try:
+        start = peak = rss_bytes(srv.proc.pid)
+        part = frame(b"x" * (15 << 20), FLAG_MORE)
+        with RawPeer(srv.endpoint, "REQ", timeout_s=10) as peer:
+            peer.send(frame(b"", FLAG_MORE))  # REQ's empty delimiter
+            for _ in range(30):
+                if not peer.send(part):
+                    break
+                peak = max(peak, rss_bytes(srv.proc.pid))
+        assert peak - start < 400 << 20, f"grew {(peak - start) >> 20} MiB"
+        with RefineClient(srv.endpoint, timeout=30.0) as c:
+            assert c.ping()["ok"] and c.stats()["socket_resets"] >= 1
+    finally:
+        srv.stop()
