@@ -61,7 +61,8 @@ SmoothingStage = Literal["before", "after"]
 
 #: ZeroMQ takes high-water marks as a C int.
 MAX_HWM = 2**31 - 1
-#: TCP ports (loopback) bound with ``--tcp`` / ``endpoints.tcp``.
+#: TCP ports (loopback), bound beside the ipc paths only with ``--tcp`` / ``endpoints.tcp``; clients connect to
+#: the ipc paths by default (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
 DEFAULT_INPUT_PORT = 5560
 DEFAULT_OUTPUT_PORT = 5561
 DEFAULT_CONTROL_PORT = 5562

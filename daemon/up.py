@@ -32,11 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.daemon.client import ControlClient, DaemonUnreachable, FrameSubscriber
+from onmodel.daemon.client import ControlClient
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
-from onmodel.errors import ConfigError, DeviceError
+from onmodel.errors import ConfigError, DeviceError, RequestTimeout
 from onmodel.paths import bundled_takes
+from onmodel.subscriber import FrameSubscriber
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     g.add_argument("--config", metavar="FILE", help="daemon TOML config, passed to the daemon (its [endpoints] "
                    "section is used; the flags below override it)")
     for role in ROLES:
-        g.add_argument(f"--{role}", action="append", metavar="ENDPOINT",
+        g.add_argument(f"--{role}-endpoint", dest=role, action="append", metavar="ENDPOINT",
                        help=f"bind the daemon's {role} socket here (repeatable; replaces the config's and defaults)")
     g.add_argument("--tcp", action="store_true", help="sockets that neither a flag nor the config sets also bind "
                    "their loopback TCP port (for clients that cannot use ipc; any local user can reach those ports)")
@@ -200,41 +201,50 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
             raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
         try:
             return client.request("ping", timeout_s=0.5)
-        except DaemonUnreachable:
+        except RequestTimeout:
             continue
     raise DeviceError(f"the daemon did not answer within {timeout_s:g} s")
 
 
-def _up(args: argparse.Namespace) -> int:
-    from onmodel.daemon.cli import signals_to
+def daemon_argv(args: argparse.Namespace, plan: dict[str, list[str]]) -> list[str]:
+    """The ``onmodel daemon`` arguments for ``up``'s flags, binding exactly the endpoints of ``plan``."""
+    argv = ["daemon", "-q"]
+    if args.config:
+        argv += ["--config", args.config]
+    for role in ROLES:  # always explicit, so the daemon binds exactly what up planned
+        for ep in plan[role]:
+            argv += [f"--{role}-endpoint", ep]
+    if args.model:
+        argv += ["--model", args.model]
+    for target in args.osc or []:
+        argv += ["--osc", target]
+    if args.no_osc:
+        argv.append("--no-osc")
+    return argv
 
-    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.tcp)
+
+def _control_endpoint(plan: dict[str, list[str]]) -> str:
+    """Where up reaches the daemon it is about to start; ConfigError when it cannot, or a daemon already answers."""
     control = connect_to(plan["control"])
     if control is None:
         raise ConfigError(f"control endpoint(s) {', '.join(plan['control'])}: up cannot reach them before the daemon "
-                          "starts; give --control an ipc:// path or a tcp:// address with a fixed port")
+                          "starts; give --control-endpoint an ipc:// path or a tcp:// address with a fixed port")
     with ControlClient(control, timeout_s=0.3) as probe:
         try:
             probe.request("ping")
-        except DaemonUnreachable:
-            pass
-        else:
-            raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
-                              "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
-    driver_args = choose_driver(args.driver, args.take)
-    daemon_args = ["daemon", "--log-level", "warning"]
-    if args.config:
-        daemon_args += ["--config", args.config]
-    for role in ROLES:  # always explicit, so the daemon binds exactly what up planned
-        for ep in plan[role]:
-            daemon_args += [f"--{role}", ep]
-    if args.model:
-        daemon_args += ["--model", args.model]
-    for target in args.osc or []:
-        daemon_args += ["--osc", target]
-    if args.no_osc:
-        daemon_args.append("--no-osc")
+        except RequestTimeout:
+            return control
+    raise ConfigError(f"a daemon is already running at {control}: stop it first (systemctl --user stop "
+                      "onmodel-daemon), or run a driver against it with `onmodel drive ...`")
 
+
+def _up(args: argparse.Namespace) -> int:
+    from onmodel.signals import signals_to
+
+    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.tcp)
+    control = _control_endpoint(plan)
+    driver_args = choose_driver(args.driver, args.take)
+    daemon_args = daemon_argv(args, plan)
     stop = threading.Event()
     with signals_to(stop):
         daemon = _spawn(daemon_args)
@@ -258,7 +268,7 @@ def _up(args: argparse.Namespace) -> int:
             codes = [_stop(driver, "driver")] if driver is not None else []
             try:
                 final = client.request("stats", timeout_s=1.0) if daemon.poll() is None else None
-            except DaemonUnreachable:
+            except RequestTimeout:
                 final = None
             client.close()
             codes.append(_stop(daemon, "daemon"))
@@ -284,7 +294,7 @@ def _frames_arrive(client: ControlClient, driver: subprocess.Popen[bytes], stop:
         try:
             if client.request("stats", timeout_s=0.5)["frames_in"] > 0:
                 return True
-        except DaemonUnreachable:
+        except RequestTimeout:
             return False
         time.sleep(0.2)
     return stop.is_set()
@@ -305,7 +315,7 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
                 which = "daemon" if daemon.poll() is not None else "driver"
                 print(f"\nonmodel up: the {which} exited unexpectedly", file=sys.stderr)
                 break
-            frame = sub.recv(timeout_s=0.05)
+            frame = sub.next(timeout_s=0.05)
             if frame is not None:
                 t = time.time_ns()
                 window.add(frame, t)
@@ -313,7 +323,7 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
             if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
                 try:
                     rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
-                except DaemonUnreachable:
+                except RequestTimeout:
                     rate_in = float("nan")
                 text = window.line(now - last, rate_in)
                 print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)

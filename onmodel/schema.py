@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from types import MappingProxyType
 
+import numpy as np
+
 #: Apple ARKit ``ARFaceAnchor.BlendShapeLocation`` names, in Apple's enum order.
 ARKIT_NAMES: tuple[str, ...] = (
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
@@ -106,3 +108,33 @@ def names_in_mask(mask: int) -> tuple[str, ...]:
 
 
 ALL_CHANNELS_MASK: int = (1 << N_CHANNELS) - 1
+
+
+def check_face(x: object, name: str = "face") -> np.ndarray:
+    """A (52,) float32 copy of ``x``; ValueError naming the problem if it is not 52 finite numbers.
+
+    Booleans are not numbers here, though numpy would take ``True`` as 1.0: a face of ``[true] * 52`` is refused.
+    """
+    if has_booleans(x):
+        raise ValueError(f"{name} must be {N_CHANNELS} numbers, not booleans")
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ValueError(f"{name} must be {N_CHANNELS} numbers") from err
+    if arr.shape != (N_CHANNELS,):
+        raise ValueError(f"{name} must have {N_CHANNELS} values, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise ValueError(f"{name} has a non-finite value at channel {bad}")
+    return np.clip(arr, 0.0, 1.0).astype(np.float32)
+
+
+def has_booleans(x: object) -> bool:
+    """Whether ``x`` (a value, a sequence or an array, nested any depth) holds a boolean anywhere."""
+    if isinstance(x, bool | np.bool_):
+        return True
+    if isinstance(x, np.ndarray):
+        return x.dtype == np.bool_ or (x.dtype == object and any(has_booleans(v) for v in x.ravel()))
+    if isinstance(x, list | tuple):
+        return any(has_booleans(v) for v in x)
+    return False

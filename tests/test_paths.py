@@ -1,4 +1,5 @@
-"""The runtime directory: used only when it is ours and private, as OpenSSH and tmux check theirs."""
+"""Every user path comes from onmodel.paths and follows the XDG variables (with the spec's fallbacks); the runtime
+directory is used only when it is ours and private, as OpenSSH and tmux check theirs."""
 
 from __future__ import annotations
 
@@ -7,8 +8,26 @@ from pathlib import Path
 
 import pytest
 
+from onmodel import paths
 from onmodel.errors import SecurityError
 from onmodel.paths import runtime_dir
+
+
+def test_xdg_variables_place_config_data_and_sockets(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "c"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "d"))
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "r"))
+    assert paths.config_dir() == tmp_path / "c" / "onmodel"
+    assert paths.bookmarks_db() == tmp_path / "d" / "onmodel" / "bookmarks.sqlite"
+    assert paths.local_endpoint("control") == f"ipc://{tmp_path / 'r' / 'onmodel' / 'control'}"
+    assert (tmp_path / "r" / "onmodel").stat().st_mode & 0o777 == 0o700
+
+
+def test_unset_or_empty_variables_fall_back_to_the_home_folders(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("XDG_CONFIG_HOME", "")
+    monkeypatch.delenv("XDG_DATA_HOME", raising=False)
+    assert paths.config_dir() == Path.home() / ".config" / "onmodel"
+    assert paths.data_dir() == Path.home() / ".local" / "share" / "onmodel"
 
 
 def test_a_fresh_runtime_dir_is_made_private(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -14,9 +14,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from onmodel.daemon.cli import format_stats
+from onmodel.daemon.client import ControlClient
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlHandler
 from onmodel.daemon.service import DaemonService
+from onmodel.errors import RequestError, RequestTimeout
 from onmodel.projector.manifold import Manifold
 from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
 
@@ -39,13 +41,24 @@ def _ctl(d: Daemon, *args: str) -> subprocess.CompletedProcess[str]:
 
 def test_malformed_requests_get_error_replies(bundle: Path) -> None:
     with Daemon(bundle) as d:
-        for data, message in ((b"\xff\xfe", "not JSON"), (b"[1, 2]", "JSON object"), (b'{"cmd": 3}', "string"),
-                              (b'{"cmd": "set_mode"}', "needs \"mode\""), (b'{"cmd": "set_pins", "pins": 1}', "pins"),
-                              (b'{"cmd": "set_smoothing", "enabled": "yes"}', "true or false"),
-                              (b'{"cmd": "reload", "model": 5}', "directory path")):
+        for data, code, message in (
+                (b"\xff\xfe", "bad_json", "not JSON"), (b"[1, 2]", "bad_json", "JSON object"),
+                (b"[" * 10000, "bad_json", "not JSON"), (b" " * 40000, "too_large", "limit"),
+                (b'{"op": 3}', "unknown_op", "string"), (b'{"op": "ping", "version": 2}', "bad_version", "version"),
+                (b'{"op": "set_mode"}', "bad_argument", "needs \"mode\""),
+                (b'{"op": "set_pins", "pins": 1}', "bad_argument", "pins"),
+                (b'{"op": "set_smoothing", "enabled": "yes"}', "bad_argument", "true or false"),
+                (b'{"op": "reload", "model": 5}', "bad_argument", "directory path"),
+                (b'{"op": "frobnicate", "id": 7}', "unknown_op", "frobnicate")):
             reply = _raw_request(d.control, data)
-            assert reply["ok"] is False and message in reply["error"], (data, reply)
+            assert reply["ok"] is False and reply["version"] == 1, (data[:40], reply)
+            assert reply["error"]["code"] == code and message in reply["error"]["message"], (data[:40], reply)
+            assert set(reply["error"]) == {"code", "message", "field"}
+        assert _raw_request(d.control, b'{"op": "frobnicate", "id": 7}')["id"] == 7
         assert d.ctl("ping")["ok"]
+        # the former request key still works, for one release
+        legacy = _raw_request(d.control, b'{"cmd": "ping", "id": "a"}')
+        assert legacy["ok"] and legacy["id"] == "a" and legacy["model"]
 
 
 def test_ctl_cli_sets_and_reports(bundle: Path) -> None:
@@ -61,9 +74,10 @@ def test_ctl_cli_sets_and_reports(bundle: Path) -> None:
             assert json.loads(_ctl(d, "pin", "jawOpen=0.2").stdout)["pins"] == {"jawOpen": 0.2}
             assert json.loads(_ctl(d, "smoothing", "--on", "--beta", "0.5").stdout)["smoothing"]["beta"] == 0.5
             assert json.loads(_ctl(d, "mode", "toggle").stdout)["mode"] == "off"
-            assert json.loads(_ctl(d, "send", '{"cmd": "mode:toggle"}').stdout)["mode"] == "blend"
+            assert json.loads(_ctl(d, "send", '{"op": "mode:toggle"}').stdout)["mode"] == "blend"
             bad = _ctl(d, "pin", "noSuchShape=0.2")
-            assert bad.returncode == 1 and "not an ARKit blendshape name" in bad.stderr
+            assert bad.returncode == 2 and "not an ARKit blendshape name" in bad.stderr  # refused before sending
+            assert json.loads(_ctl(d, "pin", "JawOpen=0.25").stdout)["pins"] == {"jawOpen": 0.25}  # Live Link name
             stats = d.ctl("stats")
             assert format_stats(stats).startswith(f"model {stats['model']}")
         finally:
@@ -76,16 +90,29 @@ def test_ctl_without_a_daemon_says_so_in_one_line() -> None:
     assert out.returncode == 2 and "no reply from the daemon" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_the_control_client_raises_the_one_timeout_and_the_refusal_it_was_given(bundle: Path) -> None:
+    with ControlClient(f"ipc://{short_dir()}/nobody", timeout_s=0.2) as client, pytest.raises(RequestTimeout) as err:
+        client.request("ping")
+    assert isinstance(err.value, TimeoutError) and "is `onmodel daemon` running?" in str(err.value)
+    with Daemon(bundle) as d:
+        with pytest.raises(RequestError) as refused:
+            d.client.call("set_mode", mode="sideways")
+        assert refused.value.code == "bad_argument" and "sideways" in refused.value.message
+        assert d.client.call("ping")["ok"] is True  # the same socket still serves after a refusal
+
+
 def test_one_request_never_kills_the_daemon(bundle: Path) -> None:
     """Each of these used to end the daemon: RecursionError, or a reply json.dumps could not encode."""
     with Daemon(bundle) as d:
-        for data, field in ((b"[" * 50000, "not JSON"), (b'{"cmd": "set_smoothing", "beta": Infinity}', "beta"),
-                            (b'{"cmd": "set_smoothing", "min_cutoff": 1e999}', "min_cutoff"),
-                            (b'{"cmd": "set_smoothing", "d_cutoff": NaN}', "d_cutoff"),
-                            (b'{"cmd": "set_mode", "mode": "blend", "alpha": true}', "alpha"),
-                            (b'{"cmd": "set_pins", "pins": {"jawOpen": true}}', "jawOpen")):
+        for data, field in ((b"[" * 10000, "not JSON"), (b"[" * 50000, "limit is"),
+                            (b'{"op": "set_smoothing", "beta": Infinity}', "beta"),
+                            (b'{"op": "set_smoothing", "min_cutoff": 1e999}', "min_cutoff"),
+                            (b'{"op": "set_smoothing", "d_cutoff": NaN}', "d_cutoff"),
+                            (b'{"op": "set_mode", "mode": "blend", "alpha": true}', "alpha"),
+                            (b'{"op": "set_pins", "pins": {"jawOpen": true}}', "jawOpen")):
             reply = _raw_request(d.control, data)
-            assert reply["ok"] is False and field in reply["error"], (data[:40], reply)
+            assert reply["ok"] is False and field in reply["error"]["message"], (data[:40], reply)
+            assert reply["error"]["code"] != "internal"
         out = _ctl(d, "smoothing", "--beta", "inf")
         assert out.returncode == 1 and "smoothing.beta must be a finite number" in out.stderr
         got = d.ctl("get")  # the state still encodes: nothing non-finite got in
@@ -120,7 +147,7 @@ def _check_reply(data: bytes | None) -> None:
     assert data is not None
     reply = json.loads(data)  # strict JSON: Infinity or NaN would not parse in most clients
     assert isinstance(reply["ok"], bool)
-    assert reply["ok"] or "internal error" not in reply["error"], reply
+    assert reply["ok"] or reply["error"]["code"] != "internal", reply
     if reply["ok"]:
         json.dumps(reply, allow_nan=False)
 
@@ -128,7 +155,7 @@ def _check_reply(data: bytes | None) -> None:
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(cmd=st.sampled_from(_COMMANDS), fields=st.dictionaries(st.sampled_from(_FIELDS), _json, max_size=4))
 def test_no_request_kills_the_control_channel(handler: ControlHandler, cmd: str, fields: dict) -> None:
-    _check_reply(handler.handle_bytes(json.dumps({"cmd": cmd, **fields}).encode()))
+    _check_reply(handler.handle_bytes(json.dumps({"op": cmd, **fields}).encode()))
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -137,13 +164,13 @@ def test_no_request_kills_the_control_channel(handler: ControlHandler, cmd: str,
        value=st.sampled_from([math.inf, -math.inf, math.nan, 1e308]) | st.floats() | st.booleans()
        | st.integers(-(2**70), 2**70))
 def test_numbers_of_every_kind_are_checked(handler: ControlHandler, cmd: str, field: str, value: object) -> None:
-    request: dict = {"cmd": cmd, field: value}
+    request: dict = {"op": cmd, field: value}
     if cmd == "set_mode":
         request["mode"] = "blend"
     if cmd == "set_pins":
-        request = {"cmd": cmd, "pins": {field: value}}
+        request = {"op": cmd, "pins": {field: value}}
     _check_reply(handler.handle_bytes(json.dumps(request).encode()))
-    handler.handle({"cmd": "preset:natural"})
+    handler.handle({"op": "preset:natural"})
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

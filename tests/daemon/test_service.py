@@ -19,13 +19,13 @@ from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
-from onmodel.daemon.client import DaemonUnreachable, FrameSubscriber
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, RequestTimeout
 from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS, INDEX, mask_of
+from onmodel.subscriber import FrameSubscriber
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
 from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
@@ -39,7 +39,7 @@ def _frames(sub: FrameSubscriber, n: int, timeout_s: float = 10.0) -> list:
     out = []
     deadline = time.monotonic() + timeout_s
     while len(out) < n and time.monotonic() < deadline:
-        f = sub.recv(timeout_s=0.2)
+        f = sub.next(timeout_s=0.2)
         if f is not None:
             out.append(f)
     return out
@@ -47,9 +47,9 @@ def _frames(sub: FrameSubscriber, n: int, timeout_s: float = 10.0) -> list:
 
 def _fresh(sub: FrameSubscriber):
     """The first frame sent after now (the subscriber's queue is emptied first)."""
-    while sub.recv(timeout_s=0) is not None:
+    while sub.next(timeout_s=0) is not None:
         pass
-    f = sub.recv(timeout_s=5.0)
+    f = sub.next(timeout_s=5.0)
     assert f is not None
     return f
 
@@ -171,7 +171,7 @@ def test_mode_switches_over_control(bundle: Path) -> None:
             assert d.ctl("mode:toggle")["mode"] == "off"  # a device command, as the driver host forwards it
             assert d.ctl("mode:toggle")["mode"] == "pinned"
             bad = d.ctl("set_mode", mode="sideways")
-            assert not bad["ok"] and "mode must be one of" in bad["error"]
+            assert not bad["ok"] and "mode must be one of" in bad["error"]["message"]
             assert not d.ctl("set_pins", pins={"noSuchShape": 0.1})["ok"]
             assert not d.ctl("frobnicate")["ok"]
             smooth = d.ctl("set_smoothing", enabled=True, min_cutoff=2.0)
@@ -183,7 +183,7 @@ def test_mode_switches_over_control(bundle: Path) -> None:
 
 def _next_with_mode(sub: FrameSubscriber, mode: Mode):
     for _ in range(200):
-        f = sub.recv(timeout_s=2.0)
+        f = sub.next(timeout_s=2.0)
         assert f is not None
         if f.mode == mode:
             return f
@@ -355,7 +355,8 @@ def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Pat
         assert stats["frames_out"] + superseded == 300 and len(frames) == stats["frames_out"]
         assert "model reloaded" in d.log_text()
         bad = d.ctl("reload", model="/nonexistent/model")
-        assert not bad["ok"] and d.ctl("ping")["model"] in (before, reply["model"])
+        assert not bad["ok"] and bad["error"]["code"] == "reload_failed"
+        assert d.ctl("ping")["model"] in (before, reply["model"])
 
 
 def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
@@ -377,7 +378,7 @@ def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
 
 
 def test_plaintext_non_loopback_bind_is_refused(bundle: Path) -> None:
-    d = Daemon(bundle, "--input", "tcp://0.0.0.0:0")
+    d = Daemon(bundle, "--input-endpoint", "tcp://0.0.0.0:0")
     result = subprocess.run(d.cmd, env=d.env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "refusing to bind tcp://0.0.0.0:0" in result.stderr and "--allow-remote" in result.stderr
@@ -401,7 +402,7 @@ def test_curve_remote_bind_serves_only_keyed_clients(bundle: Path, tmp_path: Pat
     port = int(sock.getsockopt_string(zmq.LAST_ENDPOINT).rsplit(":", 1)[1])
     sock.close()
     ctl = f"tcp://0.0.0.0:{port}"
-    d = Daemon(bundle, "--control", ctl, "--allow-remote", "--curve-secret-key", str(server_secret_file),
+    d = Daemon(bundle, "--control-endpoint", ctl, "--allow-remote", "--curve-secret-key", str(server_secret_file),
                "--curve-clients", str(clients))
     server_public, _ = zmq.auth.load_certificate(server_public_file)
     client_public, client_secret = zmq.auth.load_certificate(client_secret_file)
@@ -413,7 +414,7 @@ def test_curve_remote_bind_serves_only_keyed_clients(bundle: Path, tmp_path: Pat
         if keyed:
             req.curve_serverkey, req.curve_publickey, req.curve_secretkey = server_public, client_public, client_secret
         req.connect(f"tcp://127.0.0.1:{port}")
-        req.send_json({"cmd": "ping"})
+        req.send_json({"op": "ping"})
         answered = bool(req.poll(1000))
         req.close()
         return answered
@@ -590,7 +591,8 @@ def test_reload_of_a_fifo_or_dev_zero_fails_fast_and_the_old_model_keeps_serving
             for bad in (fifo_dir, zero_dir):
                 t0 = time.monotonic()
                 reply = d.ctl("reload", model=str(bad))
-                assert not reply["ok"] and "not a regular file" in reply["error"] and reply["model"] == before
+                err = reply["error"]
+                assert not reply["ok"] and "not a regular file" in err["message"] and before in err["message"]
                 assert time.monotonic() - t0 < 5.0
             assert d.ctl("ping")["model"] == before
             assert len(_frames(sub, 5)) == 5  # still serving
@@ -602,7 +604,7 @@ def _stats_if_reachable(d: Daemon) -> dict | None:
     """Stats, or None when the request was lost (a control connection reset by the daemon is one such loss)."""
     try:
         return d.client.request("stats", timeout_s=1.0)
-    except DaemonUnreachable:
+    except RequestTimeout:
         return None
 
 

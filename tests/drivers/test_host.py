@@ -190,7 +190,7 @@ def test_commands_are_forwarded_as_json_to_the_control_socket(sub):
     host = _run_host(ScriptDriver(script), sub.endpoint, control=f"tcp://127.0.0.1:{port}")
     server.join(timeout=15)
     rep.close(linger=0)
-    assert got == [{"cmd": "mode:toggle"}, {"cmd": "smoothing:off"}]
+    assert got == [{"op": "mode:toggle"}, {"op": "smoothing:off"}]
     assert host.stats.commands_sent == 2
 
 
@@ -276,8 +276,9 @@ def _request(ctx: zmq.Context, endpoint: str, request: dict[str, object]) -> dic
 def test_a_real_daemon_takes_the_frames_and_the_commands(tmp_path):
     """The whole path with the daemon process itself: replay -> host -> daemon input; a device command -> control."""
     ep = {role: f"ipc://{tmp_path / role}" for role in ("input", "output", "control")}
-    daemon = subprocess.Popen([ONMODEL, "daemon", "--no-osc", "--input", ep["input"], "--output", ep["output"],
-                               "--control", ep["control"]], stderr=subprocess.PIPE, text=True, env=host_env())
+    daemon = subprocess.Popen([ONMODEL, "daemon", "--no-osc", "--input-endpoint", ep["input"], "--output-endpoint",
+                               ep["output"], "--control-endpoint", ep["control"]], stderr=subprocess.PIPE, text=True,
+                              env=host_env())
     daemon_log = LogReader(daemon)
     take = tmp_path / "take.csv"
     _short_take(take, 100)
@@ -290,16 +291,16 @@ def test_a_real_daemon_takes_the_frames_and_the_commands(tmp_path):
                                   stderr=subprocess.PIPE, text=True, env=host_env())
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            stats = json.dumps(_request(ctx, ep["control"], {"cmd": "stats"}))
+            stats = json.dumps(_request(ctx, ep["control"], {"op": "stats"}))
             if "take-1" in stats:
                 break
             time.sleep(0.2)
         assert "take-1" in stats, daemon_log.lines
-        before = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        before = _request(ctx, ep["control"], {"op": "get"})["mode"]
         host = _run_host(ScriptDriver([DriverFrame(values={}, commands=("mode:toggle",))]), ep["input"],
                          control=ep["control"])
         assert host.stats.commands_sent == 1
-        after = _request(ctx, ep["control"], {"cmd": "get"})["mode"]
+        after = _request(ctx, ep["control"], {"op": "get"})["mode"]
         assert before != after and "off" in (before, after)
     finally:
         for proc in (driver, daemon):
