@@ -178,10 +178,11 @@ def test_a_huge_member_is_refused_before_it_is_read(bundle_dir):
                 member.write(chunk)
     _resign(bundle_dir)
     assert (bundle_dir / WEIGHTS_FILE).stat().st_size < 4 << 20
-    code = ("import resource, sys\nfrom onmodel.projector.bundle import load_bundle\n"
+    # the child's own peak: VmHWM belongs to the address space exec made (ru_maxrss keeps the forking parent's)
+    code = ("import sys\nfrom onmodel.projector.bundle import load_bundle\n"
             "from onmodel.errors import BundleError\ntry:\n    load_bundle(sys.argv[1])\n"
             "except BundleError as err:\n    print(err)\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+            "print(next(int(ln.split()[1]) for ln in open('/proc/self/status') if ln.startswith('VmHWM')) // 1024)\n")
     out = subprocess.run([sys.executable, "-c", code, str(bundle_dir)], capture_output=True, text=True, timeout=300)
     message, peak_mib = out.stdout.splitlines()
     assert "does not describe: extra" in message, out.stdout + out.stderr

@@ -258,9 +258,10 @@ def test_a_huge_line_is_refused_with_bounded_memory(tmp_path):
     with path.open("w") as fh:
         for _ in range(100):
             fh.write("0," * 500_000)  # 100 MB, one line, 50 million cells
-    code = ("import resource, sys\nfrom onmodel.takes import read_take\nfrom onmodel.errors import InputFormatError\n"
+    # the child's own peak: VmHWM belongs to the address space exec made (ru_maxrss keeps the forking parent's)
+    code = ("import sys\nfrom onmodel.takes import read_take\nfrom onmodel.errors import InputFormatError\n"
             "try:\n    read_take(sys.argv[1])\nexcept InputFormatError as err:\n    print(err)\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+            "print(next(int(ln.split()[1]) for ln in open('/proc/self/status') if ln.startswith('VmHWM')) // 1024)\n")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
     message, peak_mib = out.stdout.splitlines()
     assert f"{path}:1: line longer than" in message, out.stdout + out.stderr
