@@ -37,7 +37,7 @@ from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import RawFrame, encode_corrected
+from onmodel.wire import RAW_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
 
 log = logging.getLogger(__name__)
 
@@ -266,14 +266,13 @@ class DaemonService:
     def _tick(self, now: int) -> None:
         """Drain the input socket and send one frame for what it held.
 
-        Every message is decoded and validated first, so each bad one is counted under its own reason and only
-        valid frames compete: the newest valid frame of each source wins (older valid ones are ``superseded``).
-        Sources the merger already tracks always get in; at most ``max_sources`` new ones per tick do, so a flood
-        of unknown ids never displaces a known source.
+        Every message is validated first (:meth:`_newest_valid`), so each bad one is counted under its own reason
+        and only valid frames compete: the newest valid frame of each source wins (older valid ones are
+        ``superseded``), and a flood of unknown ids never displaces a known source.
         """
         sock = self._sockets["input"]
-        newest: dict[str, tuple[RawFrame, int]] = {}  # source -> (newest valid frame, valid frames this tick)
-        n = new_sources = 0
+        batch: list[bytes] = []  # messages the size of a raw frame, validated together below
+        n = 0
         cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
         while n < cap and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
@@ -285,17 +284,11 @@ class DaemonService:
                 while sock.getsockopt(zmq.RCVMORE):
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
-                continue
-            frame = self._decode(msg, now)
-            if frame is None:
-                continue
-            seen = newest.get(frame.source)
-            if seen is None and frame.source not in self.merger:
-                if new_sources >= self.config.merge.max_sources:
-                    self._drop("source_cap", "more new sources in one tick than merge.max_sources", now)
-                    continue
-                new_sources += 1
-            newest[frame.source] = (frame, seen[1] + 1 if seen else 1)
+            elif len(msg) == RAW_BYTES:
+                batch.append(msg)
+            else:
+                self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
+        newest = self._newest_valid(batch, now)
         self.received.add(n, now)
         self.counters.drained(n)
         t_capture = 0
@@ -313,6 +306,41 @@ class DaemonService:
                 self.recorders["raw"].write(frame.weights, captured)
         if t_capture:
             self._emit(now, now, t_capture)
+
+    def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
+        """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
+
+        Every message is validated (at once: a fraction of a microsecond each), each bad one counted under its own
+        reason, so only valid frames compete; only the frames kept are decoded in full. Sources the merger already
+        tracks always get in; at most ``max_sources`` new ones do.
+        """
+        if not batch:
+            return {}
+        frames, ok = raw_batch_checks(b"".join(batch))
+        seen: dict[str, tuple[int, int]] = {}  # source -> (index of its newest valid frame, valid frames)
+        new_sources = 0
+        for i, msg in enumerate(batch):
+            if not ok[i]:
+                self._decode(msg, now)  # decoding names the reason, and counts it
+                continue
+            try:
+                source = decode_source(bytes(frames["source"][i]))
+            except ProtocolError as err:
+                self._drop(err.reason, str(err), now)
+                continue
+            got = seen.get(source)
+            if got is None and source not in self.merger:
+                if new_sources >= self.config.merge.max_sources:
+                    self._drop("source_cap", "more new sources in one tick than merge.max_sources", now)
+                    continue
+                new_sources += 1
+            seen[source] = (i, got[1] + 1 if got else 1)
+        newest = {}
+        for source, (i, count) in seen.items():
+            frame = self._decode(batch[i], now)
+            if frame is not None:  # always: it passed the same checks above
+                newest[source] = (frame, count)
+        return newest
 
     def _decode(self, msg: bytes, now: int) -> RawFrame | None:
         try:

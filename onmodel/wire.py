@@ -256,10 +256,25 @@ def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
         raise ProtocolError(f"unknown schema id {schema}", reason="bad_schema")
     if mask > ALL_CHANNELS_MASK:
         raise ProtocolError(f"mask {mask:#x} sets bits beyond channel {N_CHANNELS - 1}", reason="bad_mask")
-    return _decode_source(source), seq, t_capture_ns, mask
+    return decode_source(source), seq, t_capture_ns, mask
 
 
-def _decode_source(padded: bytes) -> str:
+def raw_batch_checks(data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """The checks :meth:`RawFrame.from_bytes` makes, at once for ``data``: n raw frames of RAW_BYTES back to back.
+
+    Returns (the frames as a RAW_DTYPE array, (n,) bool: passed every check but the source id's, which
+    :func:`decode_source` makes one frame at a time). A receiver draining a flood validates every frame this way for
+    a fraction of a microsecond each, and decodes fully only the frames it uses.
+    """
+    frames = np.frombuffer(data, RAW_DTYPE)
+    ok = ((frames["magic"] == MAGIC) & (frames["version"] == VERSION) & (frames["kind"] == Kind.RAW)
+          & (frames["schema"] == SCHEMA_ARKIT52) & (frames["mask"] <= ALL_CHANNELS_MASK)
+          & np.isfinite(frames["weights"]).all(axis=1))
+    return frames, ok
+
+
+def decode_source(padded: bytes) -> str:
+    """The source id in a header's NUL-padded field; ProtocolError (``bad_source``) if it is not a valid one."""
     try:
         source = padded.rstrip(b"\x00").decode("utf-8")
     except UnicodeDecodeError:

@@ -17,7 +17,9 @@ from onmodel.wire import (
     CorrectedFrame,
     Mode,
     RawFrame,
+    decode_source,
     peek_kind,
+    raw_batch_checks,
 )
 
 W = np.linspace(0, 1, 52, dtype=np.float32)
@@ -161,3 +163,23 @@ def test_protocol_doc_matches_the_dtypes() -> None:
         actual = [(dtype.fields[n][1], dtype.fields[n][0].itemsize, n) for n in dtype.names]
         assert documented == actual
         assert f"{dtype.itemsize} bytes" in heading + text.split(heading, 1)[1].split("\n", 1)[0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(edits=st.lists(st.tuples(st.integers(0, RAW_BYTES - 1), st.integers(0, 255)), max_size=6))
+def test_the_batch_checks_agree_with_the_decoder(edits: list[tuple[int, int]]) -> None:
+    """A frame passes raw_batch_checks (and decode_source) exactly when RawFrame.from_bytes decodes it."""
+    data = bytearray(RawFrame("src", 7, np.full(52, 0.25, np.float32)).to_bytes())
+    for at, value in edits:
+        data[at] = value
+    frames, ok = raw_batch_checks(bytes(data) * 2)
+    try:
+        RawFrame.from_bytes(bytes(data))
+        decodes = True
+    except ProtocolError:
+        decodes = False
+    try:
+        batch_ok = bool(ok[0]) and bool(decode_source(bytes(frames["source"][0])))
+    except ProtocolError:
+        batch_ok = False
+    assert batch_ok == decodes and ok[0] == ok[1]
