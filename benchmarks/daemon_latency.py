@@ -34,13 +34,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def publish(endpoint: str, rate: float, count: int, source: str) -> None:
-    """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``."""
+def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_000) -> None:
+    """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``,
+    queueing up to ``hwm`` of them (the floor must never drop one; a real driver host queues 64)."""
     from onmodel.wire import RawFrame
 
     ctx = zmq.Context()
     pub = ctx.socket(zmq.PUB)
-    pub.setsockopt(zmq.SNDHWM, 100_000)
+    pub.setsockopt(zmq.SNDHWM, hwm)
     pub.connect(endpoint)
     time.sleep(0.5)
     rng = np.random.default_rng(0)
@@ -219,7 +220,7 @@ def main() -> None:
     p.add_argument("--model", help="model bundle (default: the bundled model)")
     a = p.parse_args()
     if a.role == "publish":
-        return publish(a.args[0], float(a.args[1]), int(a.args[2]), a.args[3])
+        return publish(a.args[0], float(a.args[1]), int(a.args[2]), a.args[3], *map(int, a.args[4:5]))
     if a.role == "forward":
         return forward(a.args[0], a.args[1])
     scale = 0.2 if a.quick else 1.0

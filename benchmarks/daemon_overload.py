@@ -7,7 +7,8 @@ The output rate is counted from the daemon's ``frames_out`` over 0.25 s windows;
     python benchmarks/daemon_overload.py [--seconds S]
 
 Cases: 1 source at 60 Hz (the baseline: one frame out per frame in), 4 sources flat out (about 10x what the daemon
-can take) with the default ``input_hwm`` (1000), and the same with ``input_hwm = 100``.
+can take) with the default ``input_hwm`` (1000), and the same with ``input_hwm = 100``. Each publisher queues 64
+frames, as the driver host does: what a frame waits is both queues together.
 """
 
 from __future__ import annotations
@@ -27,9 +28,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 LATENCY = Path(__file__).with_name("daemon_latency.py")
+#: What the driver host queues per driver (drivers/host.py): the publishers here queue the same.
+SEND_HWM = 64
 
 
 def run(tmp: Path, sources: int, rate: float, seconds: float, hwm: int) -> dict[str, float]:
+    """One case: ``sources`` publishers at ``rate`` (0: flat out), each queueing what a driver host does."""
     from onmodel.daemon.client import ControlClient
 
     inp, out, ctl = (f"ipc://{tmp}/ov-{n}" for n in ("in", "out", "ctl"))
@@ -39,7 +43,7 @@ def run(tmp: Path, sources: int, rate: float, seconds: float, hwm: int) -> dict[
                                inp, "--output", out, "--control", ctl, "--no-osc", "--log-level", "warning"])
     time.sleep(1.5)
     pubs = [subprocess.Popen([sys.executable, str(LATENCY), "--role", "publish", inp, str(rate), "100000000",
-                              f"src{i}"]) for i in range(sources)]
+                              f"src{i}", str(SEND_HWM)]) for i in range(sources)]
     counts, stamps = [], []
     try:
         with ControlClient(ctl, timeout_s=5.0) as c:
