@@ -15,7 +15,7 @@ EXTRAS: dict[str, tuple[tuple[str, str], ...]] = {
     "train": (("torch", "torch"), ("sklearn", "scikit-learn"), ("imblearn", "imbalanced-learn"),
               ("matplotlib", "matplotlib")),
     "viewer": (("pyrender", "pyrender"), ("trimesh", "trimesh"), ("PIL", "pillow"), ("imageio", "imageio"),
-               ("scipy", "scipy")),
+               ("scipy", "scipy"), ("pygltflib", "pygltflib")),
     "refine": (("GPy", "GPy"), ("matplotlib", "matplotlib"), ("threadpoolctl", "threadpoolctl")),
     "onnx": (("onnx", "onnx"),),
 }
