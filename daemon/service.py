@@ -305,7 +305,8 @@ class DaemonService:
             if "raw" in self.recorders:
                 self.recorders["raw"].write(frame.weights, captured)
         if t_capture:
-            self._emit(now, now, t_capture)
+            # received by the end of the drain: a frame captured while the tick drained is still "in" before t_in
+            self._emit(now, max(now, t_capture, time.time_ns()), t_capture)
 
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.

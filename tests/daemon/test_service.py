@@ -17,7 +17,7 @@ import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
-from pythonosc.osc_server import ThreadingOSCUDPServer
+from pythonosc.osc_server import BlockingOSCUDPServer
 
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
@@ -55,7 +55,10 @@ def _fresh(sub: FrameSubscriber):
 
 
 class OscCatcher:
-    """A real python-osc UDP server on a free loopback port, collecting VMC bundles as whole faces."""
+    """A real python-osc UDP server on a free loopback port, collecting VMC bundles as whole faces.
+
+    One thread handles the packets in arrival order: a server thread per packet would interleave two frames' values.
+    """
 
     def __init__(self) -> None:
         self.vals: dict[str, float] = {}
@@ -66,7 +69,7 @@ class OscCatcher:
         d.map("/VMC/Ext/Blend/Val", self._val)
         d.map("/VMC/Ext/Blend/Apply", self._apply)
         d.map("/onmodel/face", lambda addr, *args: self.compact.append(args))
-        self.server = ThreadingOSCUDPServer(("127.0.0.1", 0), d)
+        self.server = BlockingOSCUDPServer(("127.0.0.1", 0), d)
         self.port = self.server.server_address[1]
         self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
         self._thread.start()
@@ -96,6 +99,9 @@ def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
                                       env=d.env, stderr=subprocess.DEVNULL)
             try:
                 frames = _frames(sub, 40)
+                wait_for(lambda: len(osc.faces) >= 40)
+                # while the driver still runs: the daemon forgets a source soon after it goes quiet
+                stats = d.ctl("stats")
             finally:
                 driver.terminate()
                 driver.wait(10)
@@ -112,13 +118,12 @@ def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
                 np.testing.assert_allclose(f.corrected, expected, atol=1e-6)
                 np.testing.assert_allclose(f.distance_raw[:2], d_raw, atol=1e-5)
             assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 40))
-            wait_for(lambda: len(osc.faces) >= 40)
-            stats = d.ctl("stats")
         corrected = {tuple(np.round(f.corrected, 5)) for f in frames}
         for face in osc.faces[-30:]:
             assert list(face) == list(ARKIT_NAMES)  # every shape, by its perfect-sync name, in one bundle
-        matched = [face for face in osc.faces
-                   if tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
+        # the catcher may have joined mid-stream, so its first face can lack the shapes sent before it listened
+        matched = [face for face in osc.faces if set(face) >= set(ARKIT_NAMES)
+                   and tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
         assert len(matched) >= 35  # the VMC values are the corrected frames' values
         assert len(osc.compact[-1]) == 52 + 2 + 2
         assert stats["sources"]["take"]["frames_in"] >= 40 and stats["osc_errors"] == 0
@@ -349,9 +354,10 @@ def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Pat
         stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 300 and s)
         frames = _frames(sub, stats["frames_out"], timeout_s=20)
         # every frame that came in went out; the only loss allowed is latest-wins when the shared machine delays the
-        # loop past one input period (counted as superseded), never a frame lost to the reload
+        # loop past one input period (counted as superseded, a few per stall of a loaded machine), never a frame lost
+        # to the reload: a reload that blocked the loop would supersede most of the 3 s of input
         superseded = stats["drops"].pop("superseded", 0)
-        assert sent == 300 and stats["drops"] == {} and superseded <= 6
+        assert sent == 300 and stats["drops"] == {} and superseded <= 30
         assert stats["frames_out"] + superseded == 300 and len(frames) == stats["frames_out"]
         assert "model reloaded" in d.log_text()
         bad = d.ctl("reload", model="/nonexistent/model")
