@@ -38,12 +38,15 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                     "next|prev|NAME` or a gamepad's Y/X buttons.")
     p.add_argument("--config", metavar="FILE", help="TOML config file (see docs/protocol.md for its sections)")
     p.add_argument("--model", metavar="DIR", help="model bundle directory (default: the bundled model)")
-    g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path and a tcp 127.0.0.1 port)")
+    g = p.add_argument_group("endpoints (each may be repeated; default: an ipc path in the private runtime dir)")
     for role, what in (("input", "drivers publish raw frames here"), ("output", "corrected frames are published "
                        "here"), ("control", "JSON requests (onmodel ctl)")):
         g.add_argument(f"--{role}-endpoint", dest=role, action="append", metavar="ENDPOINT", help=what)
+    g.add_argument("--tcp", action="store_true", default=None,
+                   help="also bind the loopback TCP ports 5560/5561/5562 (any local user can reach those)")
     g.add_argument("--allow-remote", action="store_true", default=None,
-                   help="allow non-loopback binds; needs CURVE keys, plaintext remote binds are refused")
+                   help="allow non-loopback binds (they need CURVE keys: plaintext remote binds are refused) and "
+                        "non-loopback OSC targets (plaintext UDP)")
     g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
     g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in")
     g = p.add_argument_group("filtering")
@@ -89,8 +92,13 @@ def _pairs(items: list[str] | None, what: str, cast: Any) -> dict[str, Any]:
     return out
 
 
-def add_engine_flags(g: argparse._ArgumentGroup) -> None:
-    """The engine-protocol flags ``onmodel daemon`` and ``onmodel up`` share (``up`` passes them on)."""
+def add_engine_flags(g: argparse._ArgumentGroup, allow_remote: bool = False) -> None:
+    """The engine-protocol flags ``onmodel daemon`` and ``onmodel up`` share (``up`` passes them on). With
+    ``allow_remote``, also ``--allow-remote`` (``up``'s: the daemon has its own, which covers its binds too)."""
+    if allow_remote:
+        g.add_argument("--allow-remote", action="store_true",
+                       help="let the daemon send OSC and Live Link to non-loopback hosts (plaintext UDP: anyone on "
+                            "the network can read the faces); up's own sockets stay on loopback")
     g.add_argument("--livelink", action="append", metavar="[HOST:]PORT",
                    help="Unreal Live Link target, sent as the Live Link Face app sends (repeatable; replaces the "
                         "config's [[livelink]]; HOST defaults to 127.0.0.1, Live Link's port is 11111)")
@@ -104,7 +112,7 @@ def add_engine_flags(g: argparse._ArgumentGroup) -> None:
 
 def engine_flag_args(args: argparse.Namespace) -> list[str]:
     """The engine flags that were given, as command-line arguments again (``onmodel up`` -> ``onmodel daemon``)."""
-    out: list[str] = []
+    out: list[str] = ["--allow-remote"] if getattr(args, "allow_remote", False) else []
     for target in args.livelink or []:
         out += ["--livelink", target]
     for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names)):
@@ -129,7 +137,7 @@ def host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ConfigError(f"OSC target {text!r}: expected HOST:PORT, e.g. 127.0.0.1:39539")
-    return host, int(port)
+    return host.strip("[]"), int(port)  # [::1]:39539 names an IPv6 host
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
@@ -145,6 +153,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
             setattr(ep, role, getattr(args, role))
     if args.allow_remote:
         ep.allow_remote = True
+    if args.tcp:
+        ep.tcp = True
     ep.curve_secret_key = args.curve_secret_key or ep.curve_secret_key
     ep.curve_clients_dir = args.curve_clients or ep.curve_clients_dir
     f = c.filter

@@ -6,6 +6,7 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
 
     [endpoints]
     input = ["ipc:///run/user/1000/onmodel/input", "tcp://127.0.0.1:5560"]
+    tcp = false                        # true: the defaults add loopback TCP ports 5560-5562
     allow_remote = false
 
     [merge]
@@ -50,21 +51,25 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 from onmodel.daemon.vmc import blendshape_names
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, SecurityError
+from onmodel.files import read_toml
+from onmodel.net import is_loopback_host
 from onmodel.schema import INDEX
 
 FilterMode = Literal["off", "project", "blend", "pinned"]
 StalePolicy = Literal["hold", "ease"]
 SmoothingStage = Literal["before", "after"]
 
-#: Default TCP ports (loopback), bound beside the ipc paths; clients connect to the ipc paths by default
-#: (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
+#: ZeroMQ takes high-water marks as a C int.
+MAX_HWM = 2**31 - 1
+#: TCP ports (loopback), bound beside the ipc paths only with ``--tcp`` / ``endpoints.tcp``; clients connect to
+#: the ipc paths by default (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
 DEFAULT_INPUT_PORT = 5560
 DEFAULT_OUTPUT_PORT = 5561
 DEFAULT_CONTROL_PORT = 5562
@@ -77,7 +82,11 @@ class EndpointsConfig:
     input: list[str] = field(default_factory=list)
     output: list[str] = field(default_factory=list)
     control: list[str] = field(default_factory=list)
+    #: Default endpoints are ipc paths in the private runtime directory only; this adds the loopback TCP ports,
+    #: which every local user can reach.
+    tcp: bool = False
     #: Binding a non-loopback address needs this flag *and* CURVE keys; plaintext remote binds are refused.
+    #: Sending OSC to a non-loopback target needs this flag too (OSC has no encryption).
     allow_remote: bool = False
     #: A ZeroMQ certificate file holding the server's secret key (``zmq.auth.create_certificates``).
     curve_secret_key: str | None = None
@@ -86,6 +95,9 @@ class EndpointsConfig:
     #: ZeroMQ high-water marks: messages queued per peer before ZeroMQ drops (PUB) or stops reading (SUB).
     input_hwm: int = 1000
     output_hwm: int = 1000
+    #: Memory (MiB over the daemon's size once started) ZeroMQ may hold for peers' unfinished multipart messages
+    #: before every socket is closed and bound again (``socket_resets`` in stats): no socket option bounds it.
+    max_buffered_mib: int = 64
 
 
 @dataclass
@@ -207,49 +219,85 @@ class DaemonConfig:
     stream: str = "face"
 
     def validate(self) -> DaemonConfig:
-        """Check values that types alone do not; ConfigError naming the field otherwise. Returns self."""
+        """Check every value, types included (flags and control requests bypass the file's type checks); ConfigError
+        naming the field otherwise. Returns self."""
+        if self.model is not None and not isinstance(self.model, str):
+            raise ConfigError(f"model must be a directory path, got {self.model!r}")
         validate_filter(self.filter.mode, self.filter.alpha, self.filter.pins)
         validate_smoothing(self.smoothing)
         validate_presets(self.presets)
         m = self.merge
-        if not m.stale_timeout_s > 0:
-            raise ConfigError(f"merge.stale_timeout_s must be > 0, got {m.stale_timeout_s}")
-        if not m.ease_s >= 0:
-            raise ConfigError(f"merge.ease_s must be >= 0, got {m.ease_s}")
+        if not _positive(m.stale_timeout_s):
+            raise ConfigError(f"merge.stale_timeout_s must be a finite number > 0, got {m.stale_timeout_s!r}")
+        if not (_number(m.ease_s) and m.ease_s >= 0):
+            raise ConfigError(f"merge.ease_s must be a finite number >= 0, got {m.ease_s!r}")
         if m.stale_policy not in get_args(StalePolicy):
             raise ConfigError(f"merge.stale_policy must be one of {get_args(StalePolicy)}, got {m.stale_policy!r}")
-        if m.max_sources < 1:
-            raise ConfigError(f"merge.max_sources must be >= 1, got {m.max_sources}")
-        for t in self.osc:
-            if not 0 < t.port < 65536:
-                raise ConfigError(f"osc target {t.host}:{t.port}: port out of range")
+        _check_int("merge.max_sources", m.max_sources, 1, 1 << 16)
+        if not isinstance(m.priorities, dict):
+            raise ConfigError("merge.priorities must be a table of source = integer")
+        for source, priority in m.priorities.items():
+            _check_int(f"merge.priorities.{source}", priority, -(2**31), 2**31 - 1)
+        for i, t in enumerate(self.osc):
+            _check_udp_target(f"osc[{i}]", "OSC", t.host, t.port, self.endpoints.allow_remote)
+            for flag in ("vmc", "face"):
+                if not isinstance(getattr(t, flag), bool):
+                    raise ConfigError(f"osc[{i}].{flag} must be true or false")
+            if t.vmc and not isinstance(t.names, str):
+                raise ConfigError(f"osc[{i}].names must be arkit, perfectsync or a mapping file's path")
             if t.vmc:
                 blendshape_names(t.names)  # ConfigError naming the file and line of a bad mapping
-        for ll in self.livelink:
-            if not 0 < ll.port < 65536:
-                raise ConfigError(f"livelink target {ll.host}:{ll.port}: port out of range")
-            data = ll.subject.encode("utf-8")
+        for i, ll in enumerate(self.livelink):
+            _check_udp_target(f"livelink[{i}]", "Live Link", ll.host, ll.port, self.endpoints.allow_remote)
+            data = ll.subject.encode("utf-8") if isinstance(ll.subject, str) else b""
             if not 0 < len(data) <= LIVELINK_SUBJECT_BYTES or b"\x00" in data:
-                raise ConfigError(f"livelink target {ll.host}:{ll.port}: subject must be 1..{LIVELINK_SUBJECT_BYTES}"
-                                  f" UTF-8 bytes without NUL, got {ll.subject!r}")
+                raise ConfigError(f"livelink[{i}].subject must be 1..{LIVELINK_SUBJECT_BYTES} UTF-8 bytes without "
+                                  f"NUL, got {ll.subject!r}")
         for name in ("input_hwm", "output_hwm"):
-            if getattr(self.endpoints, name) < 1:
-                raise ConfigError(f"endpoints.{name} must be >= 1")
-        if not self.stream or len(self.stream.encode()) > 32:
+            _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
+        _check_int("endpoints.max_buffered_mib", self.endpoints.max_buffered_mib, 8, 1 << 20)
+        if not isinstance(self.stream, str) or not self.stream or len(self.stream.encode()) > 32:
             raise ConfigError(f"stream name must be 1..32 bytes, got {self.stream!r}")
         return self
+
+
+def _number(value: object) -> bool:
+    """A finite int or float, and not a bool (True is 1 to Python, not to a config file)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _positive(value: object) -> bool:
+    return _number(value) and value > 0  # type: ignore[operator]
+
+
+def _check_udp_target(where: str, kind: str, host: object, port: object, allow_remote: bool) -> None:
+    """An output target's host and port; a non-loopback one only with ``allow_remote`` (SecurityError)."""
+    if not isinstance(host, str) or not host:
+        raise ConfigError(f"{where}.host must be a host name or address, got {host!r}")
+    _check_int(f"{where}.port ({host})", port, 1, 65535)
+    if not allow_remote and not is_loopback_host(host):
+        raise SecurityError(f"refusing {kind} target {host}:{port}: not a loopback address. {kind} is plaintext "
+                            "UDP: every face would cross the network readable by anyone on it. Send to "
+                            "127.0.0.1, or pass --allow-remote (endpoints.allow_remote = true) to mean it.")
+
+
+def _check_int(where: str, value: object, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{where} must be an integer in [{lo}, {hi}], got {value!r}")
 
 
 def validate_filter(mode: str, alpha: float, pins: dict[str, float]) -> None:
     """ConfigError unless mode, alpha and pins make sense (shared by the config file and the control channel)."""
     if mode not in get_args(FilterMode):
         raise ConfigError(f"mode must be one of {', '.join(get_args(FilterMode))}, got {mode!r}")
-    if not (isinstance(alpha, int | float) and 0.0 <= alpha <= 1.0):
+    if not (_number(alpha) and 0.0 <= alpha <= 1.0):
         raise ConfigError(f"alpha must be a number in [0, 1], got {alpha!r}")
+    if not isinstance(pins, dict):
+        raise ConfigError(f"pins must be a table of ARKit name = value, got {pins!r}")
     for name, value in pins.items():
         if name not in INDEX:
             raise ConfigError(f"pin {name!r} is not an ARKit blendshape name (e.g. 'jawOpen')")
-        if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+        if not (_number(value) and 0.0 <= value <= 1.0):
             raise ConfigError(f"pin {name}: value must be a number in [0, 1], got {value!r}")
 
 
@@ -258,8 +306,8 @@ def validate_smoothing(s: SmoothingConfig) -> None:
         raise ConfigError(f"smoothing.enabled must be true or false, got {s.enabled!r}")
     for name in ("min_cutoff", "d_cutoff", "beta"):
         value = getattr(s, name)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"smoothing.{name} must be a number, got {value!r}")
+        if not _number(value):  # inf or NaN here turns every smoothed frame into NaN
+            raise ConfigError(f"smoothing.{name} must be a finite number, got {value!r}")
     if s.stage not in get_args(SmoothingStage):
         raise ConfigError(f"smoothing.stage must be 'before' or 'after', got {s.stage!r}")
     for name in ("min_cutoff", "d_cutoff"):
@@ -298,13 +346,7 @@ def load_config(path: str | Path | None) -> DaemonConfig:
     if path is None:
         return config
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as err:
-        raise ConfigError(f"{path}: no such config file") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    data = read_toml(path, ConfigError, what="config file")
     try:
         return _merge(config, data, "").validate()
     except ConfigError as err:

@@ -94,6 +94,10 @@ class OscSender:
         self.errors += failed
         return failed
 
+    def bound(self) -> list[tuple[str, int]]:
+        """The local (address, port) of each target's socket."""
+        return [b for _, udp in self.targets if (b := udp.bound()) is not None]
+
     def report(self) -> list[dict[str, object]]:
         """Per target: datagrams sent, refused (nothing listening), failed otherwise, and whether it listens."""
         return [udp.report() for _, udp in self.targets]

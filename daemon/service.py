@@ -2,9 +2,9 @@
 
 One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
 
-1. drain up to ``input_hwm`` messages (or for ``DRAIN_BUDGET_NS``) without blocking, keeping only the newest frame of
-   each source (latest wins: older ones are counted as ``superseded``), so at any overload the work per tick is
-   bounded and latency with it;
+1. drain up to ``input_hwm`` messages (or for ``DRAIN_BUDGET_NS``) without blocking, decoding and validating each,
+   keeping only the newest valid frame of each source (latest wins: older ones are counted as ``superseded``), so
+   at any overload the work per tick is bounded and latency with it;
 2. merge, filter and send one corrected frame (ZeroMQ PUB, then OSC, then the recorders);
 3. answer at most one control request.
 
@@ -36,18 +36,10 @@ from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
-from onmodel.errors import ProtocolError
+from onmodel.errors import ConfigError, ProtocolError
+from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import (
-    ACCEPTED_VERSIONS,
-    MAGIC,
-    RAW_BYTES,
-    RAW_POSE_BYTES,
-    SOURCE_ID_BYTES,
-    Kind,
-    RawFrame,
-    encode_corrected,
-)
+from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
 
 log = logging.getLogger(__name__)
 
@@ -59,13 +51,12 @@ IDLE_POLL_MS = 50
 #: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
 #: receive time stands in for them, and they are counted as ``bad_timestamps``.
 CLOCK_TOLERANCE_NS = 3600 * 10**9
-#: Longest a tick spends draining input before it sends a frame: under a flood the output keeps a steady rate
-#: (about 1 / (budget + one frame's work)) rather than one frame per ``input_hwm`` messages.
+#: Longest a tick spends draining input before it sends a frame: under a flood a frame still goes out at least once
+#: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
+#: overload it follows how the ticks fall (docs/protocol.md, "Overload"), not a fixed clock.
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
-_RAW_PREFIXES = tuple(MAGIC + bytes([v, Kind.RAW]) for v in ACCEPTED_VERSIONS)
-_RAW_SIZES = (RAW_BYTES, RAW_POSE_BYTES)
 
 
 class RateLimitedLog:
@@ -83,6 +74,36 @@ class RateLimitedLog:
             self._last[reason] = now_ns
         else:
             self._held[reason] = self._held.get(reason, 0) + 1
+
+
+#: A reload that has not finished by then is abandoned (the old model keeps serving) and its request answered.
+RELOAD_TIMEOUT_S = 30.0
+
+
+class Reload:
+    """One model load in a background thread, with a deadline. The result is the Manifold or the error."""
+
+    def __init__(self, path: str | None, timeout_s: float = RELOAD_TIMEOUT_S) -> None:
+        self.path = path
+        self._deadline = time.monotonic() + timeout_s
+        self._outcome: list[Manifold | Exception] = []  # filled by the thread; a late one lands here, unread
+        self._thread = threading.Thread(target=self._load, name="onmodel-reload", daemon=True)
+        self._thread.start()
+
+    def _load(self) -> None:
+        try:
+            self._outcome.append(Manifold.load(self.path))
+        except Exception as err:  # reported to the requester, the old model keeps serving
+            self._outcome.append(err)
+
+    def settled(self) -> bool:
+        """Finished, or past its deadline."""
+        return bool(self._outcome) or time.monotonic() > self._deadline
+
+    def result(self) -> Manifold | Exception:
+        if self._outcome:
+            return self._outcome[0]
+        return TimeoutError(f"loading {self.path} took more than {RELOAD_TIMEOUT_S:g} s (abandoned)")
 
 
 class DaemonService:
@@ -108,11 +129,11 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
+        self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
         self._drop_log = RateLimitedLog()
-        self._loading: threading.Thread | None = None
-        self._loaded: Manifold | Exception | None = None
+        self._loading: Reload | None = None
         self._reply_pending = False
         self._stream = config.stream
 
@@ -124,33 +145,63 @@ class DaemonService:
         try:
             if needs_curve:
                 self._curve = start_curve(self._ctx, self.config.endpoints)
-            ep = self.config.endpoints
-            self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
-            self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
-            self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
-            self._sockets["control"] = self._socket(zmq.REP)
-            for role, sock in self._sockets.items():
-                self.bound[role] = bind_all(sock, resolved(ep, role))
+            self._make_sockets({role: resolved(self.config.endpoints, role) for role in ("input", "output", "control")})
         except BaseException:
             self.close()
             raise
-        self._poller.register(self._sockets["input"], zmq.POLLIN)
-        self._poller.register(self._sockets["control"], zmq.POLLIN)
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
+        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
 
+    def _make_sockets(self, endpoints: dict[str, list[str]]) -> None:
+        """Create, configure and bind the input, output and control sockets (registered with the poller)."""
+        ep = self.config.endpoints
+        self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
+        self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
+        self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
+        self._sockets["control"] = self._socket(zmq.REP)
+        for role, sock in self._sockets.items():
+            self.bound[role] = bind_all(sock, endpoints[role])
+        self._poller = zmq.Poller()
+        self._poller.register(self._sockets["input"], zmq.POLLIN)
+        self._poller.register(self._sockets["control"], zmq.POLLIN)
+
+    def _reset_sockets(self) -> None:
+        """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
+
+        Drivers and subscribers reconnect by themselves; a control request in flight gets no reply (its client times
+        out), and a reload's reply, if one is pending, is not sent.
+        """
+        endpoints = {role: list(eps) for role, eps in self.bound.items()}
+        for sock in self._sockets.values():
+            sock.close(linger=0)
+        self._sockets.clear()
+        time.sleep(0.05)  # let the I/O thread finish closing, so the ports and ipc paths are free again
+        release_freed_memory()
+        self._reply_pending = False
+        self._make_sockets(endpoints)
+        self.counters.socket_resets += 1
+        self._memory.rebase()
+        log.warning("sockets reset and bound again (%d so far); memory now %d MiB", self.counters.socket_resets,
+                    self._memory.baseline >> 20)
+
     def _socket(self, kind: int, rcvhwm: int | None = None, sndhwm: int | None = None) -> zmq.Socket:
+        """A socket with its options set; closed again if one is refused (a socket left open hangs ``ctx.term``)."""
         assert self._ctx is not None
         sock = self._ctx.socket(kind)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.setsockopt(zmq.MAXMSGSIZE, SOCKET_MAX_MESSAGE_BYTES)
-        if rcvhwm is not None:
-            sock.setsockopt(zmq.RCVHWM, rcvhwm)
-        if sndhwm is not None:
-            sock.setsockopt(zmq.SNDHWM, sndhwm)
-        if self._curve is not None:
-            self._curve.apply(sock)
+        try:
+            sock.setsockopt(zmq.LINGER, 0)
+            sock.setsockopt(zmq.MAXMSGSIZE, SOCKET_MAX_MESSAGE_BYTES)
+            if rcvhwm is not None:
+                sock.setsockopt(zmq.RCVHWM, rcvhwm)
+            if sndhwm is not None:
+                sock.setsockopt(zmq.SNDHWM, sndhwm)
+            if self._curve is not None:
+                self._curve.apply(sock)
+        except (zmq.ZMQError, TypeError, ValueError, OverflowError) as err:
+            sock.close(linger=0)
+            raise ConfigError(f"socket option refused (high-water marks {rcvhwm or sndhwm}): {err}") from err
         return sock
 
     def close(self) -> None:
@@ -184,15 +235,17 @@ class DaemonService:
     # --- the loop
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
-        inp, ctl = self._sockets["input"], self._sockets["control"]
         while not self.stop.is_set():
+            if self._memory.exceeded():
+                self._reset_sockets()
+            inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
                 self.reload.clear()
                 if self._loading is None:
                     self.request_reload(None)
                 else:
                     log.warning("reload requested while one is in progress: ignored")
-            if self._loading is not None and not self._loading.is_alive():
+            if self._loading is not None and self._loading.settled():
                 self._finish_reload()
             events = dict(self._poller.poll(int(self._poll_timeout_ms())))
             now = time.time_ns()
@@ -216,9 +269,14 @@ class DaemonService:
         return timeout
 
     def _tick(self, now: int) -> None:
-        """Drain the input socket and send one frame for what it held."""
+        """Drain the input socket and send one frame for what it held.
+
+        Every message is validated first (:meth:`_newest_valid`), so each bad one is counted under its own reason
+        and only valid frames compete: the newest valid frame of each source wins (older valid ones are
+        ``superseded``), and a flood of unknown ids never displaces a known source.
+        """
         sock = self._sockets["input"]
-        newest: dict[bytes, tuple[bytes, int]] = {}  # source bytes -> (message, frames seen this tick)
+        batch: list[bytes] = []  # messages the size of a raw frame, validated together below
         n = 0
         cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
@@ -231,25 +289,18 @@ class DaemonService:
                 while sock.getsockopt(zmq.RCVMORE):
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
-                continue
-            if len(msg) not in _RAW_SIZES or not msg.startswith(_RAW_PREFIXES):
-                self._decode(msg, now)  # not a well-formed raw frame: decoding names the reason
-                continue
-            key = msg[8:8 + SOURCE_ID_BYTES]
-            seen = newest.get(key)
-            if seen is None and len(newest) >= self.config.merge.max_sources:
-                self._drop("source_cap", "more sources in one tick than merge.max_sources", now)
-                continue
-            newest[key] = (msg, seen[1] + 1 if seen else 1)
+            elif len(msg) in (RAW_BYTES, RAW_POSE_BYTES):
+                batch.append(msg)
+            else:
+                self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
+        newest = self._newest_valid(batch, now)
         self.received.add(n, now)
         self.counters.drained(n)
         t_capture = 0
-        for msg, count in newest.values():
+        # known sources first: a new one may evict a stale source, never one that has just spoken again
+        for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
             if count > 1:
                 self.counters.drops["superseded"] += count - 1
-            frame = self._decode(msg, now)
-            if frame is None:
-                continue
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
                                       pose=frame.pose):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
@@ -260,7 +311,58 @@ class DaemonService:
             if "raw" in self.recorders:
                 self.recorders["raw"].write(frame.weights, captured, frame.pose)
         if t_capture:
-            self._emit(now, now, t_capture)
+            # received by the end of the drain: a frame captured while the tick drained is still "in" before t_in
+            self._emit(now, max(now, t_capture, time.time_ns()), t_capture)
+
+    def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
+        """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
+
+        Every message is validated (at once: a fraction of a microsecond each), each bad one counted under its own
+        reason, so only valid frames compete; only the frames kept are decoded in full. Sources the merger already
+        tracks always get in; at most ``max_sources`` new ones do.
+        """
+        if not batch:
+            return {}
+        ok, sources = self._batch_checks(batch)
+        seen: dict[str, tuple[int, int]] = {}  # source -> (index of its newest valid frame, valid frames)
+        new_sources = 0
+        for i, msg in enumerate(batch):
+            if not ok[i]:
+                self._decode(msg, now)  # decoding names the reason, and counts it
+                continue
+            try:
+                source = decode_source(sources[i])
+            except ProtocolError as err:
+                self._drop(err.reason, str(err), now)
+                continue
+            got = seen.get(source)
+            if got is None and source not in self.merger:
+                if new_sources >= self.config.merge.max_sources:
+                    self._drop("source_cap", "more new sources in one tick than merge.max_sources", now)
+                    continue
+                new_sources += 1
+            seen[source] = (i, got[1] + 1 if got else 1)
+        newest = {}
+        for source, (i, count) in seen.items():
+            frame = self._decode(batch[i], now)
+            if frame is not None:  # always: it passed the same checks above
+                newest[source] = (frame, count)
+        return newest
+
+    @staticmethod
+    def _batch_checks(batch: list[bytes]) -> tuple[np.ndarray, list[bytes]]:
+        """(n,) bool of :func:`raw_batch_checks` for messages of either raw size (with or without a pose block),
+        checked a size at a time, and each message's padded source id; both in arrival order."""
+        ok = np.zeros(len(batch), bool)
+        sources = [b""] * len(batch)
+        for size, pose in ((RAW_BYTES, False), (RAW_POSE_BYTES, True)):
+            at = [i for i, msg in enumerate(batch) if len(msg) == size]
+            if at:
+                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose)
+                ok[at] = good
+                for i, source in zip(at, frames["source"].tolist(), strict=True):
+                    sources[i] = source
+        return ok, sources
 
     def _decode(self, msg: bytes, now: int) -> RawFrame | None:
         try:
@@ -325,21 +427,12 @@ class DaemonService:
         if self._loading is not None:
             raise ControlError("a reload is already in progress", code="busy")
         path = model if model is not None else self.config.model
-
-        def load() -> None:
-            try:
-                self._loaded = Manifold.load(path)
-            except Exception as err:  # reported to the requester, the old model keeps serving
-                self._loaded = err
-
-        self._loaded = None
-        self._loading = threading.Thread(target=load, name="onmodel-reload", daemon=True)
-        self._loading.start()
+        self._loading = Reload(path)
         log.info("reloading model from %s", path or "the bundled default")
 
     def _finish_reload(self) -> None:
-        self._loading = None
-        loaded, self._loaded = self._loaded, None
+        assert self._loading is not None
+        loaded, self._loading = self._loading.result(), None
         old = self.filter.manifold.version
         if isinstance(loaded, Manifold):
             try:

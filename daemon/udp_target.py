@@ -1,5 +1,8 @@
 """One UDP destination on its own connected, non-blocking socket, which notices when nothing listens there.
 
+A loopback target is sent from a socket bound to the loopback address, never to every interface, so nothing off the
+machine can reach it.
+
 A connected UDP socket receives the ICMP "port unreachable" a host answers to a datagram for a closed port, and the
 next send fails with ECONNREFUSED (and the one after succeeds, until the next ICMP: refusals alternate with sends
 while nothing listens). That is the only way a sender learns that its receiver (Unreal, VSeeFace...) is not
@@ -13,6 +16,8 @@ import errno
 import logging
 import socket
 import time
+
+from onmodel.net import is_loopback_host
 
 log = logging.getLogger(__name__)
 
@@ -34,10 +39,12 @@ class UdpTarget:
             family, type_, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
             sock = socket.socket(family, type_, proto)
             sock.setblocking(False)
+            if is_loopback_host(str(addr[0])):  # never bound to every interface for a loopback receiver
+                sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0))
             sock.connect(addr)
             self._sock = sock
-        except OSError as err:  # an unresolvable host: the target stays silent, and says why once
-            log.warning("%s target %s:%d unusable (%s): nothing will be sent there", kind, host, port, err)
+        except (OSError, UnicodeError) as err:  # an unresolvable host: the target stays silent, and says why once
+            log.warning("%s target %s:%d unusable (%s): its packets are counted as errors", kind, host, port, err)
 
     @property
     def name(self) -> str:
@@ -70,6 +77,10 @@ class UdpTarget:
             self.listening = True
             log.info("%s target %s is listening again", self.kind, self.name)
         return True
+
+    def bound(self) -> tuple[str, int] | None:
+        """The local (address, port) the socket sends from; None without one."""
+        return None if self._sock is None else self._sock.getsockname()[:2]
 
     def report(self) -> dict[str, object]:
         return {"target": self.name, "kind": self.kind, "sent": self.sent, "refused": self.refused,

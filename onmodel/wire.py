@@ -304,10 +304,32 @@ def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
         raise ProtocolError(f"unknown schema id {schema}", reason="bad_schema")
     if mask > ALL_CHANNELS_MASK:
         raise ProtocolError(f"mask {mask:#x} sets bits beyond channel {N_CHANNELS - 1}", reason="bad_mask")
-    return _decode_source(source), seq, t_capture_ns, mask
+    return decode_source(source), seq, t_capture_ns, mask
 
 
-def _decode_source(padded: bytes) -> str:
+def raw_batch_checks(data: bytes, pose: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The checks :meth:`RawFrame.from_bytes` makes, at once for ``data``: n raw frames of RAW_BYTES back to back
+    (of RAW_POSE_BYTES, each with its pose block, with ``pose``).
+
+    Returns (the frames as a RAW_DTYPE or RAW_POSE_DTYPE array, (n,) bool: passed every check but the source id's,
+    which :func:`decode_source` makes one frame at a time). A receiver draining a flood validates every frame this
+    way for a fraction of a microsecond each, and decodes fully only the frames it uses.
+    """
+    frames = np.frombuffer(data, RAW_POSE_DTYPE if pose else RAW_DTYPE)
+    version = np.isin(frames["version"], ACCEPTED_VERSIONS) & (frames["version"] >= 2 if pose else True)
+    ok = ((frames["magic"] == MAGIC) & version & (frames["kind"] == Kind.RAW)
+          & (frames["schema"] == SCHEMA_ARKIT52) & (frames["mask"] <= ALL_CHANNELS_MASK)
+          & np.isfinite(frames["weights"]).all(axis=1))
+    if pose:  # as Pose does: finite numbers, and quaternions that are rotations (not near zero)
+        for name in ("head_rotation", "left_eye", "right_eye"):
+            q = frames[name].astype(np.float64)
+            ok &= np.isfinite(q).all(axis=1) & (np.sqrt((q * q).sum(axis=1)) >= 1e-6)
+        ok &= np.isfinite(frames["head_position"]).all(axis=1)
+    return frames, ok
+
+
+def decode_source(padded: bytes) -> str:
+    """The source id in a header's NUL-padded field; ProtocolError (``bad_source``) if it is not a valid one."""
     try:
         source = padded.rstrip(b"\x00").decode("utf-8")
     except UnicodeDecodeError:

@@ -21,7 +21,9 @@ from onmodel.wire import (
     CorrectedFrame,
     Mode,
     RawFrame,
+    decode_source,
     peek_kind,
+    raw_batch_checks,
 )
 
 W = np.linspace(0, 1, 52, dtype=np.float32)
@@ -242,3 +244,25 @@ def test_protocol_doc_lists_the_52_names_with_their_indices() -> None:
         # the table is laid out in column pairs: index | name | index | name ...
         rows += [(int(cells[i]), cells[i + 1]) for i in range(0, len(cells) - 1, 2) if cells[i].isdigit()]
     assert sorted(rows) == list(enumerate(ARKIT_NAMES))
+
+
+@settings(max_examples=300, deadline=None)
+@given(edits=st.lists(st.tuples(st.integers(0, RAW_POSE_BYTES - 1), st.integers(0, 255)), max_size=6),
+       with_pose=st.booleans())
+def test_the_batch_checks_agree_with_the_decoder(edits: list[tuple[int, int]], with_pose: bool) -> None:
+    """A frame passes raw_batch_checks (and decode_source) exactly when RawFrame.from_bytes decodes it, with and
+    without a pose block."""
+    data = bytearray(RawFrame("src", 7, np.full(52, 0.25, np.float32), pose=POSE if with_pose else None).to_bytes())
+    for at, value in edits:
+        data[at % len(data)] = value
+    frames, ok = raw_batch_checks(bytes(data) * 2, pose=with_pose)
+    try:
+        RawFrame.from_bytes(bytes(data))
+        decodes = True
+    except ProtocolError:
+        decodes = False
+    try:
+        batch_ok = bool(ok[0]) and bool(decode_source(bytes(frames["source"][0])))
+    except ProtocolError:
+        batch_ok = False
+    assert batch_ok == decodes and ok[0] == ok[1]

@@ -33,7 +33,7 @@ from onmodel.daemon.livelink import LiveLinkEncoder, LiveLinkSender, device_id, 
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.udp_target import UdpTarget
 from onmodel.daemon.vmc import VmcEncoder, blendshape_names
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, SecurityError
 from onmodel.livelink_pose import livelink_angles
 from onmodel.paths import bundled_takes
 from onmodel.pose import Pose
@@ -214,8 +214,12 @@ def test_bad_mapping_files_are_errors_naming_file_and_line(tmp_path: Path, text:
 def test_toml_sets_names_per_osc_target_and_livelink_targets(tmp_path: Path) -> None:
     (tmp_path / "names.txt").write_text("jawOpen = A\n")
     config = tmp_path / "d.toml"
-    config.write_text(f'[[osc]]\nport = 39540\nnames = "perfectsync"\n\n[[osc]]\nport = 39541\n'
-                      f'names = "{tmp_path / "names.txt"}"\n\n[[livelink]]\nhost = "10.0.0.2"\nsubject = "Face"\n')
+    targets = (f'[[osc]]\nport = 39540\nnames = "perfectsync"\n\n[[osc]]\nport = 39541\n'
+               f'names = "{tmp_path / "names.txt"}"\n\n[[livelink]]\nhost = "10.0.0.2"\nsubject = "Face"\n')
+    config.write_text(targets)
+    with pytest.raises(SecurityError, match="refusing Live Link target 10.0.0.2:11111: not a loopback address"):
+        load_config(config)  # plaintext UDP off the machine only when asked for
+    config.write_text("[endpoints]\nallow_remote = true\n\n" + targets)
     c = load_config(config)
     assert [t.names for t in c.osc] == ["perfectsync", str(tmp_path / "names.txt")]
     assert [(t.host, t.port, t.subject) for t in c.livelink] == [("10.0.0.2", 11111, "Face")]
@@ -232,7 +236,7 @@ def test_cli_flags_set_livelink_targets_subject_and_vmc_names() -> None:
     from onmodel.daemon.cli import config_from_args
 
     args = build_parser().parse_args(["daemon", "--livelink", "11112", "--livelink", "192.168.1.20:11111",
-                                      "--livelink-subject", "Desk", "--vmc-names", "perfectsync"])
+                                      "--livelink-subject", "Desk", "--vmc-names", "perfectsync", "--allow-remote"])
     c = config_from_args(args)
     assert [(t.host, t.port, t.subject) for t in c.livelink] == [("127.0.0.1", 11112, "Desk"),
                                                                  ("192.168.1.20", 11111, "Desk")]
@@ -335,7 +339,7 @@ def test_up_passes_the_engine_flags_on_to_the_daemon() -> None:
     from onmodel.cli import build_parser
     from onmodel.daemon.cli import engine_flag_args
 
-    flags = ["--livelink", "11111", "--livelink", "10.0.0.2:11111", "--livelink-subject", "Face",
+    flags = ["--allow-remote", "--livelink", "11111", "--livelink", "10.0.0.2:11111", "--livelink-subject", "Face",
              "--vmc-names", "perfectsync"]
     up = build_parser().parse_args(["up", *flags])
     assert engine_flag_args(up) == flags
