@@ -36,6 +36,8 @@ DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models" / "default"
 #: Activations the run time implements: ReLU (or identity) hidden layers, a sigmoid output keeping weights in (0, 1).
 HIDDEN_ACTIVATIONS = frozenset({"relu", "linear"})
 OUTPUT_ACTIVATIONS = frozenset({"sigmoid"})
+#: The trust-region gates the run time implements (the manifest's ``projection.gate``).
+GATES = ("soft", "ramp")
 
 #: Per region: [(W (in, out), b (out,)), ...] in forward order.
 Weights = dict[str, list[tuple[np.ndarray, np.ndarray]]]
@@ -75,8 +77,10 @@ class RegionSpec:
 
 def save_bundle(path: str | Path, regions: Sequence[RegionSpec], weights: Mapping[str, Sequence[tuple[Any, Any]]],
                 passthrough: Iterable[str], corpus: list[dict[str, Any]], training: dict[str, Any],
-                metrics: dict[str, Any]) -> Path:
+                metrics: dict[str, Any], projection: dict[str, Any] | None = None) -> Path:
     """Write a bundle directory (created if needed) and return its path; the result passes :func:`load_bundle`.
+
+    ``projection``: the run-time operator's trust region (see manifold.TrustRegion); None for the autoencoders alone.
 
     ``weights[region]`` lists (W (in, out), b (out,)) per layer, numpy arrays or anything ``np.asarray`` takes.
     """
@@ -93,6 +97,7 @@ def save_bundle(path: str | Path, regions: Sequence[RegionSpec], weights: Mappin
         "regions": [spec.to_manifest() for spec in regions], "passthrough": list(passthrough),
         "weights_file": WEIGHTS_FILE, "weights_sha256": "",
         "corpus": corpus, "training": training, "metrics": metrics,
+        **({"projection": projection} if projection is not None else {}),
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "onmodel_version": __version__,
     }
     # Validate before writing anything, with the same checks a loader runs.
@@ -213,6 +218,47 @@ def _check_manifest(m: Any, where: Path) -> None:
         raise fail(f"channels neither projected nor passed through: {', '.join(unassigned)}")
     if len({r["name"] for r in m["regions"]}) != len(m["regions"]):
         raise fail("region names repeat")
+    if "projection" in m:
+        _check_projection(m["projection"], [r["name"] for r in m["regions"]], fail)
+
+
+def _check_projection(p: Any, regions: list[str], fail: Any) -> None:
+    """The ``projection`` section: operator "trust_region", a gate, per-region positive distances, passes >= 1."""
+    if not isinstance(p, dict) or p.get("operator") != "trust_region":
+        raise fail("projection must be an object with operator 'trust_region'")
+    if p.get("gate") not in GATES:
+        raise fail(f"projection.gate {p.get('gate')!r} is not one of {list(GATES)}")
+    for key in ("natural_band", "far"):
+        value = p.get(key)
+        if not isinstance(value, dict) or sorted(value) != sorted(regions):
+            raise fail(f"projection.{key} must give a distance for each region ({', '.join(regions)})")
+        for r, d in value.items():
+            if isinstance(d, bool) or not isinstance(d, int | float) or not 0.0 < d < float("inf"):
+                raise fail(f"projection.{key}.{r} {d!r} is not a positive distance")
+    passes = p.get("far_passes")
+    if isinstance(passes, bool) or not isinstance(passes, int) or not 1 <= passes <= 8:
+        raise fail(f"projection.far_passes {passes!r} must be an integer in 1..8")
+    full = p.get("full", 2.0)
+    if isinstance(full, bool) or not isinstance(full, int | float) or not 1.0 < full <= 2.0:
+        raise fail(f"projection.full {full!r} must be a number in (1, 2]")
+    if "partial" in p:
+        _check_partial(p["partial"], fail)
+
+
+def _check_partial(q: Any, fail: Any) -> None:
+    """``projection.partial``: a gate and two increasing pairs, ``sparse`` (channel counts) and ``active``
+    (weights in [0, 1])."""
+    if not isinstance(q, dict) or q.get("gate") not in GATES:
+        raise fail(f"projection.partial must be an object whose gate is one of {list(GATES)}")
+    for key, top in (("sparse", float("inf")), ("active", 1.0)):
+        pair = q.get(key)
+        if (not isinstance(pair, list) or len(pair) != 2
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair)
+                or not 0.0 <= pair[0] < pair[1] <= top):
+            raise fail(f"projection.partial.{key} {pair!r} must be two increasing numbers in [0, {top:g}]")
+    band = q.get("band", 1.0)
+    if isinstance(band, bool) or not isinstance(band, int | float) or not 0.0 < band < float("inf"):
+        raise fail(f"projection.partial.band {band!r} must be a positive number")
 
 
 def _int(value: Any, fail: Any, who: str) -> int:

@@ -31,7 +31,7 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="fits per hidden width from different seeds, the best kept (default: 2)")
     p.add_argument("--grid", action="append", default=[], metavar="REGION=W-W-W[,W-W-W...]",
                    help="hidden-width candidates of a region, e.g. top=7-4-7,10-5-10 (repeatable; default: "
-                        "top 7-4-7,10-5-10,12-6-12 and bottom 12-7-12,16-8-16,20-10-20)")
+                        "top 32-6-32 and bottom 48-10-48)")
     p.add_argument("--with-bookmarks", nargs="?", const="", default=None, metavar="DB",
                    help="add the refine bookmarks (default database when DB is omitted) to the training set")
     p.add_argument("--bookmark-share", type=float, default=0.1,
@@ -51,7 +51,8 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "eval", help="evaluate a model on its held-out corpus blocks: markdown report and figures",
         description="Evaluate a manifold on the corpus blocks its training held out: reconstruction of natural "
                     "faces, denoising (Gaussian noise, conflicting activations) against a PCA baseline of the same "
-                    "latent size, random faces, sparsity; with bookmarks, whether they are on the manifold. Writes "
+                    "latent size, random faces, sparsity, intent (lone channels, named extreme faces) and the "
+                    "operator's variants side by side; with bookmarks, whether they are on the manifold. Writes "
                     "report.md, metrics.json and PNG figures.")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.add_argument("--out", type=Path, default=Path("onmodel-eval"), metavar="DIR",
@@ -65,6 +66,8 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
                         "the database a model trained --with-bookmarks recorded, if it still exists)")
     p.add_argument("--baseline", type=Path, default=None, metavar="DIR",
                    help="model the bookmarks are compared against (default: the bundled one)")
+    p.add_argument("--cross-take", action="store_true",
+                   help="also retrain the model's recipe on each take and evaluate it on the other (minutes)")
     p.set_defaults(func=_eval)
 
 

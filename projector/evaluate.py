@@ -1,8 +1,9 @@
 """``onmodel eval``: how well a manifold does on the corpus blocks its training held out.
 
-Four measures (issue 2; the paper's figures in brackets):
+The measures (the paper's figures in brackets):
 
-1. natural faces: how far projection moves held-out frames (paper: 0.24 mean move in its 31-D space);
+1. natural faces: how far projection moves held-out frames (paper: 0.24 mean move in its 31-D space), and
+   idempotence: how far a second projection moves a projected frame;
 2. denoising: held-out frames corrupted by Gaussian noise (sigma 0.25, clipped to [0, 1]) and by conflicting
    activations (2-4 inactive channels set to 0.5-1.0); mean L2 to the clean frame for the raw input, a PCA
    projection with the same latent size per region (the paper's baseline, its Fig. 8) and the manifold;
@@ -10,9 +11,13 @@ Four measures (issue 2; the paper's figures in brackets):
    farther than the 95th percentile of natural frames' own nearest-neighbour distance (paper Table 1: random 8 %
    natural, projected 87 %);
 4. sparsity: mean number of channels above 0.05, raw vs projected (paper Table 3);
+5. intent: each channel alone at its corpus level, and named extreme faces (:mod:`onmodel.projector.intent`): does
+   the projection keep what a device drives?
+6. operators: the same rows for the autoencoders alone and for the trust region's variants, on the same weights;
+7. optionally (``--cross-take``), a model retrained on one take and evaluated on the other, both ways;
 
 and, with bookmarks (``--bookmarks``, or the database a ``--with-bookmarks`` model was trained with), each bookmark's
-distance to the manifold under a baseline model and under this one (issue 6: are they on the manifold now?).
+distance to the manifold under a baseline model and under this one (are they on the manifold now?).
 
 Distances are Euclidean over the 52 channels. Corruptions touch the projected channels only, and the nearest-neighbour
 and sparsity measures use the projected channels only: gaze passes through every method unchanged, so including it
@@ -26,7 +31,7 @@ import dataclasses
 import hashlib
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,9 +40,11 @@ import numpy as np
 
 from onmodel.errors import BundleError, ConfigError
 from onmodel.projector.balance import balance
+from onmodel.projector.bundle import GATES
+from onmodel.projector.intent import extremes, intent, intent_levels
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.split import Block, split_frames
-from onmodel.schema import N_CHANNELS
+from onmodel.schema import INDEX, N_CHANNELS
 from onmodel.takes import read_take
 
 if TYPE_CHECKING:
@@ -61,6 +68,8 @@ class EvalConfig:
     # Own nearest-neighbour distances of natural frames skip their temporal neighbours (1 s at 30 fps), which are
     # near-duplicates and would make every natural frame look infinitely typical.
     exclude_frames: int = 30
+    intent_percentile: float = 90.0  # a lone channel's level: this percentile of it over the frames it is active in
+    tongue_level: float = 0.8  # corpus frames with tongueOut above this: does the tongue survive projection?
 
 
 @dataclass
@@ -71,6 +80,23 @@ class HeldOut:
     take: np.ndarray
     index: np.ndarray
     train: np.ndarray
+
+
+@dataclass
+class Probe:
+    """The faces every operator is measured on, and the natural-frame threshold that judges them."""
+
+    clean: np.ndarray                    # held-out natural frames (m, 52)
+    corrupted: dict[str, np.ndarray]     # the denoising cases, each (m, 52)
+    faces: np.ndarray                    # random faces (r, 52)
+    channels: np.ndarray                 # the projected channels' indices
+    threshold: float                     # nearest-neighbour distance of a natural face (random-faces measure)
+    levels: np.ndarray                   # intent level of each projected channel
+    tongue: np.ndarray                   # corpus frames with the tongue out (t, 52)
+
+    def natural(self, x: np.ndarray) -> np.ndarray:
+        """(n,) bool: the nearest held-out natural frame of each face (n, 52) is within the threshold."""
+        return nearest_distance(x[:, self.channels], self.clean[:, self.channels]) <= self.threshold
 
 
 @dataclass
@@ -96,6 +122,13 @@ class Report:
     random: dict[str, float]
     sparsity: dict[str, dict[str, float]]
     config: EvalConfig
+    idempotence: float = 0.0  # mean move of P(P(x)) from P(x) on held-out frames
+    intent: dict[str, Any] = field(default_factory=dict)
+    extremes: dict[str, dict[str, float]] = field(default_factory=dict)
+    tongue: dict[str, float] = field(default_factory=dict)
+    operators: dict[str, dict[str, Any]] = field(default_factory=dict)  # one row per operator, same probes
+    projection: dict[str, Any] | None = None  # the manifest's trust region
+    cross_take: list[dict[str, Any]] | None = None
     extra_frames: int = 0  # bookmarked faces the model was trained with
     bookmarks_db: str | None = None  # the database of the bookmarks measured, when they were
     bookmarks: BookmarkDistances | None = field(default=None, repr=False)
@@ -108,7 +141,8 @@ class Report:
 
     def summary(self) -> str:
         lines = [f"model {self.version} on {self.frames} held-out frames"]
-        lines.append(f"natural: mean move {self.natural['manifold']:.3f} (PCA {self.natural['pca']:.3f})")
+        lines.append(f"natural: mean move {self.natural['manifold']:.3f} (PCA {self.natural['pca']:.3f}); "
+                     f"idempotence {self.idempotence:.3f}")
         for case, d in self.denoising.items():
             lines.append(f"{case}: raw {d['raw']:.3f}  PCA {d['pca']:.3f}  manifold {d['manifold']:.3f}  "
                          f"(manifold {100 * self.margin(case):.1f} % below PCA)")
@@ -119,6 +153,17 @@ class Report:
         s = self.sparsity
         lines.append(f"active channels (> {self.config.active:.2f}): " + "; ".join(
             f"{k} raw {v['raw']:.1f} -> manifold {v['manifold']:.1f}" for k, v in s.items()))
+        i = self.intent
+        lines.append(f"intent: mean share kept {i['mean_kept']:.2f}, {100 * i['losing_half']:.0f} % of channels lose "
+                     f"more than half, {100 * i['natural']:.0f} % of completed faces natural")
+        lines.append("extremes: " + "; ".join(f"{case} " + " ".join(f"{v:.2f}" for v in out.values())
+                                             for case, out in self.extremes.items())
+                     + f"; corpus tongue frames {self.tongue['output']:.2f}")
+        for row in self.cross_take or []:
+            lines.append(f"cross-take {row['train']} -> {row['test']}: natural move {row['natural_move']:.3f} "
+                         f"(PCA {row['natural_move_pca']:.3f}), gaussian {row['gaussian']:.3f} (PCA "
+                         f"{row['gaussian_pca']:.3f}), conflicting {row['conflicting']:.3f} (PCA "
+                         f"{row['conflicting_pca']:.3f}), intent kept {row['intent_kept']:.2f}")
         if self.bookmarks is not None:
             b, a = (self.bookmarks.to_json()[k] for k in ("before", "after"))
             lines.append(f"bookmarks ({len(self.bookmarks.names)}): mean distance {b['mean']:.3f} under the baseline "
@@ -258,11 +303,42 @@ def measure_bookmarks(manifold: Manifold, db: str | Path | None, baseline: str |
     return result, path.resolve()
 
 
+def operator_row(project: Callable[[np.ndarray], np.ndarray], probe: Probe) -> dict[str, Any]:
+    """Every measure of one projection operator (n, 52) -> (n, 52) on ``probe``: natural move, idempotence,
+    denoising errors, random faces' natural share, intent, extremes and the corpus tongue frames."""
+    once = project(probe.clean)
+    tongue = project(probe.tongue)[:, INDEX["tongueOut"]] if len(probe.tongue) else np.zeros(0)
+    kept = intent(project, probe.natural, probe.levels, probe.channels)
+    return {"natural_move": mean_l2(once, probe.clean), "idempotence": mean_l2(project(once), once),
+            **{case: mean_l2(project(x), probe.clean) for case, x in probe.corrupted.items()},
+            "random_natural": float(probe.natural(project(probe.faces)).mean()),
+            "intent_kept": kept["mean_kept"], "intent_losing_half": kept["losing_half"],
+            "intent_natural": kept["natural"], "extremes": extremes(project),
+            "tongue_frames": float(tongue.mean()) if len(tongue) else float("nan")}
+
+
+def operator_variants(manifold: Manifold) -> dict[str, Manifold]:
+    """The operators measured side by side on the same weights: the model as it is, the autoencoders alone and,
+    for a trust region, the other gate and a single pass for far faces."""
+    variants = {"model (as committed)": manifold}
+    section = manifold.manifest.get("projection")
+    if section:
+        variants["autoencoders alone (P)"] = manifold.with_projection(None)
+        for gate in GATES:
+            if gate != section["gate"]:
+                variants[f"{gate} gate"] = manifold.with_projection({**section, "gate": gate})
+        if section["far_passes"] > 1:
+            variants["one pass for far faces"] = manifold.with_projection({**section, "far_passes": 1})
+    return variants
+
+
 def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfig = EvalConfig(),
-             bookmarks: str | Path | None = None, baseline: str | Path | None = None) -> Report:
-    """Run the four measures on ``model``'s held-out blocks of ``corpus``; deterministic for ``config.seed``.
+             bookmarks: str | Path | None = None, baseline: str | Path | None = None,
+             cross_take: bool = False) -> Report:
+    """Run the measures on ``model``'s held-out blocks of ``corpus``; deterministic for ``config.seed``.
 
     ``bookmarks`` and ``baseline``: see :func:`measure_bookmarks` (the held-out frames are its reference).
+    ``cross_take``: also retrain the model's recipe on each take and evaluate it on the other (minutes).
     """
     manifold = Manifold.load(model)
     h = held_out(manifold.manifest, corpus)
@@ -271,37 +347,74 @@ def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfi
     pca = PCABaseline(manifold, h.train, manifold.manifest["training"])
     rng = np.random.default_rng(config.seed)
     clean = h.frames
-
-    natural = {"manifold": mean_l2(manifold.project(clean), clean), "pca": mean_l2(pca.project(clean), clean)}
-    natural.update({f"manifold_{r}": float(d) for r, d in zip(manifold.regions, manifold.distance(clean).mean(0),
-                                                               strict=True)})
     corrupted = {"gaussian": gaussian_noise(clean, proj, config.noise_std, rng),
                  "conflicting": conflicting(clean, proj, config, rng)}
-    denoising = {case: {"raw": mean_l2(x, clean), "pca": mean_l2(pca.project(x), clean),
-                        "manifold": mean_l2(manifold.project(x), clean)} for case, x in corrupted.items()}
-
     faces = rng.uniform(0.0, 1.0, (config.random_faces, N_CHANNELS)).astype(np.float32)
-    projected = manifold.project(faces)
     threshold = float(np.percentile(own_nearest_distance(h, proj, config.exclude_frames), config.percentile))
-    refs = clean[:, proj]
+    every = np.concatenate([h.train, clean])
+    probe = Probe(clean, corrupted, faces, proj, threshold,
+                  intent_levels(every, proj, config.active, config.intent_percentile),
+                  every[every[:, INDEX["tongueOut"]] > config.tongue_level])
 
-    def natural_share(x: np.ndarray) -> float:
-        return float((nearest_distance(x[:, proj], refs) <= threshold).mean())
-
+    rows = {name: operator_row(m.project, probe) for name, m in operator_variants(manifold).items()}
+    rows["PCA baseline"] = operator_row(pca.project, probe)
+    mine, base = rows["model (as committed)"], rows["PCA baseline"]
+    natural = {"manifold": mine["natural_move"], "pca": base["natural_move"]}
+    natural.update({f"manifold_{r}": float(d) for r, d in zip(manifold.regions, manifold.distance(clean).mean(0),
+                                                               strict=True)})
+    denoising = {case: {"raw": mean_l2(x, clean), "pca": base[case], "manifold": mine[case]}
+                 for case, x in corrupted.items()}
+    projected = manifold.project(faces)
     random = {"move_manifold": mean_l2(projected, faces), "move_pca": mean_l2(pca.project(faces), faces),
-              "nn_threshold": threshold, "natural_raw": natural_share(faces),
-              "natural_pca": natural_share(pca.project(faces)), "natural_manifold": natural_share(projected)}
-
+              "nn_threshold": threshold, "natural_raw": float(probe.natural(faces).mean()),
+              "natural_pca": base["random_natural"], "natural_manifold": mine["random_natural"]}
     sparsity = {name: {"raw": active_count(x, proj, config.active),
                        "manifold": active_count(manifold.project(x), proj, config.active),
                        "pca": active_count(pca.project(x), proj, config.active)}
                 for name, x in (("natural", clean), ("gaussian", corrupted["gaussian"]), ("random", faces))}
+    lone = intent(manifold.project, probe.natural, probe.levels, proj)
+    if manifold.trust is not None:  # the same completions judged by the model's own natural band
+        lone["natural_band"] = intent(manifold.project, lambda y: manifold.is_natural(manifold.distance(y)),
+                                      probe.levels, proj)["natural"]
+    tongue_out = manifold.project(probe.tongue)[:, INDEX["tongueOut"]] if len(probe.tongue) else np.zeros(0)
     return Report(model=str(manifold.path), version=manifold.version, frames=len(clean),
                   latent={r: manifold.latent_dim(r) for r in manifold.regions}, natural=natural,
                   denoising=denoising, random=random, sparsity=sparsity, config=config,
+                  idempotence=mine["idempotence"], intent=lone, extremes=mine["extremes"],
+                  tongue={"frames": len(probe.tongue), "level": config.tongue_level,
+                          "input": float(probe.tongue[:, INDEX["tongueOut"]].mean()) if len(probe.tongue) else 0.0,
+                          "output": float(tongue_out.mean()) if len(tongue_out) else float("nan")},
+                  operators=rows, projection=manifold.manifest.get("projection"),
+                  cross_take=cross_take_rows(manifold, corpus, config) if cross_take else None,
                   extra_frames=int(manifold.manifest["training"].get("extra_frames", 0)),
                   bookmarks_db=None if marks is None else str(marks[1]), bookmarks=None if marks is None else marks[0],
                   samples=Samples(h, corrupted, faces, proj, manifold, pca))
+
+
+def cross_take_rows(manifold: Manifold, corpus: Sequence[Path], config: EvalConfig) -> list[dict[str, Any]]:
+    """The model's recipe retrained on each take of its corpus and measured on the other (:mod:`cross_take`):
+    natural move, Gaussian and conflicting denoising (each against PCA fitted on the training take), intent."""
+    from onmodel.projector.cross_take import cross_take, recorded_config
+
+    by_name = {p.name: p for p in corpus}
+    takes = [read_take(by_name[entry["file"]]) for entry in manifold.manifest["corpus"]]
+    training = manifold.manifest["training"]
+
+    def measure(m: Manifold, train: np.ndarray, test: np.ndarray) -> dict[str, Any]:
+        rng = np.random.default_rng(config.seed)
+        proj = np.concatenate([m.region_indices(r) for r in m.regions])
+        pca = PCABaseline(m, train, training)
+        cases = {"gaussian": gaussian_noise(test, proj, config.noise_std, rng),
+                 "conflicting": conflicting(test, proj, config, rng)}
+        levels = intent_levels(np.concatenate([train, test]), proj, config.active, config.intent_percentile)
+        row = {"frames": len(test), "natural_move": mean_l2(m.project(test), test),
+               "natural_move_pca": mean_l2(pca.project(test), test),
+               "intent_kept": intent(m.project, lambda y: np.ones(len(y), bool), levels, proj)["mean_kept"]}
+        for case, x in cases.items():
+            row[case], row[f"{case}_pca"] = mean_l2(m.project(x), test), mean_l2(pca.project(x), test)
+        return row
+
+    return cross_take(takes, recorded_config(manifold.manifest), measure)
 
 
 # --- the report ------------------------------------------------------------------------------------------------------
@@ -310,6 +423,8 @@ def write_report(report: Report, out_dir: str | Path) -> Path:
     """Write ``report.md``, ``metrics.json`` and the PNG figures into ``out_dir``; returns the report's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    from onmodel.projector.eval_figures import plot_figures
+
     figures = plot_figures(report, out) if report.samples is not None else []
     (out / METRICS_FILE).write_text(json.dumps(report.to_json(), indent=2) + "\n", encoding="utf-8")
     (out / REPORT_FILE).write_text(markdown(report, figures), encoding="utf-8")
@@ -339,9 +454,11 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
         f"| manifold | {report.natural['manifold']:.3f} |",
         f"| PCA | {report.natural['pca']:.3f} |",
         "",
-        "Per region (manifold): " + ", ".join(f"{k.removeprefix('manifold_')} {v:.3f}"
-                                            for k, v in report.natural.items() if k.startswith("manifold_"))
-        + ". The L1 term of the loss shrinks weak activations, so part of the move is the intended sparsification.",
+        f"Idempotence: projecting the projected frames again moves them {report.idempotence:.3f} on average.",
+        "",
+        "Distance to the manifold per region (the autoencoders alone, ‖x − P(x)‖): "
+        + ", ".join(f"{k.removeprefix('manifold_')} {v:.3f}" for k, v in report.natural.items()
+                    if k.startswith("manifold_")) + ".",
         "",
         "## 2. Denoising (mean L2 to the clean frame)",
         "",
@@ -376,6 +493,7 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
         "|---|---|---|---|",
     ]
     lines += [f"| {k} | {v['raw']:.1f} | {v['pca']:.1f} | {v['manifold']:.1f} |" for k, v in s.items()]
+    lines += intent_markdown(report) + operators_markdown(report) + cross_take_markdown(report)
     if report.bookmarks is not None:
         b, a = report.bookmarks.before, report.bookmarks.after
         lines += ["", report.bookmarks.markdown().rstrip(), "",
@@ -386,71 +504,78 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_figures(report: Report, out: Path) -> list[str]:
-    """Denoising bars, nearest-neighbour histograms, per-channel errors and example faces; returns the file names."""
-    import matplotlib
+def intent_markdown(report: Report) -> list[str]:
+    """Section 5: lone channels and the named extremes."""
+    c, i = report.config, report.intent
+    lines = [
+        "", "## 5. Intent: lone channels and extreme faces", "",
+        f"Each projected channel alone (everything else 0) at the {c.intent_percentile:g}th percentile of its values "
+        f"over the corpus frames where it is above {c.active}: what a slider or gamepad axis sends.", "",
+        "| | |", "|---|---|",
+        f"| mean share of the value kept | {i['mean_kept']:.2f} |",
+        f"| channels losing more than half | {100 * i['losing_half']:.0f} % |",
+        f"| completed faces natural (nearest held-out frame within {report.random['nn_threshold']:.3f}) | "
+        f"{100 * i['natural']:.0f} % |",
+    ]
+    if "natural_band" in i:
+        lines.append(f"| completed faces natural (within the model's natural band) | {100 * i['natural_band']:.0f} % |")
+    worst = sorted(i["channels"].items(), key=lambda kv: kv[1]["kept"])[:8]
+    lines += ["", "Channels keeping the least: " + ", ".join(
+        f"{n} {v['level']:.2f} -> {v['output']:.2f}" for n, v in worst) + ".", "",
+        "| extreme face | output |", "|---|---|"]
+    lines += [f"| {case} | " + ", ".join(f"{ch} {v:.2f}" for ch, v in out.items()) + " |"
+              for case, out in report.extremes.items()]
+    t = report.tongue
+    lines.append(f"| corpus frames with tongueOut > {t['level']} ({t['frames']}, mean {t['input']:.2f}) | "
+                 f"tongueOut {t['output']:.2f} |")
+    return lines
 
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
 
-    s = report.samples
-    assert s is not None
-    clean, proj = s.held_out.frames, s.channels
-    saved = []
+OPERATOR_COLUMNS = (("natural_move", "natural move", "{:.3f}"), ("idempotence", "idempotence", "{:.3f}"),
+                    ("gaussian", "Gaussian error", "{:.3f}"), ("conflicting", "conflicting error", "{:.3f}"),
+                    ("random_natural", "random → natural", "{:.1%}"), ("intent_kept", "intent kept", "{:.2f}"),
+                    ("intent_losing_half", "losing half", "{:.0%}"), ("intent_natural", "completed natural",
+                                                                     "{:.0%}"),
+                    ("tongue_frames", "corpus tongue", "{:.2f}"))
 
-    def save(fig: Any, name: str) -> None:
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=80)
-        plt.close(fig)
-        saved.append(name)
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    cases = {"natural": {"raw": 0.0, "pca": report.natural["pca"], "manifold": report.natural["manifold"]},
-             **report.denoising}
-    for j, method in enumerate(("raw", "pca", "manifold")):
-        vals = [cases[c][method] for c in cases]
-        ax.bar(np.arange(len(cases)) + 0.27 * (j - 1), vals, 0.27, label=method)
-    ax.set(xticks=range(len(cases)), xticklabels=list(cases), ylabel="mean L2 to the clean frame",
-           title="held-out frames: error after each method")
-    ax.legend()
-    save(fig, "denoising.png")
+def operators_markdown(report: Report) -> list[str]:
+    """Section 6: the trust region, and every operator's rows side by side on the same weights."""
+    lines = ["", "## 6. Operators on the same weights", ""]
+    p = report.projection
+    if p:
+        band = ", ".join(f"{r} {v:.3f}" for r, v in p["natural_band"].items())
+        far = ", ".join(f"{r} {v:.3f}" for r, v in p["far"].items())
+        lines += [f"Trust region: gate `{p['gate']}`, natural band {band} (the "
+                  f"{p['calibration']['band_percentile']:g}th percentile of held-out frames' distances), far beyond "
+                  f"{far} ({p['far_passes']} passes)." + (f" Decision: {p['decision']}" if p.get("decision") else ""),
+                  ""]
+    else:
+        lines += ["This model has no trust region: it projects with the autoencoders alone.", ""]
+    lines += ["| operator | " + " | ".join(h for _, h, _ in OPERATOR_COLUMNS) + " |",
+              "|---" * (len(OPERATOR_COLUMNS) + 1) + "|"]
+    for name, row in report.operators.items():
+        lines.append(f"| {name} | " + " | ".join(f.format(row[k]) for k, _, f in OPERATOR_COLUMNS) + " |")
+    names = list(next(iter(report.operators.values()))["extremes"])
+    lines += ["", "| operator | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for name, row in report.operators.items():
+        lines.append(f"| {name} | " + " | ".join("/".join(f"{v:.2f}" for v in row["extremes"][n].values())
+                                                 for n in names) + " |")
+    return lines
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    refs = clean[:, proj]
-    dists = {"natural (own)": own_nearest_distance(s.held_out, proj, report.config.exclude_frames)}
-    for label, x in (("random raw", s.faces), ("random, PCA", s.pca.project(s.faces)),
-                     ("random, manifold", s.manifold.project(s.faces))):
-        dists[label] = nearest_distance(x[:, proj], refs)
-    bins = np.linspace(0.0, max(float(d.max()) for d in dists.values()), 80).tolist()
-    for label, d in dists.items():
-        ax.hist(d, bins, alpha=0.55, density=True, label=label)
-    ax.axvline(report.random["nn_threshold"], color="k", ls="--", lw=1, label=f"{report.config.percentile:g}th pct")
-    ax.set(xlabel="distance to the nearest held-out natural frame", ylabel="density")
-    ax.legend(fontsize=7)
-    save(fig, "nearest_neighbour.png")
 
-    from onmodel.schema import ARKIT_NAMES
+def cross_take_markdown(report: Report) -> list[str]:
+    """Section 7: the recipe retrained on one take, measured on the other."""
+    if not report.cross_take:
+        return []
+    lines = ["", "## 7. Cross-take", "",
+             "The model's recipe (its widths, one restart) retrained on one take and measured on every frame of the "
+             "other; PCA fitted on the training take.", "",
+             "| train → test | frames | natural move (PCA) | Gaussian (PCA) | conflicting (PCA) | intent kept |",
+             "|---|---|---|---|---|---|"]
+    for r in report.cross_take:
+        lines.append(f"| {r['train']} → {r['test']} | {r['frames']} | {r['natural_move']:.3f} "
+                     f"({r['natural_move_pca']:.3f}) | {r['gaussian']:.3f} ({r['gaussian_pca']:.3f}) | "
+                     f"{r['conflicting']:.3f} ({r['conflicting_pca']:.3f}) | {r['intent_kept']:.2f} |")
+    return lines
 
-    fig, ax = plt.subplots(figsize=(11, 3.5))
-    noisy = s.corrupted["gaussian"]
-    for j, (label, y) in enumerate((("PCA", s.pca.project(noisy)), ("manifold", s.manifold.project(noisy)))):
-        ax.bar(np.arange(len(proj)) + 0.4 * (j - 0.5), np.abs(y - clean)[:, proj].mean(0), 0.4, label=label)
-    ax.set(xticks=range(len(proj)), ylabel="mean |error|", title=f"Gaussian sigma {report.config.noise_std}: "
-           "error per channel")
-    ax.set_xticklabels([ARKIT_NAMES[i] for i in proj], rotation=90, fontsize=6)
-    ax.legend()
-    save(fig, "channel_error.png")
-
-    picks = np.linspace(0, len(clean) - 1, 3).astype(int)
-    fig, axes = plt.subplots(len(picks), 1, figsize=(11, 2.2 * len(picks)), sharex=True)
-    for ax, i in zip(axes, picks, strict=True):
-        ax.plot(clean[i, proj], "k-", lw=2, label="clean")
-        ax.plot(noisy[i, proj], ":", color="grey", label="noisy")
-        ax.plot(s.pca.project(noisy[i:i + 1])[0, proj], label="PCA")
-        ax.plot(s.manifold.project(noisy[i])[proj], label="manifold")
-        ax.set(ylim=(0, 1), ylabel=f"frame {i}")
-    axes[0].legend(fontsize=7, ncol=4)
-    axes[-1].set_xticks(range(len(proj)))
-    axes[-1].set_xticklabels([ARKIT_NAMES[i] for i in proj], rotation=90, fontsize=6)
-    save(fig, "examples.png")
-    return saved

@@ -17,18 +17,38 @@ matrices too:
 So a frame is: clip (2 ufuncs), per layer one ``np.dot`` (+ one in-place ReLU), one ``tanh``, one ``np.dot`` — all
 into preallocated buffers. Batches run the same code on 2-D buffers.
 
-Pinned channels. Given pins ``{name: value}``, a region holding pins gets the on-manifold face ``decode(z)`` closest
-to the input with the pins set, found in the region's latent space: Levenberg–Marquardt (damped Gauss–Newton) on
-``Σ w_c (decode(z)_c − target_c)²`` with ``w = PIN_WEIGHT`` on pinned channels and 1 elsewhere, started at
-``z = encode(target)``, using the decoder's exact Jacobian (hand-written forward-mode differentiation through the small
-MLP). The search stays in the range the encoder produces (ReLU codes: ``z ≥ 0``, by projected steps), so ``decode(z)``
-is a face the manifold really makes. The pinned values are then written back exactly; regions without pins are
-projected as usual. This costs a few milliseconds per frame (tens of small numpy steps), against microseconds for a
-plain projection.
+The operator. ``P`` alone would pull every face onto the decoder's surface, damping what the user moved. A bundle
+whose manifest has a ``projection`` section (written by training; see :class:`TrustRegion`) uses a trust region
+instead: per region, with ``d = ‖x_R − T(x)_R‖``, the output is ``x + g(d)·(T(x) − x)``, where the target ``T`` is
+``P`` for most faces and ``P`` applied ``far_passes`` times for faces beyond the ``far`` distance (a random face
+needs more than one pass to reach the data), and the gate ``g`` is 0 inside the natural band calibrated on held-out
+natural frames, so natural faces pass through untouched:
+
+* ``soft``: ``g = max(0, 1 − band/d)``: the output is the point nearest ``x`` within ``band`` of the target;
+* ``ramp``: ``g = clip(d/band − 1, 0, 1)``: full correction from twice the band on.
+
+Either way a corrected face lies (to first order) within the band, so a second pass leaves it where it is.
+
+Partial faces. A gamepad, a fader or a slider drives a few channels and leaves the rest at 0; the distance cannot
+tell such a face from a noisy one (both are far from the data), but the number of active channels can: every natural
+frame of the corpus has several active channels in each region, a noisy or conflicting face more still. With a
+``partial`` section, a region with few active channels (a soft count, so the output stays continuous in the input)
+is a partial face: its gate turns into ``partial.gate`` (soft: the completion adds what the manifold says goes with
+the driven channels, at most the distance beyond the band) and no channel comes out below its input — what the user
+moved is kept, the correlated muscles are added. Between ``sparse[0]`` and ``sparse[1]`` active channels the two
+treatments blend linearly.
+
+Bundles without a ``projection`` section project with ``P`` alone.
+
+Pinned channels. Given pins ``{name: value}``, the pinned values are written into the input, the operator runs, the
+pins are written back, and that repeats ``PIN_PASSES`` times: alternating between the manifold and the faces that
+keep the pins, the rest of the pinned region settles on a natural face that agrees with them. Regions without pins
+are corrected as usual. A few passes cost tens of microseconds.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Mapping
@@ -45,14 +65,47 @@ from onmodel.schema import INDEX, N_CHANNELS, index_of
 log = logging.getLogger(__name__)
 
 MODES = ("project", "off", "blend")
-#: Weight of a pinned channel against 1 for the others in the latent fit: the fit all but meets the pins, the rest of
-#: the region follows the input as closely as the manifold allows.
-PIN_WEIGHT = 100.0
-#: Most Levenberg–Marquardt iterations of the pinned fit (on the default model 20 reach within ~2 % of the optimum
-#: of the objective on held-out frames); it stops earlier once no frame improves.
-PIN_ITERATIONS = 20
+#: Passes of (correct, write the pins back) in pinned mode.
+PIN_PASSES = 3
 
 _F32 = np.float32
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """How far a face may be from the manifold and still pass through: the manifest's ``projection`` section.
+
+    ``band`` and ``far`` are per-region distances (regions in manifest order); ``gate`` is one of :data:`GATES`.
+    """
+
+    gate: str
+    band: np.ndarray       # (n_regions,) float32: a face within this distance of its target is natural
+    far: np.ndarray        # (n_regions,) float32: beyond this distance the target is P applied far_passes times
+    far_passes: int
+    # Partial faces (see the module docstring): a channel counts as active from ``active[0]`` (0) to ``active[1]``
+    # (1), linearly; a region with at most ``sparse[0]`` active channels is all partial, with ``sparse[1]`` or more
+    # not at all; a partial region is gated by ``sparse_gate`` and keeps its channels at least at their input.
+    sparse: tuple[float, float] | None = None
+    active: tuple[float, float] = (0.02, 0.08)
+    sparse_gate: str = "soft"
+    full: float = 2.0  # the ramp gate reaches full correction at this many bands (1 < full <= 2 keeps idempotence)
+    partial_band: float = 1.0  # a partial face's band, in natural bands: the larger, the less is added to it
+
+    @classmethod
+    def from_manifest(cls, section: Mapping[str, Any] | None, regions: tuple[str, ...]) -> TrustRegion | None:
+        """The trust region of a checked manifest's ``projection`` section; None for ``P`` alone."""
+        if not section or section.get("operator") != "trust_region":
+            return None
+        partial = section.get("partial")
+        trust = cls(gate=str(section["gate"]),
+                    band=np.array([section["natural_band"][r] for r in regions], _F32),
+                    far=np.array([section["far"][r] for r in regions], _F32),
+                    far_passes=int(section["far_passes"]), full=float(section.get("full", 2.0)))
+        if not partial:
+            return trust
+        return dataclasses.replace(trust, sparse=(float(partial["sparse"][0]), float(partial["sparse"][1])),
+                                   active=(float(partial["active"][0]), float(partial["active"][1])),
+                                   sparse_gate=str(partial["gate"]), partial_band=float(partial.get("band", 1.0)))
 
 
 @dataclass(frozen=True)
@@ -62,7 +115,6 @@ class _Region:
     layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (W (in, out), b (out,)) float32, forward order
     encoder_layers: int
     hidden_activation: str                            # "relu" or "linear"; the last layer is sigmoid
-    layers64: tuple[tuple[np.ndarray, np.ndarray], ...]  # the same in float64, for the pinned fit
 
 
 @dataclass(frozen=True)
@@ -102,6 +154,11 @@ class _Workspace:
             steps.append((np.dot, (h, g.last, pre)))
             steps.append((np.tanh, (pre, self.buf[..., g.slot])))
         self.run = _runner(tuple(steps), self.x, self.buf, manifold._out)
+        # The trust region's buffers: per channel and per region.
+        r = len(manifold.regions)
+        self.xc, self.move, self.sq, self.spread, self.floor = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(5))
+        self.gate, self.gate2, self.partial = (np.empty(lead + (r,), _F32) for _ in range(3))
+        self.far = np.empty(lead + (r,), bool)
 
 
 class Manifold:
@@ -115,16 +172,16 @@ class Manifold:
                  path: Path | None = None) -> None:
         self.manifest = manifest
         self.path = path
+        self._weights = weights
         self.version: str = str(manifest["weights_sha256"])[:12]
         self._regions = {
             r["name"]: _Region(name=r["name"], index=np.array([INDEX[c] for c in r["channels"]], dtype=np.intp),
                                layers=tuple(weights[r["name"]]), encoder_layers=int(r["encoder_layers"]),
-                               hidden_activation=r["layers"][0]["activation"],
-                               layers64=tuple((w.astype(np.float64), b.astype(np.float64))
-                                              for w, b in weights[r["name"]]))
+                               hidden_activation=r["layers"][0]["activation"])
             for r in manifest["regions"]
         }
         self.regions: tuple[str, ...] = tuple(self._regions)
+        self.trust = TrustRegion.from_manifest(manifest.get("projection"), self.regions)
         self._build_fused()
         self._local = threading.local()
 
@@ -139,6 +196,13 @@ class Manifold:
         manifest, weights = load_bundle(path)
         log.debug("loaded manifold %s from %s", manifest["weights_sha256"][:12], path)
         return cls(manifest, weights, Path(path))
+
+    def with_projection(self, projection: Mapping[str, Any] | None) -> Manifold:
+        """The same weights under another ``projection`` section (None: the autoencoders alone), for comparisons."""
+        manifest = {k: v for k, v in self.manifest.items() if k != "projection"}
+        if projection is not None:
+            manifest["projection"] = dict(projection)
+        return Manifold(manifest, self._weights, self.path)
 
     # --- per-region maps -------------------------------------------------------------------------------------------
 
@@ -178,19 +242,24 @@ class Manifold:
                 pins: Mapping[str, float] | None = None) -> np.ndarray:
         """The corrected face, same shape as ``x`` ((52,) or (n, 52)), float32 in [0, 1].
 
-        ``mode``: "project" (onto the manifold), "off" (``x`` clipped), "blend" (``(1 - alpha)·x + alpha·project(x)``).
-        ``pins`` {ARKit name: value in [0, 1]}: those channels keep their values exactly and the rest of their region
-        becomes the closest on-manifold face to ``x`` that agrees (module docstring). Gaze passes through.
+        ``mode``: "project" (the operator of the module docstring), "off" (``x`` clipped), "blend"
+        (``(1 - alpha)·x + alpha·project(x)``). ``pins`` {ARKit name: value in [0, 1]}: those channels keep their
+        values exactly and the rest of their region settles on a natural face that agrees. Gaze passes through.
         """
         if mode == "project" and not pins:
-            if type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case: skip all generality
+            if self.trust is None and type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case, bare P
                 try:
                     return self._local.ws.run(x)
                 except AttributeError:  # first frame of this thread
-                    return self._forward(self._workspace(x), x)
+                    pass
             x = _as_faces(x)
-            return self._forward(self._workspace(x), x)
+            return self._operate(self._workspace(x), x)
         return self._correct(_as_faces(x), mode, alpha, pins)
+
+    def project_raw(self, x: Any) -> np.ndarray:
+        """``P(x)``, the autoencoders alone (no trust region): what the distance to the manifold measures against."""
+        x = _as_faces(x)
+        return self._forward(self._workspace(x), x)
 
     def distance(self, x: Any) -> np.ndarray:
         """Distance to the manifold per region, ``‖x_R − P_R(x)‖``: (n_regions,) or (n, n_regions)."""
@@ -199,13 +268,26 @@ class Manifold:
         y = self._forward(ws, x)
         return self._distance(ws, y)
 
+    def natural_band(self) -> np.ndarray | None:
+        """Per region (n_regions,), the distance up to which a face counts as natural (calibrated on held-out natural
+        frames); None for a bundle without a trust region."""
+        return None if self.trust is None else self.trust.band.copy()
+
+    def is_natural(self, distance: Any) -> np.ndarray:
+        """Whether faces with these per-region distances ((n_regions,) or (n, n_regions)) are natural in every
+        region; a bundle without a natural band says False."""
+        d = np.asarray(distance, dtype=_F32)
+        if self.trust is None:
+            return np.zeros(d.shape[:-1], dtype=bool)
+        return np.all(d <= self.trust.band, axis=-1)
+
     def project_with_distance(self, x: Any, mode: str = "project", alpha: float = 1.0,
                               pins: Mapping[str, float] | None = None
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(corrected, distance of ``x``, distance of corrected): the daemon's one call per frame."""
         x = _as_faces(x)
         ws = self._workspace(x)
-        if mode == "project" and not pins:
+        if mode == "project" and not pins and self.trust is None:
             # Both distances in one go: the two moves, squared, summed per region by one matmul, square-rooted.
             y = ws.run(x)
             np.subtract(ws.x, y, out=ws.move_in)
@@ -216,10 +298,13 @@ class Manifold:
             if x.ndim == 2:
                 d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
-        corrected = self._correct(x, mode, alpha, pins)
-        d_in = self._distance(ws, self._forward(ws, x))
-        if mode == "off" and not pins:
-            return corrected, d_in, d_in.copy()
+        if mode == "project" and not pins:
+            corrected, d_in = self._operate(ws, x, with_distance=True)
+        else:
+            corrected = self._correct(x, mode, alpha, pins)
+            d_in = self._distance(ws, self._forward(ws, x))
+            if mode == "off" and not pins:
+                return corrected, d_in, d_in.copy()
         return corrected, d_in, self.distance(corrected)
 
     # --- internals -------------------------------------------------------------------------------------------------
@@ -287,6 +372,7 @@ class Manifold:
         self._membership = np.zeros((N_CHANNELS, len(self.regions)), _F32)
         for j, reg in enumerate(self._regions.values()):
             self._membership[reg.index, j] = 1.0
+        self._membership_t = np.ascontiguousarray(self._membership.T)
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
@@ -297,6 +383,45 @@ class Manifold:
         d = np.subtract(ws.x, y, out=ws.diff)
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
+
+    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False) -> Any:
+        """The operator on clip(x) (module docstring): the corrected face, and with ``with_distance`` also the
+        per-region distance ‖x − P(x)‖. Written into the workspace's buffers: a frame costs a few µs more than P."""
+        p = ws.run(x)
+        trust = self.trust
+        if trust is None:
+            return (p, self._distance(ws, p)) if with_distance else p
+        m, mt = self._membership, self._membership_t
+        xc, move = ws.xc, ws.move
+        np.copyto(xc, ws.x)
+        np.subtract(p, xc, out=move)
+        d_in = np.sqrt(np.dot(np.multiply(move, move, out=ws.sq), m))
+        d = d_in
+        if trust.far_passes > 1 and np.greater(d_in, trust.far, out=ws.far).any():
+            target = p
+            for _ in range(trust.far_passes - 1):
+                target = ws.run(target)
+            far = np.dot(ws.far.astype(_F32), mt) > 0.0
+            np.copyto(move, target - xc, where=far)
+            d = np.sqrt(np.dot(np.multiply(move, move, out=ws.sq), m))
+        gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
+        partial = None
+        if trust.sparse is not None:
+            lo, hi = trust.active
+            few, many = trust.sparse
+            partial = np.dot(np.interp(xc, (lo, hi), (0.0, 1.0)).astype(_F32, copy=False), m, out=ws.partial)
+            np.multiply(np.subtract(many, partial, out=partial), 1.0 / (many - few), out=partial)
+            np.fmin(np.fmax(partial, 0.0, out=partial), 1.0, out=partial)
+            if partial.any():  # blend in the partial face's gate
+                other = _gate(trust.sparse_gate, d, trust.partial_band * trust.band, trust.full, ws.gate2)
+                np.subtract(other, gate, out=other)
+                np.add(gate, np.multiply(other, partial, out=other), out=gate)
+            else:
+                partial = None
+        y = np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread))
+        if partial is not None:  # a partial face keeps what the device drives
+            np.fmax(y, np.multiply(np.dot(partial, mt, out=ws.floor), xc, out=ws.floor), out=y)
+        return (y, d_in) if with_distance else y
 
     def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None) -> np.ndarray:
         """The corrected face for any mode and pins (the general path of :meth:`project`)."""
@@ -309,62 +434,22 @@ class Manifold:
         xc[..., pin_index] = pin_values
         if mode == "off":
             return xc
-        projected = self._forward(self._workspace(xc), xc)
-        for reg in self._regions.values():
-            local = np.flatnonzero(np.isin(reg.index, pin_index))
-            if local.size:
-                projected[..., reg.index] = self._fit_pinned(reg, xc[..., reg.index], local)
-        projected[..., pin_index] = pin_values
+        ws = self._workspace(xc)
+        projected = self._operate(ws, xc)
+        if pin_index.size:
+            # Alternate between the operator and the faces that keep the pins; only the pinned regions take part.
+            pinned = np.flatnonzero(np.dot(self._membership[pin_index].sum(0), self._membership.T) > 0.0)
+            y = projected.copy()
+            for _ in range(PIN_PASSES - 1):
+                y[..., pin_index] = pin_values
+                y = self._operate(ws, y)
+            projected[..., pinned] = y[..., pinned]
+            projected[..., pin_index] = pin_values
         if mode == "project":
             return projected
         out = ((1.0 - alpha) * xc + alpha * projected).astype(_F32)
         out[..., pin_index] = pin_values
         return out
-
-    def _fit_pinned(self, reg: _Region, target: np.ndarray, pinned: np.ndarray) -> np.ndarray:
-        """decode(z*) (…, m) for z* minimising Σ w (decode(z) − target)², w = PIN_WEIGHT on ``pinned`` (local)."""
-        single = target.ndim == 1
-        t = np.atleast_2d(target).astype(np.float64)
-        w = np.ones(t.shape[1])
-        w[pinned] = PIN_WEIGHT
-        encoder, decoder = reg.layers64[:reg.encoder_layers], reg.layers64[reg.encoder_layers:]
-        # The encoder's last activation bounds the latent space its codes live in (ReLU: z >= 0); the search stays
-        # there, so decode(z) remains a face the manifold actually produces.
-        nonneg = reg.hidden_activation == "relu"
-        z = _run(t, encoder, reg.hidden_activation, last_sigmoid=False)
-        y, jac = _decode_with_jacobian(z, decoder, reg.hidden_activation)
-        loss = ((y - t) ** 2 * w).sum(axis=1)
-        lam = np.full(len(z), 0.1)  # a cautious first step: the pins are often far from the start
-        live = np.ones(len(z), dtype=bool)  # frames still improving; the others keep their z
-        diag = np.arange(z.shape[1])
-        for _ in range(PIN_ITERATIONS):
-            jw = jac * w                                       # (n, k, m)
-            a = jw @ jac.transpose(0, 2, 1)                    # (n, k, k) Gauss–Newton matrix
-            g = (jw @ (y - t)[..., None])[..., 0]              # (n, k) half-gradient
-            if nonneg:
-                # Projected Gauss–Newton: a code at 0 whose gradient pushes it below 0 stays put this step.
-                free = (z > 0.0) | (g <= 0.0)
-                a *= free[:, :, None] & free[:, None, :]
-                a[:, diag, diag] += ~free
-                g *= free
-            # Marquardt damping, scaled per latent axis, plus a ridge for axes a dead ReLU leaves flat.
-            a[:, diag, diag] = a[:, diag, diag] * (1.0 + lam[:, None]) + 1e-9
-            z_new = z - np.linalg.solve(a, g[..., None])[..., 0]
-            if nonneg:
-                np.maximum(z_new, 0.0, out=z_new)
-            y_new, jac_new = _decode_with_jacobian(z_new, decoder, reg.hidden_activation)
-            loss_new = ((y_new - t) ** 2 * w).sum(axis=1)
-            better = live & (loss_new < loss)
-            # Done: an accepted step that gained (almost) nothing, or damping so high no step is left to take.
-            settled = better & (loss - loss_new <= 1e-4 * (1.0 + loss))
-            z[better], y[better], jac[better] = z_new[better], y_new[better], jac_new[better]
-            loss = np.where(better, loss_new, loss)
-            lam = np.where(better, lam * 0.3, lam * 10.0)
-            live &= ~settled & (lam <= 1e6)
-            if not live.any():
-                break
-        out = y.astype(_F32)
-        return out[0] if single else out
 
 
 _ZEROS52 = np.zeros(N_CHANNELS, _F32)
@@ -413,24 +498,15 @@ def _run(h: np.ndarray, layers: Any, hidden_activation: str, *, last_sigmoid: bo
     return h
 
 
-def _decode_with_jacobian(z: np.ndarray, layers: Any, hidden_activation: str) -> tuple[np.ndarray, np.ndarray]:
-    """decode(z) (n, m) and its Jacobian (n, k, m), ``J[n, i, j] = ∂y_j/∂z_i``, by forward-mode differentiation
-    through the decoder's layers [(W, b)] (hidden ``hidden_activation``, sigmoid output)."""
-    h = z
-    jac = np.eye(z.shape[1])[None]  # ∂h/∂z, (1 or n, k, width of h)
-    for i, (w, b) in enumerate(layers):
-        pre = h @ w + b
-        jac = jac @ w  # ∂pre/∂z
-        if i == len(layers) - 1:
-            h = _sigmoid(pre)
-            slope = h * (1.0 - h)
-        elif hidden_activation == "relu":
-            slope = (pre > 0).astype(pre.dtype)
-            h = pre * slope
-        else:
-            h, slope = pre, np.ones_like(pre)
-        jac = jac * slope[:, None, :]
-    return h, jac
+def _gate(kind: str, d: np.ndarray, band: np.ndarray, full: float, out: np.ndarray) -> np.ndarray:
+    """The share of the move a region at distance ``d`` from its target takes (module docstring), into ``out``."""
+    if kind == "soft":
+        np.divide(band, np.fmax(d, 1e-12, out=out), out=out)
+        np.subtract(1.0, out, out=out)
+    else:
+        np.divide(d, band, out=out)
+        np.multiply(np.subtract(out, 1.0, out=out), 1.0 / (full - 1.0), out=out)
+    return np.fmin(np.fmax(out, 0.0, out=out), 1.0, out=out)
 
 
 def _check_alpha(alpha: Any) -> float:

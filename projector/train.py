@@ -34,12 +34,19 @@ log = logging.getLogger(__name__)
 
 Widths = tuple[int, ...]
 #: Hidden-width candidates per region (paper: top 7-4-7 for its 10 inputs, bottom 12-7-12 for 21; ours are 15 and 29).
-DEFAULT_GRID: Mapping[str, tuple[Widths, ...]] = {
-    "top": ((7, 4, 7), (10, 5, 10), (12, 6, 12)),
-    "bottom": ((12, 7, 12), (16, 8, 16), (20, 10, 20)),
-}
+#: Wide outer layers with the paper-sized bottleneck: on the bundled corpus they denoise conflicts better than
+#: 12-6-12 / 20-10-20 (``onmodel eval``: 0.44 vs 0.52 mean L2) at the same latent size; a wider bottleneck
+#: (16-8-16 / 24-12-24) gained nothing.
+DEFAULT_GRID: Mapping[str, tuple[Widths, ...]] = {"top": ((32, 6, 32),), "bottom": ((48, 10, 48),)}
 #: The latent code is the activation after this many layers (the middle hidden layer).
 ENCODER_LAYERS = 2
+#: Weights of the corruption kinds (TrainConfig.corruption).
+CORRUPTIONS = ("clean", "gaussian", "mask", "conflict")
+DEFAULT_CORRUPTION: Mapping[str, float] = {"clean": 0.1, "gaussian": 0.5, "mask": 0.25, "conflict": 0.15}
+#: Conflicts: how many inactive channels (below this weight) are switched on, and to what.
+CONFLICT_COUNT = (1, 3)
+CONFLICT_VALUE = (0.3, 1.0)
+INACTIVE = 0.05
 
 
 @dataclass(frozen=True)
@@ -50,14 +57,19 @@ class TrainConfig:
     batch_size: int = 256  # large batches keep the Python loop short: 40 steps an epoch
     learning_rate: float = 3e-3
     final_lr_ratio: float = 0.05  # cosine decay of the learning rate to this fraction of it by the last epoch
-    noise_std: float = 0.2  # Gaussian input corruption, then clipped to [0, 1] as every real face is
-    dropout: float = 0.2
-    # Where dropout acts: "input" (masking corruption of the input, on top of the Gaussian one) or "hidden" (after
-    # every hidden ReLU). On the bundled corpus "input" denoises better (`onmodel eval`, one fit per width, constant
-    # learning rate: sigma 0.25 noise 0.61 vs 0.68 mean L2, conflicting channels 0.66 vs 0.69): on hidden layers a
-    # 4-unit bottleneck loses a fifth of its code at every step.
+    # Input corruption. Each training face gets one kind, drawn with these weights (normalised): left clean (the
+    # identity a natural face deserves), Gaussian noise (clipped to [0, 1], as every real face is), masking (a random
+    # subset of channels zeroed, each kept with a probability drawn per face: the few channels a device drives), or
+    # conflicts (1-3 inactive channels switched on to 0.3-1.0). The target is always the whole clean face.
+    corruption: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_CORRUPTION))
+    noise_std: float = 0.3  # above the evaluation's 0.25: the autoencoder then denoises 0.25 better
+    dropout: float = 0.0
+    # Where dropout acts: "input" (scaled masking of the input, on top of the corruption) or "hidden" (after every
+    # hidden ReLU).
     dropout_at: Literal["input", "hidden"] = "input"
-    lambda_l1: float = 0.1  # weight of the L1 norm of the output (sparse faces)
+    # Weight of the L1 norm of the output (the paper's sparse faces). It damps every active channel, which the trust
+    # region and the partial faces then have to undo; at 0 the autoencoders denoise best.
+    lambda_l1: float = 0.0
     seed: int = 0
     # Fits per width, each from its own seed; the lowest validation loss wins. On the bundled corpus one unlucky
     # initialisation in three loses ~8 points of the denoising margin over PCA (units that never switch on).
@@ -66,6 +78,25 @@ class TrainConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     grid: Mapping[str, tuple[Widths, ...]] = field(default_factory=lambda: dict(DEFAULT_GRID))
     extra_share: float = 0.1  # share of the balanced set given to extra (bookmarked) faces, when there are any
+    trust: TrustConfig = field(default_factory=lambda: TrustConfig())
+
+
+@dataclass(frozen=True)
+class TrustConfig:
+    """The run-time operator's trust region (manifold.TrustRegion), calibrated on the held-out natural frames."""
+
+    gate: str = "ramp"  # bundle.GATES
+    band_percentile: float = 90.0  # the natural band: this percentile of held-out frames' distances, per region
+    far_factor: float = 4.0  # "far" from the manifold: beyond this many bands
+    far_passes: int = 2  # passes of P that make the target of a far face
+    full: float = 2.0  # the ramp gate corrects fully from this many bands on
+    # Partial faces: regions with at most sparse[0] active channels (soft count, active from 0.02 to 0.08) are a
+    # device's partial face, gated by partial_gate and never lowered; from sparse[1] on, faces as any other. None:
+    # no partial faces.
+    sparse: tuple[float, float] | None = (2.0, 4.0)
+    active: tuple[float, float] = (0.02, 0.08)
+    partial_gate: str = "soft"
+    partial_band: float = 2.0  # a partial face's band, in natural bands: how little is added to what a device drives
 
 
 # --- the model -------------------------------------------------------------------------------------------------------
@@ -113,9 +144,32 @@ def learning_rate(epoch: int, config: TrainConfig) -> float:
     return config.learning_rate * ratio
 
 
-def corrupt(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
-    """Gaussian corruption of (n, d) faces, clipped back to the valid range [0, 1]."""
-    return (x + std * torch.randn(x.shape, generator=gen)).clamp_(0.0, 1.0)
+def corrupt(x: torch.Tensor, config: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    """One corruption per face of (n, d) clean faces, drawn by ``config.corruption``'s weights (see TrainConfig)."""
+    n, d = x.shape
+    weights = torch.tensor([float(config.corruption.get(k, 0.0)) for k in CORRUPTIONS])
+    kind = torch.multinomial(weights / weights.sum(), n, replacement=True, generator=gen)
+    y = x.clone()
+    noisy = (x + config.noise_std * torch.randn(x.shape, generator=gen)).clamp_(0.0, 1.0)
+    pick = kind == CORRUPTIONS.index("gaussian")
+    y[pick] = noisy[pick]
+    # Masking: per face, the probability that a channel stays, and one active channel always stays (a device drives
+    # something; an all-zero input would otherwise learn to become the mean face).
+    keep = torch.rand(x.shape, generator=gen) < torch.rand(n, 1, generator=gen)
+    driven = torch.rand(x.shape, generator=gen).masked_fill_(x < INACTIVE, -1.0).argmax(dim=1)
+    keep[torch.arange(n), driven] = True
+    masked = torch.where(keep, x, torch.zeros(()))
+    pick = kind == CORRUPTIONS.index("mask")
+    y[pick] = masked[pick]
+    # Conflicts: rank the inactive channels of each face at random and switch on its first k.
+    score = torch.rand(x.shape, generator=gen).masked_fill_(x >= INACTIVE, -1.0)
+    rank = score.argsort(dim=1, descending=True).argsort(dim=1)
+    k = torch.randint(CONFLICT_COUNT[0], CONFLICT_COUNT[1] + 1, (n, 1), generator=gen)
+    on = (rank < k) & (score >= 0.0)
+    value = CONFLICT_VALUE[0] + (CONFLICT_VALUE[1] - CONFLICT_VALUE[0]) * torch.rand(x.shape, generator=gen)
+    pick = (kind == CORRUPTIONS.index("conflict"))[:, None] & on
+    y[pick] = value[pick]
+    return y
 
 
 # --- one fit ---------------------------------------------------------------------------------------------------------
@@ -170,7 +224,7 @@ def fit_region(x_train: torch.Tensor, val_noisy: torch.Tensor, val_clean: torch.
             group["lr"] = learning_rate(epoch, config)
         order = torch.randperm(n, generator=gen)
         clean = x_train[order]
-        noisy = corrupt(clean, config.noise_std, gen)
+        noisy = corrupt(clean, config, gen)
         total = torch.zeros(())
         for i in range(0, n, bs):
             loss = objective(model(noisy[i:i + bs]), clean[i:i + bs], config.lambda_l1)
@@ -210,6 +264,7 @@ class TrainResult:
     extra_frames: int
     corpus: list[dict]
     extra_source: str | None = None  # the bookmark database the extra faces came from, so eval can measure them
+    held_out: np.ndarray | None = field(default=None, repr=False)  # the held-out frames (m, 52), for calibration
 
     @property
     def weights(self) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
@@ -221,7 +276,8 @@ class TrainResult:
         return {
             "seed": c.seed, "epochs": c.epochs, "samples": c.samples, "clusters": c.clusters,
             "batch_size": c.batch_size, "learning_rate": c.learning_rate, "optimizer": "adam",
-            "noise_std": c.noise_std, "dropout": c.dropout, "dropout_at": c.dropout_at, "lambda_l1": c.lambda_l1,
+            "corruption": dict(c.corruption), "noise_std": c.noise_std, "dropout": c.dropout,
+            "dropout_at": c.dropout_at, "lambda_l1": c.lambda_l1,
             "loss": "mean squared error + lambda_l1 * mean |output|",
             "split": {**asdict(c.split), "train_frames": self.train_frames, "validation_frames": self.val_frames},
             "holdout": [b.to_json() for b in self.holdout],
@@ -292,7 +348,7 @@ def train(takes: Sequence[Take], config: TrainConfig = TrainConfig(), extra: np.
         results = [train_one_region(name, channels, x_train, x_val, extra, config, bar)
                    for name, channels in regions.items()]
     return TrainResult(config, results, passthrough_channels(), blocks, len(x_train), len(x_val),
-                       0 if extra is None else len(extra), corpus_record(takes))
+                       0 if extra is None else len(extra), corpus_record(takes), held_out=x_val)
 
 
 def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, x_val: np.ndarray,
@@ -305,7 +361,7 @@ def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, 
     balance_seconds = time.perf_counter() - start
     xb = torch.from_numpy(balanced.x)
     val_clean = torch.from_numpy(np.ascontiguousarray(x_val[:, idx]))
-    val_noisy = corrupt(val_clean, config.noise_std, torch.Generator().manual_seed(config.seed + 1))
+    val_noisy = corrupt(val_clean, config, torch.Generator().manual_seed(config.seed + 1))
     fits = []
     for hidden in config.grid[name]:
         for restart in range(config.restarts):
@@ -326,11 +382,53 @@ def validation_metrics(result: TrainResult) -> dict:
     return {"validation_loss": {r.name: round(r.best.val_loss[-1], 6) for r in result.regions}}
 
 
+def region_specs(result: TrainResult) -> list[RegionSpec]:
+    return [RegionSpec(r.name, r.channels, r.best.hidden, encoder_layers=ENCODER_LAYERS) for r in result.regions]
+
+
+def projection_section(result: TrainResult) -> dict:
+    """The manifest's ``projection`` record: the trust region, calibrated on the held-out natural frames' distances
+    to the manifold (``‖x_R − P_R(x)‖`` per region, the autoencoders alone)."""
+    from onmodel.projector.bundle import GATES
+    from onmodel.projector.manifold import Manifold
+
+    t = result.config.trust
+    for gate in (t.gate, t.partial_gate):
+        if gate not in GATES:
+            raise ConfigError(f"trust region gate must be one of {', '.join(GATES)}, got {gate!r}")
+    if result.held_out is None or not len(result.held_out):
+        raise ConfigError("calibrating the trust region needs held-out frames")
+    specs = region_specs(result)
+    bare = Manifold({"regions": [s.to_manifest() for s in specs], "weights_sha256": "uncalibrated"}, result.weights)
+    d = bare.distance(result.held_out)
+    band = {r: float(np.percentile(d[:, j], t.band_percentile)) for j, r in enumerate(bare.regions)}
+    return {"operator": "trust_region", "gate": t.gate, "natural_band": band,
+            "far": {r: t.far_factor * v for r, v in band.items()}, "far_passes": t.far_passes, "full": t.full,
+            **({"partial": {"sparse": list(t.sparse), "active": list(t.active), "gate": t.partial_gate,
+                            "band": t.partial_band}}
+               if t.sparse is not None else {}),
+            "calibration": {"band_percentile": t.band_percentile, "far_factor": t.far_factor,
+                            "held_out_frames": len(result.held_out)}}
+
+
+#: Why the default recipe and operator, recorded in the manifest of a model trained with the defaults (the
+#: comparison behind it: `onmodel eval`'s operator rows and docs/manifold.md).
+DEFAULT_DECISION = (
+    "Autoencoders on mixed corruption (clean, Gaussian sigma 0.3, masking, conflicts; no L1) with wide outer layers, "
+    "under a trust region: natural faces (within the band) pass untouched, the ramp gate corrects fully from twice "
+    "the band, far faces take two passes, and partial faces (few active channels, what a slider or gamepad sends) get "
+    "a soft gate at twice the band and keep the channels they drive. The paper's recipe alone erased lone channels; "
+    "a soft gate everywhere left a band of noise in; distance alone cannot tell a lone channel from noise, the count "
+    "of active channels can.")
+
+
 def save_model(result: TrainResult, out_dir: str | Path) -> Path:
     """Write the bundle (manifest.json, weights.npz) and the training-curve PNG into ``out_dir``."""
-    specs = [RegionSpec(r.name, r.channels, r.best.hidden, encoder_layers=ENCODER_LAYERS) for r in result.regions]
-    path = save_bundle(out_dir, specs, result.weights, result.passthrough, result.corpus,
-                       result.training_section(), validation_metrics(result))
+    projection = projection_section(result)
+    if result.config == TrainConfig():
+        projection["decision"] = DEFAULT_DECISION
+    path = save_bundle(out_dir, region_specs(result), result.weights, result.passthrough, result.corpus,
+                       result.training_section(), validation_metrics(result), projection=projection)
     plot_curves(result, path / CURVE_FILE)
     return path
 

@@ -101,7 +101,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from onmodel.projector.evaluate import EvalConfig, evaluate, write_report
 
     report = evaluate(args.model, expand_corpus(args.corpus or []), dataclasses.replace(EvalConfig(), seed=args.seed),
-                      bookmarks=args.bookmarks, baseline=args.baseline)
+                      bookmarks=args.bookmarks, baseline=args.baseline, cross_take=args.cross_take)
     path = write_report(report, args.out)
     print(report.summary())
     print(f"wrote {path}")

@@ -13,7 +13,7 @@ from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes
 from onmodel.projector import manifold as manifold_module
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
-from onmodel.projector.manifold import PIN_WEIGHT, Manifold
+from onmodel.projector.manifold import PIN_PASSES, Manifold
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
 from onmodel.takes import read_takes
 
@@ -154,42 +154,89 @@ def test_pins_are_kept_exactly_and_leave_other_regions_alone(model, faces):
     np.testing.assert_array_equal(y[:, top], model.project(faces)[:, top])
 
 
-def test_pinned_fit_does_not_lose_to_its_starting_point(model, faces):
-    """The latent fit starts at decode(encode(target)) and only accepts steps that lower its objective."""
+def test_pinned_mode_alternates_the_operator_with_the_pins(model, faces):
+    """Pinned mode is PIN_PASSES rounds of (write the pins, project) on the pinned region, then the pins again."""
     pins = {"jawOpen": 0.9, "mouthFunnel": 0.1}
     bottom = model.region_indices("bottom")
-    weights = np.where(np.isin(bottom, [INDEX[n] for n in pins]), PIN_WEIGHT, 1.0)
-    target = faces.copy()
+    y = faces.copy()
+    for _ in range(PIN_PASSES):
+        for name, value in pins.items():
+            y[:, INDEX[name]] = value
+        y = model.project(y)
     for name, value in pins.items():
-        target[:, INDEX[name]] = value
-
-    def objective(y: np.ndarray) -> np.ndarray:
-        return ((y[:, bottom] - target[:, bottom]) ** 2 * weights).sum(axis=1)
-
-    fitted, start = objective(model.project(faces, pins=pins)), objective(model.project(target))
-    assert np.all(fitted <= start + 1e-6) and fitted.mean() < 0.5 * start.mean()
+        y[:, INDEX[name]] = value
+    np.testing.assert_allclose(model.project(faces, pins=pins)[:, bottom], y[:, bottom], atol=1e-6)
 
 
-def test_pinned_fit_recovers_the_natural_face_that_agrees_with_the_pins(tmp_path):
-    """On a face of the manifold, pinning two of its own channels must give that face back: the fit finds the
-    latent code behind it (here a decoder that is linear up to its sigmoid, so the answer is unique)."""
-    specs = [RegionSpec("top", DEFAULT_REGIONS["top"], (7, 4, 7), hidden_activation="linear"),
-             RegionSpec("bottom", DEFAULT_REGIONS["bottom"], (12, 7, 12))]
-    model = Manifold.load(write_bundle(tmp_path / "lin", specs, seed=11))
-    top = model.region_indices("top")
-    rng = np.random.default_rng(2)
-    face = model.project(rng.uniform(0, 1, N_CHANNELS).astype(np.float32))
-    face[top] = model.decode(rng.normal(0, 1, 4), "top")
-    pins = {"browInnerUp": float(face[INDEX["browInnerUp"]]), "eyeBlinkLeft": float(face[INDEX["eyeBlinkLeft"]])}
-    exact = model.project(face, pins=pins)
-    np.testing.assert_allclose(exact[top], face[top], atol=1e-4)
-    # With the rest of the region a little off, the fit stays near the face, nearer than plain projection.
-    noisy = face.copy()
-    noisy[top] = np.clip(face[top] + rng.normal(0, 0.05, len(top)), 0, 1)
+def _with_trust(model: Manifold, faces: np.ndarray, gate: str, far_passes: int = 1, band_q: float = 50,
+                far_q: float = 90) -> Manifold:
+    """``model`` with a trust region: band and far distance at these percentiles of the distances of ``faces``."""
+    d = model.distance(faces)
+    band, far = np.percentile(d, band_q, axis=0), np.percentile(d, far_q, axis=0)
+    return model.with_projection({"operator": "trust_region", "gate": gate, "far_passes": far_passes,
+                                  "natural_band": dict(zip(model.regions, band.tolist(), strict=True)),
+                                  "far": dict(zip(model.regions, far.tolist(), strict=True))})
+
+
+@pytest.mark.parametrize("gate", ["soft", "ramp"])
+def test_trust_region_passes_natural_faces_and_corrects_by_distance(model, faces, gate):
+    trusted = _with_trust(model, faces, gate)
+    band = trusted.natural_band()
+    p, x = model.project(faces), np.clip(faces, 0, 1)
+    d = model.distance(faces)
+    y = trusted.project(faces)
+    for j, region in enumerate(model.regions):
+        idx = model.region_indices(region)
+        inside, outside = d[:, j] <= band[j], d[:, j] > band[j]
+        assert inside.any() and outside.any()
+        np.testing.assert_allclose(y[inside][:, idx], x[inside][:, idx], atol=1e-6)  # natural: untouched
+        left = np.linalg.norm(y[:, idx] - p[:, idx], axis=1)  # how far the output stays from P(x)
+        if gate == "soft":  # the point nearest x within the band of P(x)
+            np.testing.assert_allclose(left[outside], band[j], rtol=1e-4)
+        else:  # a ramp from the band to full correction at twice the band
+            full = d[:, j] >= 2 * band[j]
+            np.testing.assert_allclose(left[full], 0.0, atol=1e-5)
+            ramp = outside & ~full
+            g = d[ramp, j] / band[j] - 1.0
+            np.testing.assert_allclose(left[ramp], (1.0 - g) * d[ramp, j], rtol=1e-3, atol=1e-5)
+    np.testing.assert_array_equal(trusted.is_natural(d), np.all(d <= band, axis=1))
+    np.testing.assert_allclose(trusted.project(faces[3]), y[3], atol=1e-6)  # a frame as its batch row
+
+
+def test_trust_region_far_faces_take_more_passes(model, faces):
+    """Beyond ``far`` the target is P(P(x)); the ramp gate then scales the move towards it by its own distance."""
+    one, two = (_with_trust(model, faces, "ramp", n, band_q=10, far_q=60) for n in (1, 2))
+    far_dist = np.array(list(two.manifest["projection"]["far"].values()), np.float32)
+    far = np.all(model.distance(faces) > far_dist, axis=1)
+    near = np.all(model.distance(faces) <= far_dist, axis=1)
+    assert far.any() and near.any()
+    np.testing.assert_allclose(two.project(faces[near]), one.project(faces[near]), atol=1e-6)
+    x = np.clip(faces[far], 0, 1)
+    move = model.project(model.project(x)) - x
+    expected = x.copy()
+    for j, region in enumerate(model.regions):
+        idx = model.region_indices(region)
+        g = np.clip(np.linalg.norm(move[:, idx], axis=1) / two.natural_band()[j] - 1.0, 0.0, 1.0)
+        expected[:, idx] += g[:, None] * move[:, idx]
+    np.testing.assert_allclose(two.project(faces[far]), expected, atol=1e-5)
+
+
+def test_trust_region_pins_and_distances(model, faces):
+    trusted = _with_trust(model, faces, "soft", 2)
+    pins = {"jawOpen": 0.8, "eyeBlinkLeft": 0.1}
+    y, d_in, d_out = trusted.project_with_distance(faces, pins=pins)
     for name, value in pins.items():
-        noisy[INDEX[name]] = value
-    err_fit = np.abs(model.project(noisy, pins=pins)[top] - face[top]).max()
-    assert err_fit < 0.05 and err_fit < np.abs(model.project(noisy)[top] - face[top]).max()
+        assert np.all(y[:, INDEX[name]] == np.float32(value))
+    np.testing.assert_allclose(d_in, model.distance(faces), atol=1e-6)
+    np.testing.assert_allclose(d_out, model.distance(y), atol=1e-6)
+    y, d_in, d_out = trusted.project_with_distance(faces)
+    np.testing.assert_allclose(y, trusted.project(faces), atol=1e-6)
+    np.testing.assert_allclose(d_out, model.distance(y), atol=1e-6)
+
+
+def test_a_bundle_without_trust_region_has_no_natural_band(model, faces):
+    assert model.trust is None and model.natural_band() is None
+    assert not model.is_natural(model.distance(faces)).any()
 
 
 def test_bad_arguments_raise_value_errors(model, faces):
@@ -323,22 +370,16 @@ def test_default_model_moves_corrupted_frames_toward_their_originals(default_mod
 @needs_default
 def test_default_model_pins_on_real_frames(default_model, held_out):
     frames = held_out[::10]
-    bottom = default_model._regions["bottom"]
     for pins in ({"jawOpen": 0.6}, {"mouthSmileLeft": 0.7, "mouthSmileRight": 0.7}):
         y = default_model.project(frames, pins=pins)
         for name, value in pins.items():
             assert np.all(y[:, INDEX[name]] == np.float32(value))
         top = default_model.region_indices("top")
         np.testing.assert_array_equal(y[:, top], default_model.project(frames)[:, top])
-        # Before the pins are written back, the fitted face decode(z*) already (nearly) has them, where plain
-        # projection of the pinned input lands far from them: the rest of the region has moved along.
-        local = np.flatnonzero(np.isin(bottom.index, [INDEX[n] for n in pins]))
-        target = frames.copy()
+        # The rest of the region follows the pins onto natural faces: nearer the manifold than the input with the
+        # pins merely written in.
+        raw = frames.copy()
         for name, value in pins.items():
-            target[:, INDEX[name]] = value
-        values = target[:, bottom.index][:, local]
-        fitted = default_model._fit_pinned(bottom, target[:, bottom.index], local)
-        plain = default_model.project(target)[:, bottom.index]
-        assert np.abs(fitted[:, local] - values).mean() < 0.1 * np.abs(plain[:, local] - values).mean()
-        np.testing.assert_allclose(y[:, bottom.index][:, np.setdiff1d(np.arange(len(bottom.index)), local)],
-                                   np.delete(fitted, local, axis=1), atol=1e-6)
+            raw[:, INDEX[name]] = value
+        j = default_model.regions.index("bottom")
+        assert default_model.distance(y)[:, j].mean() < 0.7 * default_model.distance(raw)[:, j].mean()

@@ -43,6 +43,32 @@ def test_onnx_matches_numpy(tmp_path, bundle_dir, which):
         assert np.abs(distance - d_expected).max() < 1e-5
 
 
+def _trusted(model: Manifold, gate: str, passes: int, partial: bool) -> Manifold:
+    """``model`` under a trust region calibrated on random faces, so every branch of the operator is taken."""
+    d = model.distance(_faces(400, seed=9)[1:])
+    band = dict(zip(model.regions, np.percentile(d, 30, axis=0).tolist(), strict=True))
+    far = dict(zip(model.regions, np.percentile(d, 70, axis=0).tolist(), strict=True))
+    section = {"operator": "trust_region", "gate": gate, "natural_band": band, "far": far, "far_passes": passes}
+    if partial:
+        section["partial"] = {"sparse": [2, 4], "active": [0.02, 0.08], "band": 1.5,
+                              "gate": "soft" if gate == "ramp" else "ramp"}
+        section["full"] = 1.5
+    return model.with_projection(section)
+
+
+@pytest.mark.parametrize(("gate", "passes", "partial"), [("soft", 1, False), ("ramp", 2, True), ("soft", 3, True)])
+def test_onnx_computes_the_trust_region(tmp_path, bundle_dir, gate, passes, partial):
+    model = _trusted(Manifold.load(bundle_dir), gate, passes, partial)
+    session = _session(export_onnx(model, tmp_path / "t.onnx"))
+    x = _faces(300, seed=3)
+    x[100:200] *= np.random.default_rng(1).uniform(0, 1, (100, 52)) < 0.06  # partial faces: a few channels driven
+    corrected, distance = session.run(["corrected", "distance"], {"weights": x})
+    expected, d_expected, _ = model.project_with_distance(x)
+    assert not np.allclose(expected, Manifold.load(bundle_dir).project(x), atol=1e-3)  # the trust region acts
+    assert np.abs(corrected - expected).max() < 1e-5
+    assert np.abs(distance - d_expected).max() < 1e-5
+
+
 def test_graph_interface_and_metadata(bundle_dir):
     model = Manifold.load(bundle_dir)
     proto = build_graph(model)

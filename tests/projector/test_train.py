@@ -11,7 +11,7 @@ from training_helpers import sliced_takes, small_config
 from onmodel.errors import ConfigError
 from onmodel.projector.bundle import load_bundle
 from onmodel.projector.manifold import Manifold
-from onmodel.projector.train import CURVE_FILE, RegionDAE, objective, save_model, train
+from onmodel.projector.train import CORRUPTIONS, CURVE_FILE, RegionDAE, corrupt, objective, save_model, train
 from onmodel.schema import DEFAULT_REGIONS, INDEX
 
 
@@ -89,7 +89,7 @@ def test_numpy_manifold_matches_torch(model_dir, result, takes):
     """The exported (in, out) matrices reproduce the torch model exactly: the run time sees what training made."""
     manifold = Manifold.load(model_dir)
     x = takes[0].weights[::50]
-    y = manifold.project(x)
+    y = manifold.project_raw(x)
     for r in result.regions:
         idx = [INDEX[n] for n in r.channels]
         with torch.no_grad():
@@ -133,6 +133,36 @@ def test_extra_faces_pull_the_manifold_toward_them(takes, tmp_path):
     assert errors[1] < 0.8 * errors[0]
 
 
+def test_each_corruption_does_what_it_says():
+    x = torch.from_numpy(np.random.default_rng(0).uniform(0, 1, (4000, 29)).astype(np.float32))
+    x[x < 0.3] = 0.0  # inactive channels for the conflicts
+    out = {}
+    for kind in CORRUPTIONS:
+        config = small_config(corruption={kind: 1.0}, noise_std=0.2)
+        out[kind] = corrupt(x, config, torch.Generator().manual_seed(0))
+        assert out[kind].min() >= 0 and out[kind].max() <= 1
+    assert torch.equal(out["clean"], x)
+    assert 0.1 < float((out["gaussian"] - x).std()) < 0.2  # sigma 0.2, clipped
+    kept = out["mask"] != 0
+    assert torch.all(out["mask"][kept] == x[kept])  # masking only zeroes channels
+    assert torch.all(kept.sum(1) >= 1) and 0.3 < float(kept.float().mean() / (x != 0).float().mean()) < 0.7
+    switched = out["conflict"] != x
+    room = (x == 0).sum(1) >= 3  # faces with enough inactive channels
+    assert set(switched[room].sum(1).tolist()) == {1, 2, 3} and torch.all(x[switched] == 0)
+    assert float(out["conflict"][switched].min()) >= 0.3
+
+
+def test_the_trust_region_is_calibrated_on_the_held_out_frames(model_dir, result):
+    manifold = Manifold.load(model_dir)
+    section = manifold.manifest["projection"]
+    d = manifold.distance(result.held_out)
+    for j, region in enumerate(manifold.regions):
+        assert section["natural_band"][region] == pytest.approx(float(np.percentile(d[:, j], 90)), rel=1e-5)
+        assert section["far"][region] == pytest.approx(4 * section["natural_band"][region])
+    assert manifold.is_natural(d).mean() >= 0.8  # 90 % per region, both regions at once
+    assert "decision" not in section  # only a model trained with the defaults records the default's reasons
+
+
 def test_missing_grid_is_a_config_error(takes):
     with pytest.raises(ConfigError):
         train(takes, small_config(grid={"top": ((7, 4, 7),)}), progress=False)
@@ -145,7 +175,7 @@ def test_default_model_is_what_onmodel_train_makes_with_the_defaults():
     tolerance rather than equality."""
     from onmodel.paths import bundled_takes
     from onmodel.projector.bundle import DEFAULT_MODEL_DIR
-    from onmodel.projector.train import TrainConfig
+    from onmodel.projector.train import DEFAULT_DECISION, TrainConfig, projection_section
     from onmodel.takes import read_takes
 
     manifest, weights = load_bundle(DEFAULT_MODEL_DIR)
@@ -160,3 +190,10 @@ def test_default_model_is_what_onmodel_train_makes_with_the_defaults():
         for (w, b), (w2, b2) in zip(layers, result.weights[region], strict=True):
             np.testing.assert_allclose(w2, w, atol=1e-3)
             np.testing.assert_allclose(b2, b, atol=1e-3)
+    # The trust region comes from the same calibration, and the model records why the defaults are what they are.
+    projection = projection_section(result)
+    for region, band in manifest["projection"]["natural_band"].items():
+        assert projection["natural_band"][region] == pytest.approx(band, rel=1e-3)
+    assert {k: v for k, v in manifest["projection"].items() if k not in ("natural_band", "far", "decision")} == {
+        k: v for k, v in projection.items() if k not in ("natural_band", "far")}
+    assert manifest["projection"]["decision"] == DEFAULT_DECISION
