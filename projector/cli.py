@@ -27,8 +27,8 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--epochs", type=int, default=150, help="epochs per candidate (default: 150)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--samples", type=int, default=10_000, help="balanced samples per region (default: 10000)")
-    p.add_argument("--restarts", type=int, default=2,
-                   help="fits per hidden width from different seeds, the best kept (default: 2)")
+    p.add_argument("--restarts", type=int, default=1,
+                   help="fits per hidden width from different seeds, the best kept (default: 1)")
     p.add_argument("--grid", action="append", default=[], metavar="REGION=W-W-W[,W-W-W...]",
                    help="hidden-width candidates of a region, e.g. top=7-4-7,10-5-10 (repeatable; default: "
                         "top 32-6-32 and bottom 48-10-48)")

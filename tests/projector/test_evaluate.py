@@ -35,6 +35,36 @@ def test_default_model_beats_pca_at_denoising(report):
         assert report.margin(case) > 0.05, case  # at least 5 % lower error than PCA of the same latent size
 
 
+def test_default_model_leaves_natural_faces_and_is_idempotent(report):
+    assert report.natural["manifold"] < 0.5 * report.natural["pca"]  # natural frames pass (almost) untouched
+    assert report.idempotence < 0.02
+    mine = report.operators["model (as committed)"]
+    alone = report.operators["autoencoders alone (P)"]
+    assert mine["natural_move"] < 0.25 * alone["natural_move"] and mine["idempotence"] < 0.25 * alone["idempotence"]
+
+
+def test_default_model_keeps_what_a_device_drives(report):
+    """A lone channel, a blink, a wink, the jaw, the tongue: kept; the webcam's smile survives."""
+    i = report.intent
+    assert i["mean_kept"] >= 0.8 and i["losing_half"] == 0.0 and i["natural"] >= 0.8
+    assert len(i["channels"]) == 44
+    e = report.extremes
+    assert min(e["both blinks"].values()) >= 0.9
+    assert e["wink"]["eyeBlinkLeft"] >= 0.85 and e["wink"]["eyeBlinkRight"] <= 0.3
+    assert e["jawOpen 0.4"]["jawOpen"] >= 0.35 and e["tongue out"]["tongueOut"] >= 0.8
+    assert min(e["astronaut smile"].values()) >= 0.8
+    assert report.tongue["frames"] > 50 and report.tongue["output"] > 0.8
+    # What the operator adds: the autoencoders alone lose much of it.
+    assert report.operators["autoencoders alone (P)"]["intent_kept"] < i["mean_kept"] - 0.1
+
+
+def test_operator_rows_compare_variants_on_the_same_weights(report):
+    assert set(report.operators) >= {"model (as committed)", "autoencoders alone (P)", "PCA baseline"}
+    mine = report.operators["model (as committed)"]
+    assert mine["gaussian"] == pytest.approx(report.denoising["gaussian"]["manifold"])
+    assert report.projection is not None and report.projection["decision"]
+
+
 def test_projection_makes_random_faces_natural_and_sparser(report):
     r = report.random
     assert r["natural_manifold"] > 0.3 > r["natural_raw"]
@@ -85,13 +115,17 @@ def test_report_has_all_four_sections_and_figures(report, tmp_path):
     path = write_report(report, tmp_path / "eval")
     text = path.read_text()
     assert path.name == REPORT_FILE
-    for heading in ("## 1. Natural faces", "## 2. Denoising", "## 3. Random faces", "## 4. Sparsity"):
+    for heading in ("## 1. Natural faces", "## 2. Denoising", "## 3. Random faces", "## 4. Sparsity",
+                    "## 5. Intent", "## 6. Operators"):
         assert heading in text
-    for png in ("denoising.png", "nearest_neighbour.png", "channel_error.png", "examples.png"):
+    assert "## 7. Cross-take" not in text  # only with --cross-take
+    for png in ("denoising.png", "nearest_neighbour.png", "channel_error.png", "examples.png", "intent.png"):
         assert (tmp_path / "eval" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"]({png})" in text
     metrics = json.loads((tmp_path / "eval" / METRICS_FILE).read_text())
     assert metrics["margins"]["gaussian"] == pytest.approx(report.margin("gaussian"))
+    assert metrics["intent"]["mean_kept"] == pytest.approx(report.intent["mean_kept"])
+    assert set(metrics["extremes"]) == set(report.extremes) and metrics["idempotence"] == report.idempotence
 
 
 def test_missing_or_changed_corpus_is_a_clear_error(tmp_path):

@@ -376,10 +376,12 @@ def test_default_model_pins_on_real_frames(default_model, held_out):
             assert np.all(y[:, INDEX[name]] == np.float32(value))
         top = default_model.region_indices("top")
         np.testing.assert_array_equal(y[:, top], default_model.project(frames)[:, top])
-        # The rest of the region follows the pins onto natural faces: nearer the manifold than the input with the
-        # pins merely written in.
+        # The rest of the region follows the pins towards natural faces: nearer the manifold than the input with the
+        # pins merely written in, and at the edge of the natural band (where the trust region stops correcting).
         raw = frames.copy()
         for name, value in pins.items():
             raw[:, INDEX[name]] = value
         j = default_model.regions.index("bottom")
-        assert default_model.distance(y)[:, j].mean() < 0.7 * default_model.distance(raw)[:, j].mean()
+        after, before = default_model.distance(y)[:, j], default_model.distance(raw)[:, j]
+        assert after.mean() < 0.9 * before.mean() and np.all(after <= before + 1e-3)
+        assert after.mean() < 1.15 * default_model.natural_band()[j]
