@@ -40,7 +40,7 @@ class ManifoldLike(Protocol):
     version: str
     regions: tuple[str, ...]
 
-    def project(self, x: Any) -> np.ndarray: ...
+    def project_raw(self, x: Any) -> np.ndarray: ...
 
     def distance(self, x: Any) -> np.ndarray: ...
 
@@ -263,7 +263,9 @@ def embed(x0: Any, manifold: ManifoldLike, config: EmbedConfig = EmbedConfig(),
     """Sample the neighbourhood of face ``x0`` (52,), fit the GPLVM, compute the distance map."""
     timings = Timings()
     t0 = time.perf_counter()
-    hood = sample_neighbourhood(check_face(x0, "x0"), manifold.project, size=config.size, bookmarks=bookmarks,
+    # The projected samples are the autoencoders' own faces (on the manifold), not the run-time operator's, whose
+    # trust region leaves near-natural faces where they are: the map has to reach onto the manifold.
+    hood = sample_neighbourhood(check_face(x0, "x0"), manifold.project_raw, size=config.size, bookmarks=bookmarks,
                                 tau=config.tau, seed=config.seed, channels=_sampled_channels(manifold))
     timings.sample = time.perf_counter() - t0
     return embed_neighbourhood(hood, manifold, config, timings)
