@@ -3,7 +3,7 @@
 Measured in one run, on the bundled corpus, with the default model's chosen widths (or --grid for the whole grid):
 
 - balance: k-means + SMOTE + undersampling of both regions' training frames to 10,000 samples each;
-- ours: ``onmodel.projector.train.fit_region`` per region (fresh Gaussian corruption and order every epoch,
+- ours: ``onmodel.projector.train.fit_region`` per region (fresh corruption and order every epoch,
   validation loss every epoch, progress bar off);
 - baseline: a bare torch loop over the same balanced tensors with the same model, optimizer and batch size, one fixed
   corruption, no shuffling, no validation: the floor for this model on this machine. The ratio is our overhead.
@@ -48,7 +48,7 @@ def bare_loop(x: torch.Tensor, hidden: tuple[int, ...], config: TrainConfig) -> 
     torch.manual_seed(config.seed)
     model = RegionDAE(x.shape[1], hidden, config.dropout, config.dropout_at)
     opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    noisy = corrupt(x, config.noise_std, torch.Generator().manual_seed(config.seed))
+    noisy = corrupt(x, config, torch.Generator().manual_seed(config.seed))
     bs = config.batch_size
     start = time.perf_counter()
     for _ in range(config.epochs):
@@ -87,7 +87,7 @@ def main() -> None:
         xb = torch.from_numpy(balance(x_train[:, idx], config.samples, config.clusters, config.seed).x)
         tb = time.perf_counter() - start
         val = torch.from_numpy(np.ascontiguousarray(x_val[:, idx]))
-        val_noisy = corrupt(val, config.noise_std, torch.Generator().manual_seed(1))
+        val_noisy = corrupt(val, config, torch.Generator().manual_seed(1))
         ours, bare = [], []
         for _ in range(args.repeats):  # interleaved, so load from other processes hits both alike
             ours.append(fit_region(xb, val_noisy, val, chosen[name], config).seconds)

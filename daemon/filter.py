@@ -79,9 +79,12 @@ class FrameFilter:
         self.manifold = manifold
 
     def state(self) -> dict[str, object]:
+        band = self.manifold.natural_band()
         return {"mode": self.config.mode, "alpha": self.config.alpha, "pins": dict(self.config.pins),
                 "smoothing": asdict(self.smoothing), "model": self.manifold.version,
-                "regions": list(self.manifold.regions)}
+                "regions": list(self.manifold.regions),
+                # the distance up to which a face is natural, per region (None: the model has no trust region)
+                "natural_band": None if band is None else dict(zip(self.manifold.regions, band.tolist(), strict=True))}
 
     # --- the frame path
     def __call__(self, x: np.ndarray, t_s: float) -> Corrected:

@@ -74,3 +74,11 @@ def test_swap_model(manifold: Manifold, other_bundle: Path) -> None:
     f.swap_model(other)
     assert f.state()["model"] == other.version
     np.testing.assert_array_equal(f(x, 0).corrected, other.project(x))
+
+
+def test_state_carries_the_models_natural_band(manifold: Manifold) -> None:
+    """One threshold for "natural": the model's band, per region, in the control channel's state."""
+    assert FrameFilter(manifold, FilterConfig(), SmoothingConfig()).state()["natural_band"] is None  # no trust region
+    default = Manifold.load()
+    band = FrameFilter(default, FilterConfig(), SmoothingConfig()).state()["natural_band"]
+    assert band == pytest.approx(default.manifest["projection"]["natural_band"])
