@@ -1,4 +1,4 @@
-"""Training wall time: both regions, 150 epochs on 10,000 balanced samples each (issue 2's target: <= 60 s on 2 cores).
+"""Training wall time: both regions, 150 epochs on 10,000 balanced samples each (target: <= 60 s on 2 cores).
 
 Measured in one run, on the bundled corpus, with the default model's chosen widths (or --grid for the whole grid):
 
