@@ -519,10 +519,11 @@ def intent_markdown(report: Report) -> list[str]:
     ]
     if "natural_band" in i:
         lines.append(f"| completed faces natural (within the model's natural band) | {100 * i['natural_band']:.0f} % |")
-    worst = sorted(i["channels"].items(), key=lambda kv: kv[1]["kept"])[:8]
-    lines += ["", "Channels keeping the least: " + ", ".join(
-        f"{n} {v['level']:.2f} -> {v['output']:.2f}" for n, v in worst) + ".", "",
-        "| extreme face | output |", "|---|---|"]
+    worst = sorted(((n, v) for n, v in i["channels"].items() if v["kept"] < 0.99), key=lambda kv: kv[1]["kept"])
+    lines += ["", ("Channels keeping the least: " + ", ".join(f"{n} {v['level']:.2f} -> {v['output']:.2f}"
+                                                         for n, v in worst[:8]) + "." if worst
+                   else "Every channel keeps at least 99 % of its value."), "",
+              "| extreme face | output |", "|---|---|"]
     lines += [f"| {case} | " + ", ".join(f"{ch} {v:.2f}" for ch, v in out.items()) + " |"
               for case, out in report.extremes.items()]
     t = report.tongue
