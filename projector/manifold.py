@@ -21,7 +21,8 @@ The operator. ``P`` alone would pull every face onto the decoder's surface, damp
 whose manifest has a ``projection`` section (written by training; see :class:`TrustRegion`) uses a trust region
 instead: per region, with ``d = ‖x_R − T(x)_R‖``, the output is ``x + g(d)·(T(x) − x)``, where the target ``T`` is
 ``P`` for most faces and ``P`` applied ``far_passes`` times for faces beyond the ``far`` distance (a random face
-needs more than one pass to reach the data), and the gate ``g`` is 0 inside the natural band calibrated on held-out
+needs more than one pass to reach the data; the target slides from one to the other over a quarter of ``far``, so
+the output stays continuous), and the gate ``g`` is 0 inside the natural band calibrated on held-out
 natural frames, so natural faces pass through untouched:
 
 * ``soft``: ``g = max(0, 1 − band/d)``: the output is the point nearest ``x`` within ``band`` of the target;
@@ -67,6 +68,8 @@ log = logging.getLogger(__name__)
 MODES = ("project", "off", "blend")
 #: Passes of (correct, write the pins back) in pinned mode.
 PIN_PASSES = 3
+#: Beyond ``far`` the target slides from one pass to ``far_passes`` over this fraction of ``far``.
+FAR_BLEND = 0.25
 
 _F32 = np.float32
 
@@ -158,7 +161,7 @@ class _Workspace:
         r = len(manifold.regions)
         self.xc, self.move, self.sq, self.spread, self.floor = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(5))
         self.gate, self.gate2, self.partial = (np.empty(lead + (r,), _F32) for _ in range(3))
-        self.far = np.empty(lead + (r,), bool)
+        self.far = np.empty(lead + (r,), bool)  # beyond the far distance
 
 
 class Manifold:
@@ -401,8 +404,9 @@ class Manifold:
             target = p
             for _ in range(trust.far_passes - 1):
                 target = ws.run(target)
-            far = np.dot(ws.far.astype(_F32), mt) > 0.0
-            np.copyto(move, target - xc, where=far)
+            # The target slides from P(x) to the last pass over FAR_BLEND·far, so the output stays continuous.
+            share = np.fmin(np.fmax((d_in - trust.far) / (FAR_BLEND * trust.far), 0.0), 1.0).astype(_F32)
+            move += np.dot(share, mt) * (target - p)
             d = np.sqrt(np.dot(np.multiply(move, move, out=ws.sq), m))
         gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
         partial = None

@@ -6,7 +6,7 @@ Built with the onnx helper API straight from the bundle's numpy weights (no torc
 * input ``weights`` float32 (N, 52), ARKit order; NaN counts as 0 and everything is clipped to [0, 1];
 * per region: Gather its channels, Gemm + ReLU per hidden layer, Gemm + Sigmoid (``P_R``), and the distance
   ``‖x_R − P_R(x)‖``; with a trust region (the manifest's ``projection``), also ``P_R`` applied ``far_passes`` times,
-  chosen by Where for faces beyond ``far``, and the gate that scales the move (soft or ramp, as the run time);
+  blended in for faces beyond ``far``, and the gate that scales the move (soft or ramp, as the run time);
 * output ``corrected`` float32 (N, 52): the regions' outputs and the passed-through channels, gathered back into
   ARKit order; output ``distance`` float32 (N, n_regions), regions in manifest order.
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from onmodel import __version__
-from onmodel.projector.manifold import Manifold
+from onmodel.projector.manifold import FAR_BLEND, Manifold
 from onmodel.schema import N_CHANNELS
 
 #: Opset 17 (ONNX 1.12, 2022): old enough for every engine listed above, and it has all the operators used here.
@@ -90,10 +90,12 @@ def build_graph(manifold: Manifold):  # -> onnx.ModelProto (onnx is imported laz
                 target = p
                 for k in range(1, trust.far_passes):
                     target = chain(target, f"pass{k}.")
-                far = node("Greater", [distance, const(f"{region}.far", np.array(trust.far[j], np.float32))],
-                           f"{region}.far_face")
-                move = node("Where", [far, node("Sub", [target, x_r], f"{region}.far_move"), move],
-                            f"{region}.target_move")
+                far = const(f"{region}.far", np.array(trust.far[j], np.float32))
+                blend = const(f"{region}.far_blend", np.array(FAR_BLEND * trust.far[j], np.float32))
+                share = node("Clip", [node("Div", [node("Sub", [distance, far], f"{region}.beyond"), blend],
+                                           f"{region}.far_ratio"), zero, one], f"{region}.far_share")
+                extra = node("Mul", [share, node("Sub", [target, p], f"{region}.far_step")], f"{region}.far_move")
+                move = node("Add", [move, extra], f"{region}.target_move")
                 d = norm(move, "target")
             else:
                 d = distance

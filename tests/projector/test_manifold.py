@@ -12,7 +12,7 @@ from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes
 from onmodel.projector import manifold as manifold_module
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
-from onmodel.projector.manifold import PIN_PASSES, Manifold
+from onmodel.projector.manifold import FAR_BLEND, PIN_PASSES, Manifold
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
 from onmodel.takes import read_takes
 from tests.projector.projector_helpers import write_bundle
@@ -204,7 +204,7 @@ def test_trust_region_passes_natural_faces_and_corrects_by_distance(model, faces
 
 
 def test_trust_region_far_faces_take_more_passes(model, faces):
-    """Beyond ``far`` the target is P(P(x)); the ramp gate then scales the move towards it by its own distance."""
+    """Beyond ``far`` the target slides to P(P(x)); the ramp gate then scales the move towards it by its distance."""
     one, two = (_with_trust(model, faces, "ramp", n, band_q=10, far_q=60) for n in (1, 2))
     far_dist = np.array(list(two.manifest["projection"]["far"].values()), np.float32)
     far = np.all(model.distance(faces) > far_dist, axis=1)
@@ -212,7 +212,13 @@ def test_trust_region_far_faces_take_more_passes(model, faces):
     assert far.any() and near.any()
     np.testing.assert_allclose(two.project(faces[near]), one.project(faces[near]), atol=1e-6)
     x = np.clip(faces[far], 0, 1)
-    move = model.project(model.project(x)) - x
+    once = model.project(x)
+    d, far_dist = model.distance(x), np.array(list(two.manifest["projection"]["far"].values()))
+    share = np.clip((d - far_dist) / (FAR_BLEND * far_dist), 0, 1)  # the target slides to P(P(x)) beyond far
+    move = once - x
+    for j, region in enumerate(model.regions):
+        idx = model.region_indices(region)
+        move[:, idx] += share[:, j, None] * (model.project(once)[:, idx] - once[:, idx])
     expected = x.copy()
     for j, region in enumerate(model.regions):
         idx = model.region_indices(region)
@@ -365,6 +371,24 @@ def test_default_model_moves_corrupted_frames_toward_their_originals(default_mod
         fixed_error = np.linalg.norm(default_model.project(corrupted) - held_out, axis=1)
         assert fixed_error.mean() < 0.75 * raw_error.mean()
         assert np.mean(fixed_error < raw_error) > 0.8
+
+
+@needs_default
+def test_default_model_output_is_continuous_in_the_input(default_model, held_out):
+    """No jumps where the operator changes regime (the band, full correction, far faces, partial faces): walked in
+    small steps, the output moves in small steps."""
+    rng = np.random.default_rng(5)
+    walks = []
+    for start, end in ((held_out[0], rng.uniform(0, 1, N_CHANNELS)),  # natural -> random: band, 2 bands, far
+                       (np.zeros(N_CHANNELS), held_out[100]),  # neutral -> natural: partial -> whole faces
+                       (np.zeros(N_CHANNELS), np.eye(N_CHANNELS)[INDEX["jawOpen"]])):  # a slider's sweep
+        t = np.linspace(0, 1, 2001)[:, None]
+        walks.append(((1 - t) * start + t * end).astype(np.float32))
+    for x in walks:
+        y = default_model.project(x)
+        step_in = np.linalg.norm(np.diff(x, axis=0), axis=1).max()
+        assert np.linalg.norm(np.diff(y, axis=0), axis=1).max() < 20 * step_in
+        assert np.linalg.norm(np.diff(y, axis=0), axis=1).max() < 0.02
 
 
 @needs_default
