@@ -50,6 +50,7 @@ are corrected as usual. A few passes cost tens of microseconds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import threading
 from collections.abc import Mapping
@@ -93,6 +94,18 @@ class TrustRegion:
     sparse_gate: str = "soft"
     full: float = 2.0  # the ramp gate reaches full correction at this many bands (1 < full <= 2 keeps idempotence)
     partial_band: float = 1.0  # a partial face's band, in natural bands: the larger, the less is added to it
+
+    @property
+    def band_list(self) -> list[float]:
+        return self._lists[0]
+
+    @property
+    def far_list(self) -> list[float]:
+        return self._lists[1]
+
+    @functools.cached_property
+    def _lists(self) -> tuple[list[float], list[float]]:
+        return self.band.tolist(), self.far.tolist()
 
     @classmethod
     def from_manifest(cls, section: Mapping[str, Any] | None, regions: tuple[str, ...]) -> TrustRegion | None:
@@ -376,6 +389,7 @@ class Manifold:
         for j, reg in enumerate(self._regions.values()):
             self._membership[reg.index, j] = 1.0
         self._membership_t = np.ascontiguousarray(self._membership.T)
+        self._membership64 = self._membership.astype(np.float64)
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
@@ -390,8 +404,12 @@ class Manifold:
     def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False) -> Any:
         """The operator on clip(x) (module docstring): the corrected face, and with ``with_distance`` also the
         per-region distance ‖x − P(x)‖. Written into the workspace's buffers: a frame costs a few µs more than P."""
-        p = ws.run(x)
         trust = self.trust
+        if trust is not None and x.ndim == 1:
+            y = self._operate_frame(ws, x, trust, with_distance)
+            if y is not None:
+                return y
+        p = ws.run(x)
         if trust is None:
             return (p, self._distance(ws, p)) if with_distance else p
         m, mt = self._membership, self._membership_t
@@ -426,6 +444,34 @@ class Manifold:
         if partial is not None:  # a partial face keeps what the device drives
             np.fmax(y, np.multiply(np.dot(partial, mt, out=ws.floor), xc, out=ws.floor), out=y)
         return (y, d_in) if with_distance else y
+
+    def _operate_frame(self, ws: _Workspace, x: np.ndarray, trust: TrustRegion, with_distance: bool) -> Any:
+        """:meth:`_operate` for one frame with the per-region arithmetic on Python floats (a frame has 2 regions:
+        numpy's per-call overhead would be most of the cost); None for a face beyond the far distance, which takes
+        the general path."""
+        p = ws.run(x)
+        xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
+        d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
+        d = np.sqrt(d2, out=d2)
+        if trust.far_passes > 1 and any(a > b for a, b in zip(d.tolist(), trust.far_list, strict=True)):
+            return None
+        count = (np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()
+                 if trust.sparse is not None else None)
+        gate, partial = ws.gate, ws.partial
+        for j, dj in enumerate(d.tolist()):
+            g = _gate_of(trust.gate, dj, trust.band_list[j], trust.full)
+            share = 0.0
+            if count is not None:
+                few, many = trust.sparse  # type: ignore[misc]
+                share = min(max((many - count[j]) / (many - few), 0.0), 1.0)
+                if share > 0.0:
+                    other = _gate_of(trust.sparse_gate, dj, trust.partial_band * trust.band_list[j], trust.full)
+                    g += share * (other - g)
+            gate[j], partial[j] = g, share
+        y = np.add(xc, np.multiply(np.dot(gate, self._membership_t, out=ws.spread), move, out=ws.spread))
+        if count is not None and partial.any():  # a partial face keeps what the device drives
+            np.fmax(y, np.multiply(np.dot(partial, self._membership_t, out=ws.floor), xc, out=ws.floor), out=y)
+        return (y, d) if with_distance else y
 
     def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None) -> np.ndarray:
         """The corrected face for any mode and pins (the general path of :meth:`project`)."""
@@ -500,6 +546,12 @@ def _run(h: np.ndarray, layers: Any, hidden_activation: str, *, last_sigmoid: bo
         elif hidden_activation == "relu":
             h = np.maximum(h, 0.0)
     return h
+
+
+def _gate_of(kind: str, d: float, band: float, full: float) -> float:
+    """:func:`_gate` of one region, on floats."""
+    g = 1.0 - band / max(d, 1e-12) if kind == "soft" else (d / band - 1.0) / (full - 1.0)
+    return min(max(g, 0.0), 1.0)
 
 
 def _gate(kind: str, d: np.ndarray, band: np.ndarray, full: float, out: np.ndarray) -> np.ndarray:

@@ -227,6 +227,26 @@ def test_trust_region_far_faces_take_more_passes(model, faces):
     np.testing.assert_allclose(two.project(faces[far]), expected, atol=1e-5)
 
 
+@pytest.mark.parametrize(("gate", "partial_gate"), [("ramp", "soft"), ("soft", "ramp")])
+def test_trust_region_frames_equal_batch_rows(model, faces, gate, partial_gate):
+    """A frame takes its own (float) path through the operator: it must give its batch row in every regime."""
+    trusted = _with_trust(model, faces, gate, 2, band_q=20, far_q=70)
+    section = dict(trusted.manifest["projection"], full=1.5,
+                   partial={"sparse": [2, 4], "active": [0.02, 0.08], "gate": partial_gate, "band": 2.0})
+    trusted = trusted.with_projection(section)
+    x = faces.copy()
+    x[:20] *= np.random.default_rng(3).uniform(0, 1, (20, N_CHANNELS)) < 0.08  # partial faces
+    batch, d_batch, d_out = trusted.project_with_distance(x)
+    for i in range(len(x)):
+        np.testing.assert_allclose(trusted.project(x[i]), batch[i], atol=1e-6)
+        y, d_in, d_after = trusted.project_with_distance(x[i])
+        np.testing.assert_allclose(y, batch[i], atol=1e-6)
+        np.testing.assert_allclose(d_in, d_batch[i], atol=1e-6)
+        np.testing.assert_allclose(d_after, d_out[i], atol=1e-5)
+    far = np.array(list(section["far"].values()))
+    assert (model.distance(x) > far).any() and (model.distance(x) <= far).all(axis=1).any()  # both paths taken
+
+
 def test_trust_region_pins_and_distances(model, faces):
     trusted = _with_trust(model, faces, "soft", 2)
     pins = {"jawOpen": 0.8, "eyeBlinkLeft": 0.1}
