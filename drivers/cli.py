@@ -9,14 +9,13 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
+from onmodel import logs
 from onmodel.errors import ConfigError
+from onmodel.signals import signals_to
 
 if TYPE_CHECKING:
     from onmodel.drivers.base import Driver
@@ -85,8 +84,8 @@ def _drive(args: argparse.Namespace) -> int:
     add_host_arguments(parser)
     cls.add_arguments(parser)
     opts = parser.parse_args(args.driver_args)
-    if opts.verbose:
-        logging.getLogger().setLevel(logging.WARNING - 10 * min(opts.verbose, 2))
+    if opts.verbose:  # -v after the driver's name: the driver's parser saw it, not the top one
+        logs.configure(opts.verbose)
     status = cls.run_tool(opts)
     if status is not None:
         return status
@@ -107,7 +106,7 @@ def _host(name: str, driver: Driver, opts: argparse.Namespace) -> int:
         raise ConfigError(str(err)) from err
     print(announcement(name, driver, config), file=sys.stderr, flush=True)
     stop = threading.Event()
-    with _stop_on_signals(stop):
+    with signals_to(stop):
         Host(driver, config).run(stop)
     return 0
 
@@ -120,17 +119,6 @@ def announcement(name: str, driver: Driver, config: HostConfig) -> str:
     commands = f"; commands to {config.control_endpoint}" if config.control_endpoint else ""
     return (f"onmodel drive {name}: publishing {len(driver.channels)} channels as {config.source_id!r} to "
             f"{config.input_endpoint} ({rate}){commands}")
-
-
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGTERM and SIGINT set ``stop`` (and do nothing else); the previous handlers come back afterwards."""
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _print_list(infos: list[DriverInfo]) -> None:

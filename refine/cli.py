@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Any
 
 from onmodel.errors import SecurityError
+from onmodel.extras import require
+from onmodel.signals import signals_to
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ def _help(parser: argparse.ArgumentParser) -> int:
 
 
 def _add_db(p: argparse.ArgumentParser) -> None:
-    from onmodel.refine.bookmarks import default_db_path
+    from onmodel.bookmarks import default_db_path
 
     p.add_argument("--db", metavar="FILE", type=Path, default=None,
                    help=f"bookmark database (default: {default_db_path()})")
@@ -64,6 +65,7 @@ def _register_serve(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _serve(args: argparse.Namespace) -> int:
+    require("refine", "onmodel refine serve")
     from onmodel.net import is_local
     from onmodel.refine.service import default_endpoint, open_service, serve
 
@@ -73,15 +75,14 @@ def _serve(args: argparse.Namespace) -> int:
                             f"tcp:// address only")
     service = open_service(args.model, args.db, max_embeddings=args.max_embeddings)
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())  # the loop notices within one poll; no work in the handler
 
     def ready(bound: str) -> None:
         print(f"refine: serving on {bound} (model {service.manifold.version}, bookmarks {service.store.path})",
               flush=True)
 
     try:
-        serve(service, endpoint, stop, ready=ready)
+        with signals_to(stop):  # the loop notices within one poll
+            serve(service, endpoint, stop, ready=ready)
     finally:
         service.store.close()
     return 0
@@ -107,8 +108,9 @@ def _register_show(rsub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _show(args: argparse.Namespace) -> int:
+    require("refine", "onmodel refine show")
+    from onmodel.bookmarks import default_db_path, load_bookmark_frames
     from onmodel.projector.manifold import Manifold
-    from onmodel.refine.bookmarks import default_db_path, load_bookmark_frames
     from onmodel.refine.show import face_from_csv, show
 
     face = face_from_csv(args.face, args.row)
@@ -165,13 +167,13 @@ def _ref(text: str) -> int | str:
 
 
 def _store(args: argparse.Namespace, create: bool = False) -> Any:
-    from onmodel.refine.bookmarks import BookmarkStore
+    from onmodel.bookmarks import BookmarkStore
 
     return BookmarkStore(args.db, create=create)
 
 
 def _bookmark_list(args: argparse.Namespace) -> int:
-    from onmodel.refine.bookmarks import default_db_path
+    from onmodel.bookmarks import default_db_path
 
     db = args.db or default_db_path()
     if not Path(db).exists():

@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.viewer: ``onmodel rig import|info`` and ``onmodel view``."""
+"""Subcommands of onmodel.viewer: ``onmodel rig import|info|export`` and ``onmodel view``."""
 
 from __future__ import annotations
 
@@ -9,13 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.extras import require
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
-    rig = sub.add_parser("rig", help="import a blendshape rig from OBJs, or describe a rig bundle",
+    rig = sub.add_parser("rig", help="import a blendshape rig from OBJs, describe a rig bundle, export it as glTF",
                          description="Face rigs: build a compact rig bundle from a folder of blendshape OBJs that "
-                                     "share one topology (ICT-FaceKit layout), or show what a bundle holds.")
+                                     "share one topology (ICT-FaceKit layout), show what a bundle holds, or export "
+                                     "it as glTF binary with ARKit-named morph targets.")
     rig_sub = rig.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
 
     imp = rig_sub.add_parser("import", help="build a rig bundle (.npz) from a folder of OBJs",
@@ -38,11 +40,27 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     info.add_argument("bundle", metavar="RIG.npz", type=Path, nargs="?", help="bundle (default: the ICT rig)")
     info.set_defaults(func=_rig_info)
 
+    export = rig_sub.add_parser("export", help="export a rig bundle as glTF binary (GLB) with ARKit-named morph "
+                                               "targets",
+                                description="Write the face the viewer draws (skin with painted brows and lips, eyes, "
+                                            "teeth, mouth, lashes; vertex colours and materials) as a GLB: one mesh, "
+                                            "a primitive per material, a morph target per ARKit channel the rig maps "
+                                            "(named in mesh.extras.targetNames, as Blender and three.js read them), "
+                                            "then the identity shapes as morph targets too.")
+    export.add_argument("bundle", metavar="RIG.npz", type=Path, nargs="?", help="bundle (default: the ICT rig)")
+    export.add_argument("-o", "--output", metavar="FACE.glb", type=Path, required=True, help="GLB to write")
+    export.add_argument("--identity", type=int, metavar="N", default=0,
+                        help="bake face number N (as onmodel view --identity) into the base mesh (default: 0, the "
+                             "generic neutral)")
+    export.set_defaults(func=_rig_export)
+
     view = sub.add_parser("view", help="render the daemon's corrected stream (window, snapshot, recording)",
                           description="Subscribe to the daemon's corrected frames and render the face live: in a "
                                       "window when a display is there, else offscreen into --snapshot/--record.")
-    view.add_argument("--stream", metavar="ENDPOINT", default=None,
-                      help="the daemon's output endpoint (default: its ipc path under the runtime dir)")
+    view.add_argument("--output-endpoint", dest="stream", metavar="ENDPOINT", default=None,
+                      help="the daemon's output endpoint, as given to `onmodel daemon --output-endpoint` (default: "
+                           "its ipc path under the runtime dir)")
+    view.add_argument("--stream", dest="stream", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     view.add_argument("--side-by-side", action="store_true",
                       help="raw | corrected, each with its distance to the manifold")
     view.add_argument("--snapshot", metavar="OUT.png", type=Path, help="write the last frame as a PNG on exit")
@@ -99,6 +117,21 @@ def _rig_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rig_export(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel rig export", ("pygltflib", "scipy"))
+    from onmodel.viewer.gltf_export import export_glb
+    from onmodel.viewer.rig import Rig, identity_preset
+
+    if args.identity < 0:
+        raise ConfigError(f"--identity must be >= 0, got {args.identity}")
+    rig = Rig.load(args.bundle)
+    size = export_glb(rig, args.output, identity_preset(args.identity, len(rig.identity_names)))
+    print(f"wrote {args.output} ({size / 1e6:.1f} MB): {rig.n_vertices} vertices, "
+          f"{len(set(rig.map_channels.tolist()))} ARKit morph targets and "
+          f"{len(rig.identity_names)} identity targets")
+    return 0
+
+
 def _parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in text.lower().split("x"))
@@ -127,6 +160,7 @@ def _identity(args: argparse.Namespace, n_identities: int) -> np.ndarray | None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    require("viewer", "onmodel view")
     from onmodel.viewer.rig import Rig
     from onmodel.viewer.view import ViewOptions, default_stream, run_view
 
