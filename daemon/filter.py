@@ -80,6 +80,14 @@ class FrameFilter:
             raise BundleError(f"model {manifold.version} has {len(manifold.regions)} regions; the wire carries at "
                               f"most {MAX_REGIONS}")
         self.manifold = manifold
+        band = manifold.natural_band()
+        self._band = None if band is None else tuple(float(b) for b in band)
+
+    def natural(self, distances: np.ndarray) -> bool | None:
+        """Whether a face with these per-region distances is natural (None: the model has no natural band)."""
+        if self._band is None:
+            return None
+        return all(float(d) <= b for d, b in zip(distances, self._band, strict=True))
 
     def state(self) -> dict[str, object]:
         band = self.manifold.natural_band()

@@ -403,6 +403,9 @@ class DaemonService:
         self.livelink.send(c.corrected, pose, t_capture)
         if "corrected" in self.recorders:
             self.recorders["corrected"].write(c.corrected, t_capture, pose)
+        natural_raw = self.filter.natural(c.distance_raw)
+        if natural_raw is not None:
+            self.counters.natural.add(natural_raw, bool(self.filter.natural(c.distance_corrected)))
         self.counters.frames_out.add(1, t_out)
         self.counters.processing.add(t_out - t_in)
         self.counters.end_to_end.add(t_out - t_capture)
@@ -441,6 +444,7 @@ class DaemonService:
                 loaded = err
         if isinstance(loaded, Manifold):
             self.osc.set_regions(len(loaded.regions))
+            self.counters.natural.clear()
             log.info("model reloaded: %s -> %s", old, loaded.version)
             reply: dict[str, Any] | ControlError = {"model": loaded.version, "previous": old}
         else:

@@ -51,6 +51,30 @@ class LatencyWindow:
                 "p99_us": round(float(p99), 1), "max_us": round(float(data.max()) / 1e3, 1)}
 
 
+class NaturalShare:
+    """The share of the last ``size`` output frames that were natural (within the model's band in every region),
+    before and after correction: the one threshold the model's manifest calibrates."""
+
+    def __init__(self, size: int = 1024) -> None:
+        self._raw: deque[bool] = deque(maxlen=size)
+        self._corrected: deque[bool] = deque(maxlen=size)
+
+    def add(self, raw: bool, corrected: bool) -> None:
+        self._raw.append(raw)
+        self._corrected.append(corrected)
+
+    def clear(self) -> None:
+        """Forget what an earlier model judged (its band does not apply to the next one)."""
+        self._raw.clear()
+        self._corrected.clear()
+
+    def summary(self) -> dict[str, float | int] | None:
+        if not self._raw:
+            return None
+        n = len(self._raw)
+        return {"frames": n, "raw": round(sum(self._raw) / n, 3), "corrected": round(sum(self._corrected) / n, 3)}
+
+
 class DaemonStats:
     """Everything the ``stats`` control command reports, apart from the per-source table (the merger's)."""
 
@@ -69,6 +93,8 @@ class DaemonStats:
         self.queue_depth_max = 0
         #: Times every socket was closed and bound again because peers' unfinished messages held too much memory.
         self.socket_resets = 0
+        #: Natural share of recent frames; stays empty for a model without a natural band.
+        self.natural = NaturalShare()
 
     def drained(self, n: int) -> None:
         self.queue_depth = n
@@ -86,4 +112,5 @@ class DaemonStats:
             "queue_depth": self.queue_depth,
             "queue_depth_max": self.queue_depth_max,
             "socket_resets": self.socket_resets,
+            "natural": self.natural.summary(),
         }

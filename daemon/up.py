@@ -325,15 +325,23 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
                 total.add(frame, t)
             if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
                 try:
-                    rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
+                    stats = client.request("stats", timeout_s=0.5)
+                    rate_in, natural = float(stats["rate_in_hz"]), natural_text(stats.get("natural"))
                 except RequestTimeout:
-                    rate_in = float("nan")
-                text = window.line(now - last, rate_in)
+                    rate_in, natural = float("nan"), ""
+                text = window.line(now - last, rate_in) + natural
                 print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)
                 window, last = StatusWindow(), now
     if tty:
         print()
     return total
+
+
+def natural_text(share: dict[str, Any] | None) -> str:
+    """The share of recent frames within the model's natural band, raw -> corrected ("" for a model without one)."""
+    if not share:
+        return ""
+    return f"  natural {share['raw']:.0%} -> {share['corrected']:.0%}"
 
 
 def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]) -> str:
@@ -342,6 +350,8 @@ def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]
         parts.append(f"{stats['frames_in']} frames in, {stats['frames_out']} out in {stats['uptime_s']:.1f} s")
         drops = ", ".join(f"{k} {v}" for k, v in sorted(stats["drops"].items())) or "none"
         parts.append(f"drops: {drops}")
+        if stats.get("natural"):
+            parts.append(natural_text(stats["natural"]).strip() + f" of the last {stats['natural']['frames']} frames")
     if total.frames:
         seen = total.distances().replace("distance", "distance to the manifold")
         parts.append(f"{total.frames} frames seen, {seen}, {total.latency()}")

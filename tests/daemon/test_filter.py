@@ -10,8 +10,10 @@ import pytest
 from onmodel.daemon.config import FilterConfig, SmoothingConfig
 from onmodel.daemon.filter import FrameFilter
 from onmodel.errors import ConfigError
+from onmodel.paths import bundled_takes
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import INDEX
+from onmodel.takes import read_take
 from onmodel.wire import Mode
 
 
@@ -82,3 +84,17 @@ def test_state_carries_the_models_natural_band(manifold: Manifold) -> None:
     default = Manifold.load()
     band = FrameFilter(default, FilterConfig(), SmoothingConfig()).state()["natural_band"]
     assert band == pytest.approx(default.manifest["projection"]["natural_band"])
+
+
+def test_natural_judges_a_face_by_the_models_band(manifold: Manifold) -> None:
+    assert FrameFilter(manifold, FilterConfig(), SmoothingConfig()).natural(np.zeros(2)) is None  # no band
+    default = Manifold.load()
+    f = FrameFilter(default, FilterConfig(), SmoothingConfig())
+    band = np.asarray(default.natural_band())
+    assert f.natural(band) is True  # the band itself is still natural
+    above = band.copy()
+    above[-1] += 1e-3
+    assert f.natural(above) is False  # one region past its band is enough
+    take = read_take(bundled_takes()[0]).weights[::50]
+    out = f(take[0], 0.0)
+    assert f.natural(out.distance_corrected) == bool(default.is_natural(out.distance_corrected))

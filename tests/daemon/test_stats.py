@@ -7,7 +7,7 @@ import logging
 import pytest
 
 from onmodel.daemon.service import RateLimitedLog
-from onmodel.daemon.stats import DaemonStats, LatencyWindow, RateMeter
+from onmodel.daemon.stats import DaemonStats, LatencyWindow, NaturalShare, RateMeter
 
 S = 10**9
 
@@ -49,3 +49,20 @@ def test_report_counts_queue_depth() -> None:
     s.drained(1)
     r = s.report(0)
     assert r["queue_depth"] == 1 and r["queue_depth_max"] == 3
+
+
+def test_natural_share_reports_recent_frames_before_and_after() -> None:
+    s = DaemonStats()
+    assert s.report(0)["natural"] is None  # nothing judged yet (or a model without a band)
+    for i in range(10):
+        s.natural.add(raw=i < 2, corrected=i < 9)
+    assert s.report(0)["natural"] == {"frames": 10, "raw": 0.2, "corrected": 0.9}
+    s.natural.clear()
+    assert s.report(0)["natural"] is None
+
+
+def test_natural_share_keeps_a_window() -> None:
+    share = NaturalShare(size=4)
+    for raw in (True, True, False, False, False, False):
+        share.add(raw, True)
+    assert share.summary() == {"frames": 4, "raw": 0.0, "corrected": 1.0}
