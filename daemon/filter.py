@@ -12,6 +12,7 @@ import numpy as np
 
 from onmodel.daemon.config import FilterConfig, SmoothingConfig, validate_filter, validate_smoothing
 from onmodel.daemon.smoothing import OneEuroFilter
+from onmodel.errors import BundleError
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import MAX_REGIONS, Mode
 
@@ -74,14 +75,27 @@ class FrameFilter:
             self._euro = self._make_euro()
 
     def swap_model(self, manifold: Manifold) -> None:
+        """Serve ``manifold`` from the next frame on; BundleError if the wire cannot carry its regions."""
         if len(manifold.regions) > MAX_REGIONS:
-            raise ValueError(f"model has {len(manifold.regions)} regions; the wire carries at most {MAX_REGIONS}")
+            raise BundleError(f"model {manifold.version} has {len(manifold.regions)} regions; the wire carries at "
+                              f"most {MAX_REGIONS}")
         self.manifold = manifold
+        band = manifold.natural_band()
+        self._band = None if band is None else tuple(float(b) for b in band)
+
+    def natural(self, distances: np.ndarray) -> bool | None:
+        """Whether a face with these per-region distances is natural (None: the model has no natural band)."""
+        if self._band is None:
+            return None
+        return all(float(d) <= b for d, b in zip(distances, self._band, strict=True))
 
     def state(self) -> dict[str, object]:
+        band = self.manifold.natural_band()
         return {"mode": self.config.mode, "alpha": self.config.alpha, "pins": dict(self.config.pins),
                 "smoothing": asdict(self.smoothing), "model": self.manifold.version,
-                "regions": list(self.manifold.regions)}
+                "regions": list(self.manifold.regions),
+                # the distance up to which a face is natural, per region (None: the model has no trust region)
+                "natural_band": None if band is None else dict(zip(self.manifold.regions, band.tolist(), strict=True))}
 
     # --- the frame path
     def __call__(self, x: np.ndarray, t_s: float) -> Corrected:

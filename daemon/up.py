@@ -8,8 +8,8 @@ chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEAT
 The status line comes from subscribing to the daemon's output. The studio (``onmodel studio``, the browser page;
 ``--no-studio`` skips it) starts once the daemon is up, and prints its URL.
 
-Endpoints: by default the daemon binds its defaults (an ipc path under the runtime dir and a loopback TCP port per
-socket); ``--config``, ``--input/--output/--control`` and ``--no-tcp`` choose others. ``up`` works out the bind
+Endpoints: by default the daemon binds its defaults (an ipc path under the private runtime dir per socket; ``--tcp``
+adds a loopback TCP port each); ``--config`` and ``--input/--output/--control`` choose others. ``up`` works out the bind
 lists itself (:func:`plan_endpoints`), hands them to the daemon, and connects its driver and status subscriber to
 what the daemon reports it bound (ipc preferred), so ephemeral ports (``tcp://127.0.0.1:*``) work too.
 """
@@ -31,6 +31,7 @@ import numpy as np
 
 from onmodel.children import spawn
 from onmodel.children import stop as stop_child
+from onmodel.daemon.cli import add_engine_flags, engine_flag_args
 from onmodel.daemon.client import ControlClient
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
@@ -61,6 +62,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--take", metavar="FILE.csv", help="take to replay (default: the first bundled take)")
     p.add_argument("--osc", action="append", metavar="HOST:PORT", help="OSC/VMC target (default 127.0.0.1:39539)")
     p.add_argument("--no-osc", action="store_true", help="no OSC output")
+    add_engine_flags(p.add_argument_group("engine protocols (passed to the daemon)"), allow_remote=True)
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--no-studio", action="store_true", help="do not start the studio (the browser page)")
     p.add_argument("--studio-port", type=int, metavar="N",
@@ -68,8 +70,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
     g = p.add_argument_group(
-        "endpoints", "Where the daemon binds (default: per socket an ipc path under $XDG_RUNTIME_DIR/onmodel/ and "
-        f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}/{DEFAULT_OUTPUT_PORT}/{DEFAULT_CONTROL_PORT} for input/output/"
+        "endpoints", "Where the daemon binds (default: per socket an ipc path under $XDG_RUNTIME_DIR/onmodel/; --tcp "
+        f"adds tcp://127.0.0.1:{DEFAULT_INPUT_PORT}/{DEFAULT_OUTPUT_PORT}/{DEFAULT_CONTROL_PORT} for input/output/"
         "control). The driver and the status line connect to what "
         "the daemon bound, preferring ipc; ephemeral ports (tcp://127.0.0.1:*) work for input and output, while "
         "control needs an ipc path or a fixed port, since up must reach it before the daemon can say.")
@@ -78,26 +80,23 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     for role in ROLES:
         g.add_argument(f"--{role}-endpoint", dest=role, action="append", metavar="ENDPOINT",
                        help=f"bind the daemon's {role} socket here (repeatable; replaces the config's and defaults)")
-    g.add_argument("--no-tcp", action="store_true", help="bind no default TCP port: sockets that neither a flag "
-                   "nor the config sets bind only their ipc path (for when another daemon or program holds the ports)")
+    g.add_argument("--tcp", action="store_true", help="sockets that neither a flag nor the config sets also bind "
+                   "their loopback TCP port (for clients that cannot use ipc; any local user can reach those ports)")
     p.set_defaults(func=_up)
 
 
 def plan_endpoints(config_file: str | None, given: dict[str, list[str] | None],
-                   no_tcp: bool = False) -> dict[str, list[str]]:
+                   tcp: bool = False) -> dict[str, list[str]]:
     """What the daemon will bind, per role: ``given`` (flags), else the config file's, else the defaults.
 
-    ``no_tcp`` leaves the loopback TCP port out of the defaults (ipc only). Reads the config, binds nothing.
+    ``tcp`` (or the config's ``endpoints.tcp``) adds the loopback TCP port to the defaults. Reads the config, binds
+    nothing.
     """
     from onmodel.daemon.config import load_config
 
     configured = load_config(config_file).endpoints
-    plan = {}
-    for role in ROLES:
-        chosen = given.get(role) or getattr(configured, role)
-        defaults = default_endpoints(role)
-        plan[role] = list(chosen) if chosen else [ep for ep in defaults if not (no_tcp and ep.startswith("tcp://"))]
-    return plan
+    return {role: list(given.get(role) or getattr(configured, role))
+            or default_endpoints(role, tcp or configured.tcp) for role in ROLES}
 
 
 def connect_to(endpoints: list[str]) -> str | None:
@@ -158,8 +157,7 @@ def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], tim
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if daemon.poll() is not None:
-            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above; if a "
-                              "port is in use, `onmodel up --no-tcp` binds ipc paths only)")
+            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
         try:
             return client.request("ping", timeout_s=0.5)
         except RequestTimeout:
@@ -181,7 +179,7 @@ def daemon_argv(args: argparse.Namespace, plan: dict[str, list[str]]) -> list[st
         argv += ["--osc", target]
     if args.no_osc:
         argv.append("--no-osc")
-    return argv
+    return argv + engine_flag_args(args)
 
 
 def _control_endpoint(plan: dict[str, list[str]]) -> str:
@@ -202,7 +200,7 @@ def _control_endpoint(plan: dict[str, list[str]]) -> str:
 def _up(args: argparse.Namespace) -> int:
     from onmodel.signals import signals_to
 
-    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.no_tcp)
+    plan = plan_endpoints(args.config, {role: getattr(args, role) for role in ROLES}, args.tcp)
     control = _control_endpoint(plan)
     driver_args = choose_driver(args.driver, args.take)
     daemon_args = daemon_argv(args, plan)
@@ -218,7 +216,8 @@ def _up(args: argparse.Namespace) -> int:
             driver_args += ["--input", reach["input"], "--control", control]
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
-                  "Ctrl-C stops", flush=True)
+                  f"{'Live Link to ' + ', '.join(args.livelink) + '; ' if args.livelink else ''}Ctrl-C stops",
+                  flush=True)
             driver = spawn(["drive", *driver_args])
             if not args.no_studio:
                 studio = _start_studio(args.studio_port, args.model, control, reach)
@@ -304,15 +303,23 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
                 total.add(frame, t)
             if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
                 try:
-                    rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
+                    stats = client.request("stats", timeout_s=0.5)
+                    rate_in, natural = float(stats["rate_in_hz"]), natural_text(stats.get("natural"))
                 except RequestTimeout:
-                    rate_in = float("nan")
-                text = window.line(now - last, rate_in)
+                    rate_in, natural = float("nan"), ""
+                text = window.line(now - last, rate_in) + natural
                 print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)
                 window, last = StatusWindow(), now
     if tty:
         print()
     return total
+
+
+def natural_text(share: dict[str, Any] | None) -> str:
+    """The share of recent frames within the model's natural band, raw -> corrected ("" for a model without one)."""
+    if not share:
+        return ""
+    return f"  natural {share['raw']:.0%} -> {share['corrected']:.0%}"
 
 
 def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]) -> str:
@@ -321,6 +328,8 @@ def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]
         parts.append(f"{stats['frames_in']} frames in, {stats['frames_out']} out in {stats['uptime_s']:.1f} s")
         drops = ", ".join(f"{k} {v}" for k, v in sorted(stats["drops"].items())) or "none"
         parts.append(f"drops: {drops}")
+        if stats.get("natural"):
+            parts.append(natural_text(stats["natural"]).strip() + f" of the last {stats['natural']['frames']} frames")
     if total.frames:
         seen = total.distances().replace("distance", "distance to the manifold")
         parts.append(f"{total.frames} frames seen, {seen}, {total.latency()}")

@@ -15,7 +15,8 @@ import zmq
 
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.host import Host, HostConfig, default_source_id
-from onmodel.errors import DeviceError
+from onmodel.errors import DeviceError, SecurityError
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
 from onmodel.takes import Take, write_take
 from tests.drivers.helpers import HERE, ONMODEL, LogReader, Subscriber, host_env, write_plugin
@@ -334,9 +335,34 @@ def test_config_is_validated():
         HostConfig(input_endpoint="ipc:///x", control_endpoint=None, source_id="x", max_rate_hz=-1)
 
 
+@pytest.mark.parametrize(("inp", "control"), [("tcp://10.0.0.5:5560", None), ("ipc:///x", "tcp://192.168.1.2:5562"),
+                                              ("ipc://@abstract", None)])
+def test_sending_off_the_machine_needs_curve(inp, control):
+    """``--input`` and ``--control`` used to be connected wherever they pointed, in plaintext."""
+    with pytest.raises(SecurityError, match="refusing to send frames or commands to .* in plaintext"):
+        HostConfig(input_endpoint=inp, control_endpoint=control, source_id="x")
+    assert HostConfig(input_endpoint="tcp://127.0.0.1:5560", control_endpoint="ipc:///c", source_id="x")
+
+
 def test_bad_host_flags_are_one_line_errors(tmp_path):
     take = tmp_path / "take.csv"
     _short_take(take, 5)
     out = subprocess.run([ONMODEL, "drive", "replay", str(take), "--source-id", "x" * 40], capture_output=True,
                          text=True, timeout=60, env=host_env())
     assert out.returncode == 2 and "source id" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_pose_a_driver_gives_is_published_with_every_frame_after_it(sub):
+    time.sleep(0.2)
+    pose = Pose.from_euler((0.2, -0.1, 0.05), (0.1, 0.0, 0.0), (0.1, 0.0, 0.0))
+    driver = ScriptDriver([{"jawOpen": 0.1}] * 10 + [DriverFrame({"jawOpen": 0.2}, pose=pose)]
+                          + [{"jawOpen": 0.3}] * 10)
+    _run_host(driver, sub.endpoint)
+    frames = sub.wait_for(lambda fs: any(f.weights[INDEX["jawOpen"]] > 0.25 for f in fs))
+    first_posed = next(i for i, f in enumerate(frames) if f.pose is not None)
+    assert frames[first_posed].weights[INDEX["jawOpen"]] == pytest.approx(0.2)
+    assert all(f.pose is None for f in frames[:first_posed])
+    # frames after it carry the same pose: the host's state, like the weights the driver did not move
+    for f in frames[first_posed:]:
+        assert f.pose is not None
+        np.testing.assert_allclose(f.pose.head_rotation, pose.head_rotation, atol=1e-6)

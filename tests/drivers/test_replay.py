@@ -159,3 +159,26 @@ def test_the_cli_says_what_it_publishes_where(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stderr.splitlines()[0] == (f"onmodel drive replay: publishing 52 channels as 'cam' to {endpoint} "
                                           "(1000 Hz, at most 100 Hz)")
+
+
+def test_a_live_link_take_plays_its_eye_angles_as_the_pose_and_zero_head_as_no_head_turn():
+    take = read_take(bundled_takes()[0])
+    assert take.angles is not None and not take.angles[:, :3].any() and take.angles[:, 3:].any()
+    driver = ReplayDriver.from_args(_replay_args(str(bundled_takes()[0]), "--rate", "0"))
+    with driver as d:
+        frames = list(d)
+    assert len(frames) == take.n_frames and all(f.pose is not None for f in frames)
+    for f, angles in zip(frames[::50], take.angles[::50], strict=True):
+        assert f.pose is not None
+        assert f.pose.head_rotation == pytest.approx((0.0, 0.0, 0.0, 1.0))
+        (ly, lp, lr), (ry, rp, rr) = f.pose.eye_euler()
+        # onmodel's yaw and roll are the app's mirrored, pitch agrees (onmodel.livelink_pose)
+        np.testing.assert_allclose([ly, lp, lr, ry, rp, rr], angles[3:] * [-1, 1, -1, -1, 1, -1], atol=1e-6)
+
+
+def test_a_take_without_angle_columns_plays_without_a_pose(tmp_path, take):
+    plain = tmp_path / "plain.csv"
+    write_take(plain, Take(weights=take.weights[:20], format="arkit"))
+    assert read_take(plain).angles is None
+    with ReplayDriver.from_args(_replay_args(str(plain), "--rate", "0")) as d:
+        assert all(f.pose is None for f in d)
