@@ -119,8 +119,7 @@ async function loadFaces() {
 
 function drawFace(face, weights) {
   if (!face) return;
-  face.setWeights(Float32Array.from(weights));
-  face.render();  // now, not on the next animation frame: what the figures measure is what is on the canvas
+  face.setWeights(Float32Array.from(weights));  // face.js draws it on the next animation frame, once however often
 }
 
 function buildIdentities(count) {
