@@ -69,7 +69,7 @@ def test_up_starts_the_studio_prints_its_url_and_stops_it(tmp_path: Path) -> Non
     runtime = Path(os.path.realpath("/tmp")) / f"omu{os.getpid()}"
     runtime.mkdir(mode=0o700)
     env = dict(os.environ, **ENV, XDG_RUNTIME_DIR=str(runtime), XDG_DATA_HOME=str(tmp_path))
-    up = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-tcp",
+    up = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc",
                            "--studio-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                           env=env)
     lines: list[str] = []

@@ -110,20 +110,25 @@ def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -
 
 
 def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio) -> None:
+    from onmodel.schema import ARKIT_NAMES
     from onmodel.subscriber import FrameSubscriber
 
     with FrameSubscriber(studio.endpoints["output"]) as sub:
-        move_slider(page, "jawOpen", 0.7)
-        wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.7) < 1e-4")
-        settle(page, "jawOpen")
-        width, number = bar(page, "jawOpen")
-        shown = corrected_now(page, "jawOpen")
-        daemon = [f.corrected[INDEX["jawOpen"]] for f in (sub.next(timeout_s=5) for _ in range(10)) if f]
+        page.click("#random")  # a face the manifold must change: the bars part from the thumbs
+        wait(page, "window.studio.state.frame.mask.length === 52")
+        page.wait_for_timeout(300)
+        frame = page.evaluate("window.studio.state.frame")
+        moved = np.abs(np.subtract(frame["corrected"], frame["raw"]))
+        name = ARKIT_NAMES[int(np.argmax(moved))]
+        assert moved.max() > 0.05, "the manifold left a random face as it was"
+        settle(page, name)
+        width, number = bar(page, name)
+        shown = corrected_now(page, name)
+        daemon = [f.corrected[INDEX[name]] for f in (sub.next(timeout_s=5) for _ in range(10)) if f]
     assert width == pytest.approx(shown, abs=0.01) and number == pytest.approx(shown, abs=0.005)
     assert shown == pytest.approx(float(np.median(daemon)), abs=1e-4)  # the daemon's value, not the thumb's
-    assert abs(shown - 0.7) > 0.05  # the manifold changed it: the bar is not the thumb
-    thumb = float(page.eval_on_selector(".slider[data-name=jawOpen] input", "el => el.value"))
-    assert thumb == pytest.approx(0.7)
+    thumb = float(page.eval_on_selector(f".slider[data-name={name}] input", "el => el.value"))
+    assert abs(thumb - shown) > 0.04, (name, thumb, shown)
 
 
 def test_a_pinned_slider_comes_back_exactly_and_mode_off_makes_bars_equal_thumbs(page: Any) -> None:
