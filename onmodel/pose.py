@@ -58,6 +58,66 @@ def rotation_matrix(q: Quaternion) -> np.ndarray:
     ])
 
 
+def quaternion_from_matrix(m: np.ndarray) -> Quaternion:
+    """The unit quaternion ``(x, y, z, w)`` of a 3×3 rotation matrix, inverse of :func:`rotation_matrix` (w >= 0)."""
+    m = np.asarray(m, np.float64)
+    # Shepperd's method: divide by the largest of the four candidates, so no branch loses precision.
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    candidates = (trace, m[0, 0], m[1, 1], m[2, 2])
+    k = int(np.argmax(candidates))
+    if k == 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4)
+    elif k == 1:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif k == 2:
+        s = 2.0 * math.sqrt(1.0 - m[0, 0] + m[1, 1] - m[2, 2])
+        q = ((m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s)
+    sign = -1.0 if q[3] < 0 else 1.0
+    x, y, z, w = (float(v) * sign for v in q)
+    return (x, y, z, w)
+
+
+def multiply(a: Quaternion, b: Quaternion) -> Quaternion:
+    """The Hamilton product ``a · b``: the rotation ``b`` followed by ``a``."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def conjugate(q: Quaternion) -> Quaternion:
+    """The inverse rotation of a unit quaternion."""
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def angle_between(a: Quaternion, b: Quaternion) -> float:
+    """The angle in radians (0 to π) of the rotation that takes ``a`` to ``b``."""
+    dot = abs(sum(x * y for x, y in zip(a, b, strict=True)))
+    return 2.0 * math.acos(min(dot, 1.0))
+
+
+def slerp(a: Quaternion, b: Quaternion, t: float) -> Quaternion:
+    """The rotation a fraction ``t`` of the way from ``a`` to ``b`` along the shorter arc (unit quaternions)."""
+    dot = sum(x * y for x, y in zip(a, b, strict=True))
+    if dot < 0.0:  # q and −q are the same rotation: take the nearer one
+        b, dot = (-b[0], -b[1], -b[2], -b[3]), -dot
+    if dot > 0.9995:  # nearly equal: normalised lerp is exact enough and avoids dividing by sin(≈0)
+        wa, wb = 1.0 - t, t
+    else:
+        theta = math.acos(dot)
+        wa, wb = math.sin((1.0 - t) * theta) / math.sin(theta), math.sin(t * theta) / math.sin(theta)
+    q = [wa * x + wb * y for x, y in zip(a, b, strict=True)]
+    norm = math.sqrt(sum(v * v for v in q))
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+
+
 def _unit(q: Quaternion, name: str) -> Quaternion:
     values = [float(v) for v in q]
     if len(values) != 4 or not all(math.isfinite(v) for v in values):

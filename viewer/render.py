@@ -157,6 +157,8 @@ class Renderer:
         yfov = np.radians(yfov_deg)
         distance = height / 2 / np.tan(yfov / 2)
         self.eye = centre + np.array([0.0, 0.0, distance])
+        # Where a head turn pivots: about the middle of the head, behind the face (the frame's centre is on its front).
+        self.pivot = centre - np.array([0.0, 0.0, height * 0.4])
         camera = pr.PerspectiveCamera(yfov=float(yfov), aspectRatio=self.width / self.height, znear=1.0,
                                       zfar=float(distance * 3))
         self._camera_pose = _look_at_pose(self.eye, centre)
@@ -189,11 +191,18 @@ class Renderer:
         self.base = self.rig.identity_base(identity)
         self._vertices = self.base.copy()
 
-    def update(self, weights: np.ndarray) -> None:
-        """Evaluate the rig for ARKit ``weights`` (52,), light it and write the vertex buffers in place."""
+    def update(self, weights: np.ndarray, rotation: np.ndarray | None = None) -> None:
+        """Evaluate the rig for ARKit ``weights`` (52,), light it and write the vertex buffers in place.
+
+        ``rotation`` (3, 3) turns the head by it about :attr:`pivot`, in the rig's frame (+x the face's left, +y up,
+        +z out of the face, towards the camera), with the lights and camera left where they are.
+        """
         from OpenGL import GL
 
         vertices = self.rig.evaluate(weights, base=self.base, out=self._vertices)
+        if rotation is not None:
+            turned = (vertices - self.pivot) @ np.asarray(rotation, np.float64).T + self.pivot
+            vertices = turned.astype(vertices.dtype)
         normals = self._normals(vertices)
         positions = np.take(vertices, self._draw, axis=0)
         colours = shade(positions, np.take(normals, self._draw, axis=0), self._albedo, self._specular,
@@ -215,9 +224,9 @@ class Renderer:
         colour, _ = self._offscreen.render(self.scene, flags=self._pr.RenderFlags.FLAT)
         return np.ascontiguousarray(colour[:, :, :3])
 
-    def render(self, weights: np.ndarray) -> np.ndarray:
-        """The face for ARKit ``weights`` (52,): an (H, W, 3) uint8 RGB image."""
-        self.update(weights)
+    def render(self, weights: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
+        """The face for ARKit ``weights`` (52,), turned by ``rotation`` (see :meth:`update`): (H, W, 3) uint8 RGB."""
+        self.update(weights, rotation)
         return self.draw()
 
     def render_batch(self, weights: np.ndarray) -> list[np.ndarray]:

@@ -1,0 +1,117 @@
+"""Head and eye pose from the 478-point mesh: a perspective-n-point fit of MediaPipe's canonical face, iris rays.
+
+Head: OpenCV's ``solvePnP`` fits the canonical face's rigid landmarks (the 33 that MediaPipe's own Procrustes fit
+uses: forehead, nose, eye corners, cheekbones; jaw and lips move with expressions and are left out) to their image
+positions through a pinhole camera of a given field of view. Only the mesh's x and y are used: they are what the
+landmark model measures in the image; its z is a relative depth on x's scale, estimated, not seen. The first frame
+after a reset is solved globally (SQPnP); later frames refine the previous solution (Levenberg-Marquardt from it),
+which is both cheaper and steadier.
+
+Eyes: the iris centre (landmark 468, the subject's right eye; 473, the left) is measured against the middle of the
+same eye's opening (the mean of its 16 lid points, which follow the real eyelids frame by frame, so a face shaped
+unlike the canonical one shifts neither). Both are carried into the face frame on the plane of the eye opening
+(each pixel's camera ray meets that plane as the fitted head holds it), and an iris that sits a distance (x, y) off
+the middle has turned the eyeball of radius r by yaw = asin(x / (r·cos pitch)), pitch = asin(−y / r). The head pose
+is taken out this way, so an eye's rotation is relative to the head, as :class:`~onmodel.pose.Pose` wants, and a
+head turn is not read as a glance.
+
+Frames: OpenCV's camera looks along +z with +y down the image; :mod:`onmodel.pose`'s frame looks back at the camera
+with +y up, so the camera axes are turned by diag(1, −1, −1) (which also keeps the subject's left, the image's right,
+at +x: the camera faces the subject, so no mirror is involved). ``head_position`` is in metres in that frame: the
+camera at the origin, a face in front of it at negative z.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from onmodel.drivers.facs_geometry import CanonicalFace
+from onmodel.pose import Pose, quaternion_from_euler, quaternion_from_matrix
+
+#: Assumed horizontal field of view of a webcam when none is given (laptop and USB webcams span about 55–78°).
+DEFAULT_FOV_DEG = 60.0
+#: Iris centres and the lid points around each eye's opening, on the 478-point mesh (the subject's right, then left).
+RIGHT_IRIS, LEFT_IRIS = 468, 473
+RIGHT_LIDS = (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246)
+LEFT_LIDS = (263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466)
+#: The radius the iris centre turns on: an adult eyeball's (about 12 mm).
+EYEBALL_RADIUS = 0.012
+#: From OpenCV's camera axes (x right, y down, z forward) to the pose frame's (x right, y up, z back to the camera).
+_FLIP = np.diag([1.0, -1.0, -1.0])
+_RIGHT_LIDS, _LEFT_LIDS = np.array(RIGHT_LIDS), np.array(LEFT_LIDS)
+
+
+def camera_matrix(size: tuple[int, int], fov_deg: float) -> np.ndarray:
+    """The pinhole intrinsics (3, 3) of a ``size`` = (width, height) image with horizontal field of view ``fov_deg``,
+    square pixels and the principal point at the centre."""
+    w, h = size
+    f = (w / 2) / math.tan(math.radians(fov_deg) / 2)
+    return np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
+
+
+def focal_fov(size: tuple[int, int], vertical_fov_deg: float) -> float:
+    """The horizontal field of view (degrees) of a ``size`` image whose vertical one is ``vertical_fov_deg``."""
+    w, h = size
+    return math.degrees(2 * math.atan(math.tan(math.radians(vertical_fov_deg) / 2) * w / h))
+
+
+class PoseEstimator:
+    """Head rotation and position and both eyes' rotations, one mesh at a time (keeps the last fit as a guess)."""
+
+    def __init__(self, face: CanonicalFace, *, fov_deg: float = DEFAULT_FOV_DEG) -> None:
+        if not 1.0 <= fov_deg <= 170.0:
+            raise ValueError(f"field of view must be between 1 and 170 degrees, got {fov_deg}")
+        self.fov_deg = fov_deg
+        self._ids = face.rigid_ids
+        self._model = np.ascontiguousarray(face.vertices[face.rigid_ids])
+        # Each eye's opening: its lid points' mean (face frame), where the plane of the opening passes.
+        self._openings = {"right": face.vertices[list(RIGHT_LIDS)].mean(axis=0),
+                          "left": face.vertices[list(LEFT_LIDS)].mean(axis=0)}
+        self._size: tuple[int, int] | None = None
+        self._k: np.ndarray = np.eye(3)
+        self._k_inv: np.ndarray = np.eye(3)
+        self._rvec: np.ndarray | None = None
+        self._tvec: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the last fit (the face was lost): the next mesh is solved from scratch."""
+        self._rvec = self._tvec = None
+
+    def estimate(self, points: np.ndarray, size: tuple[int, int]) -> Pose:
+        """The pose for a mesh (478, 2 or 3) in pixels of a ``size`` = (width, height) image."""
+        if size != self._size:
+            self._size, self._k = size, camera_matrix(size, self.fov_deg)
+            self._k_inv = np.linalg.inv(self._k)
+        image = np.ascontiguousarray(points[self._ids, :2], np.float64)
+        if self._rvec is None or self._tvec is None:
+            ok, rvec, tvec = cv2.solvePnP(self._model, image, self._k, None, flags=cv2.SOLVEPNP_SQPNP)
+        else:
+            ok, rvec, tvec = cv2.solvePnP(self._model, image, self._k, None, self._rvec, self._tvec,
+                                          useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok or tvec[2, 0] <= 0:  # behind the camera: no valid fit, start afresh next time
+            self.reset()
+            ok, rvec, tvec = cv2.solvePnP(self._model, image, self._k, None, flags=cv2.SOLVEPNP_SQPNP)
+        self._rvec, self._tvec = rvec, tvec
+        rotation = cv2.Rodrigues(rvec)[0]  # canonical face → OpenCV camera
+        translation = tvec[:, 0]
+        right = self._eye(points, RIGHT_IRIS, _RIGHT_LIDS, self._openings["right"], rotation, translation)
+        left = self._eye(points, LEFT_IRIS, _LEFT_LIDS, self._openings["left"], rotation, translation)
+        position = _FLIP @ translation
+        return Pose(quaternion_from_matrix(_FLIP @ rotation), (position[0], position[1], position[2]), left, right)
+
+    def _eye(self, points: np.ndarray, iris: int, lids: np.ndarray, opening: np.ndarray, rotation: np.ndarray,
+             translation: np.ndarray) -> tuple[float, float, float, float]:
+        """The rotation of one eye: its iris and the middle of its lids, carried onto the plane of its opening."""
+        pixels = np.ones((2, 3))
+        pixels[0, :2] = points[iris, :2]
+        pixels[1, :2] = points[lids, :2].mean(axis=0)
+        rays = pixels @ self._k_inv.T  # camera rays (2, 3), not normalised
+        normal = rotation[:, 2]  # the face's forward axis, camera frame
+        on_plane = rays * (float(normal @ (rotation @ opening + translation)) / (rays @ normal))[:, None]
+        x, y, _ = rotation.T @ (on_plane[0] - on_plane[1])  # iris off the middle of the opening, face frame
+        pitch = math.asin(max(-1.0, min(1.0, -y / EYEBALL_RADIUS)))
+        yaw = math.asin(max(-1.0, min(1.0, x / (EYEBALL_RADIUS * math.cos(pitch)))))
+        return quaternion_from_euler(yaw, pitch, 0.0)
