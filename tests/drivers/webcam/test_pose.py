@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 import pytest
 
-from onmodel.drivers.facs_geometry import load_canonical_face
-from onmodel.drivers.facs_models import DEFAULT_TASK, load_face_models
-from onmodel.drivers.facs_pose import PoseEstimator, focal_fov
-from onmodel.drivers.facs_tracker import FaceTracker
+from onmodel.drivers.webcam.geometry import load_canonical_face
+from onmodel.drivers.webcam.models import DEFAULT_TASK, load_face_models
+from onmodel.drivers.webcam.pose import PoseEstimator, focal_fov
+from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.pose import quaternion_from_euler, rotation_matrix
 from onmodel.schema import N_CHANNELS
 

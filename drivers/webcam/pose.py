@@ -28,7 +28,7 @@ import math
 import cv2
 import numpy as np
 
-from onmodel.drivers.facs_geometry import CanonicalFace
+from onmodel.drivers.webcam.geometry import CanonicalFace
 from onmodel.pose import Pose, quaternion_from_euler, quaternion_from_matrix
 
 #: Assumed horizontal field of view of a webcam when none is given (laptop and USB webcams span about 55–78°).
