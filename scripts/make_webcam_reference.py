@@ -1,6 +1,6 @@
 """Write MediaPipe's own face landmarker output for the FACS test images (a development script, not run by tests).
 
-The webcam driver runs MediaPipe's models through OpenCV's DNN module; its tests compare against what MediaPipe's
+The webcam driver runs MediaPipe's models in LiteRT (ai-edge-litert); its tests compare against what MediaPipe's
 runtime says for the same images. mediapipe pulls the GUI build of OpenCV, which clashes with the project's headless
 one, so run this from a scratch virtual environment outside the repository::
 

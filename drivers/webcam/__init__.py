@@ -1,1 +1,1 @@
-"""The webcam driver: a FACS estimate of the face in front of the camera, from MediaPipe's models run in OpenCV."""
+"""The webcam driver: a FACS estimate and head pose of the face in front of the camera, from MediaPipe's models."""

@@ -10,9 +10,9 @@ which a camera sees on the image's right); the tests check it on the rig's left-
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from onmodel.drivers.webcam.models import TfliteModel
 from onmodel.schema import ARKIT_NAMES, INDEX, MEDIAPIPE_NAMES
 
 #: Mesh indices the model reads, in its input order (MediaPipe's face_blendshapes_graph, kLandmarksSubsetIdxs).
@@ -25,6 +25,7 @@ LANDMARK_SUBSET: tuple[int, ...] = (
     387, 388, 389, 390, 397, 398, 400, 402, 405, 409, 415, 454, 466, 468, 469, 470, 471, 472, 473, 474, 475, 476, 477,
 )
 _SUBSET = np.asarray(LANDMARK_SUBSET)
+_OUTPUT = "StatefulPartitionedCall:0"
 #: For each MediaPipe score after ``_neutral``, its position in the canonical vector.
 _TO_ARKIT = np.array([INDEX[name] for name in MEDIAPIPE_NAMES[1:]])
 
@@ -39,10 +40,11 @@ def to_arkit(scores: np.ndarray) -> np.ndarray:
 class BlendshapeModel:
     """Runs the blendshape model. ``net`` is the blendshape net from ``load_face_models``."""
 
-    def __init__(self, net: cv2.dnn.Net) -> None:
+    def __init__(self, net: TfliteModel) -> None:
         self.net = net
 
     def run(self, points: np.ndarray) -> np.ndarray:
         """Scores (52,) in MediaPipe's order for a mesh (478, 2 or 3) in image pixels."""
-        self.net.setInput(np.ascontiguousarray(points[_SUBSET, :2], np.float32)[None])
-        return self.net.forward().reshape(-1).astype(np.float32)
+        self.net.input()[0] = points[_SUBSET, :2]
+        self.net.run()
+        return self.net.output(_OUTPUT).reshape(-1)

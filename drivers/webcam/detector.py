@@ -1,6 +1,6 @@
-"""Face detection with MediaPipe's BlazeFace (short range) through OpenCV's DNN module.
+"""Face detection with MediaPipe's BlazeFace (short range).
 
-The network sees the frame letterboxed into 128×128 (aspect kept, black bars), RGB scaled to [−1, 1], NCHW. It
+The network sees the frame letterboxed into 128×128 (aspect kept, black bars), RGB scaled to [−1, 1], NHWC. It
 answers for 896 SSD anchors: ``regressors`` (1, 896, 16) = box centre x, y, width, height and six keypoints
 (x, y), all in input pixels relative to the anchor, and ``classificators`` (1, 896, 1) = face logits. The decoding
 follows MediaPipe's published face detector graph: anchors from its SsdAnchorsCalculator options, sigmoid scores
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from onmodel.drivers.webcam.models import TfliteModel
 from onmodel.drivers.webcam.roi import Roi, roi_around
 
 INPUT_SIZE = 128
@@ -89,9 +90,9 @@ def weighted_nms(scores: np.ndarray, boxes: np.ndarray, keypoints: np.ndarray,
 
 
 class FaceDetector:
-    """Runs BlazeFace on whole frames. ``net`` is the detector net from ``load_face_models``."""
+    """Runs BlazeFace on whole frames. ``net`` is the detector from ``load_face_models``."""
 
-    def __init__(self, net: cv2.dnn.Net, *, min_score: float = MIN_SCORE) -> None:
+    def __init__(self, net: TfliteModel, *, min_score: float = MIN_SCORE) -> None:
         self.net = net
         self.min_score = min_score
 
@@ -103,9 +104,9 @@ class FaceDetector:
         letterbox = np.array([[scale, 0, pad[0]], [0, scale, pad[1]]])
         tensor_image = cv2.warpAffine(bgr, letterbox, (INPUT_SIZE, INPUT_SIZE), flags=cv2.INTER_LINEAR,
                                       borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-        blob = cv2.dnn.blobFromImage(tensor_image, 1 / 127.5, mean=(127.5, 127.5, 127.5), swapRB=True)
-        self.net.setInput(blob)
-        raw, logits = self.net.forward(["regressors", "classificators"])
+        self.net.set_image(tensor_image, 1 / 127.5, -1.0)
+        self.net.run()
+        raw, logits = self.net.output("regressors"), self.net.output("classificators")
         raw, logits = raw.reshape(-1, 16), logits.reshape(-1)
         scores = 1 / (1 + np.exp(-np.clip(logits.astype(np.float64), -100, 100)))
         keep = scores > self.min_score

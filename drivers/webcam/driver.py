@@ -84,7 +84,7 @@ class WebcamDriver(Driver):
     """FACS blendshapes from a camera, video file or stream."""
 
     name = "webcam"
-    description = "webcam FACS estimation (MediaPipe face landmarker models through OpenCV DNN)"
+    description = "webcam FACS estimation (MediaPipe face landmarker models in LiteRT, head and eye pose)"
     channels = WEBCAM_CHANNELS
 
     def __init__(self, source: Source | str, *, size: tuple[int, int] = DEFAULT_SIZE, fps: float = DEFAULT_FPS,

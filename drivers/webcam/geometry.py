@@ -15,16 +15,11 @@ Message layout (mediapipe/modules/face_geometry/protos): GeometryPipelineMetadat
 from __future__ import annotations
 
 import struct
-import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from onmodel.errors import BundleError
-
-GEOMETRY_MEMBER = "geometry_pipeline_metadata_landmarks.binarypb"
 N_CANONICAL = 468
 _FLOATS_PER_VERTEX = 5  # VERTEX_PT: position x, y, z and texture u, v
 _VARINT, _FIXED64, _BYTES, _FIXED32 = 0, 1, 2, 5
@@ -107,21 +102,3 @@ def parse_geometry(data: bytes) -> CanonicalFace:
         raise ValueError(f"procrustes_landmark_basis: landmark {ids.max()} is not on the canonical mesh")
     vertices = vertex_buffer.reshape(N_CANONICAL, _FLOATS_PER_VERTEX)[:, :3] / 100.0  # centimetres → metres
     return CanonicalFace(vertices, ids, np.array([b[1] for b in basis]))
-
-
-def load_canonical_face(task: str | Path) -> CanonicalFace:
-    """The canonical face of a face landmarker bundle; BundleError naming the file and member when unreadable."""
-    path = Path(task)
-    try:
-        with zipfile.ZipFile(path) as bundle:
-            data = bundle.read(GEOMETRY_MEMBER)
-    except FileNotFoundError as err:
-        raise BundleError(f"{path}: face landmarker bundle not found") from err
-    except KeyError as err:
-        raise BundleError(f"{path}: no {GEOMETRY_MEMBER} in the bundle") from err
-    except (zipfile.BadZipFile, OSError) as err:
-        raise BundleError(f"{path}: cannot read face landmarker bundle: {err}") from err
-    try:
-        return parse_geometry(data)
-    except (ValueError, IndexError) as err:
-        raise BundleError(f"{path} [{GEOMETRY_MEMBER}]: {err}") from err

@@ -1,7 +1,7 @@
-"""The 478-point face mesh model through OpenCV's DNN module.
+"""The 478-point face mesh model (MediaPipe's face landmarks detector).
 
 The network sees a 256×256 crop of the face (a rotated :class:`~onmodel.drivers.webcam.roi.Roi`, edges replicated),
-RGB in [0, 1], NCHW. It answers 1434 values, 478 × (x, y, z) in crop pixels, and a face-presence logit. The points
+RGB in [0, 1], NHWC. It answers 1434 values, 478 × (x, y, z) in crop pixels, and a face-presence logit. The points
 are mapped back to image pixels here; z is scaled like x (its sign: smaller is nearer the camera).
 """
 
@@ -12,13 +12,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from onmodel.drivers.webcam.models import TfliteModel
 from onmodel.drivers.webcam.roi import Roi, roi_around
 
 INPUT_SIZE = 256
 N_LANDMARKS = 478
 #: Mesh points that turn the tracking crop: the outer corners of the subject's right eye (33) and left eye (263).
 EYE_LINE = (33, 263)
-_OUTPUTS = ["Identity", "Identity_1"]  # landmarks (1, 1434, 1, 1), presence logit (1, 1, 1, 1)
+_OUTPUTS = ("Identity", "Identity_1")  # landmarks (1, 1, 1, 1434), presence logit (1, 1, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ class FaceMesh:
 class LandmarkModel:
     """Runs the mesh model on a crop of a frame. ``net`` is the landmark net from ``load_face_models``."""
 
-    def __init__(self, net: cv2.dnn.Net) -> None:
+    def __init__(self, net: TfliteModel) -> None:
         self.net = net
 
     def run(self, bgr: np.ndarray, roi: Roi) -> FaceMesh:
@@ -45,8 +46,9 @@ class LandmarkModel:
         to_image = roi.crop_to_image(INPUT_SIZE)
         crop = cv2.warpAffine(bgr, to_image, (INPUT_SIZE, INPUT_SIZE),
                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        self.net.setInput(cv2.dnn.blobFromImage(crop, 1 / 255.0, swapRB=True))
-        raw, logit = self.net.forward(_OUTPUTS)
+        self.net.set_image(crop, 1 / 255.0)
+        self.net.run()
+        raw, logit = self.net.output(_OUTPUTS[0]), self.net.output(_OUTPUTS[1])
         local = raw.reshape(N_LANDMARKS, 3).astype(np.float64)
         points = np.empty_like(local)
         points[:, :2] = local[:, :2] @ to_image[:, :2].T + to_image[:, 2]

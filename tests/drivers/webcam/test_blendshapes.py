@@ -1,4 +1,4 @@
-"""The blendshape model through cv2.dnn reproduces MediaPipe's scores; the name map onto ARKit's 52."""
+"""The blendshape model in LiteRT reproduces MediaPipe's scores; the name map onto ARKit's 52."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""BlazeFace through cv2.dnn: anchors, suppression, and real detections on the astronaut photo."""
+"""BlazeFace in LiteRT: anchors, suppression, and real detections on the astronaut photo."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The 478-point mesh through cv2.dnn, against MediaPipe's own landmarks for the same images."""
+"""The 478-point mesh in LiteRT, against MediaPipe's own landmarks for the same images."""
 
 from __future__ import annotations
 

@@ -14,8 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from onmodel.drivers.webcam.geometry import load_canonical_face
-from onmodel.drivers.webcam.models import DEFAULT_TASK, load_face_models
+from onmodel.drivers.webcam.models import load_face_models
 from onmodel.drivers.webcam.pose import PoseEstimator, focal_fov
 from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.pose import quaternion_from_euler, rotation_matrix
@@ -44,10 +43,15 @@ def renderer():
 
 
 @pytest.fixture(scope="module")
-def sweep(renderer):
+def models():
+    return load_face_models()
+
+
+@pytest.fixture(scope="module")
+def sweep(renderer, models):
     """Every axis swept: {axis: (truth (n,), estimates (n, 3)) in degrees}."""
-    tracker = FaceTracker(load_face_models())
-    estimator = PoseEstimator(load_canonical_face(DEFAULT_TASK), fov_deg=focal_fov(SIZE, YFOV_DEG))
+    tracker = FaceTracker(models)
+    estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
     neutral = np.zeros(N_CHANNELS, np.float32)
     out = {}
     for axis, name in enumerate(AXES):
@@ -83,10 +87,10 @@ def test_head_turns_are_estimated_within_tolerance(sweep, axis):
     assert np.median(np.abs(others)) <= CROSSTALK_DEG, f"{axis} leaks: {np.round(others, 1).tolist()}"
 
 
-def test_head_position_is_in_front_of_the_camera(renderer):
+def test_head_position_is_in_front_of_the_camera(renderer, models):
     """The fitted head sits about where the renderer's camera sees the rig: straight ahead, half a metre or so."""
-    tracker = FaceTracker(load_face_models())
-    estimator = PoseEstimator(load_canonical_face(DEFAULT_TASK), fov_deg=focal_fov(SIZE, YFOV_DEG))
+    tracker = FaceTracker(models)
+    estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
     frame = cv2.cvtColor(renderer.render(np.zeros(N_CHANNELS, np.float32)), cv2.COLOR_RGB2BGR)
     tracker.process(frame)
     face = tracker.process(frame)
