@@ -1,14 +1,16 @@
-"""The webcam driver: frames from cv2.VideoCapture, FACS blendshape weights from MediaPipe's models via cv2.dnn.
+"""The webcam driver: frames from cv2.VideoCapture; FACS blendshape weights and head and eye pose from MediaPipe's
+models (run in LiteRT) and its canonical face.
 
-``onmodel drive webcam --source SRC [--size 640x480] [--fps 30] [--calibrate]``. SRC is a V4L2 device (an index
-such as ``0`` or a path such as ``/dev/video0``), a video file (played at its own frame rate, a stand-in for a
+``onmodel drive webcam --source SRC [--size 640x480] [--fps 30] [--fov 60] [--calibrate]``. SRC is a V4L2 device
+(an index such as ``0`` or a path such as ``/dev/video0``), a video file (played at its own frame rate, a stand-in for a
 camera in tests and demos) or a stream URL (``rtsp://…``, ``http://…``). A camera that is absent or stops
 delivering frames is a DeviceError, so the host's hot-plug retry applies; a file that ends ends the driver (or
 starts over with ``--loop``).
 
 Per frame: capture (resized to ``--size`` when the source differs) → track or detect the face → 478 landmarks → 52
-scores (:mod:`~onmodel.drivers.webcam.tracker`) → the user's neutral calibration, if any → face-lost hold/ease. The
-driver declares the 51 channels MediaPipe estimates: ``tongueOut`` has no score, so it is left to other devices.
+scores and the head and eye pose (:mod:`~onmodel.drivers.webcam.tracker`) → the user's neutral calibration (rest
+values and rest pose), if any → One Euro smoothing of the pose → face-lost hold/ease of both. The driver declares the
+51 channels MediaPipe estimates: ``tongueOut`` has no score, so it is left to other devices.
 """
 
 from __future__ import annotations
@@ -27,10 +29,13 @@ import numpy as np
 from onmodel.drivers.base import Driver, DriverFrame
 from onmodel.drivers.common import Deadline
 from onmodel.drivers.webcam.calibration import NeutralCalibration
-from onmodel.drivers.webcam.facelost import EASE_S, HOLD_S, FaceLostHold
+from onmodel.drivers.webcam.facelost import EASE_S, HOLD_S, FaceLostHold, FaceState
 from onmodel.drivers.webcam.models import DEFAULT_TASK, load_face_models
+from onmodel.drivers.webcam.pose import DEFAULT_FOV_DEG
+from onmodel.drivers.webcam.pose_filter import PoseFilter
 from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.errors import ConfigError, DeviceError
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX
 
 log = logging.getLogger(__name__)
@@ -81,7 +86,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 class WebcamDriver(Driver):
-    """FACS blendshapes from a camera, video file or stream."""
+    """FACS blendshapes and head and eye pose from a camera, video file or stream."""
 
     name = "webcam"
     description = "webcam FACS estimation (MediaPipe face landmarker models in LiteRT, head and eye pose)"
@@ -90,7 +95,7 @@ class WebcamDriver(Driver):
     def __init__(self, source: Source | str, *, size: tuple[int, int] = DEFAULT_SIZE, fps: float = DEFAULT_FPS,
                  calibrate: bool = False, calibration_path: str | Path | None = None, loop: bool = False,
                  pace: bool = True, hold_s: float = HOLD_S, ease_s: float = EASE_S, threads: int = 1,
-                 task: str | Path | None = None) -> None:
+                 task: str | Path | None = None, fov_deg: float = DEFAULT_FOV_DEG) -> None:
         self.source = parse_source(source) if isinstance(source, str) else source
         self.size, self.fps = size, fps
         self.loop, self.pace = loop, pace
@@ -100,13 +105,18 @@ class WebcamDriver(Driver):
         if self.calibration_path is not None and not calibrate:
             self.calibration = NeutralCalibration.load(self.calibration_path)
         self.hold = FaceLostHold(hold_s=hold_s, ease_s=ease_s)
+        self.smooth = PoseFilter()
+        self.fov_deg = fov_deg
+        self.pose: Pose | None = None  # the pose published with the last frame's values
         self.capture_s = 0.0  # the last frame's read + resize; the tracker's ``times`` hold the other stages
+        self.pose_s = 0.0  # the last frame's pose estimate, calibration and smoothing
         self.rate_hz = fps if self.source.live else None  # a file's own rate is known once it is open
         self._threads = threads
         self._task = task
         self.tracker: FaceTracker | None = None  # after open; its ``times`` hold the last frame's stage times
         self._cap: cv2.VideoCapture | None = None
         self._neutral: list[np.ndarray] = []
+        self._neutral_poses: list[Pose] = []
         self._next_due = 0.0
         self._period = 0.0
 
@@ -122,9 +132,12 @@ class WebcamDriver(Driver):
                        help="frame size to capture and estimate at (default: %(default)s)")
         g.add_argument("--fps", type=float, default=DEFAULT_FPS,
                        help="camera frame rate to ask for; a video file plays at its own (default: %(default)s)")
+        g.add_argument("--fov", type=float, default=DEFAULT_FOV_DEG, metavar="DEG",
+                       help="the camera's horizontal field of view, for the head pose (default: %(default)s)")
         g.add_argument("--calibrate", action="store_true",
-                       help=f"first capture your neutral face ({CALIBRATION_FRAMES} frames: look at the camera, "
-                            "relax), then rescale every channel from those rest values")
+                       help=f"first capture your neutral face and rest pose ({CALIBRATION_FRAMES} frames: face the "
+                            "screen as you normally sit, look at the camera, relax), then rescale every channel from "
+                            "those rest values and give the pose relative to that rest pose")
         g.add_argument("--calibration", metavar="FILE",
                        help="neutral calibration file: written by --calibrate, read otherwise")
         g.add_argument("--loop", action="store_true", help="start a video file over when it ends")
@@ -141,9 +154,11 @@ class WebcamDriver(Driver):
             raise ConfigError(f"--fps must be positive, got {args.fps}")
         if args.hold < 0 or args.ease < 0:
             raise ConfigError("--hold and --ease must be >= 0")
+        if not 1 <= args.fov <= 170:
+            raise ConfigError(f"--fov must be between 1 and 170 degrees, got {args.fov}")
         return cls(parse_source(args.source), size=parse_size(args.size), fps=args.fps, calibrate=args.calibrate,
                    calibration_path=args.calibration, loop=args.loop, hold_s=args.hold, ease_s=args.ease,
-                   threads=max(args.threads, 1))
+                   threads=max(args.threads, 1), fov_deg=args.fov)
 
     # -- hooks ---------------------------------------------------------------------------------------------------
 
@@ -152,7 +167,8 @@ class WebcamDriver(Driver):
         # OpenCV warns on stderr at every failed open; the host's retry loop says it once, in our words.
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         if self.tracker is None:  # the networks outlive a replug
-            self.tracker = FaceTracker(load_face_models(self._task or DEFAULT_TASK))
+            models = load_face_models(self._task or DEFAULT_TASK, threads=self._threads)
+            self.tracker = FaceTracker(models, fov_deg=self.fov_deg)
         self.tracker.reset()
         cap = self._capture()
         if not cap.isOpened():
@@ -173,7 +189,7 @@ class WebcamDriver(Driver):
         self._cap = cap
         self._next_due = time.monotonic()
         if self.calibrate:
-            self._neutral = []
+            self._neutral, self._neutral_poses = [], []
             log.warning("calibrating: look at the camera with a relaxed, neutral face")
         log.info("webcam: %s %r at %dx%d", self.source.kind, self.source.target, *self.size)
 
@@ -200,8 +216,10 @@ class WebcamDriver(Driver):
                     time.sleep(wait)
                 self._next_due = max(self._next_due + self._period, time.monotonic() - self._period)
             frame, t_capture_ns = self._grab()
-            values = self._estimate(frame)
-            if values is not None:
+            face = self._estimate(frame)
+            if face is not None:
+                self.pose = face.pose
+                values = dict(zip(WEBCAM_CHANNELS, face.weights[_CHANNEL_INDEX].tolist(), strict=True))
                 return DriverFrame(values=values, t_capture_ns=t_capture_ns)
             if deadline.passed():
                 return None
@@ -226,23 +244,25 @@ class WebcamDriver(Driver):
         self.capture_s = time.perf_counter() - t0
         return frame, t_capture_ns
 
-    def _estimate(self, frame: np.ndarray) -> dict[str, float] | None:
-        """Channel values to publish for this frame, or None (calibrating, or nothing new while the face is lost)."""
+    def _estimate(self, frame: np.ndarray) -> FaceState | None:
+        """The face to publish for this frame, or None (calibrating, or nothing new while the face is lost)."""
         assert self.tracker is not None  # open
         estimate = self.tracker.process(frame)
-        weights = None if estimate is None else estimate.weights
-        if self.calibrate and weights is not None and len(self._neutral) < CALIBRATION_FRAMES:
-            self._neutral.append(weights)
+        now = time.monotonic()
+        if self.calibrate and estimate is not None and len(self._neutral) < CALIBRATION_FRAMES:
+            self._neutral.append(estimate.weights)
+            self._neutral_poses.append(estimate.pose)
             if len(self._neutral) < CALIBRATION_FRAMES:
                 return None
-            self.calibration = NeutralCalibration.from_frames(np.stack(self._neutral))
+            self.calibration = NeutralCalibration.from_frames(np.stack(self._neutral), self._neutral_poses)
             self.calibrate = False  # once per run, not again after a replug
-            log.warning("calibrated: neutral face captured")
+            log.warning("calibrated: neutral face and rest pose captured")
             if self.calibration_path is not None:
                 self.calibration.save(self.calibration_path)
-        if weights is not None:
-            weights = self.calibration.apply(weights)
-        out = self.hold.update(weights, time.monotonic())
-        if out is None:
-            return None
-        return dict(zip(WEBCAM_CHANNELS, out[_CHANNEL_INDEX].tolist(), strict=True))
+        face = None
+        if estimate is not None:
+            t0 = time.perf_counter()
+            pose = self.smooth(self.calibration.pose.apply(estimate.pose), now)
+            self.pose_s = self.tracker.times.pose + time.perf_counter() - t0
+            face = FaceState(self.calibration.apply(estimate.weights), pose)
+        return self.hold.update(face, now)

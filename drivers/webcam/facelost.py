@@ -1,13 +1,18 @@
-"""What the webcam publishes while the face is lost: hold the last weights, then ease them to neutral.
+"""What the webcam publishes while the face is lost: hold the last face, then ease it to rest.
 
 A face turned away or a hand over it for a few frames should not snap the avatar to rest; a face gone for good
 should not freeze it mid-expression either. After ``hold_s`` seconds without a face the weights ease to 0 (neutral)
-over ``ease_s`` seconds along a smoothstep; once there, nothing more is published until the face comes back.
+and the head and eyes turn back to the rest pose (the identity; the head stays where it was) over ``ease_s``
+seconds along a smoothstep; once there, nothing more is published until the face comes back.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from onmodel.pose import IDENTITY, Pose, slerp
 
 HOLD_S = 0.5
 EASE_S = 0.5
@@ -19,14 +24,30 @@ def smoothstep(t: float) -> float:
     return t * t * (3.0 - 2.0 * t)
 
 
+@dataclass(frozen=True)
+class FaceState:
+    """One frame's face as published: ARKit weights float32[52] and the head and eye pose."""
+
+    weights: np.ndarray
+    pose: Pose = Pose()
+
+    def toward_rest(self, fade: float) -> FaceState:
+        """This face a fraction ``fade`` of the way to rest: weights scaled down, rotations turned towards the
+        identity along the shorter arc."""
+        p = self.pose
+        return FaceState(self.weights * np.float32(1.0 - fade),
+                         Pose(slerp(p.head_rotation, IDENTITY, fade), p.head_position,
+                              slerp(p.left_eye, IDENTITY, fade), slerp(p.right_eye, IDENTITY, fade)))
+
+
 class FaceLostHold:
-    """Feed it each frame's weights (or None when no face) with the frame time; it says what to publish."""
+    """Feed it each frame's face (or None when there is none) with the frame time; it says what to publish."""
 
     def __init__(self, *, hold_s: float = HOLD_S, ease_s: float = EASE_S) -> None:
         if hold_s < 0 or ease_s < 0:
             raise ValueError("hold and ease times must be >= 0")
         self.hold_s, self.ease_s = hold_s, ease_s
-        self._last: np.ndarray | None = None
+        self._last: FaceState | None = None
         self._lost_at: float | None = None
 
     @property
@@ -34,12 +55,12 @@ class FaceLostHold:
         """Whether the face is currently missing."""
         return self._lost_at is not None
 
-    def update(self, weights: np.ndarray | None, t: float) -> np.ndarray | None:
-        """Weights float32[52] to publish at time ``t`` (seconds), or None when there is nothing new to publish
-        (no face seen yet, or the ease to neutral has finished)."""
-        if weights is not None:
-            self._last, self._lost_at = np.asarray(weights, np.float32), None
-            return self._last
+    def update(self, face: FaceState | None, t: float) -> FaceState | None:
+        """The face to publish at time ``t`` (seconds), or None when there is nothing new to publish (no face seen
+        yet, or the ease to rest has finished)."""
+        if face is not None:
+            self._last, self._lost_at = face, None
+            return face
         if self._last is None:
             return None
         if self._lost_at is None:
@@ -48,8 +69,7 @@ class FaceLostHold:
         if elapsed < self.hold_s:
             return self._last
         if elapsed >= self.hold_s + self.ease_s:
-            neutral = np.zeros_like(self._last)
-            self._last = None  # neutral is published once; then quiet until the face is back
-            return neutral
-        fade = smoothstep((elapsed - self.hold_s) / self.ease_s)
-        return self._last * np.float32(1.0 - fade)
+            rest = self._last.toward_rest(1.0)
+            self._last = None  # rest is published once; then quiet until the face is back
+            return rest
+        return self._last.toward_rest(smoothstep((elapsed - self.hold_s) / self.ease_s))

@@ -1,4 +1,5 @@
-"""Frame-to-frame face tracking: detection only when the face is lost, otherwise the crop follows the last mesh.
+"""Frame-to-frame face tracking: detection only when the face is lost, otherwise the crop follows the last mesh; then
+the blendshape scores and the head and eye pose of the mesh.
 
 As MediaPipe's face landmarker does in video mode: the mesh of one frame gives the crop for the next (square, 1.5×
 its box, turned by the eye line), and the detector runs only when there is no crop yet or the mesh model's face
@@ -18,7 +19,9 @@ from onmodel.drivers.webcam.blendshapes import BlendshapeModel, to_arkit
 from onmodel.drivers.webcam.detector import FaceDetector
 from onmodel.drivers.webcam.landmarks import FaceMesh, LandmarkModel
 from onmodel.drivers.webcam.models import FaceModels
+from onmodel.drivers.webcam.pose import DEFAULT_FOV_DEG, PoseEstimator
 from onmodel.drivers.webcam.roi import Roi
+from onmodel.pose import Pose
 
 log = logging.getLogger(__name__)
 
@@ -28,9 +31,11 @@ MIN_PRESENCE = 0.5
 
 @dataclass(frozen=True)
 class FaceEstimate:
-    """One frame's result: ARKit weights float32[52] (tongueOut 0), the mesh, and whether the detector ran for it."""
+    """One frame's result: ARKit weights float32[52] (tongueOut 0), the head and eye pose (as the camera sees them:
+    uncalibrated, unsmoothed), the mesh, and whether the detector ran for it."""
 
     weights: np.ndarray
+    pose: Pose
     mesh: FaceMesh
     detected: bool
 
@@ -42,16 +47,19 @@ class StageTimes:
     detect: float = 0.0
     landmarks: float = 0.0
     blendshapes: float = 0.0
+    pose: float = 0.0
     detections: int = 0  # detector runs so far, for stats and tests
 
 
 class FaceTracker:
-    """Detect, track and score one face per frame."""
+    """Detect, track, score and pose one face per frame. ``fov_deg``: the camera's horizontal field of view."""
 
-    def __init__(self, models: FaceModels, *, min_presence: float = MIN_PRESENCE) -> None:
+    def __init__(self, models: FaceModels, *, min_presence: float = MIN_PRESENCE,
+                 fov_deg: float = DEFAULT_FOV_DEG) -> None:
         self.detector = FaceDetector(models.detector)
         self.landmarks = LandmarkModel(models.landmarks)
         self.blendshapes = BlendshapeModel(models.blendshapes)
+        self.pose = PoseEstimator(models.geometry, fov_deg=fov_deg)
         self.min_presence = min_presence
         self.times = StageTimes()
         self._roi: Roi | None = None
@@ -68,7 +76,7 @@ class FaceTracker:
     def process(self, bgr: np.ndarray) -> FaceEstimate | None:
         """Estimate the face in a BGR uint8 frame (h, w, 3); None when there is none."""
         times = self.times
-        times.detect = times.landmarks = times.blendshapes = 0.0
+        times.detect = times.landmarks = times.blendshapes = times.pose = 0.0
         mesh, detected = None, False
         if self._roi is not None:
             mesh = self._mesh(bgr, self._roi)
@@ -88,8 +96,12 @@ class FaceTracker:
         self._roi = mesh.next_roi()
         t0 = time.perf_counter()
         scores = self.blendshapes.run(mesh.points)
-        times.blendshapes = time.perf_counter() - t0
-        return FaceEstimate(to_arkit(scores), mesh, detected)
+        t1 = time.perf_counter()
+        if detected:  # a new face, or the old one found again: the last fit is no guess for it
+            self.pose.reset()
+        pose = self.pose.estimate(mesh.points, (bgr.shape[1], bgr.shape[0]))
+        times.blendshapes, times.pose = t1 - t0, time.perf_counter() - t1
+        return FaceEstimate(to_arkit(scores), pose, mesh, detected)
 
     def _detect(self, bgr: np.ndarray) -> Roi | None:
         t0 = time.perf_counter()

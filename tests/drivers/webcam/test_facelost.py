@@ -1,13 +1,18 @@
-"""Face-lost handling: hold the last weights, ease to neutral, publish neutral once, resume on the face's return."""
+"""Face-lost handling: hold the last face, ease it to rest, publish rest once, resume on the face's return."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
-from onmodel.drivers.webcam.facelost import FaceLostHold, smoothstep
+from onmodel.drivers.webcam.facelost import FaceLostHold, FaceState, smoothstep
+from onmodel.pose import IDENTITY, Pose, angle_between
 
-FACE = np.full(52, 0.8, np.float32)
+TURNED = Pose.from_euler((0.6, -0.2, 0.1), left_eye=(0.3, 0.1, 0.0), right_eye=(0.3, 0.1, 0.0),
+                         head_position=(0.02, -0.01, -0.5))
+FACE = FaceState(np.full(52, 0.8, np.float32), TURNED)
 
 
 def test_smoothstep_ends_and_middle():
@@ -20,15 +25,24 @@ def test_nothing_to_publish_before_a_face_is_seen():
 
 def test_hold_then_ease_then_neutral_once_then_quiet():
     hold = FaceLostHold(hold_s=0.5, ease_s=1.0)
-    np.testing.assert_array_equal(hold.update(FACE, 0.0), FACE)
+    assert hold.update(FACE, 0.0) is FACE
     assert not hold.lost
-    np.testing.assert_array_equal(hold.update(None, 1.0), FACE)  # lost at t=1
+    assert hold.update(None, 1.0) is FACE  # lost at t=1
     assert hold.lost
-    np.testing.assert_array_equal(hold.update(None, 1.4), FACE)  # still within the hold
-    eased = [hold.update(None, t)[0] for t in (1.6, 2.0, 2.4)]
-    assert 0.8 > eased[0] > eased[1] > eased[2] > 0
-    assert eased[1] == pytest.approx(0.4)  # half way through the ease
-    np.testing.assert_array_equal(hold.update(None, 2.5), np.zeros(52))
+    assert hold.update(None, 1.4) is FACE  # still within the hold
+    eased = [hold.update(None, t) for t in (1.6, 2.0, 2.4)]
+    weights = [e.weights[0] for e in eased]
+    assert 0.8 > weights[0] > weights[1] > weights[2] > 0
+    assert weights[1] == pytest.approx(0.4)  # half way through the ease
+    # The head and eyes turn back along with it, half way at half time; the head stays where it was.
+    turn = angle_between(TURNED.head_rotation, IDENTITY)
+    assert angle_between(eased[1].pose.head_rotation, IDENTITY) == pytest.approx(turn / 2)
+    assert angle_between(eased[1].pose.left_eye, IDENTITY) < angle_between(TURNED.left_eye, IDENTITY)
+    assert eased[1].pose.head_position == TURNED.head_position
+    rest = hold.update(None, 2.5)
+    np.testing.assert_array_equal(rest.weights, np.zeros(52))
+    for q in (rest.pose.head_rotation, rest.pose.left_eye, rest.pose.right_eye):
+        assert angle_between(q, IDENTITY) == pytest.approx(0.0, abs=1e-6)
     assert hold.update(None, 3.0) is None
 
 
@@ -37,10 +51,19 @@ def test_face_back_publishes_it_at_once():
     hold.update(FACE, 0.0)
     hold.update(None, 0.1)
     hold.update(None, 0.15)
-    back = np.full(52, 0.3, np.float32)
-    np.testing.assert_array_equal(hold.update(back, 0.2), back)
+    back = FaceState(np.full(52, 0.3, np.float32), Pose.from_euler((-0.2, 0.0, 0.0)))
+    assert hold.update(back, 0.2) is back
     assert not hold.lost
-    np.testing.assert_array_equal(hold.update(None, 0.25), back)  # a new loss starts a new hold
+    assert hold.update(None, 0.25) is back  # a new loss starts a new hold
+
+
+def test_ease_takes_the_shorter_way_round():
+    """A quaternion and its negation are one rotation: easing must not spin the long way round."""
+    q = TURNED.head_rotation
+    flipped = FaceState(FACE.weights, Pose(tuple(-v for v in q)))  # type: ignore[arg-type]
+    half = flipped.toward_rest(0.5).pose.head_rotation
+    assert angle_between(half, IDENTITY) == pytest.approx(angle_between(q, IDENTITY) / 2)
+    assert angle_between(half, IDENTITY) < math.pi / 2
 
 
 def test_negative_times_are_refused():
