@@ -5,7 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from onmodel.pose import Pose, quaternion_from_euler, rotation_matrix
+from onmodel.pose import (
+    IDENTITY,
+    Pose,
+    angle_between,
+    conjugate,
+    multiply,
+    quaternion_from_euler,
+    quaternion_from_matrix,
+    rotation_matrix,
+    slerp,
+)
 
 
 @pytest.mark.parametrize("angles", [(0.3, -0.2, 0.1), (-1.0, 0.5, -0.4), (0.0, 0.0, 0.0), (2.5, 1.2, -2.0)])
@@ -40,3 +50,28 @@ def test_bad_values_are_refused_with_the_field_named() -> None:
     with pytest.raises(ValueError, match="head_position"):
         Pose(head_position=(0.0, math.nan, 0.0))
     assert Pose(head_rotation=(0.0, 0.0, 0.0, 2.0)).head_rotation == (0.0, 0.0, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("angles", [(0.3, -0.2, 0.1), (-2.9, 0.4, 3.0), (0.0, 0.0, 0.0), (math.pi, 0.0, 0.0),
+                                    (0.0, math.pi / 2 - 1e-3, 0.0), (1.0, 0.0, math.pi)])
+def test_matrix_round_trips_to_the_same_rotation(angles: tuple[float, float, float]) -> None:
+    q = quaternion_from_euler(*angles)
+    back = quaternion_from_matrix(rotation_matrix(q))
+    assert back[3] >= 0
+    assert np.allclose(rotation_matrix(back), rotation_matrix(q), atol=1e-12)
+    assert angle_between(back, q) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_product_composes_and_conjugate_inverts() -> None:
+    a, b = quaternion_from_euler(0.3, -0.2, 0.1), quaternion_from_euler(-0.5, 0.4, 0.2)
+    assert np.allclose(rotation_matrix(multiply(a, b)), rotation_matrix(a) @ rotation_matrix(b))
+    assert angle_between(multiply(conjugate(a), a), IDENTITY) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_slerp_follows_the_shorter_arc_at_constant_speed() -> None:
+    a, b = IDENTITY, quaternion_from_euler(1.2, 0.0, 0.0)
+    negated = (-b[0], -b[1], -b[2], -b[3])
+    for t in (0.0, 0.25, 0.5, 1.0):
+        assert angle_between(slerp(a, b, t), a) == pytest.approx(1.2 * t)
+        assert angle_between(slerp(a, negated, t), a) == pytest.approx(1.2 * t)  # -q is the same rotation
+    assert angle_between(slerp(b, b, 0.5), b) == pytest.approx(0.0, abs=1e-7)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from onmodel.drivers.webcam.driver import (
     parse_source,
 )
 from onmodel.errors import ConfigError
+from onmodel.pose import IDENTITY, angle_between
 from onmodel.schema import INDEX, mask_of
 from onmodel.wire import RawFrame
 from tests.drivers.webcam.helpers import astronaut_video
@@ -91,10 +93,28 @@ def test_loop_starts_the_file_over(video):
     assert all(f is not None and f.values["mouthSmileLeft"] > 0.6 for f in frames)
 
 
+def test_every_frame_carries_the_head_pose(video):
+    with WebcamDriver(str(video), pace=False) as driver:
+        poses = []
+        for _ in range(6):
+            assert driver.read() is not None
+            poses.append(driver.pose)
+    for pose in poses:
+        assert pose is not None
+        yaw, pitch, roll = np.degrees(pose.head_euler())
+        assert max(abs(yaw), abs(pitch), abs(roll)) < 30  # she faces the camera
+        assert -1.5 < pose.head_position[2] < -0.2  # in front of it, at arm's length or so
+    # The photo drifts right 3 px a frame: the head's x follows, to the image's right (+x).
+    assert poses[-1].head_position[0] > poses[0].head_position[0]
+
+
 def test_lost_face_holds_then_eases_to_neutral_then_ends(tmp_path):
     clip = astronaut_video(tmp_path / "lost.avi", n=40, blank_after=4)
     with WebcamDriver(str(clip), hold_s=0.2, ease_s=0.3) as driver:
-        frames = list(driver)
+        frames, turns = [], []
+        for frame in driver:
+            frames.append(frame)
+            turns.append(angle_between(driver.pose.head_rotation, IDENTITY))
     smiles = [f.values["mouthSmileLeft"] for f in frames]
     assert min(smiles[:4]) > 0.6
     held = smiles[4:]
@@ -102,6 +122,7 @@ def test_lost_face_holds_then_eases_to_neutral_then_ends(tmp_path):
     assert all(a >= b for a, b in zip(held, held[1:], strict=False))  # easing down, never up
     assert smiles[-1] == 0 and max(frames[-1].values.values()) == 0  # ended at neutral
     assert len(frames) < 40  # nothing more once neutral was published
+    assert turns[3] > 0.01 and turns[-1] < 1e-6  # the head held, then turned back to rest with the weights
 
 
 def test_calibration_captures_neutral_then_rescales(tmp_path):
@@ -111,8 +132,12 @@ def test_calibration_captures_neutral_then_rescales(tmp_path):
         frames = list(driver)
     # Nothing is published while calibrating; the frame that completes it is the first, already rescaled.
     assert len(frames) == 5
-    # Her smile is her rest face here: after calibration it reads (about) neutral.
+    # Her smile is her rest face here: after calibration it reads (about) neutral; so does her pose, but for the
+    # drift: the photo has moved on some 50 px since the middle of the calibration, and a flat picture moved
+    # sideways looks to a pinhole camera like a head turned by the angle of its ray (about 5° here).
     assert max(f.values["mouthSmileLeft"] for f in frames) < 0.2
+    assert driver.pose is not None and angle_between(driver.pose.head_rotation, IDENTITY) < math.radians(8)
+    assert abs(driver.pose.head_position[1]) < 0.02
     rest = NeutralCalibration.load(saved).rest
     assert rest[INDEX["mouthSmileLeft"]] > 0.6
     # A later run reads the saved file instead of calibrating again: its first frame (from a fresh detection,

@@ -16,9 +16,10 @@ import pytest
 
 from onmodel.drivers.webcam.models import load_face_models
 from onmodel.drivers.webcam.pose import PoseEstimator, focal_fov
+from onmodel.drivers.webcam.rest_pose import RestPose
 from onmodel.drivers.webcam.tracker import FaceTracker
-from onmodel.pose import quaternion_from_euler, rotation_matrix
-from onmodel.schema import N_CHANNELS
+from onmodel.pose import Pose, angle_between, quaternion_from_euler, rotation_matrix
+from onmodel.schema import INDEX, N_CHANNELS
 
 SIZE = (320, 240)  # small: the face fills the frame, and the software rasteriser stays quick
 YFOV_DEG = 24.0  # the renderer's default camera
@@ -48,26 +49,40 @@ def models():
 
 
 @pytest.fixture(scope="module")
-def sweep(renderer, models):
-    """Every axis swept: {axis: (truth (n,), estimates (n, 3)) in degrees}."""
+def estimate(renderer, models):
+    """Render the head with ``weights`` turned by ``rotation`` (3, 3) and return the estimated pose."""
     tracker = FaceTracker(models)
     estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
-    neutral = np.zeros(N_CHANNELS, np.float32)
+
+    def run(rotation: np.ndarray | None = None, **weights: float) -> Pose:
+        w = np.zeros(N_CHANNELS, np.float32)
+        for name, value in weights.items():
+            w[INDEX[name]] = value
+        frame = cv2.cvtColor(renderer.render(w, rotation), cv2.COLOR_RGB2BGR)
+        tracker.reset()
+        estimator.reset()
+        assert tracker.process(frame) is not None, f"no face found ({weights}, {rotation})"
+        face = tracker.process(frame)  # the tracked pass, as on every frame of a video but the first
+        assert face is not None, f"face lost on the tracked pass ({weights}, {rotation})"
+        return estimator.estimate(face.mesh.points, SIZE)
+
+    return run
+
+
+def turn(yaw_deg: float = 0.0, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
+    return rotation_matrix(quaternion_from_euler(*np.radians([yaw_deg, pitch_deg, roll_deg])))
+
+
+@pytest.fixture(scope="module")
+def sweep(estimate):
+    """Every axis swept: {axis: (truth (n,), estimates (n, 3)) in degrees}."""
     out = {}
     for axis, name in enumerate(AXES):
         estimates = []
         for deg in SWEEP_DEG:
             angles = [0.0, 0.0, 0.0]
-            angles[axis] = math.radians(deg)
-            frame = cv2.cvtColor(renderer.render(neutral, rotation_matrix(quaternion_from_euler(*angles))),
-                                 cv2.COLOR_RGB2BGR)
-            tracker.reset()
-            estimator.reset()
-            assert tracker.process(frame) is not None, f"no face found with {name} {deg}°"
-            face = tracker.process(frame)
-            assert face is not None, f"face lost on the tracked pass with {name} {deg}°"
-            pose = estimator.estimate(face.mesh.points, SIZE)
-            estimates.append(np.degrees(pose.head_euler()))
+            angles[axis] = deg
+            estimates.append(np.degrees(estimate(turn(*angles)).head_euler()))
         out[name] = (np.array(SWEEP_DEG), np.array(estimates))
     return out
 
@@ -87,15 +102,27 @@ def test_head_turns_are_estimated_within_tolerance(sweep, axis):
     assert np.median(np.abs(others)) <= CROSSTALK_DEG, f"{axis} leaks: {np.round(others, 1).tolist()}"
 
 
-def test_head_position_is_in_front_of_the_camera(renderer, models):
+def test_head_position_is_in_front_of_the_camera(renderer, estimate):
     """The fitted head sits about where the renderer's camera sees the rig: straight ahead, half a metre or so."""
-    tracker = FaceTracker(models)
-    estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
-    frame = cv2.cvtColor(renderer.render(np.zeros(N_CHANNELS, np.float32)), cv2.COLOR_RGB2BGR)
-    tracker.process(frame)
-    face = tracker.process(frame)
-    assert face is not None
-    x, y, z = estimator.estimate(face.mesh.points, SIZE).head_position
+    x, y, z = estimate().head_position
     distance = (renderer.eye[2] - renderer.pivot[2]) / 100.0  # the rig is in centimetres
     assert -1.5 * distance < z < -0.6 * distance
     assert abs(x) < 0.05 and abs(y) < 0.05
+
+
+@pytest.mark.parametrize("expression", [{"jawOpen": 1.0}, {"mouthSmileLeft": 1.0, "mouthSmileRight": 1.0},
+                                        {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0}, {"browInnerUp": 1.0}])
+def test_expressions_do_not_turn_the_head(estimate, expression):
+    """The fit trusts only landmarks that expressions leave in place: an open jaw or a smile is no nod."""
+    still = estimate().head_rotation
+    assert math.degrees(angle_between(estimate(**expression).head_rotation, still)) < 3.0
+
+
+def test_turns_from_a_calibrated_rest_pose_read_as_the_turn(estimate):
+    """A camera above the screen: the user at rest is seen pitched down; after calibrating on that rest pose, a
+    turn of the head reads as that turn, not as the camera's view of it."""
+    rest_turn = turn(pitch_deg=15.0)
+    rest = RestPose.from_poses([estimate(rest_turn)])
+    for yaw in (-20.0, 20.0):
+        yaw_, pitch, roll = np.degrees(rest.apply(estimate(rest_turn @ turn(yaw_deg=yaw))).head_euler())
+        assert abs(yaw_ - yaw) <= TOLERANCE_DEG and abs(pitch) <= CROSSTALK_DEG and abs(roll) <= CROSSTALK_DEG
