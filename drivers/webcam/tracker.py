@@ -97,8 +97,6 @@ class FaceTracker:
         t0 = time.perf_counter()
         scores = self.blendshapes.run(mesh.points)
         t1 = time.perf_counter()
-        if detected:  # a new face, or the old one found again: the last fit is no guess for it
-            self.pose.reset()
         pose = self.pose.estimate(mesh.points, (bgr.shape[1], bgr.shape[0]))
         times.blendshapes, times.pose = t1 - t0, time.perf_counter() - t1
         return FaceEstimate(to_arkit(scores), pose, mesh, detected)

@@ -15,6 +15,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from ai_edge_litert.interpreter import Interpreter
 
@@ -54,7 +55,8 @@ class TfliteModel:
     def set_image(self, bgr: np.ndarray, scale: float, offset: float = 0.0) -> None:
         """Fill a (1, h, w, 3) input with an (h, w, 3) BGR uint8 image as RGB floats ``value · scale + offset``."""
         x = self.input()[0]
-        np.multiply(bgr[..., ::-1], scale, out=x, casting="unsafe")
+        x[...] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # OpenCV's swap and a contiguous cast: 4x numpy's on a view
+        x *= scale
         if offset:
             x += offset
 

@@ -60,7 +60,6 @@ def estimate(renderer, models):
             w[INDEX[name]] = value
         frame = cv2.cvtColor(renderer.render(w, rotation), cv2.COLOR_RGB2BGR)
         tracker.reset()
-        estimator.reset()
         assert tracker.process(frame) is not None, f"no face found ({weights}, {rotation})"
         face = tracker.process(frame)  # the tracked pass, as on every frame of a video but the first
         assert face is not None, f"face lost on the tracked pass ({weights}, {rotation})"
