@@ -75,6 +75,17 @@ def _look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return pose
 
 
+def _eyeball(rig: Rig, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices (indices) of one eyeball's parts and its centre (3,): the least-squares sphere through its
+    sclera (|p|² = 2 c·p + k is linear in c and k)."""
+    parts = [f"{part}_{side}" for part in ("sclera", "iris", "cornea") if f"{part}_{side}" in rig.part_names]
+    indices = np.unique(np.concatenate([rig.part_triangles(p) for p in parts]))
+    sclera = rig.neutral[np.unique(rig.part_triangles(f"sclera_{side}"))].astype(np.float64)
+    a = np.c_[2 * sclera, np.ones(len(sclera))]
+    solution = np.linalg.lstsq(a, (sclera**2).sum(axis=1), rcond=None)[0]
+    return indices, solution[:3]
+
+
 def face_frame(rig: Rig) -> tuple[np.ndarray, float]:
     """(centre (3,), height in cm) of the region to frame: brows to chin with margins, from the landmarks when the rig
     has them, else the bounding box of its face part."""
@@ -159,6 +170,7 @@ class Renderer:
         self.eye = centre + np.array([0.0, 0.0, distance])
         # Where a head turn pivots: about the middle of the head, behind the face (the frame's centre is on its front).
         self.pivot = centre - np.array([0.0, 0.0, height * 0.4])
+        self._eyeballs = {side: _eyeball(rig, side) for side in ("left", "right")}
         camera = pr.PerspectiveCamera(yfov=float(yfov), aspectRatio=self.width / self.height, znear=1.0,
                                       zfar=float(distance * 3))
         self._camera_pose = _look_at_pose(self.eye, centre)
@@ -191,15 +203,23 @@ class Renderer:
         self.base = self.rig.identity_base(identity)
         self._vertices = self.base.copy()
 
-    def update(self, weights: np.ndarray, rotation: np.ndarray | None = None) -> None:
+    def update(self, weights: np.ndarray, rotation: np.ndarray | None = None,
+               eyes: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Evaluate the rig for ARKit ``weights`` (52,), light it and write the vertex buffers in place.
 
         ``rotation`` (3, 3) turns the head by it about :attr:`pivot`, in the rig's frame (+x the face's left, +y up,
-        +z out of the face, towards the camera), with the lights and camera left where they are.
+        +z out of the face, towards the camera), with the lights and camera left where they are. ``eyes`` (left,
+        right), each (3, 3) in the same frame, turn each eyeball (sclera, iris, cornea) about its centre first: the
+        rig's own ``eyeLook*`` shapes move only the lids.
         """
         from OpenGL import GL
 
         vertices = self.rig.evaluate(weights, base=self.base, out=self._vertices)
+        if eyes is not None:
+            vertices = vertices.copy()  # the rig writes only what its shapes move into ``out``: leave it unturned
+            for (indices, centre), turn in zip((self._eyeballs["left"], self._eyeballs["right"]), eyes, strict=True):
+                turned_eye = (vertices[indices] - centre) @ np.asarray(turn, np.float64).T + centre
+                vertices[indices] = turned_eye.astype(vertices.dtype)
         if rotation is not None:
             turned = (vertices - self.pivot) @ np.asarray(rotation, np.float64).T + self.pivot
             vertices = turned.astype(vertices.dtype)
@@ -224,9 +244,11 @@ class Renderer:
         colour, _ = self._offscreen.render(self.scene, flags=self._pr.RenderFlags.FLAT)
         return np.ascontiguousarray(colour[:, :, :3])
 
-    def render(self, weights: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
-        """The face for ARKit ``weights`` (52,), turned by ``rotation`` (see :meth:`update`): (H, W, 3) uint8 RGB."""
-        self.update(weights, rotation)
+    def render(self, weights: np.ndarray, rotation: np.ndarray | None = None,
+               eyes: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The face for ARKit ``weights`` (52,), the head and eyes turned by ``rotation`` and ``eyes`` (see
+        :meth:`update`): (H, W, 3) uint8 RGB."""
+        self.update(weights, rotation, eyes)
         return self.draw()
 
     def render_batch(self, weights: np.ndarray) -> list[np.ndarray]:

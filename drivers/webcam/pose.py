@@ -7,13 +7,14 @@ landmark model measures in the image; its z is a relative depth on x's scale, es
 solved afresh with SQPnP, which finds the global optimum without a starting guess in about 20 µs here (six times
 less than refining the last frame's fit with Levenberg-Marquardt, to within a few tenths of a degree of it).
 
-Eyes: the iris centre (landmark 468, the subject's right eye; 473, the left) is measured against the middle of the
-same eye's opening (the mean of its 16 lid points, which follow the real eyelids frame by frame, so a face shaped
-unlike the canonical one shifts neither). Both are carried into the face frame on the plane of the eye opening
-(each pixel's camera ray meets that plane as the fitted head holds it), and an iris that sits a distance (x, y) off
-the middle has turned the eyeball of radius r by yaw = asin(x / (r·cos pitch)), pitch = asin(−y / r). The head pose
-is taken out this way, so an eye's rotation is relative to the head, as :class:`~onmodel.pose.Pose` wants, and a
-head turn is not read as a glance.
+Eyes: the iris centre (landmark 468, the subject's right eye; 473, the left) is measured against the midpoint of
+the same eye's two corners, which stay put when the eye turns or the lids move (the middle of the lid opening does
+not: the upper lid follows the gaze up and down). Both are carried into the face frame on the plane of the eye
+opening (each pixel's camera ray meets that plane as the fitted head holds it), and an iris that sits a distance
+(x, y) off the midpoint has turned the eyeball of radius r by yaw = asin(x / (r·cos pitch)), pitch = asin(−y / r).
+The head pose is taken out this way, so an eye's rotation is relative to the head, as :class:`~onmodel.pose.Pose`
+wants, and a head turn is not read as a glance. Where the iris sits at rest against the corners differs from face
+to face; the rest pose calibration takes that out.
 
 Frames: OpenCV's camera looks along +z with +y down the image; :mod:`onmodel.pose`'s frame looks back at the camera
 with +y up, so the camera axes are turned by diag(1, −1, −1) (which also keeps the subject's left, the image's right,
@@ -34,15 +35,14 @@ from onmodel.pose import Pose, quaternion_from_euler, quaternion_from_matrix
 
 #: Assumed horizontal field of view of a webcam when none is given (laptop and USB webcams span about 55–78°).
 DEFAULT_FOV_DEG = 60.0
-#: Iris centres and the lid points around each eye's opening, on the 478-point mesh (the subject's right, then left).
+#: Iris centres and each eye's corners (outer, inner) on the 478-point mesh: the subject's right eye, then the left.
 RIGHT_IRIS, LEFT_IRIS = 468, 473
-RIGHT_LIDS = (33, 7, 163, 144, 145, 153, 154, 155, 133, 173, 157, 158, 159, 160, 161, 246)
-LEFT_LIDS = (263, 249, 390, 373, 374, 380, 381, 382, 362, 398, 384, 385, 386, 387, 388, 466)
+RIGHT_CORNERS, LEFT_CORNERS = (33, 133), (263, 362)
 #: The radius the iris centre turns on: an adult eyeball's (about 12 mm).
 EYEBALL_RADIUS = 0.012
 #: From OpenCV's camera axes (x right, y down, z forward) to the pose frame's (x right, y up, z back to the camera).
 _FLIP = np.diag([1.0, -1.0, -1.0])
-_RIGHT_LIDS, _LEFT_LIDS = np.array(RIGHT_LIDS), np.array(LEFT_LIDS)
+_RIGHT_CORNERS, _LEFT_CORNERS = np.array(RIGHT_CORNERS), np.array(LEFT_CORNERS)
 
 log = logging.getLogger(__name__)
 
@@ -70,9 +70,9 @@ class PoseEstimator:
         self.fov_deg = fov_deg
         self._ids = face.rigid_ids
         self._model = np.ascontiguousarray(face.vertices[face.rigid_ids])
-        # Each eye's opening: its lid points' mean (face frame), where the plane of the opening passes.
-        self._openings = {"right": face.vertices[list(RIGHT_LIDS)].mean(axis=0),
-                          "left": face.vertices[list(LEFT_LIDS)].mean(axis=0)}
+        # Where the plane of each eye's opening passes: its corners' midpoint on the canonical face.
+        self._openings = {"right": face.vertices[list(RIGHT_CORNERS)].mean(axis=0),
+                          "left": face.vertices[list(LEFT_CORNERS)].mean(axis=0)}
         self._size: tuple[int, int] | None = None
         self._k: np.ndarray = np.eye(3)
         self._k_inv: np.ndarray = np.eye(3)
@@ -90,23 +90,23 @@ class PoseEstimator:
             return self._last
         rotation = cv2.Rodrigues(rvec)[0]  # canonical face → OpenCV camera
         translation = tvec[:, 0]
-        right = self._eye(points, RIGHT_IRIS, _RIGHT_LIDS, self._openings["right"], rotation, translation)
-        left = self._eye(points, LEFT_IRIS, _LEFT_LIDS, self._openings["left"], rotation, translation)
+        right = self._eye(points, RIGHT_IRIS, _RIGHT_CORNERS, self._openings["right"], rotation, translation)
+        left = self._eye(points, LEFT_IRIS, _LEFT_CORNERS, self._openings["left"], rotation, translation)
         position = _FLIP @ translation
         self._last = Pose(quaternion_from_matrix(_FLIP @ rotation), (position[0], position[1], position[2]), left,
                           right)
         return self._last
 
-    def _eye(self, points: np.ndarray, iris: int, lids: np.ndarray, opening: np.ndarray, rotation: np.ndarray,
+    def _eye(self, points: np.ndarray, iris: int, corners: np.ndarray, opening: np.ndarray, rotation: np.ndarray,
              translation: np.ndarray) -> tuple[float, float, float, float]:
-        """The rotation of one eye: its iris and the middle of its lids, carried onto the plane of its opening."""
+        """The rotation of one eye: its iris and its corners' midpoint, carried onto the plane of its opening."""
         pixels = np.ones((2, 3))
         pixels[0, :2] = points[iris, :2]
-        pixels[1, :2] = points[lids, :2].mean(axis=0)
+        pixels[1, :2] = points[corners, :2].mean(axis=0)
         rays = pixels @ self._k_inv.T  # camera rays (2, 3), not normalised
         normal = rotation[:, 2]  # the face's forward axis, camera frame
         on_plane = rays * (float(normal @ (rotation @ opening + translation)) / (rays @ normal))[:, None]
-        x, y, _ = rotation.T @ (on_plane[0] - on_plane[1])  # iris off the middle of the opening, face frame
+        x, y, _ = rotation.T @ (on_plane[0] - on_plane[1])  # iris off the corners' midpoint, face frame
         pitch = math.asin(max(-1.0, min(1.0, -y / EYEBALL_RADIUS)))
         yaw = math.asin(max(-1.0, min(1.0, x / (EYEBALL_RADIUS * math.cos(pitch)))))
         return quaternion_from_euler(yaw, pitch, 0.0)

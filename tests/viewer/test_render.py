@@ -91,6 +91,22 @@ def test_one_sided_shapes_move_their_own_side(renderer: Renderer) -> None:
     assert _changed(neutral, smile, _box(renderer, range(48, 60))) > 0.2
 
 
+def test_head_and_eye_turns_move_the_face_and_leave_no_trace(renderer: Renderer) -> None:
+    """Turning the head or the eyes changes the picture; the identity changes nothing, and a turn does not stay in the
+    rig's buffers for the next frame."""
+    neutral = renderer.render(_weights())
+    eye = np.eye(3)
+    assert np.array_equal(renderer.render(_weights(), eye, (eye, eye)), neutral)
+    c, s = np.cos(0.3), np.sin(0.3)
+    yaw = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    eyes = renderer.render(_weights(), None, (yaw, yaw))
+    left_eye = _box(renderer, range(42, 48))
+    assert _changed(neutral, eyes, left_eye) > 0.05
+    assert _changed(neutral, eyes, _box(renderer, range(48, 60))) == 0  # the mouth stays
+    assert _changed(neutral, renderer.render(_weights(), yaw), _box(renderer, range(48, 60))) > 0.2
+    assert np.array_equal(renderer.render(_weights()), neutral)
+
+
 def test_batch_and_module_render_agree(renderer: Renderer) -> None:
     rows = np.stack([_weights(), _weights(jawOpen=0.6), _weights(browInnerUp=1.0)])
     batch = renderer.render_batch(rows)

@@ -50,15 +50,15 @@ def models():
 
 @pytest.fixture(scope="module")
 def estimate(renderer, models):
-    """Render the head with ``weights`` turned by ``rotation`` (3, 3) and return the estimated pose."""
+    """Render the head with ``weights``, turned by ``rotation`` (3, 3), both eyes by ``eyes`` (3, 3); estimate."""
     tracker = FaceTracker(models)
     estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
 
-    def run(rotation: np.ndarray | None = None, **weights: float) -> Pose:
+    def run(rotation: np.ndarray | None = None, eyes: np.ndarray | None = None, **weights: float) -> Pose:
         w = np.zeros(N_CHANNELS, np.float32)
         for name, value in weights.items():
             w[INDEX[name]] = value
-        frame = cv2.cvtColor(renderer.render(w, rotation), cv2.COLOR_RGB2BGR)
+        frame = cv2.cvtColor(renderer.render(w, rotation, None if eyes is None else (eyes, eyes)), cv2.COLOR_RGB2BGR)
         tracker.reset()
         assert tracker.process(frame) is not None, f"no face found ({weights}, {rotation})"
         face = tracker.process(frame)  # the tracked pass, as on every frame of a video but the first
@@ -125,3 +125,33 @@ def test_turns_from_a_calibrated_rest_pose_read_as_the_turn(estimate):
     for yaw in (-20.0, 20.0):
         yaw_, pitch, roll = np.degrees(rest.apply(estimate(rest_turn @ turn(yaw_deg=yaw))).head_euler())
         assert abs(yaw_ - yaw) <= TOLERANCE_DEG and abs(pitch) <= CROSSTALK_DEG and abs(roll) <= CROSSTALK_DEG
+
+
+EYE_SWEEP_DEG = (-15.0, -10.0, 10.0, 15.0)
+
+
+def test_eye_turns_are_read_from_the_iris(estimate):
+    """Both eyeballs turned in the render (the head still): each eye's yaw, taken from the rest pose as the driver's
+    calibration does (where the iris sits against the corners at rest is the face's own), follows the turn."""
+    rest = RestPose.from_poses([estimate()])
+    errors = []
+    for yaw in EYE_SWEEP_DEG:
+        pose = rest.apply(estimate(eyes=turn(yaw_deg=yaw)))
+        for eye in pose.eye_euler():
+            estimated = math.degrees(eye[0])
+            assert np.sign(estimated) == np.sign(yaw), f"eye yaw {yaw}° read as {estimated:.1f}°"
+            errors.append(abs(estimated - yaw))
+        assert math.degrees(angle_between(pose.head_rotation, rest.apply(estimate()).head_rotation)) < 1.0
+    print(f"eye yaw ±15°: error median {np.median(errors):.2f}° max {max(errors):.2f}°")  # the figures, with -s
+    assert np.median(errors) <= TOLERANCE_DEG
+
+
+@pytest.mark.parametrize("pitch, lids", [(-20.0, "eyeLookUp"), (20.0, "eyeLookDown")])
+def test_looking_up_and_down_has_the_right_sign(estimate, pitch, lids):
+    """The rig's eyeLook shapes move the lids, as lids follow a real eye; the eyeballs turn with them. Up and down
+    are weaker than sideways here (an iris looking up slips under the lid), so only the direction is required."""
+    rest = RestPose.from_poses([estimate()])
+    lid = abs(pitch) / 30.0
+    pose = rest.apply(estimate(eyes=turn(pitch_deg=pitch), **{lids + "Left": lid, lids + "Right": lid}))
+    for eye in pose.eye_euler():
+        assert np.sign(eye[1]) == np.sign(pitch) and abs(math.degrees(eye[1])) > 2.0
