@@ -146,7 +146,7 @@ class WebcamDriver(Driver):
         g.add_argument("--ease", type=float, default=EASE_S, metavar="S",
                        help="then ease to neutral over this long (default: %(default)s)")
         g.add_argument("--threads", type=int, default=1,
-                       help="OpenCV threads for the networks (default: %(default)s, one core)")
+                       help="CPU threads for the networks and OpenCV (default: %(default)s, one core)")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> WebcamDriver:
