@@ -78,8 +78,11 @@ class PoseEstimator:
         self._k_inv: np.ndarray = np.eye(3)
         self._last = Pose()
 
-    def estimate(self, points: np.ndarray, size: tuple[int, int]) -> Pose:
-        """The pose for a mesh (478, 2 or 3) in pixels of a ``size`` = (width, height) image."""
+    def estimate(self, points: np.ndarray, size: tuple[int, int], open_eyes: tuple[bool, bool] = (True, True)
+                 ) -> Pose:
+        """The pose for a mesh (478, 2 or 3) in pixels of a ``size`` = (width, height) image. An eye that is not
+        open (``open_eyes``: the subject's left, right) keeps its last rotation: behind a closed lid the iris
+        estimate wanders (a blink reads as a glance down by 10° and more)."""
         if size != self._size:
             self._size, self._k = size, camera_matrix(size, self.fov_deg)
             self._k_inv = np.linalg.inv(self._k)
@@ -90,8 +93,11 @@ class PoseEstimator:
             return self._last
         rotation = cv2.Rodrigues(rvec)[0]  # canonical face → OpenCV camera
         translation = tvec[:, 0]
-        right = self._eye(points, RIGHT_IRIS, _RIGHT_CORNERS, self._openings["right"], rotation, translation)
-        left = self._eye(points, LEFT_IRIS, _LEFT_CORNERS, self._openings["left"], rotation, translation)
+        left, right = self._last.left_eye, self._last.right_eye
+        if open_eyes[0]:
+            left = self._eye(points, LEFT_IRIS, _LEFT_CORNERS, self._openings["left"], rotation, translation)
+        if open_eyes[1]:
+            right = self._eye(points, RIGHT_IRIS, _RIGHT_CORNERS, self._openings["right"], rotation, translation)
         position = _FLIP @ translation
         self._last = Pose(quaternion_from_matrix(_FLIP @ rotation), (position[0], position[1], position[2]), left,
                           right)

@@ -22,11 +22,15 @@ from onmodel.drivers.webcam.models import FaceModels
 from onmodel.drivers.webcam.pose import DEFAULT_FOV_DEG, PoseEstimator
 from onmodel.drivers.webcam.roi import Roi
 from onmodel.pose import Pose
+from onmodel.schema import INDEX
 
 log = logging.getLogger(__name__)
 
 #: MediaPipe's default ``min_face_presence_confidence`` / ``min_tracking_confidence``.
 MIN_PRESENCE = 0.5
+#: An eye whose blink score reaches this is closed: its gaze is not read (the iris is behind the lid).
+CLOSED_EYE = 0.5
+_BLINK_LEFT, _BLINK_RIGHT = INDEX["eyeBlinkLeft"], INDEX["eyeBlinkRight"]
 
 
 @dataclass(frozen=True)
@@ -97,9 +101,11 @@ class FaceTracker:
         t0 = time.perf_counter()
         scores = self.blendshapes.run(mesh.points)
         t1 = time.perf_counter()
-        pose = self.pose.estimate(mesh.points, (bgr.shape[1], bgr.shape[0]))
+        weights = to_arkit(scores)
+        open_eyes = (bool(weights[_BLINK_LEFT] < CLOSED_EYE), bool(weights[_BLINK_RIGHT] < CLOSED_EYE))
+        pose = self.pose.estimate(mesh.points, (bgr.shape[1], bgr.shape[0]), open_eyes)
         times.blendshapes, times.pose = t1 - t0, time.perf_counter() - t1
-        return FaceEstimate(to_arkit(scores), pose, mesh, detected)
+        return FaceEstimate(weights, pose, mesh, detected)
 
     def _detect(self, bgr: np.ndarray) -> Roi | None:
         t0 = time.perf_counter()

@@ -155,3 +155,23 @@ def test_looking_up_and_down_has_the_right_sign(estimate, pitch, lids):
     pose = rest.apply(estimate(eyes=turn(pitch_deg=pitch), **{lids + "Left": lid, lids + "Right": lid}))
     for eye in pose.eye_euler():
         assert np.sign(eye[1]) == np.sign(pitch) and abs(math.degrees(eye[1])) > 2.0
+
+
+def test_a_closed_eye_keeps_its_last_gaze(renderer, models):
+    """Behind a closed lid the iris estimate wanders; the tracker keeps each closed eye's last rotation instead."""
+    tracker = FaceTracker(models, fov_deg=focal_fov(SIZE, YFOV_DEG))
+    glance = (turn(yaw_deg=12.0), turn(yaw_deg=12.0))
+
+    def frame(**weights: float) -> np.ndarray:
+        w = np.zeros(N_CHANNELS, np.float32)
+        for name, value in weights.items():
+            w[INDEX[name]] = value
+        return cv2.cvtColor(renderer.render(w, None, glance), cv2.COLOR_RGB2BGR)
+
+    opened = frame()
+    tracker.process(opened)
+    seen = tracker.process(opened)
+    blink = tracker.process(frame(eyeBlinkLeft=1.0, eyeBlinkRight=1.0))
+    assert seen is not None and blink is not None
+    assert blink.weights[INDEX["eyeBlinkLeft"]] > 0.5 and blink.weights[INDEX["eyeBlinkRight"]] > 0.5
+    assert blink.pose.left_eye == seen.pose.left_eye and blink.pose.right_eye == seen.pose.right_eye
