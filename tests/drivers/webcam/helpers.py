@@ -8,10 +8,15 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
+import pytest
+
+from onmodel.schema import INDEX, N_CHANNELS
 
 DATA = Path(__file__).resolve().parent / "data"
 ASTRONAUT = DATA / "astronaut.png"
@@ -83,3 +88,28 @@ def astronaut_video(path: Path, n: int = 8, fps: float = 30.0, *, blank_after: i
     frames = [on_canvas(astronaut(), dx=40 + 3 * i) if blank_after is None or i < blank_after else blank
               for i in range(n)]
     return write_video(path, frames, fps)
+
+
+def rig_renderer(size: tuple[int, int], **options: object) -> Iterator[Any]:
+    """For a module fixture: the viewer's renderer of the ICT head at ``size``, closed afterwards; the test skips where
+    it cannot render (no pyrender, no EGL, no rig)."""
+    try:
+        from onmodel.viewer.render import Renderer
+
+        renderer = Renderer(width=size[0], height=size[1], **options)
+        renderer.render(np.zeros(N_CHANNELS, np.float32))
+    except Exception as err:  # the loop cannot close here
+        pytest.skip(f"rig renderer unavailable ({type(err).__name__}: {err})")
+    yield renderer
+    renderer.close()
+
+
+def render_bgr(renderer: Any, rotation: np.ndarray | None = None, eyes: np.ndarray | None = None,
+               **weights: float) -> np.ndarray:
+    """A BGR frame of the head with these ARKit ``weights``, the head turned by ``rotation`` and both eyes by
+    ``eyes`` (each (3, 3), the rig's frame)."""
+    w = np.zeros(N_CHANNELS, np.float32)
+    for name, value in weights.items():
+        w[INDEX[name]] = value
+    rgb = renderer.render(w, rotation, None if eyes is None else (eyes, eyes))
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)

@@ -8,14 +8,14 @@ estimator was trained on people, not on this rig. The renders also settle the si
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
 from onmodel.drivers.webcam.models import load_face_models
 from onmodel.drivers.webcam.tracker import FaceTracker
-from onmodel.schema import INDEX, N_CHANNELS
+from onmodel.schema import INDEX
+from tests.drivers.webcam.helpers import render_bgr, rig_renderer
 
 SWEEPS = {"jawOpen": ("jawOpen",), "eyeBlink": ("eyeBlinkLeft", "eyeBlinkRight"),
           "mouthSmile": ("mouthSmileLeft", "mouthSmileRight")}
@@ -24,15 +24,7 @@ STEPS = np.linspace(0.0, 1.0, 6)
 
 @pytest.fixture(scope="module")
 def renderer():
-    try:
-        from onmodel.viewer.render import Renderer
-
-        r = Renderer(width=640, height=480)
-        r.render(np.zeros(N_CHANNELS, np.float32))
-    except Exception as err:  # no pyrender, no EGL, no rig: the loop cannot close here
-        pytest.skip(f"rig renderer unavailable ({type(err).__name__}: {err})")
-    yield r
-    r.close()
+    yield from rig_renderer((640, 480))
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +32,7 @@ def estimate(renderer):
     tracker = FaceTracker(load_face_models())
 
     def run(**weights: float) -> np.ndarray:
-        w = np.zeros(N_CHANNELS, np.float32)
-        for name, value in weights.items():
-            w[INDEX[name]] = value
-        frame = cv2.cvtColor(renderer.render(w), cv2.COLOR_RGB2BGR)
+        frame = render_bgr(renderer, **weights)
         tracker.reset()
         first = tracker.process(frame)
         assert first is not None, f"no face found in the render of {weights}"

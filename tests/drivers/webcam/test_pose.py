@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
@@ -19,7 +18,8 @@ from onmodel.drivers.webcam.pose import PoseEstimator, focal_fov
 from onmodel.drivers.webcam.rest_pose import RestPose
 from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.pose import Pose, angle_between, quaternion_from_euler, rotation_matrix
-from onmodel.schema import INDEX, N_CHANNELS
+from onmodel.schema import INDEX
+from tests.drivers.webcam.helpers import render_bgr, rig_renderer
 
 SIZE = (320, 240)  # small: the face fills the frame, and the software rasteriser stays quick
 YFOV_DEG = 24.0  # the renderer's default camera
@@ -32,15 +32,7 @@ CROSSTALK_DEG = 5.0
 
 @pytest.fixture(scope="module")
 def renderer():
-    try:
-        from onmodel.viewer.render import Renderer
-
-        r = Renderer(width=SIZE[0], height=SIZE[1], yfov_deg=YFOV_DEG)
-        r.render(np.zeros(N_CHANNELS, np.float32))
-    except Exception as err:  # no pyrender, no EGL, no rig: the loop cannot close here
-        pytest.skip(f"rig renderer unavailable ({type(err).__name__}: {err})")
-    yield r
-    r.close()
+    yield from rig_renderer(SIZE, yfov_deg=YFOV_DEG)
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +47,7 @@ def estimate(renderer, models):
     estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
 
     def run(rotation: np.ndarray | None = None, eyes: np.ndarray | None = None, **weights: float) -> Pose:
-        w = np.zeros(N_CHANNELS, np.float32)
-        for name, value in weights.items():
-            w[INDEX[name]] = value
-        frame = cv2.cvtColor(renderer.render(w, rotation, None if eyes is None else (eyes, eyes)), cv2.COLOR_RGB2BGR)
+        frame = render_bgr(renderer, rotation, eyes, **weights)
         tracker.reset()
         assert tracker.process(frame) is not None, f"no face found ({weights}, {rotation})"
         face = tracker.process(frame)  # the tracked pass, as on every frame of a video but the first
@@ -160,18 +149,11 @@ def test_looking_up_and_down_has_the_right_sign(estimate, pitch, lids):
 def test_a_closed_eye_keeps_its_last_gaze(renderer, models):
     """Behind a closed lid the iris estimate wanders; the tracker keeps each closed eye's last rotation instead."""
     tracker = FaceTracker(models, fov_deg=focal_fov(SIZE, YFOV_DEG))
-    glance = (turn(yaw_deg=12.0), turn(yaw_deg=12.0))
-
-    def frame(**weights: float) -> np.ndarray:
-        w = np.zeros(N_CHANNELS, np.float32)
-        for name, value in weights.items():
-            w[INDEX[name]] = value
-        return cv2.cvtColor(renderer.render(w, None, glance), cv2.COLOR_RGB2BGR)
-
-    opened = frame()
+    glance = turn(yaw_deg=12.0)
+    opened = render_bgr(renderer, eyes=glance)
     tracker.process(opened)
     seen = tracker.process(opened)
-    blink = tracker.process(frame(eyeBlinkLeft=1.0, eyeBlinkRight=1.0))
+    blink = tracker.process(render_bgr(renderer, eyes=glance, eyeBlinkLeft=1.0, eyeBlinkRight=1.0))
     assert seen is not None and blink is not None
     assert blink.weights[INDEX["eyeBlinkLeft"]] > 0.5 and blink.weights[INDEX["eyeBlinkRight"]] > 0.5
     assert blink.pose.left_eye == seen.pose.left_eye and blink.pose.right_eye == seen.pose.right_eye
