@@ -12,10 +12,11 @@ Baseline, in the same run: MediaPipe's FaceLandmarker (blendshapes and facial tr
 decoded frames, on the same core, run by ``_mediapipe_peer.py`` in the interpreter given by ``--mediapipe PYTHON``
 (default: ``$ONMODEL_MEDIAPIPE_PYTHON``), a separate environment with mediapipe installed (it pulls the GUI build of
 OpenCV, which clashes with the project's headless one). Ours and the peer take turns, ``--rounds`` times each, so a
-shared machine's load falls on both alike; the ratio is our estimate's median over MediaPipe's. Without the peer,
+shared machine's load falls on both alike; each of our rounds is divided by the mean of MediaPipe's rounds just
+before and after it, and the figure is the median of those ratios. Without the peer,
 only our stages are printed, with the bare cv2 capture of the same video as their baseline.
 
-    python benchmarks/webcam_stages.py [--frames 300] [--rounds 2] [--mediapipe /tmp/mpvenv/bin/python]
+    python benchmarks/webcam_stages.py [--frames 200] [--rounds 4] [--mediapipe /tmp/mpvenv/bin/python]
 """
 
 from __future__ import annotations
@@ -187,11 +188,15 @@ def detector_cost(path: Path, runs: int = 50) -> float:
     return statistics.median(times)
 
 
+def _listed(values: list[float]) -> str:
+    return ", ".join(f"{v:.2f}" for v in values)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=300, help="frames of video, half photo, half rig "
+    parser.add_argument("--frames", type=int, default=200, help="frames of video, half photo, half rig "
                         "(default: %(default)s)")
-    parser.add_argument("--rounds", type=int, default=2, help="turns each for ours and the peer (default: %(default)s)")
+    parser.add_argument("--rounds", type=int, default=4, help="turns each for ours and the peer (default: %(default)s)")
     parser.add_argument("--mediapipe", default=os.environ.get("ONMODEL_MEDIAPIPE_PYTHON"), metavar="PYTHON",
                         help="a Python interpreter that can import mediapipe (default: $ONMODEL_MEDIAPIPE_PYTHON)")
     args = parser.parse_args()
@@ -203,6 +208,7 @@ def main() -> None:
     frames = photo_frames(args.frames - len(rig)) + rig
     rows: list[dict[str, float]] = []
     peers: list[dict] = []
+    per_round: list[tuple[float, float]] = []  # our estimate's and frame's medians, ms
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "faces.avi"
         write_video(video, frames)
@@ -210,6 +216,8 @@ def main() -> None:
         for _ in range(args.rounds):
             driver, received = run_pipeline(video, f"ipc://{tmp}/input.sock")
             rows += driver.rows[1:-1]  # the first frame detects; the last has no publish time
+            per_round.append((statistics.median(r["estimate"] for r in driver.rows[1:-1]) * 1e3,
+                              statistics.median((r["total_read"] + r["publish"]) for r in driver.rows[1:-1]) * 1e3))
             if args.mediapipe:
                 peers.append(run_peer(args.mediapipe, video, core))
         detect_once = detector_cost(video)
@@ -231,15 +239,19 @@ def main() -> None:
     if not peers:
         print("MediaPipe peer not run (give --mediapipe PYTHON or set ONMODEL_MEDIAPIPE_PYTHON)")
         return
-    ours = statistics.median(r["estimate"] for r in rows) * 1e3
-    theirs = statistics.median(p["median_ms"] for p in peers)
-    rounds = ", ".join(f"{p['median_ms']:.2f}" for p in peers)
+    theirs = [p["median_ms"] for p in peers]
     print(f"MediaPipe {peers[0]['mediapipe']} FaceLandmarker (blendshapes + transformation matrix), same frames, "
-          f"same core: {theirs:.2f} ms median a frame (rounds: {rounds}; faces found in "
+          f"same core: {statistics.median(theirs):.2f} ms median a frame (rounds: {_listed(theirs)}; faces found in "
           f"{peers[0]['faces']}/{peers[0]['frames']} frames)")
-    print(f"ours, estimate with pose: {ours:.2f} ms; ratio ours / MediaPipe: {ours / theirs:.2f}x "
-          f"(target <= 1.0x: {'met' if ours <= theirs else 'NOT met'}); capture to publish / (MediaPipe + bare "
-          f"capture): {median_frame / (theirs + baseline * 1e3):.2f}x")
+    # Each of our rounds against the peer's rounds on either side of it (the load drifts), as a ratio.
+    beside = [statistics.mean(theirs[max(i - 1, 0):i + 1]) for i in range(len(theirs))]
+    estimate = [ours[0] / peer for ours, peer in zip(per_round, beside, strict=True)]
+    frame = [ours[1] / peer for ours, peer in zip(per_round, beside, strict=True)]
+    met = "met" if statistics.median(estimate) <= 1.0 else "NOT met"
+    print(f"ours / MediaPipe, estimate with pose (decoded frame in, weights and pose out, as MediaPipe's call): "
+          f"{statistics.median(estimate):.2f}x (rounds: {_listed(estimate)}; target <= 1.0x: {met})")
+    print(f"ours / MediaPipe, capture to publish (ours also decodes the frame and publishes it): "
+          f"{statistics.median(frame):.2f}x (rounds: {_listed(frame)})")
     sys.stdout.flush()
 
 
