@@ -3,7 +3,8 @@
 A face turned away or a hand over it for a few frames should not snap the avatar to rest; a face gone for good
 should not freeze it mid-expression either. After ``hold_s`` seconds without a face the weights ease to 0 (neutral)
 and the head and eyes turn back to the rest pose (the identity; the head stays where it was) over ``ease_s``
-seconds along a smoothstep; once there, nothing more is published until the face comes back.
+seconds along a smoothstep; then neutral weights and the rest pose (``Pose()``, which lets go of the head) are
+published once, and nothing more until the face comes back.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onmodel.pose import IDENTITY, Pose, slerp
+from onmodel.schema import N_CHANNELS
 
 HOLD_S = 0.5
 EASE_S = 0.5
@@ -69,7 +71,6 @@ class FaceLostHold:
         if elapsed < self.hold_s:
             return self._last
         if elapsed >= self.hold_s + self.ease_s:
-            rest = self._last.toward_rest(1.0)
             self._last = None  # rest is published once; then quiet until the face is back
-            return rest
+            return FaceState(np.zeros(N_CHANNELS, np.float32), Pose())  # the rest pose: the head let go
         return self._last.toward_rest(smoothstep((elapsed - self.hold_s) / self.ease_s))

@@ -41,8 +41,7 @@ def test_hold_then_ease_then_neutral_once_then_quiet():
     assert eased[1].pose.head_position == TURNED.head_position
     rest = hold.update(None, 2.5)
     np.testing.assert_array_equal(rest.weights, np.zeros(52))
-    for q in (rest.pose.head_rotation, rest.pose.left_eye, rest.pose.right_eye):
-        assert angle_between(q, IDENTITY) == pytest.approx(0.0, abs=1e-6)
+    assert rest.pose == Pose()  # the rest pose, which lets go of the head
     assert hold.update(None, 3.0) is None
 
 
