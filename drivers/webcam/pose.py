@@ -55,12 +55,6 @@ def camera_matrix(size: tuple[int, int], fov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
 
 
-def focal_fov(size: tuple[int, int], vertical_fov_deg: float) -> float:
-    """The horizontal field of view (degrees) of a ``size`` image whose vertical one is ``vertical_fov_deg``."""
-    w, h = size
-    return math.degrees(2 * math.atan(math.tan(math.radians(vertical_fov_deg) / 2) * w / h))
-
-
 class PoseEstimator:
     """Head rotation and position and both eyes' rotations, one mesh at a time."""
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -113,3 +114,10 @@ def render_bgr(renderer: Any, rotation: np.ndarray | None = None, eyes: np.ndarr
         w[INDEX[name]] = value
     rgb = renderer.render(w, rotation, None if eyes is None else (eyes, eyes))
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+
+
+def horizontal_fov(size: tuple[int, int], vertical_fov_deg: float) -> float:
+    """The horizontal field of view (degrees) of a ``size`` = (width, height) camera with this vertical one (the
+    renderer's camera is given by its vertical one; the pose estimator takes the horizontal)."""
+    w, h = size
+    return math.degrees(2 * math.atan(math.tan(math.radians(vertical_fov_deg) / 2) * w / h))

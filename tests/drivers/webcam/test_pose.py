@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from onmodel.drivers.webcam.models import load_face_models
-from onmodel.drivers.webcam.pose import PoseEstimator, focal_fov
+from onmodel.drivers.webcam.pose import PoseEstimator
 from onmodel.drivers.webcam.rest_pose import RestPose
 from onmodel.drivers.webcam.tracker import FaceTracker
 from onmodel.pose import Pose, angle_between, quaternion_from_euler, rotation_matrix
 from onmodel.schema import INDEX
-from tests.drivers.webcam.helpers import render_bgr, rig_renderer
+from tests.drivers.webcam.helpers import horizontal_fov, render_bgr, rig_renderer
 
 SIZE = (320, 240)  # small: the face fills the frame, and the software rasteriser stays quick
 YFOV_DEG = 24.0  # the renderer's default camera
@@ -44,7 +44,7 @@ def models():
 def estimate(renderer, models):
     """Render the head with ``weights``, turned by ``rotation`` (3, 3), both eyes by ``eyes`` (3, 3); estimate."""
     tracker = FaceTracker(models)
-    estimator = PoseEstimator(models.geometry, fov_deg=focal_fov(SIZE, YFOV_DEG))
+    estimator = PoseEstimator(models.geometry, fov_deg=horizontal_fov(SIZE, YFOV_DEG))
 
     def run(rotation: np.ndarray | None = None, eyes: np.ndarray | None = None, **weights: float) -> Pose:
         frame = render_bgr(renderer, rotation, eyes, **weights)
@@ -148,7 +148,7 @@ def test_looking_up_and_down_has_the_right_sign(estimate, pitch, lids):
 
 def test_a_closed_eye_keeps_its_last_gaze(renderer, models):
     """Behind a closed lid the iris estimate wanders; the tracker keeps each closed eye's last rotation instead."""
-    tracker = FaceTracker(models, fov_deg=focal_fov(SIZE, YFOV_DEG))
+    tracker = FaceTracker(models, fov_deg=horizontal_fov(SIZE, YFOV_DEG))
     glance = turn(yaw_deg=12.0)
     opened = render_bgr(renderer, eyes=glance)
     tracker.process(opened)
