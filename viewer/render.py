@@ -204,13 +204,13 @@ class Renderer:
         self._vertices = self.base.copy()
 
     def update(self, weights: np.ndarray, rotation: np.ndarray | None = None,
-               eyes: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+               eyes: tuple[np.ndarray, np.ndarray] | None = None, offset: np.ndarray | None = None) -> None:
         """Evaluate the rig for ARKit ``weights`` (52,), light it and write the vertex buffers in place.
 
         ``rotation`` (3, 3) turns the head by it about :attr:`pivot`, in the rig's frame (+x the face's left, +y up,
         +z out of the face, towards the camera), with the lights and camera left where they are. ``eyes`` (left,
         right), each (3, 3) in the same frame, turn each eyeball (sclera, iris, cornea) about its centre first: the
-        rig's own ``eyeLook*`` shapes move only the lids.
+        rig's own ``eyeLook*`` shapes move only the lids. ``offset`` (3,) then moves the head, in the rig's units.
         """
         from OpenGL import GL
 
@@ -223,6 +223,8 @@ class Renderer:
         if rotation is not None:
             turned = (vertices - self.pivot) @ np.asarray(rotation, np.float64).T + self.pivot
             vertices = turned.astype(vertices.dtype)
+        if offset is not None:
+            vertices = vertices + np.asarray(offset, vertices.dtype)
         normals = self._normals(vertices)
         positions = np.take(vertices, self._draw, axis=0)
         colours = shade(positions, np.take(normals, self._draw, axis=0), self._albedo, self._specular,
@@ -245,10 +247,10 @@ class Renderer:
         return np.ascontiguousarray(colour[:, :, :3])
 
     def render(self, weights: np.ndarray, rotation: np.ndarray | None = None,
-               eyes: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """The face for ARKit ``weights`` (52,), the head and eyes turned by ``rotation`` and ``eyes`` (see
-        :meth:`update`): (H, W, 3) uint8 RGB."""
-        self.update(weights, rotation, eyes)
+               eyes: tuple[np.ndarray, np.ndarray] | None = None, offset: np.ndarray | None = None) -> np.ndarray:
+        """The face for ARKit ``weights`` (52,), the head and eyes turned by ``rotation`` and ``eyes`` and the head
+        moved by ``offset`` (see :meth:`update`): (H, W, 3) uint8 RGB."""
+        self.update(weights, rotation, eyes, offset)
         return self.draw()
 
     def render_batch(self, weights: np.ndarray) -> list[np.ndarray]:

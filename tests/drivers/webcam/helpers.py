@@ -106,13 +106,13 @@ def rig_renderer(size: tuple[int, int], **options: object) -> Iterator[Any]:
 
 
 def render_bgr(renderer: Any, rotation: np.ndarray | None = None, eyes: np.ndarray | None = None,
-               **weights: float) -> np.ndarray:
+               offset: np.ndarray | None = None, **weights: float) -> np.ndarray:
     """A BGR frame of the head with these ARKit ``weights``, the head turned by ``rotation`` and both eyes by
-    ``eyes`` (each (3, 3), the rig's frame)."""
+    ``eyes`` (each (3, 3), the rig's frame), the head moved by ``offset`` (cm)."""
     w = np.zeros(N_CHANNELS, np.float32)
     for name, value in weights.items():
         w[INDEX[name]] = value
-    rgb = renderer.render(w, rotation, None if eyes is None else (eyes, eyes))
+    rgb = renderer.render(w, rotation, None if eyes is None else (eyes, eyes), offset)
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
 
 

@@ -157,3 +157,30 @@ def test_a_closed_eye_keeps_its_last_gaze(renderer, models):
     assert seen is not None and blink is not None
     assert blink.weights[INDEX["eyeBlinkLeft"]] > 0.5 and blink.weights[INDEX["eyeBlinkRight"]] > 0.5
     assert blink.pose.left_eye == seen.pose.left_eye and blink.pose.right_eye == seen.pose.right_eye
+
+
+@pytest.fixture(scope="module")
+def wide_renderer():
+    """A wider camera (45° vertical), closer: room to move the head about in the picture."""
+    yield from rig_renderer((640, 480), yfov_deg=45.0)
+
+
+def test_a_head_that_moves_without_turning_reads_no_turn(wide_renderer, models):
+    """Off the camera's axis a still head is seen a little from the side: a pinhole fit takes that perspective for
+    what it is. (MediaPipe's own transformation matrix, run on these renders outside the suite, read a 6 cm step
+    aside as a 4° turn, 10 cm up as a 6° nod and both as 9°; this fit stays within 4.5° of the centred head.)"""
+    size = (640, 480)
+    tracker = FaceTracker(models, fov_deg=horizontal_fov(size, 45.0))
+
+    def rotation(offset: tuple[float, float, float] | None) -> tuple[float, float, float, float]:
+        frame = render_bgr(wide_renderer, offset=None if offset is None else np.array(offset))
+        tracker.reset()
+        tracker.process(frame)
+        face = tracker.process(frame)
+        assert face is not None, f"no face with the head moved by {offset} cm"
+        return face.pose.head_rotation
+
+    centred = rotation(None)
+    for offset in ((6.0, 0.0, 0.0), (-6.0, 0.0, 0.0), (0.0, 5.0, 0.0), (0.0, -5.0, 0.0), (0.0, 10.0, 0.0),
+                   (6.0, 10.0, 0.0)):
+        assert math.degrees(angle_between(rotation(offset), centred)) < TOLERANCE_DEG, offset
