@@ -166,9 +166,10 @@ def wide_renderer():
 
 
 def test_a_head_that_moves_without_turning_reads_no_turn(wide_renderer, models):
-    """Off the camera's axis a still head is seen a little from the side: a pinhole fit takes that perspective for
-    what it is. (MediaPipe's own transformation matrix, run on these renders outside the suite, read a 6 cm step
-    aside as a 4° turn, 10 cm up as a 6° nod and both as 9°; this fit stays within 4.5° of the centred head.)"""
+    """Off the camera's axis a still head is seen a little from the side: a pinhole fit of the right field of view
+    takes that perspective for what it is. (Run on these renders outside the suite, MediaPipe's own transformation
+    matrix, which assumes a 63° vertical field of view, read a 6 cm step aside as a 4° turn, 10 cm up as a 6° nod
+    and both as 9°; this fit stays within 4.5° of the centred head, and given 63° errs as much the other way.)"""
     size = (640, 480)
     tracker = FaceTracker(models, fov_deg=horizontal_fov(size, 45.0))
 
