@@ -10,7 +10,7 @@ Then throughput with several sources publishing flat out at once, from the daemo
 
     python benchmarks/daemon_latency.py [--quick]
 
-Targets (issue 3): added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
+Targets: added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
 own receipt-to-send time (t_out - t_in from its stats). Flat out, the floor forwards and queues every frame while the
 daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work.
 """
@@ -91,8 +91,9 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     else:
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a VMC receiver that never reads: the send is real
         udp.bind(("127.0.0.1", 0))
-        cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "--log-level", "warning"]
+        cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+               "--control-endpoint", ctl,
+               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "-q"]
         server = subprocess.Popen(cmd + (["--model", model] if model else []))
     ctx = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
@@ -126,8 +127,8 @@ def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> 
     from onmodel.daemon.client import ControlClient
 
     inp, out, ctl = (f"ipc://{tmp}/tp-{n}" for n in ("in", "out", "ctl"))
-    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+           "--control-endpoint", ctl, "--no-osc", "-q"] + (["--model", model] if model else [])
     daemon = subprocess.Popen(cmd)
     time.sleep(1.5)
     pubs = [_spawn("--role", "publish", inp, "0", "100000000", f"src{i}") for i in range(n_sources)]
@@ -148,11 +149,12 @@ def throughput(n_sources: int, seconds: float, tmp: Path, model: str | None) -> 
 def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]:
     """Seconds from spawning ``onmodel daemon`` to its first control reply (what a systemd restart costs, plus
     RestartSec), each start binding over the socket files the previous one left."""
-    from onmodel.daemon.client import ControlClient, DaemonUnreachable
+    from onmodel.daemon.client import ControlClient
+    from onmodel.errors import RequestTimeout
 
     inp, out, ctl = (f"ipc://{tmp}/st-{n}" for n in ("in", "out", "ctl"))
-    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input", inp, "--output", out, "--control", ctl,
-           "--no-osc", "--log-level", "warning"] + (["--model", model] if model else [])
+    cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
+           "--control-endpoint", ctl, "--no-osc", "-q"] + (["--model", model] if model else [])
     times = []
     for _ in range(runs):
         t0 = time.monotonic()
@@ -162,7 +164,7 @@ def start_to_serving(tmp: Path, model: str | None, runs: int = 3) -> list[float]
                 try:
                     c.request("ping", timeout_s=0.05)
                     break
-                except DaemonUnreachable:
+                except RequestTimeout:
                     continue
         times.append(time.monotonic() - t0)
         daemon.kill()  # like a crash: stale ipc files stay behind for the next start

@@ -1,9 +1,11 @@
-"""Subcommands of onmodel.projector (filled in by the projector work)."""
+"""Subcommands of onmodel.projector: ``onmodel train``, ``eval``, ``project`` and ``export``."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from onmodel.extras import require
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -36,11 +38,11 @@ def _register_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="add the refine bookmarks (default database when DB is omitted) to the training set")
     p.add_argument("--bookmark-share", type=float, default=0.1,
                    help="share of each region's balanced samples given to bookmarks (default: 0.1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
 
 def _train(args: argparse.Namespace) -> int:
+    require("train", "onmodel train")
     from onmodel.projector import train_cli
 
     return train_cli.run_train(args)
@@ -54,8 +56,9 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
                     "latent size, random faces, sparsity; with bookmarks, whether they are on the manifold. Writes "
                     "report.md, metrics.json and PNG figures.")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
-    p.add_argument("--out", type=Path, default=Path("onmodel-eval"), metavar="DIR",
+    p.add_argument("-o", "--output", type=Path, default=Path("onmodel-eval"), metavar="DIR",
                    help="report directory (default: ./onmodel-eval)")
+    p.add_argument("--out", type=Path, dest="output", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # former
     p.add_argument("--corpus", nargs="+", type=Path, default=None, metavar="PATH",
                    help="where the model's training takes are, files or folders (default: the bundled corpus)")
     p.add_argument("--seed", type=int, default=0, help="seed of the corruptions and random faces (default: 0)")
@@ -69,6 +72,7 @@ def _register_eval(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
 
 
 def _eval(args: argparse.Namespace) -> int:
+    require("train", "onmodel eval", ("sklearn", "matplotlib"))
     from onmodel.projector import train_cli
 
     return train_cli.run_eval(args)
@@ -98,6 +102,7 @@ def _project(args: argparse.Namespace) -> int:
     import numpy as np
 
     from onmodel.errors import ConfigError
+    from onmodel.pins import parse_pins
     from onmodel.projector.manifold import Manifold
     from onmodel.takes import read_take, write_take
 
@@ -125,47 +130,30 @@ def _project(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_pins(specs: list[str]) -> dict[str, float]:
-    """``["jawOpen=0.3", ...]`` -> {ARKit name: value}; Live Link (PascalCase) names are accepted too."""
-    from onmodel.errors import ConfigError
-    from onmodel.schema import INDEX, LIVELINK_NAMES
-
-    from_livelink = {v: k for k, v in LIVELINK_NAMES.items()}
-    pins: dict[str, float] = {}
-    for spec in specs:
-        name, sep, text = spec.partition("=")
-        name = from_livelink.get(name.strip(), name.strip())
-        if not sep or name not in INDEX:
-            raise ConfigError(f"--pin {spec!r}: expected NAME=VALUE with an ARKit name, e.g. jawOpen=0.3")
-        try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"--pin {spec!r}: {text.strip()!r} is not a number") from None
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"--pin {spec!r}: value must be in [0, 1]")
-        if name in pins:
-            raise ConfigError(f"--pin {spec!r}: {name} is pinned twice")
-        pins[name] = value
-    return pins
-
-
 def _register_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "export", help="export the projection for engines (ONNX)",
         description="Export the projection as an ONNX graph for engines that run ONNX in-process (Unity Sentis, "
                     "Unreal NNE, onnxruntime). Input 'weights' float32 (N, 52) in ARKit order; outputs 'corrected' "
                     "(N, 52) and 'distance' (N, regions).")
-    p.add_argument("--onnx", required=True, type=Path, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("-o", "--output", type=Path, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("--onnx", type=Path, dest="onnx_output", help=argparse.SUPPRESS)  # the former spelling
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.set_defaults(func=_export)
 
 
 def _export(args: argparse.Namespace) -> int:
+    from onmodel.errors import ConfigError
+
+    output = args.output or args.onnx_output
+    if output is None:
+        raise ConfigError("say where to write the graph: -o OUT.onnx")
+    require("onnx", "onmodel export")
     from onmodel.projector.manifold import Manifold
     from onmodel.projector.onnx_export import export_onnx
 
     manifold = Manifold.load(args.model)
-    path = export_onnx(manifold, args.onnx)
+    path = export_onnx(manifold, output)
     print(f"wrote {path}: projection of model {manifold.version} ({', '.join(manifold.regions)} projected), "
           f"input 'weights' (N, 52), outputs 'corrected' (N, 52) and 'distance' (N, {len(manifold.regions)})")
     return 0

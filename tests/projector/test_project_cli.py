@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from onmodel.paths import bundled_takes
-from onmodel.projector.cli import parse_pins
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import read_take
@@ -75,7 +74,7 @@ def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--pin", "jawOpened=0.3"], "--pin 'jawOpened=0.3': expected NAME=VALUE"),
+    (["--pin", "jawOpened=0.3"], "--pin 'jawOpened=0.3': 'jawOpened' is not an ARKit blendshape name"),
     (["--pin", "jawOpen"], "expected NAME=VALUE"),
     (["--pin", "jawOpen=high"], "'high' is not a number"),
     (["--pin", "jawOpen=1.5"], "value must be in [0, 1]"),
@@ -109,16 +108,10 @@ def test_missing_and_malformed_files_are_one_line_errors(tmp_path, bundle_dir, r
 def test_export_onnx_end_to_end(tmp_path, bundle_dir):
     ort = pytest.importorskip("onnxruntime")
     out = tmp_path / "projection.onnx"
-    run = onmodel("export", "--onnx", out, "--model", bundle_dir)
+    run = onmodel("export", "-o", out, "--model", bundle_dir)
     assert run.returncode == 0, run.stderr
     assert f"wrote {out}" in run.stdout
     x = read_take(bundled_takes()[0]).weights[:100]
     corrected, distance = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
         None, {"weights": x})
     np.testing.assert_allclose(corrected, Manifold.load(bundle_dir).project(x), atol=1e-5)
-
-
-def test_parse_pins_accepts_arkit_and_live_link_names():
-    assert parse_pins(["jawOpen=0.3", "BrowInnerUp = 1", "mouthClose=0"]) == \
-        {"jawOpen": 0.3, "browInnerUp": 1.0, "mouthClose": 0.0}
-    assert parse_pins([]) == {}
