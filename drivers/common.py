@@ -16,7 +16,7 @@ from onmodel.schema import ARKIT_NAMES, INDEX
 
 #: The pip package behind each optional module a built-in driver imports (all in the ``drivers`` extra).
 PACKAGES = {"hid": "hidapi", "usb": "pyusb", "usb.core": "pyusb", "evdev": "evdev", "mido": "mido",
-            "rtmidi": "python-rtmidi", "cv2": "opencv-contrib-python-headless"}
+            "rtmidi": "python-rtmidi", "cv2": "opencv-contrib-python-headless", "ai_edge_litert": "ai-edge-litert"}
 INSTALL = "pip install 'onmodel[drivers]'"
 
 
