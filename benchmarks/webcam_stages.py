@@ -196,7 +196,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200, help="frames of video, half photo, half rig "
                         "(default: %(default)s)")
-    parser.add_argument("--rounds", type=int, default=4, help="turns each for ours and the peer (default: %(default)s)")
+    parser.add_argument("--rounds", type=int, default=4, help="turns each for ours and the peer (default: %(default)s; 1 without the peer)")
     parser.add_argument("--mediapipe", default=os.environ.get("ONMODEL_MEDIAPIPE_PYTHON"), metavar="PYTHON",
                         help="a Python interpreter that can import mediapipe (default: $ONMODEL_MEDIAPIPE_PYTHON)")
     args = parser.parse_args()
@@ -213,7 +213,8 @@ def main() -> None:
         video = Path(tmp) / "faces.avi"
         write_video(video, frames)
         baseline = bare_capture(video)
-        for _ in range(args.rounds):
+        rounds = args.rounds if args.mediapipe else 1  # turns only matter against the peer
+        for _ in range(rounds):
             driver, received = run_pipeline(video, f"ipc://{tmp}/input.sock")
             rows += driver.rows[1:-1]  # the first frame detects; the last has no publish time
             per_round.append((statistics.median(r["estimate"] for r in driver.rows[1:-1]) * 1e3,
@@ -222,7 +223,7 @@ def main() -> None:
                 peers.append(run_peer(args.mediapipe, video, core))
         detect_once = detector_cost(video)
     print(f"webcam stages at {SIZE[0]}x{SIZE[1]}, one core, {len(frames)} frames ({len(frames) - len(rig)} photo, "
-          f"{len(rig)} ICT rig) x {args.rounds} rounds; last round: {driver.tracker.times.detections} detector runs, "
+          f"{len(rig)} ICT rig) x {rounds} rounds; last round: {driver.tracker.times.detections} detector runs, "
           f"{received} frames received by the SUB")
     print(f"{'stage':<12} {'median ms':>10} {'mean ms':>9}")
     for stage in STAGES:
