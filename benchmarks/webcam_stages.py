@@ -196,7 +196,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200, help="frames of video, half photo, half rig "
                         "(default: %(default)s)")
-    parser.add_argument("--rounds", type=int, default=4, help="turns each for ours and the peer (default: %(default)s; 1 without the peer)")
+    parser.add_argument("--rounds", type=int, default=4,
+                        help="turns each for ours and the peer (default: %(default)s; 1 without the peer)")
     parser.add_argument("--mediapipe", default=os.environ.get("ONMODEL_MEDIAPIPE_PYTHON"), metavar="PYTHON",
                         help="a Python interpreter that can import mediapipe (default: $ONMODEL_MEDIAPIPE_PYTHON)")
     args = parser.parse_args()
