@@ -29,16 +29,22 @@ import numpy as np
 from onmodel import rpc
 from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
 from onmodel.errors import RequestError
+from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
 from onmodel.projector.distances import ManifoldLike, distances
 from onmodel.refine.embedding import EmbedConfig, Embedding, embed
 from onmodel.refine.previews import previews
 from onmodel.refine.sampling import MIN_SIZE, Kind
 from onmodel.refine.thumbnails import THUMB_SIZE, Thumbnailer, png_base64
-from onmodel.schema import ARKIT_NAMES, check_face
+from onmodel.schema import ARKIT_NAMES, check_face, has_booleans
 
 log = logging.getLogger(__name__)
 
 PROTOCOL = "onmodel-refine"
+#: Memory (over the service's size once answering) ZeroMQ may hold for a peer's unfinished multipart request before
+#: the socket is closed and bound again (``socket_resets`` in stats): no socket option bounds a message's parts.
+MAX_BUFFERED_BYTES = 256 << 20
+#: The socket's limit on one message part (ZMQ_MAXMSGSIZE).
+MAX_PART_BYTES = 64 << 20
 #: Live embeddings kept by default.
 MAX_EMBEDDINGS = 16
 #: Bounds on the request options, so one request cannot stall the service for long.
@@ -46,6 +52,9 @@ MAX_SIZE = 240
 GRID_RANGE = (8, 128)
 MAX_POINTS = 16384
 THUMB_RANGE = (16, 512)
+#: Latent coordinates beyond this are refused: a GPLVM map spans a few units, and much larger values overflow the
+#: rounding of a reply (1e308 * 1e6 is inf) long before they mean anything.
+MAX_LATENT = 1e6
 
 #: Error codes of the protocol: the core's, and the service's own.
 ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists")
@@ -80,22 +89,30 @@ def _face(req: dict[str, Any], key: str) -> np.ndarray:
         raise RequestError("bad_face", str(err), key) from None
 
 
-def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
+def _latent(value: Any, key: str, what: str) -> np.ndarray:
+    """``value`` as float64 latent coordinates, each finite and within ±MAX_LATENT; bad_argument otherwise."""
+    if has_booleans(value):
+        raise RequestError("bad_argument", f"{key!r} must be {what} of numbers, not booleans", key)
     try:
-        p = np.asarray(req[key], dtype=np.float64)
+        p = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
-        raise RequestError("bad_argument", f"{key!r} must be a latent point [u, v]", key) from None
-    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise RequestError("bad_argument", f"{key!r} must be {what}", key) from None
+    if not np.all(np.isfinite(p)) or np.any(np.abs(p) > MAX_LATENT):
+        raise RequestError("bad_argument", f"{key!r}: latent coordinates must be finite and within "
+                                           f"±{MAX_LATENT:g}", key)
+    return p
+
+
+def _point(req: dict[str, Any], key: str = "point") -> np.ndarray:
+    p = _latent(req.get(key), key, "a latent point [u, v]")
+    if p.shape != (2,):
         raise RequestError("bad_argument", f"{key!r} must be two finite numbers [u, v]", key)
     return p
 
 
 def _points(req: dict[str, Any]) -> np.ndarray:
-    try:
-        p = np.asarray(req["points"], dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise RequestError("bad_argument", "'points' must be a list of [u, v]", "points") from None
-    if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS or not np.all(np.isfinite(p)):
+    p = _latent(req.get("points"), "points", "a list of [u, v]")
+    if p.ndim != 2 or p.shape[1] != 2 or not 1 <= len(p) <= MAX_POINTS:
         raise RequestError("bad_argument", f"'points' must be 1 to {MAX_POINTS} finite [u, v] pairs", "points")
     return p
 
@@ -106,6 +123,13 @@ def _int(req: dict[str, Any], key: str, default: int, lo: int, hi: int) -> int:
         v = int(v)
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise RequestError("bad_argument", f"{key!r} must be an integer in [{lo}, {hi}]", key)
+    return v
+
+
+def _flag(req: dict[str, Any], key: str, default: bool) -> bool:
+    v = req.get(key, default)
+    if not isinstance(v, bool):  # 0, "no" or [] are not false here: say so rather than guess
+        raise RequestError("bad_argument", f"{key!r} must be true or false", key)
     return v
 
 
@@ -148,6 +172,8 @@ class RefineService:
         self.thumbnailer = thumbnailer or Thumbnailer()
         self._sessions: OrderedDict[str, Session] = OrderedDict()
         self._ids = itertools.count(1)
+        #: Times the socket was reset because a peer's unfinished message held too much memory.
+        self.socket_resets = 0
         self._ops: dict[str, rpc.Handler] = {
             "ping": self.op_ping, "stats": self.op_stats,
             "embed": self.op_embed, "reembed": self.op_reembed, "close": self.op_close,
@@ -237,16 +263,16 @@ class RefineService:
         face = _face(req, "face")
         config = self._config(req, self.defaults)
         s = self._new_session(face, config, original=face, parent=None,
-                              use_bookmarks=bool(req.get("bookmarks", True)))
-        return self._describe(s, bool(req.get("map", True)))
+                              use_bookmarks=_flag(req, "bookmarks", True))
+        return self._describe(s, _flag(req, "map", True))
 
     def op_reembed(self, req: dict[str, Any]) -> dict[str, Any]:
         parent = self._session(req)
         point = _point(req) if "point" in req else parent.current_point
         x0 = parent.embedding.decode(point)
         s = self._new_session(x0, self._config(req, parent.config), original=parent.original, parent=parent.id,
-                              use_bookmarks=bool(req.get("bookmarks", True)))
-        return self._describe(s, bool(req.get("map", True)))
+                              use_bookmarks=_flag(req, "bookmarks", True))
+        return self._describe(s, _flag(req, "map", True))
 
     def op_close(self, req: dict[str, Any]) -> dict[str, Any]:
         s = self._session(req)
@@ -276,7 +302,7 @@ class RefineService:
                   "distance": p.distance, "changes": [{"name": c.name, "delta": round(c.delta, 6)}
                                                       for c in p.changes], "label": p.label()} for p in found]
         out: dict[str, Any] = {"embedding": s.id, "point": _floats(point), "previews": items}
-        if req.get("thumbnails", False):
+        if _flag(req, "thumbnails", False):
             size = _int(req, "thumb_size", THUMB_SIZE, *THUMB_RANGE)
             if size != self.thumbnailer.size:
                 self.thumbnailer.close()
@@ -334,7 +360,8 @@ class RefineService:
 
     def op_stats(self, req: dict[str, Any]) -> dict[str, Any]:
         return {"requests": dict(self.requests), "errors": dict(self.errors),
-                "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings}
+                "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings,
+                "socket_resets": self.socket_resets}
 
 
 def default_endpoint() -> str:
@@ -354,18 +381,34 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
 
     stop = stop or threading.Event()
     ctx = zmq.Context()
+
+    def bind(sock: zmq.Socket, where: str) -> zmq.Socket:
+        sock.setsockopt(zmq.LINGER, 0)
+        # far past the request limit, so a request up to 64 MiB still gets its too_large reply; the peer of a larger
+        # part is dropped by ZeroMQ (unanswered), and the memory guard bounds what many parts can hold
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_PART_BYTES)
+        sock.bind(where)
+        return sock
+
     sock = ctx.socket(zmq.REP)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.MAXMSGSIZE, 16 * rpc.MAX_REQUEST_BYTES)  # far past the limit: drop the peer, not the service
     try:
-        sock.bind(endpoint)
+        bind(sock, endpoint)
         bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         log.info("refinement service on %s (model %s)", bound, service.manifold.version)
         if ready is not None:
             ready(bound)
+        guard = MemoryGuard(MAX_BUFFERED_BYTES)
         while not stop.is_set():
-            if not sock.poll(poll_ms):
+            if guard.exceeded():  # a peer's unfinished multipart request: close the socket, which frees it
+                sock.close(linger=0)
+                time.sleep(0.05)
+                release_freed_memory()
+                sock = bind(ctx.socket(zmq.REP), bound)
+                service.socket_resets += 1
+                guard.rebase()
+            if not sock.poll(min(poll_ms, 50)):
                 continue
+            before = rss_bytes()
             parts = sock.recv_multipart()
             t0 = time.perf_counter()
             if len(parts) != 1:
@@ -373,6 +416,7 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
             else:
                 reply = service.handle_bytes(parts[0])
             sock.send(reply)
+            guard.absorb(rss_bytes() - before)  # what answering cost is the service's own memory, not a peer's
             log.debug("request answered in %.1f ms", 1e3 * (time.perf_counter() - t0))
     finally:
         sock.close()

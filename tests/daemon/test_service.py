@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,12 +19,17 @@ from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
+from onmodel.daemon.config import DaemonConfig, EndpointsConfig
+from onmodel.daemon.service import DaemonService
+from onmodel.errors import ConfigError, RequestTimeout
+from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.projector.manifold import Manifold
-from onmodel.schema import ARKIT_NAMES, INDEX, mask_of
+from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS, INDEX, mask_of
 from onmodel.subscriber import FrameSubscriber
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
 from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
+from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 TAKE = sorted((Path(__file__).resolve().parents[2] / "onmodel" / "data" / "corpus" / "livelinkface-rom")
               .glob("*.csv"))[0]
@@ -435,9 +441,9 @@ def test_daemon_never_imports_torch() -> None:
 def test_up_runs_bounded_on_the_bundled_model_with_the_replay_driver() -> None:
     runtime = short_dir()
     env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    # --no-tcp: the private runtime dir's ipc paths only, never the fixed default ports a user's daemon may hold
+    # the defaults: the private runtime dir's ipc paths only, never the fixed ports a user's daemon may hold
     result = subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--duration", "4", "--driver", "replay",
-                             "--no-osc", "--no-tcp"], env=env, capture_output=True, text=True, timeout=120)
+                             "--no-osc"], env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     lines = result.stdout.strip().splitlines()
     assert lines[0].startswith("onmodel up: daemon ready")
@@ -460,3 +466,170 @@ def test_unknown_source_flood_is_capped(bundle: Path) -> None:
         assert stats["drops"]["source_cap"] == 496
         assert "source_cap" in d.log_text() and d.log_text().count("dropped input (source_cap)") < 20  # rate-limited
         pub.close()
+
+
+def test_an_out_of_range_hwm_is_a_clear_error_and_the_daemon_exits(bundle: Path, tmp_path: Path) -> None:
+    """It used to print a traceback and then never exit: the socket whose setsockopt failed kept the context alive."""
+    config = tmp_path / "hwm.toml"
+    config.write_text("[endpoints]\ninput_hwm = 3000000000\n")
+    d = Daemon(bundle, "--config", str(config))
+    out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
+    assert out.returncode == 2 and "endpoints.input_hwm must be an integer in [1, 2147483647]" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_a_refused_socket_option_closes_the_socket(bundle: Path) -> None:
+    """Past the config's checks (a service built in code), libzmq's own refusal must still let close() finish."""
+    config = DaemonConfig(osc=[], endpoints=EndpointsConfig(input=[f"ipc://{short_dir()}/in"],
+                                                            output=[f"ipc://{short_dir()}/out"],
+                                                            control=[f"ipc://{short_dir()}/ctl"]))
+    service = DaemonService(config, Manifold.load(bundle))
+    service.config.endpoints.input_hwm = 3_000_000_000
+    closed = threading.Event()
+
+    def attempt() -> None:
+        with pytest.raises(ConfigError, match="socket option refused"):
+            service.open()
+        closed.set()
+
+    thread = threading.Thread(target=attempt, daemon=True)
+    thread.start()
+    thread.join(20)
+    assert closed.is_set(), "open() did not return: a socket was left open and the context never terminated"
+
+
+def _with_schema(frame: bytes, schema: int) -> bytes:
+    return frame[:6] + schema.to_bytes(2, "little") + frame[8:]
+
+
+def _with_nan(frame: bytes) -> bytes:
+    return frame[:-4] + np.float32(np.nan).tobytes()
+
+
+def test_every_bad_frame_is_counted_as_what_it_is(bundle: Path) -> None:
+    """Decoded before deduplicated: 100 bad-schema frames of one source used to count as 2 bad_schema + 98
+    superseded, and a valid frame followed by a NaN frame of the same source was thrown away with it."""
+    with Daemon(bundle) as d:
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        for i in range(100):
+            pub.send(_with_schema(RawFrame("drv", i, np.full(52, 0.2, np.float32)).to_bytes(), 7))
+        for i in range(50):
+            good = RawFrame("drv", 100 + i, np.full(52, 0.3, np.float32)).to_bytes()
+            pub.send(good)
+            pub.send(_with_nan(RawFrame("drv", 100 + i, np.full(52, 0.3, np.float32)).to_bytes()))
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] >= 200 and s)
+        pub.close()
+    drops = stats["drops"]
+    assert drops.get("bad_schema") == 100 and drops.get("non_finite") == 50, drops
+    src = stats["sources"]["drv"]
+    assert src["frames_in"] == 50  # every valid frame reached the merger, used or superseded by a later valid one
+    assert drops.get("superseded", 0) == src["superseded"]
+
+
+def test_a_known_source_is_never_displaced_by_unknown_ones(bundle: Path) -> None:
+    """Invalid frames over 1,000 ids, and valid ones from 1,000 new ids, used to take the tick's source slots first:
+    an already-known source fell from 57 to 21 frames/s accepted."""
+    with Daemon(bundle, "--max-sources", "8", "--stale-policy", "hold") as d:
+        legit = Publisher(d.input, "legit", "--rate", "200", env=d.env)
+        wait_for(lambda: "legit" in d.ctl("stats")["sources"])
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.setsockopt(zmq.SNDHWM, 100_000)
+        pub.connect(d.input)
+        time.sleep(0.4)
+        frames = [RawFrame(f"intruder-{i}", 0, np.full(52, 0.1, np.float32)).to_bytes() for i in range(1000)]
+        flood = [_with_schema(f, 9) for f in frames] + frames
+        end = time.monotonic() + 2.0
+        sent = 0
+        while time.monotonic() < end:
+            for f in flood[sent % 2000: sent % 2000 + 200]:
+                pub.send(f)
+            sent += 200
+        time.sleep(0.3)  # the last of the flood drained, legit's frames after it arrived
+        stats = d.ctl("stats")
+        legit.stop()
+        pub.close()
+    assert stats["drops"].get("bad_schema", 0) > 1000 and stats["drops"].get("source_cap", 0) > 100, stats["drops"]
+    legit_stats = stats["sources"]["legit"]
+    # none of the known source's frames was dropped for a slot (a seq gap): any it lost, it lost in transport
+    assert legit_stats["lost"] <= 0.02 * legit_stats["frames_in"], legit_stats
+    assert len(stats["sources"]) <= 8
+
+
+def test_a_model_with_more_regions_than_the_wire_carries_is_a_clear_error(tmp_path: Path) -> None:
+    """A five-region bundle given to ``onmodel daemon --model`` used to end in a ValueError traceback."""
+    rng = np.random.default_rng(0)
+    names = [n for n in ARKIT_NAMES if n not in DEFAULT_REGIONS["gaze"]]
+    specs, weights = [], {}
+    for k, channels in enumerate(np.array_split(np.array(names), 5)):
+        spec = RegionSpec(name=f"r{k}", channels=tuple(channels.tolist()), hidden=(4, 2, 4))
+        sizes = (len(channels), 4, 2, 4, len(channels))
+        specs.append(spec)
+        weights[spec.name] = [(rng.normal(0, 0.5, (a, b)), np.zeros(b))
+                              for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    model = save_bundle(tmp_path / "five", specs, weights, passthrough=DEFAULT_REGIONS["gaze"], corpus=[],
+                        training={}, metrics={})
+    d = Daemon(model)
+    out = subprocess.run(d.cmd, capture_output=True, text=True, timeout=60, env=d.env)
+    assert out.returncode == 2 and "has 5 regions; the wire carries at most 4" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_reload_of_a_fifo_or_dev_zero_fails_fast_and_the_old_model_keeps_serving(bundle: Path, tmp_path: Path) -> None:
+    """A manifest.json that is a FIFO, or weights linked to /dev/zero, used to block the control channel for ever."""
+    fifo_dir, zero_dir = tmp_path / "fifo", tmp_path / "zero"
+    fifo_dir.mkdir()
+    os.mkfifo(fifo_dir / "manifest.json")
+    shutil.copytree(bundle, zero_dir)
+    (zero_dir / "weights.npz").unlink()
+    (zero_dir / "weights.npz").symlink_to("/dev/zero")
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        before = d.ctl("ping")["model"]
+        pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
+        try:
+            for bad in (fifo_dir, zero_dir):
+                t0 = time.monotonic()
+                reply = d.ctl("reload", model=str(bad))
+                err = reply["error"]
+                assert not reply["ok"] and "not a regular file" in err["message"] and before in err["message"]
+                assert time.monotonic() - t0 < 5.0
+            assert d.ctl("ping")["model"] == before
+            assert len(_frames(sub, 5)) == 5  # still serving
+        finally:
+            pub.stop()
+
+
+def _stats_if_reachable(d: Daemon) -> dict | None:
+    """Stats, or None when the request was lost (a control connection reset by the daemon is one such loss)."""
+    try:
+        return d.client.request("stats", timeout_s=1.0)
+    except RequestTimeout:
+        return None
+
+
+@pytest.mark.parametrize(("role", "socket_type"), [("input", "PUB"), ("control", "REQ")])
+def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role: str, socket_type: str) -> None:
+    """Raw ZMTP: parts each under the 64 KiB limit, the last one never sent. libzmq holds them all before the daemon
+    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back."""
+    with Daemon(bundle) as d:
+        assert d.proc is not None
+        start = rss_bytes(d.proc.pid)
+        peak, sent = start, 0
+        part = frame(b"x" * 60_000, FLAG_MORE) * 16
+        with RawPeer(d.input if role == "input" else d.control, socket_type) as peer:
+            while sent < 600 << 20 and peer.send(part):
+                sent += len(part)
+                peak = max(peak, rss_bytes(d.proc.pid))
+        wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1)  # counted, and answering
+        time.sleep(0.5)
+        after = rss_bytes(d.proc.pid)
+        # the budget (64 MiB) plus what one check interval lets through
+        assert peak - start < 200 << 20, f"grew {(peak - start) >> 20} MiB while {sent >> 20} MiB were sent"
+        assert after - start < 80 << 20, f"{(after - start) >> 20} MiB not given back"
+        with FrameSubscriber(d.output) as sub:  # and it serves again: drivers and subscribers reconnected
+            pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
+            try:
+                assert len(_frames(sub, 3)) == 3
+            finally:
+                pub.stop()
