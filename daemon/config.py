@@ -38,6 +38,12 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     [[osc]]
     host = "127.0.0.1"
     port = 39539
+    names = "arkit"                    # VMC blendshape names: arkit | perfectsync | a mapping file
+
+    [[livelink]]                       # Unreal Live Link, as the Live Link Face app sends it
+    host = "127.0.0.1"
+    port = 11111
+    subject = "onmodel"
 
     [record]
     corrected = "take.csv"
@@ -50,6 +56,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from onmodel.daemon.vmc import blendshape_names
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.files import read_toml
 from onmodel.net import is_loopback_host
@@ -160,12 +167,33 @@ RESERVED_PRESET_NAMES = ("next", "prev")
 
 @dataclass
 class OscTarget:
-    """One UDP destination. ``vmc``: the VMC blendshape bundle; ``face``: the compact ``/onmodel/face`` message."""
+    """One UDP destination. ``vmc``: the VMC bundle; ``face``: the compact ``/onmodel/face`` message.
+
+    ``names``: how the VMC bundle names the blendshapes: ``arkit`` (camelCase, ``eyeBlinkLeft``), ``perfectsync``
+    (PascalCase, ``EyeBlinkLeft``, as VMagicMirror and VRM perfect-sync avatars name them) or the path of a mapping
+    file (:mod:`onmodel.daemon.vmc`).
+    """
 
     host: str = "127.0.0.1"
     port: int = 39539
     vmc: bool = True
     face: bool = True
+    names: str = "arkit"
+
+
+#: Unreal's Live Link Face listening port (the app's default).
+DEFAULT_LIVELINK_PORT = 11111
+#: Unreal reads the subject name into a 256-character buffer; names this long are plenty.
+LIVELINK_SUBJECT_BYTES = 128
+
+
+@dataclass
+class LiveLinkTarget:
+    """One Unreal Live Link destination: the Live Link Face app's UDP packets, under ``subject``."""
+
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_LIVELINK_PORT
+    subject: str = "onmodel"
 
 
 @dataclass
@@ -184,6 +212,7 @@ class DaemonConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     osc: list[OscTarget] = field(default_factory=lambda: [OscTarget()])
+    livelink: list[LiveLinkTarget] = field(default_factory=list)
     presets: list[PresetConfig] = field(default_factory=default_presets)
     record: RecordConfig = field(default_factory=RecordConfig)
     #: Name of the merged output stream (the ``source`` of every corrected frame).
@@ -210,16 +239,20 @@ class DaemonConfig:
         for source, priority in m.priorities.items():
             _check_int(f"merge.priorities.{source}", priority, -(2**31), 2**31 - 1)
         for i, t in enumerate(self.osc):
-            if not isinstance(t.host, str) or not t.host:
-                raise ConfigError(f"osc[{i}].host must be a host name or address, got {t.host!r}")
-            _check_int(f"osc[{i}].port ({t.host})", t.port, 1, 65535)
-            if not self.endpoints.allow_remote and not is_loopback_host(t.host):
-                raise SecurityError(f"refusing OSC target {t.host}:{t.port}: not a loopback address. OSC is plaintext "
-                                    "UDP: every face would cross the network readable by anyone on it. Send to "
-                                    "127.0.0.1, or pass --allow-remote (endpoints.allow_remote = true) to mean it.")
+            _check_udp_target(f"osc[{i}]", "OSC", t.host, t.port, self.endpoints.allow_remote)
             for flag in ("vmc", "face"):
                 if not isinstance(getattr(t, flag), bool):
                     raise ConfigError(f"osc[{i}].{flag} must be true or false")
+            if t.vmc and not isinstance(t.names, str):
+                raise ConfigError(f"osc[{i}].names must be arkit, perfectsync or a mapping file's path")
+            if t.vmc:
+                blendshape_names(t.names)  # ConfigError naming the file and line of a bad mapping
+        for i, ll in enumerate(self.livelink):
+            _check_udp_target(f"livelink[{i}]", "Live Link", ll.host, ll.port, self.endpoints.allow_remote)
+            data = ll.subject.encode("utf-8") if isinstance(ll.subject, str) else b""
+            if not 0 < len(data) <= LIVELINK_SUBJECT_BYTES or b"\x00" in data:
+                raise ConfigError(f"livelink[{i}].subject must be 1..{LIVELINK_SUBJECT_BYTES} UTF-8 bytes without "
+                                  f"NUL, got {ll.subject!r}")
         for name in ("input_hwm", "output_hwm"):
             _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
         _check_int("endpoints.max_buffered_mib", self.endpoints.max_buffered_mib, 8, 1 << 20)
@@ -235,6 +268,17 @@ def _number(value: object) -> bool:
 
 def _positive(value: object) -> bool:
     return _number(value) and value > 0  # type: ignore[operator]
+
+
+def _check_udp_target(where: str, kind: str, host: object, port: object, allow_remote: bool) -> None:
+    """An output target's host and port; a non-loopback one only with ``allow_remote`` (SecurityError)."""
+    if not isinstance(host, str) or not host:
+        raise ConfigError(f"{where}.host must be a host name or address, got {host!r}")
+    _check_int(f"{where}.port ({host})", port, 1, 65535)
+    if not allow_remote and not is_loopback_host(host):
+        raise SecurityError(f"refusing {kind} target {host}:{port}: not a loopback address. {kind} is plaintext "
+                            "UDP: every face would cross the network readable by anyone on it. Send to "
+                            "127.0.0.1, or pass --allow-remote (endpoints.allow_remote = true) to mean it.")
 
 
 def _check_int(where: str, value: object, lo: int, hi: int) -> None:
@@ -322,10 +366,11 @@ def _merge(obj: Any, data: dict[str, Any], prefix: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{where} must be a table")
             changes[key] = _merge(current, value, f"{where}.")
-        elif key == "osc":
+        elif key in ("osc", "livelink"):
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-                raise ConfigError("osc must be an array of tables ([[osc]])")
-            changes[key] = [_merge(OscTarget(), v, f"osc[{i}].") for i, v in enumerate(value)]
+                raise ConfigError(f"{key} must be an array of tables ([[{key}]])")
+            target = OscTarget if key == "osc" else LiveLinkTarget
+            changes[key] = [_merge(target(), v, f"{key}[{i}].") for i, v in enumerate(value)]
         elif key == "presets":
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
                 raise ConfigError("presets must be an array of tables ([[presets]] with name = ..., mode = ...)")

@@ -30,14 +30,16 @@ from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
+from onmodel.daemon.livelink import LiveLinkSender
 from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
+from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import RAW_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
+from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +117,8 @@ class DaemonService:
         self.counters = DaemonStats()
         self.received = RateMeter()
         self.osc = OscSender(config.osc, len(manifold.regions))
+        self.livelink = LiveLinkSender(config.livelink)
+        self._pose_smoothing = SmoothedPose()
         self.recorders = {kind: TakeRecorder(path) for kind, path in
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
         self.stop = threading.Event()
@@ -217,6 +221,7 @@ class DaemonService:
                     Path(ep[len("ipc://"):]).unlink(missing_ok=True)
         self.bound.clear()
         self.osc.close()
+        self.livelink.close()
         for rec in self.recorders.values():
             rec.close()
 
@@ -284,7 +289,7 @@ class DaemonService:
                 while sock.getsockopt(zmq.RCVMORE):
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
-            elif len(msg) == RAW_BYTES:
+            elif len(msg) in (RAW_BYTES, RAW_POSE_BYTES):
                 batch.append(msg)
             else:
                 self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
@@ -296,16 +301,18 @@ class DaemonService:
         for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
             if count > 1:
                 self.counters.drops["superseded"] += count - 1
-            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count):
+            if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
+                                      pose=frame.pose):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
                                          "(merge.max_sources)", now)
                 continue
             captured = self._believable(frame.t_capture_ns, now)
             t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
-                self.recorders["raw"].write(frame.weights, captured)
+                self.recorders["raw"].write(frame.weights, captured, frame.pose)
         if t_capture:
-            self._emit(now, now, t_capture)
+            # received by the end of the drain: a frame captured while the tick drained is still "in" before t_in
+            self._emit(now, max(now, t_capture, time.time_ns()), t_capture)
 
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
@@ -316,7 +323,7 @@ class DaemonService:
         """
         if not batch:
             return {}
-        frames, ok = raw_batch_checks(b"".join(batch))
+        ok, sources = self._batch_checks(batch)
         seen: dict[str, tuple[int, int]] = {}  # source -> (index of its newest valid frame, valid frames)
         new_sources = 0
         for i, msg in enumerate(batch):
@@ -324,7 +331,7 @@ class DaemonService:
                 self._decode(msg, now)  # decoding names the reason, and counts it
                 continue
             try:
-                source = decode_source(bytes(frames["source"][i]))
+                source = decode_source(sources[i])
             except ProtocolError as err:
                 self._drop(err.reason, str(err), now)
                 continue
@@ -341,6 +348,21 @@ class DaemonService:
             if frame is not None:  # always: it passed the same checks above
                 newest[source] = (frame, count)
         return newest
+
+    @staticmethod
+    def _batch_checks(batch: list[bytes]) -> tuple[np.ndarray, list[bytes]]:
+        """(n,) bool of :func:`raw_batch_checks` for messages of either raw size (with or without a pose block),
+        checked a size at a time, and each message's padded source id; both in arrival order."""
+        ok = np.zeros(len(batch), bool)
+        sources = [b""] * len(batch)
+        for size, pose in ((RAW_BYTES, False), (RAW_POSE_BYTES, True)):
+            at = [i for i, msg in enumerate(batch) if len(msg) == size]
+            if at:
+                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose)
+                ok[at] = good
+                for i, source in zip(at, frames["source"].tolist(), strict=True):
+                    sources[i] = source
+        return ok, sources
 
     def _decode(self, msg: bytes, now: int) -> RawFrame | None:
         try:
@@ -370,15 +392,20 @@ class DaemonService:
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
         x, mask = self.merger.merged(now)
         c = self.filter(x, now / 1e9)
+        pose = self._pose_smoothing(self.merger.merged_pose(now), self.filter.smoothing, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
         data = encode_corrected(self.config.stream, self._seq, c.raw, c.corrected, c.distance_raw,
-                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out)
+                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose)
         self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
-        if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected):
+        if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected, pose, t_capture):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)
+        self.livelink.send(c.corrected, pose, t_capture)
         if "corrected" in self.recorders:
-            self.recorders["corrected"].write(c.corrected, t_capture)
+            self.recorders["corrected"].write(c.corrected, t_capture, pose)
+        natural_raw = self.filter.natural(c.distance_raw)
+        if natural_raw is not None:
+            self.counters.natural.add(natural_raw, bool(self.filter.natural(c.distance_corrected)))
         self.counters.frames_out.add(1, t_out)
         self.counters.processing.add(t_out - t_in)
         self.counters.end_to_end.add(t_out - t_capture)
@@ -417,6 +444,7 @@ class DaemonService:
                 loaded = err
         if isinstance(loaded, Manifold):
             self.osc.set_regions(len(loaded.regions))
+            self.counters.natural.clear()
             log.info("model reloaded: %s -> %s", old, loaded.version)
             reply: dict[str, Any] | ControlError = {"model": loaded.version, "previous": old}
         else:
@@ -433,9 +461,11 @@ class DaemonService:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
-                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version}
+                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
+                "udp_targets": self.osc.report() + self.livelink.report()}
 
     def info(self) -> dict[str, Any]:
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
                 "record": {k: str(r.path) for k, r in self.recorders.items()}}

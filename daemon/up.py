@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from onmodel.daemon.cli import add_engine_flags, engine_flag_args
 from onmodel.daemon.client import ControlClient
 from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFAULT_OUTPUT_PORT
 from onmodel.daemon.endpoints import default_endpoints
@@ -64,6 +65,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--take", metavar="FILE.csv", help="take to replay (default: the first bundled take)")
     p.add_argument("--osc", action="append", metavar="HOST:PORT", help="OSC/VMC target (default 127.0.0.1:39539)")
     p.add_argument("--no-osc", action="store_true", help="no OSC output")
+    add_engine_flags(p.add_argument_group("engine protocols (passed to the daemon)"), allow_remote=True)
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--start-timeout", type=float, default=20.0, metavar="S", help="how long the daemon may take to "
                    "come up (default: %(default)s)")
@@ -220,7 +222,7 @@ def daemon_argv(args: argparse.Namespace, plan: dict[str, list[str]]) -> list[st
         argv += ["--osc", target]
     if args.no_osc:
         argv.append("--no-osc")
-    return argv
+    return argv + engine_flag_args(args)
 
 
 def _control_endpoint(plan: dict[str, list[str]]) -> str:
@@ -256,7 +258,8 @@ def _up(args: argparse.Namespace) -> int:
             driver_args += ["--input", reach["input"], "--control", control]
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "
                   f"VMC to {', '.join(args.osc or ['127.0.0.1:39539']) if not args.no_osc else 'off'}; "
-                  "Ctrl-C stops", flush=True)
+                  f"{'Live Link to ' + ', '.join(args.livelink) + '; ' if args.livelink else ''}Ctrl-C stops",
+                  flush=True)
             driver = _spawn(["drive", *driver_args])
             if args.driver == "auto" and driver_args[0] == "webcam" and not _frames_arrive(client, driver, stop):
                 print("onmodel up: no frames from the webcam; falling back to a take replay", flush=True)
@@ -322,15 +325,23 @@ def _status_loop(client: ControlClient, stop: threading.Event, daemon: subproces
                 total.add(frame, t)
             if now - last >= (STATUS_INTERVAL_S if tty else 1.0):
                 try:
-                    rate_in = float(client.request("stats", timeout_s=0.5)["rate_in_hz"])
+                    stats = client.request("stats", timeout_s=0.5)
+                    rate_in, natural = float(stats["rate_in_hz"]), natural_text(stats.get("natural"))
                 except RequestTimeout:
-                    rate_in = float("nan")
-                text = window.line(now - last, rate_in)
+                    rate_in, natural = float("nan"), ""
+                text = window.line(now - last, rate_in) + natural
                 print(f"\r{text}\x1b[K" if tty else text, end="" if tty else "\n", flush=True)
                 window, last = StatusWindow(), now
     if tty:
         print()
     return total
+
+
+def natural_text(share: dict[str, Any] | None) -> str:
+    """The share of recent frames within the model's natural band, raw -> corrected ("" for a model without one)."""
+    if not share:
+        return ""
+    return f"  natural {share['raw']:.0%} -> {share['corrected']:.0%}"
 
 
 def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]) -> str:
@@ -339,6 +350,8 @@ def _summary(total: StatusWindow, stats: dict[str, Any] | None, codes: list[int]
         parts.append(f"{stats['frames_in']} frames in, {stats['frames_out']} out in {stats['uptime_s']:.1f} s")
         drops = ", ".join(f"{k} {v}" for k, v in sorted(stats["drops"].items())) or "none"
         parts.append(f"drops: {drops}")
+        if stats.get("natural"):
+            parts.append(natural_text(stats["natural"]).strip() + f" of the last {stats['natural']['frames']} frames")
     if total.frames:
         seen = total.distances().replace("distance", "distance to the manifold")
         parts.append(f"{total.frames} frames seen, {seen}, {total.latency()}")

@@ -41,10 +41,10 @@ def quaternion_from_euler(yaw: float, pitch: float, roll: float) -> Quaternion:
 
 def euler_from_quaternion(q: Quaternion) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in radians of a unit quaternion, inverse of :func:`quaternion_from_euler`."""
-    m = rotation_matrix(q)
-    pitch = math.asin(max(-1.0, min(1.0, -m[1, 2])))
-    yaw = math.atan2(m[0, 2], m[2, 2])
-    roll = math.atan2(m[1, 0], m[1, 1])
+    x, y, z, w = q  # the matrix entries it needs, in scalars: a per-frame cost of the outputs, numpy is 5x slower
+    pitch = math.asin(max(-1.0, min(1.0, -2 * (y * z - x * w))))
+    yaw = math.atan2(2 * (x * z + y * w), 1 - 2 * (x * x + y * y))
+    roll = math.atan2(2 * (x * y + z * w), 1 - 2 * (x * x + z * z))
     return yaw, pitch, roll
 
 
@@ -125,6 +125,8 @@ def _unit(q: Quaternion, name: str) -> Quaternion:
     norm = math.sqrt(sum(v * v for v in values))
     if norm < 1e-6:
         raise ValueError(f"{name} must be a rotation, got the zero quaternion")
+    if abs(norm - 1.0) < 1e-6:  # unit within float32 precision: keep it, so a decoded pose re-encodes to its bytes
+        norm = 1.0
     x, y, z, w = (v / norm for v in values)
     return (x, y, z, w)
 

@@ -4,9 +4,10 @@
   app's JawRight-before-JawLeft and MouthRight-before-MouthLeft order), then head/eye angles.
 * Plain CSV with ARKit camelCase headers, optionally with a time column (``time``, ``timecode``, ``timestamp``...).
 
-Columns are mapped by name, never by position. Columns we do not interpret (``BlendShapeCount``, the head/eye angles,
-anything else) are kept verbatim so a take written back keeps them. Weights are clipped to [0, 1]. Anything malformed
-raises :class:`~onmodel.errors.InputFormatError` naming the file, line and field.
+Columns are mapped by name, never by position. Columns other than the weights (``BlendShapeCount``, the head/eye
+angles, anything else) are kept verbatim so a take written back keeps them; the nine angles are also read as numbers
+(``Take.angles``). Weights are clipped to [0, 1]. Anything malformed raises :class:`~onmodel.errors.InputFormatError`
+naming the file, line and field.
 
 numpy only: drivers use this module too, and drivers never import the projector.
 """
@@ -27,7 +28,7 @@ import numpy as np
 
 from onmodel.errors import InputFormatError
 from onmodel.files import open_regular
-from onmodel.schema import ARKIT_NAMES, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
+from onmodel.schema import ARKIT_NAMES, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,9 @@ class Take:
     fps: float | None = None
     header: tuple[str, ...] | None = None
     source_values: np.ndarray | None = field(default=None, repr=False)
+    #: (n_frames, 9) float64 of a Live Link Face take's head and eye angle columns (radians, the app's order
+    #: ``LIVELINK_ANGLE_COLUMNS``), None when the file lacks them. The columns stay in ``extra_columns`` verbatim.
+    angles: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:
@@ -118,13 +122,18 @@ def read_take(path: str | Path) -> Take:
         log.info("%s: clipped %d of %d values to [0, 1]", path, n_clipped, values.size)
     np.clip(values, 0.0, 1.0, out=values)
 
+    angles = None
+    if fmt == "livelink" and all(c in columns for c in LIVELINK_ANGLE_COLUMNS):
+        angles = _parse_numbers([[row[columns[c]] for c in LIVELINK_ANGLE_COLUMNS] for _, row in data],
+                                LIVELINK_ANGLE_COLUMNS, data, path)
+
     time_col = _find_time_column(header, fmt)
     timecodes = [row[columns[time_col]] for _, row in data] if time_col is not None else None
     weight_cols = set(names)
     extra = {h: [row[i] for _, row in data] for i, h in enumerate(header) if h not in weight_cols and h != time_col}
     return Take(weights=values.astype(np.float32), format=fmt, path=path, timecodes=timecodes, extra_columns=extra,
                 fps=_fps(timecodes) if timecodes else None, header=header,
-                source_values=values)
+                source_values=values, angles=angles)
 
 
 def read_takes(paths: Iterable[str | Path]) -> list[Take]:
@@ -233,7 +242,7 @@ def _find_time_column(header: Sequence[str], fmt: TakeFormat) -> str | None:
 
 def _parse_numbers(cells: list[list[str]], names: tuple[str, ...], data: list[tuple[int, list[str]]],
                    path: Path) -> np.ndarray:
-    """(n_frames, 52) float64 from text; the first bad cell is reported by line and column name.
+    """(n_frames, len(names)) float64 from text; the first bad cell is reported by line and column name.
 
     Numbers are CSV numbers: Python's ``0_5`` (which float() reads as 5.0) is not one.
     """
