@@ -107,7 +107,6 @@ class WebcamDriver(Driver):
         self.hold = FaceLostHold(hold_s=hold_s, ease_s=ease_s)
         self.smooth = PoseFilter()
         self.fov_deg = fov_deg
-        self.pose: Pose | None = None  # the pose published with the last frame's values
         self.capture_s = 0.0  # the last frame's read + resize; the tracker's ``times`` hold the other stages
         self.pose_s = 0.0  # the last frame's pose estimate, calibration and smoothing
         self.rate_hz = fps if self.source.live else None  # a file's own rate is known once it is open
@@ -218,9 +217,8 @@ class WebcamDriver(Driver):
             frame, t_capture_ns = self._grab()
             face = self._estimate(frame)
             if face is not None:
-                self.pose = face.pose
                 values = dict(zip(WEBCAM_CHANNELS, face.weights[_CHANNEL_INDEX].tolist(), strict=True))
-                return DriverFrame(values=values, t_capture_ns=t_capture_ns)
+                return DriverFrame(values=values, t_capture_ns=t_capture_ns, pose=face.pose)
             if deadline.passed():
                 return None
 

@@ -102,8 +102,9 @@ def test_every_frame_carries_the_head_pose(video):
     with WebcamDriver(str(video), pace=False) as driver:
         poses = []
         for _ in range(6):
-            assert driver.read() is not None
-            poses.append(driver.pose)
+            frame = driver.read()
+            assert frame is not None
+            poses.append(frame.pose)
     for pose in poses:
         assert pose is not None
         yaw, pitch, roll = np.degrees(pose.head_euler())
@@ -119,7 +120,7 @@ def test_lost_face_holds_then_eases_to_neutral_then_ends(tmp_path):
         frames, turns = [], []
         for frame in driver:
             frames.append(frame)
-            turns.append(angle_between(driver.pose.head_rotation, IDENTITY))
+            turns.append(angle_between(frame.pose.head_rotation, IDENTITY))
     smiles = [f.values["mouthSmileLeft"] for f in frames]
     assert min(smiles[:4]) > 0.6
     held = smiles[4:]
@@ -141,8 +142,9 @@ def test_calibration_captures_neutral_then_rescales(tmp_path):
     # drift: the photo has moved on some 50 px since the middle of the calibration, and a flat picture moved
     # sideways looks to a pinhole camera like a head turned by the angle of its ray (about 5° here).
     assert max(f.values["mouthSmileLeft"] for f in frames) < 0.2
-    assert driver.pose is not None and angle_between(driver.pose.head_rotation, IDENTITY) < math.radians(8)
-    assert abs(driver.pose.head_position[1]) < 0.02
+    pose = frames[-1].pose
+    assert pose is not None and angle_between(pose.head_rotation, IDENTITY) < math.radians(8)
+    assert abs(pose.head_position[1]) < 0.02
     rest = NeutralCalibration.load(saved).rest
     assert rest[INDEX["mouthSmileLeft"]] > 0.6
     # A later run reads the saved file instead of calibrating again: its first frame (from a fresh detection,
@@ -195,6 +197,8 @@ def test_publishes_through_the_real_host_to_a_zmq_subscriber(video, subscriber):
     frame = received[-1]
     assert frame.mask == mask_of(WEBCAM_CHANNELS)
     assert frame.weights[INDEX["mouthSmileLeft"]] > 0.6 and frame.weights[INDEX["tongueOut"]] == 0
+    assert all(f.pose is not None for f in received)  # the head and eye pose travel with the weights
+    assert -1.5 < frame.pose.head_position[2] < -0.2
 
 
 def test_onmodel_drive_webcam_cli_in_its_own_process(video, subscriber):
