@@ -31,25 +31,58 @@ from tests.viewer.browser_helpers import STATIC_DIR, chromium, static_server, wa
 
 ROUNDS = 3
 
-# Draw for `seconds`, each frame with the next take frame's weights and read back (one pixel: the draw is finished
-# before the next starts; an animation-frame loop was seen starving for minutes in headless Chromium on a loaded
-# machine); with `strip`, the same meshes with their morph targets taken off (put back afterwards).
-FPS_SCRIPT = """([frames, seconds, strip]) => {
-  const face = window.face;
-  const saved = face.meshes.map((m) => [m.geometry, m.morphTargetInfluences, m.morphTargetDictionary]);
-  if (strip) {
-    for (const mesh of face.meshes) {
-      const g = mesh.geometry.clone();
-      g.morphAttributes = {};
-      mesh.geometry = g;
-      mesh.morphTargetInfluences = undefined;
-      mesh.morphTargetDictionary = undefined;
+# The faces measured, each a clone of the demo's face on a canvas of its own: name, createFace options, material
+# ("" keeps the viewer's look; "lambert"/"basic" are cheaper shadings), size factor, and whether it is driven by the
+# take (the static one is the no-morphing baseline: the same plain meshes, nothing moving).
+Variant = tuple[str, dict[str, object], str, float, bool]
+VARIANTS: list[Variant] = [
+    ("cpu", {}, "", 1, True),
+    ("gpu", {"morph": "gpu"}, "", 1, True),
+    ("static", {}, "", 1, False),
+]
+KNOBS: list[Variant] = [
+    ("antialias off", {"antialias": False}, "", 1, True),
+    ("preserveDrawingBuffer", {"preserveDrawingBuffer": True}, "", 1, True),
+    ("pixelRatio 2", {"pixelRatio": 2}, "", 1, True),
+    ("MeshLambert", {}, "lambert", 1, True),
+    ("MeshBasic (unlit)", {}, "basic", 1, True),
+    ("half size", {}, "", 0.5, True),
+    ("double size", {}, "", 2, True),
+    ("gpu, antialias off", {"morph": "gpu", "antialias": False}, "", 1, True),
+]
+
+SETUP_SCRIPT = """async ([variants, width, height]) => {
+  const THREE = await import("three");  // the page's import map resolves it to the vendored copy
+  const cheaper = {lambert: THREE.MeshLambertMaterial, basic: THREE.MeshBasicMaterial};
+  window.bench = {};
+  for (const [name, options, material, scale] of variants) {
+    const canvas = document.createElement("canvas");
+    const w = Math.round(width * scale), h = Math.round(height * scale);
+    Object.assign(canvas.style, {width: `${w}px`, height: `${h}px`});
+    document.getElementById("faces").append(canvas);
+    const face = window.face.clone(canvas, {...options, width: w, height: h});
+    if (material) {
+      const made = new Map();
+      for (const mesh of face.meshes) {
+        const m = mesh.material;
+        if (!made.has(m)) made.set(m, new cheaper[material]({color: m.color, vertexColors: true,
+          transparent: m.transparent, depthWrite: m.depthWrite, side: m.side}));
+        mesh.material = made.get(m);
+      }
     }
+    window.bench[name] = face;
   }
+}"""
+
+# Draw one face for `seconds`, each frame with the next take frame's weights (unless static) and read back (one
+# pixel: the draw is finished before the next starts; an animation-frame loop was seen starving for minutes in
+# headless Chromium on a loaded machine).
+FPS_SCRIPT = """([name, frames, seconds, animate]) => {
+  const face = window.bench[name];
   const gl = face.renderer.getContext();
   const pixel = new Uint8Array(4);
   const draw = (i) => {
-    if (!strip) face.setWeights(frames[i % frames.length]);
+    if (animate) face.setWeights(frames[i % frames.length]);
     face.render();
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
   };
@@ -57,12 +90,7 @@ FPS_SCRIPT = """([frames, seconds, strip]) => {
   let n = 0;
   const t0 = performance.now();
   while (performance.now() - t0 < seconds * 1000) draw(++n);
-  const fps = n / ((performance.now() - t0) / 1000);
-  face.meshes.forEach((m, i) => {
-    if (m.geometry !== saved[i][0]) m.geometry.dispose();
-    [m.geometry, m.morphTargetInfluences, m.morphTargetDictionary] = saved[i];
-  });
-  return fps;
+  return n / ((performance.now() - t0) / 1000);
 }"""
 
 
@@ -79,7 +107,7 @@ TIMING_SCRIPT = """() => {
 
 
 def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, height: int,
-                    image: Path | None) -> dict[str, float]:
+                    image: Path | None, knobs: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     weights = frames.tolist()
     with static_server(STATIC_DIR, extra={"/face.glb": glb}) as url, chromium() as browser:
@@ -97,14 +125,15 @@ def browser_figures(glb: Path, frames: np.ndarray, seconds: float, width: int, h
         page = browser.new_page(viewport={"width": 3 * width + 40, "height": height + 120})
         page.goto(url + "/face_demo.html")
         wait_for_face(page, 120_000)
-        page.evaluate(f"() => {{ const c = window.face.canvas; c.style.width = '{width}px'; "
-                      f"c.style.height = '{height}px'; window.face.resize({width}, {height}); }}")
-        # Alternate the two, the best pass of each: both meet the same load on this shared machine.
-        out["fps_morph"] = out["fps_static"] = 0.0
+        variants = VARIANTS + (KNOBS if knobs else [])
+        page.evaluate(SETUP_SCRIPT, [[v[:4] for v in variants], width, height])
+        # Alternate the faces, the best pass of each: all meet the same load on this shared machine.
+        fps = dict.fromkeys((v[0] for v in variants), 0.0)
         for _ in range(ROUNDS):
-            out["fps_morph"] = max(out["fps_morph"], page.evaluate(FPS_SCRIPT, [weights, seconds, False]))
-            out["fps_static"] = max(out["fps_static"], page.evaluate(FPS_SCRIPT, [weights, seconds, True]))
-            print(f"  fps pass: morph {out['fps_morph']:.1f}, static {out['fps_static']:.1f} (best so far)", flush=True)
+            for name, _options, _material, _scale, animate in variants:
+                fps[name] = max(fps[name], page.evaluate(FPS_SCRIPT, [name, weights, seconds, animate]))
+            print("  fps pass (best so far): " + ", ".join(f"{k} {v:.1f}" for k, v in fps.items()), flush=True)
+        out.update({f"fps {name}": value for name, value in fps.items()})
         if image is not None:
             shots = []
             for script in ("window.face.setWeights(new Float32Array(52))", "window.face.setWeights({jawOpen: 1})",
@@ -154,6 +183,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="drawing time of one fps pass")
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--no-image", action="store_true", help="do not write docs/images/face.png")
+    parser.add_argument("--no-knobs", dest="knobs", action="store_false",
+                        help="skip the renderer settings' costs (antialias, pixel ratio, materials, sizes)")
     args = parser.parse_args()
     width, height = (int(x) for x in args.size.split("x"))
     frames = read_take(bundled_takes()[0]).weights[:300].astype(np.float32)
@@ -165,17 +196,22 @@ def main() -> None:
                    capture_output=True)
     export_s = time.perf_counter() - t0
     image = None if args.no_image else REPO / "docs" / "images" / "face.png"
-    b = browser_figures(glb, frames, args.seconds, width, height, image)
+    b = browser_figures(glb, frames, args.seconds, width, height, image, args.knobs)
     fps_pyrender = pyrender_fps(frames, args.seconds, width, height)
     print(f"GLB: {glb.stat().st_size / 1e6:.2f} MB, exported in {export_s:.2f} s (a cold onmodel process)")
     print(f"load in headless Chromium (best of 3 fresh pages): GLB fetch {b['glb_fetch_ms']:.0f} ms, "
           f"fetch + parse + materials {b['load_ms']:.0f} ms (aim <= 1000 ms); from navigation: three.js "
           f"fetched at {b['scripts_ms']:.0f} ms, first frame drawn at {b['first_frame_ms']:.0f} ms")
-    print(f"face, morph targets driven by the take (SwiftShader): {b['fps_morph']:6.1f} fps (aim >= 30)")
-    print(f"same meshes, no morph targets (baseline):          {b['fps_static']:6.1f} fps "
-          f"-> morphing keeps {b['fps_morph'] / b['fps_static']:.2f}x of it")
-    print(f"pyrender offscreen, viewer/render.py (baseline):   {fps_pyrender:6.1f} fps "
-          f"-> browser / pyrender {b['fps_morph'] / fps_pyrender:.2f}x")
+    cpu, gpu, static = b["fps cpu"], b["fps gpu"], b["fps static"]
+    print(f"face driven by the take, morphing on the CPU (default): {cpu:6.1f} fps (aim >= 30)")
+    print(f"same, three.js's GPU morph targets (morph: 'gpu'):      {gpu:6.1f} fps -> CPU / GPU {cpu / gpu:.2f}x")
+    print(f"same meshes, nothing moving (baseline):                 {static:6.1f} fps "
+          f"-> CPU morphing keeps {cpu / static:.2f}x of it, GPU morphing {gpu / static:.2f}x")
+    print(f"pyrender offscreen, viewer/render.py (baseline):        {fps_pyrender:6.1f} fps "
+          f"-> browser / pyrender {cpu / fps_pyrender:.2f}x")
+    for name, *_ in KNOBS if args.knobs else []:
+        print(f"  knob: {name + ' (CPU morphing)' if 'gpu' not in name else name:36} {b['fps ' + name]:6.1f} fps "
+              f"-> {b['fps ' + name] / cpu:.2f}x the default")
     if image is not None:
         print(f"wrote {image.relative_to(REPO)}")
 

@@ -80,7 +80,7 @@ def test_three_js_reads_the_names_and_vertices_the_rig_has(page) -> None:
         names: Object.entries(window.face.meshes[0].morphTargetDictionary).sort((a, b) => a[1] - b[1])
                    .map(([name]) => name),
         vertices: window.face.meshes.map((m) => m.geometry.attributes.position.count).sort((a, b) => a - b),
-        targets: window.face.meshes.map((m) => m.geometry.morphAttributes.position.length)})""")
+        targets: window.face.meshes.map((m) => m.morphTargetInfluences.length)})""")
     mapped = [n for n in ARKIT_NAMES if n not in rig.unmapped()]
     assert loaded["names"] == mapped + list(rig.identity_names)
     assert loaded["vertices"] == sorted(len(np.unique(t)) for t in style_groups(rig).values())
@@ -128,3 +128,40 @@ def test_draws_only_on_change_coalesced_and_orbits_with_the_mouse(page) -> None:
     turned = canvas_pixels(page, "#face")
     assert (np.abs(turned.astype(int) - front.astype(int)).max(axis=2) > 30).mean() > 0.05, "the drag did not orbit"
     page.evaluate("window.face.resetView()")
+
+
+def _data_url_pixels(page, script: str) -> np.ndarray:
+    """Run ``script`` (it returns a canvas's data URL) and decode the PNG."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    url = page.evaluate(script)
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB"))
+
+
+def test_cpu_and_gpu_morphing_draw_the_same_face(page) -> None:
+    weights = {"jawOpen": 0.6, "mouthSmileLeft": 0.8, "eyeBlinkRight": 1.0, "browInnerUp": 0.5, "cheekPuff": 0.3}
+    page.evaluate("""() => {
+        const canvas = Object.assign(document.createElement("canvas"), {width: 640, height: 480});
+        window.gpuFace = window.face.clone(canvas, {morph: "gpu", width: 640, height: 480});
+    }""")
+    try:
+        assert page.evaluate("[window.face.morph, window.gpuFace.morph]") == ["cpu", "gpu"]
+        # three.js morphs on the GPU only where the geometry has morph attributes: the CPU face's have none.
+        assert page.evaluate("window.face.meshes.every((m) => !m.geometry.morphAttributes.position)")
+        assert page.evaluate("window.gpuFace.meshes.every((m) => m.geometry.morphAttributes.position.length === 55)")
+        shots = {}
+        for name in ("face", "gpuFace"):
+            shots[name] = _data_url_pixels(page, f"""() => {{ const f = window.{name};
+                f.setWeights(new Float32Array(52)); f.setWeights({weights}); f.setIdentity(2); f.render();
+                return f.canvas.toDataURL("image/png"); }}""")
+        neutral = _data_url_pixels(page, """() => { const f = window.gpuFace; f.setWeights(new Float32Array(52));
+            f.setIdentity(0); f.render(); return f.canvas.toDataURL("image/png"); }""")
+    finally:
+        page.evaluate("() => { window.gpuFace.dispose(); window.face.setIdentity(0); }")
+    cpu, gpu = (shots[n].astype(int) for n in ("face", "gpuFace"))
+    assert (np.abs(gpu - neutral.astype(int)).max(axis=2) > 30).mean() > 0.02, "the weights did not move the face"
+    differ = np.abs(cpu - gpu).max(axis=2)
+    assert differ.mean() < 0.5 and (differ > 8).mean() < 0.001, (differ.mean(), (differ > 8).mean())

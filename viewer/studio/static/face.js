@@ -11,6 +11,7 @@
 import * as THREE from "three";
 import { GLTFLoader } from "./vendor/three/examples/jsm/loaders/GLTFLoader.js";
 import { OrbitControls } from "./vendor/three/examples/jsm/controls/OrbitControls.js";
+import { CpuMorph } from "./morph.js";
 
 /** The 52 ARKit blendshape names in Apple's order: onmodel/schema.py's ARKIT_NAMES (the wire's channel order). */
 export const ARKIT_NAMES = Object.freeze([
@@ -98,6 +99,12 @@ class Face {
     this.meshes = [];
     this.root.traverse((node) => { if (node.isMesh && node.morphTargetInfluences) this.meshes.push(node); });
     if (!this.meshes.length) throw new Error("face.js: the GLB has no morph targets");
+    const morph = options.morph ?? "cpu";
+    if (morph !== "cpu" && morph !== "gpu") throw new Error(`createFace: morph must be "cpu" or "gpu", got ${morph}`);
+    this.morph = morph;
+    // On the CPU from the sparse deltas by default: three.js's GPU morphing fetches every target per vertex, which
+    // software GL (SwiftShader) pays for with most of a frame.
+    this.morphs = morph === "cpu" ? this.meshes.map((mesh) => new CpuMorph(mesh)) : [];
     const dictionary = this.meshes[0].morphTargetDictionary;
     // ARKit channel c drives morph target slots[c] (-1 where the rig has no shape for it).
     this.slots = Int32Array.from(ARKIT_NAMES, (name) => dictionary[name] ?? -1);
@@ -209,6 +216,7 @@ class Face {
   /** Draw now. */
   render() {
     if (this.disposed) return;
+    for (const m of this.morphs) m.update();
     this.renderer.render(this.scene, this.camera);
     const now = performance.now();
     this.frames += 1;
@@ -226,7 +234,7 @@ class Face {
 
   /** Another face on `canvas` sharing this one's download, with its own weights, identity and view. */
   clone(canvas, options = {}) {
-    const twin = new Face(canvas, this.asset, options);
+    const twin = new Face(canvas, this.asset, { morph: this.morph, ...options });
     twin.setWeights(this.weights);
     twin.setIdentity(this.identity);
     return twin;
@@ -237,6 +245,7 @@ class Face {
     this.disposed = true;
     if (this.pending) cancelAnimationFrame(this.pending);
     this.controls.dispose();
+    for (const m of this.morphs) m.dispose();
     this.renderer.dispose();
   }
 }
@@ -245,7 +254,9 @@ class Face {
  * A face drawn on `canvas`.
  * @param {HTMLCanvasElement} canvas
  * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean,
- *          pixelRatio?: number, preserveDrawingBuffer?: boolean}} options `asset` (from loadFace) or `glbUrl`.
+ *          pixelRatio?: number, preserveDrawingBuffer?: boolean, morph?: "cpu" | "gpu"}} options `asset` (from
+ *   loadFace) or `glbUrl`; `morph`: move the vertices in JS from the sparse deltas (default) or with three.js's morph
+ *   targets in the vertex shader.
  * @returns {Promise<Face>}
  */
 export async function createFace(canvas, { glbUrl, asset, ...options } = {}) {
