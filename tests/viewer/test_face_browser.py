@@ -165,3 +165,20 @@ def test_cpu_and_gpu_morphing_draw_the_same_face(page) -> None:
     assert (np.abs(gpu - neutral.astype(int)).max(axis=2) > 30).mean() > 0.02, "the weights did not move the face"
     differ = np.abs(cpu - gpu).max(axis=2)
     assert differ.mean() < 0.5 and (differ > 8).mean() < 0.001, (differ.mean(), (differ > 8).mean())
+
+
+def test_software_gl_draws_without_msaa_at_css_pixels_unless_asked(page) -> None:
+    renderer = page.evaluate("""() => { const gl = window.face.renderer.getContext();
+        const info = gl.getExtension("WEBGL_debug_renderer_info");
+        return gl.getParameter(info.UNMASKED_RENDERER_WEBGL); }""")
+    assert "SwiftShader" in renderer
+    settings = page.evaluate("""() => {
+        const asked = window.face.clone(document.createElement("canvas"), {antialias: true, pixelRatio: 2,
+                                                                           width: 64, height: 48});
+        const of = (f) => [f.renderer.getContext().getContextAttributes().antialias, f.renderer.getPixelRatio()];
+        const result = {default: of(window.face), asked: of(asked)};
+        asked.dispose();
+        return result; }""")
+    assert settings == {"default": [False, 1], "asked": [True, 2]}
+    assert page.evaluate("() => { try { window.face.clone(document.createElement('canvas'), {morph: 'shader'}); } "
+                         "catch (e) { return e.message; } }") == 'createFace: morph must be "cpu" or "gpu", got shader'

@@ -84,14 +84,34 @@ export async function loadFace(glbUrl) {
   return { gltf, info, template: gltf.scene };
 }
 
+let software; // whether this page's WebGL is a software rasteriser (asked once, on a throwaway context)
+
+/** SwiftShader, llvmpipe and the like: every sample is paid for on the CPU, so MSAA and high pixel ratios cost most. */
+function softwareGL() {
+  if (software === undefined) {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const info = gl?.getExtension("WEBGL_debug_renderer_info");
+    const name = (info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : gl?.getParameter(gl.RENDERER)) ?? "";
+    software = /swiftshader|llvmpipe|softpipe|software/i.test(name);
+    gl?.getExtension("WEBGL_lose_context")?.loseContext();
+  }
+  return software;
+}
+
 class Face {
   constructor(canvas, asset, options = {}) {
+    const morph = options.morph ?? "cpu";
+    if (morph !== "cpu" && morph !== "gpu") throw new Error(`createFace: morph must be "cpu" or "gpu", got ${morph}`);
+    this.morph = morph;
     this.canvas = canvas;
     this.asset = asset;
+    // Software GL gets no MSAA and CSS-pixel resolution unless asked (the pyrender viewer's live frames have no
+    // MSAA either): on SwiftShader 4× MSAA alone cost two thirds of a frame.
+    const software = softwareGL();
     this.renderer = new THREE.WebGLRenderer({
-      canvas, antialias: options.antialias ?? true, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
+      canvas, antialias: options.antialias ?? !software, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
     });
-    this.renderer.setPixelRatio(options.pixelRatio ?? window.devicePixelRatio ?? 1);
+    this.renderer.setPixelRatio(options.pixelRatio ?? (software ? 1 : window.devicePixelRatio ?? 1));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color().setRGB(...BACKGROUND, THREE.SRGBColorSpace);
     this.root = asset.template.clone(true); // shares geometry and materials; morph weights are its own
@@ -99,9 +119,6 @@ class Face {
     this.meshes = [];
     this.root.traverse((node) => { if (node.isMesh && node.morphTargetInfluences) this.meshes.push(node); });
     if (!this.meshes.length) throw new Error("face.js: the GLB has no morph targets");
-    const morph = options.morph ?? "cpu";
-    if (morph !== "cpu" && morph !== "gpu") throw new Error(`createFace: morph must be "cpu" or "gpu", got ${morph}`);
-    this.morph = morph;
     // On the CPU from the sparse deltas by default: three.js's GPU morphing fetches every target per vertex, which
     // software GL (SwiftShader) pays for with most of a frame.
     this.morphs = morph === "cpu" ? this.meshes.map((mesh) => new CpuMorph(mesh)) : [];
