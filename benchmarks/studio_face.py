@@ -1,10 +1,13 @@
 """The studio's face in headless Chromium (SwiftShader's software WebGL, as the browser tests run it): GLB size and
 export time, load time (fetch + parse, and to the first frame drawn), and frames per second at 640×480 driven by a
-bundled take's frames (the best of three passes), against two baselines in the same run: the same meshes without
-morph targets (what the morphing costs), and pyrender offscreen at the same size (the desktop viewer,
-viewer/render.py). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless --no-image.
+bundled take's frames (the best of three passes), morphing on the CPU (face.js's default) against baselines in the
+same run: three.js's GPU morph targets (`morph: "gpu"`), the same meshes with nothing moving (what the morphing
+costs), the defaults before CPU morphing (GPU morphing with MSAA), and pyrender offscreen at the same size (the
+desktop viewer, viewer/render.py); then what each renderer setting costs (MSAA, preserveDrawingBuffer, pixel ratio,
+cheaper materials, canvas size). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless
+--no-image.
 
-    python benchmarks/studio_face.py [--seconds S] [--size WxH]
+    python benchmarks/studio_face.py [--seconds S] [--size WxH] [--no-knobs] [--no-image]
 """
 
 from __future__ import annotations
@@ -39,16 +42,17 @@ VARIANTS: list[Variant] = [
     ("cpu", {}, "", 1, True),
     ("gpu", {"morph": "gpu"}, "", 1, True),
     ("static", {}, "", 1, False),
+    ("before", {"morph": "gpu", "antialias": True}, "", 1, True),  # the defaults before CPU morphing
 ]
+# What each renderer setting costs against the defaults (software GL: no MSAA, pixel ratio 1, Phong with wrap).
 KNOBS: list[Variant] = [
-    ("antialias off", {"antialias": False}, "", 1, True),
+    ("antialias (MSAA)", {"antialias": True}, "", 1, True),
     ("preserveDrawingBuffer", {"preserveDrawingBuffer": True}, "", 1, True),
     ("pixelRatio 2", {"pixelRatio": 2}, "", 1, True),
     ("MeshLambert", {}, "lambert", 1, True),
     ("MeshBasic (unlit)", {}, "basic", 1, True),
     ("half size", {}, "", 0.5, True),
     ("double size", {}, "", 2, True),
-    ("gpu, antialias off", {"morph": "gpu", "antialias": False}, "", 1, True),
 ]
 
 SETUP_SCRIPT = """async ([variants, width, height]) => {
@@ -202,16 +206,17 @@ def main() -> None:
     print(f"load in headless Chromium (best of 3 fresh pages): GLB fetch {b['glb_fetch_ms']:.0f} ms, "
           f"fetch + parse + materials {b['load_ms']:.0f} ms (aim <= 1000 ms); from navigation: three.js "
           f"fetched at {b['scripts_ms']:.0f} ms, first frame drawn at {b['first_frame_ms']:.0f} ms")
-    cpu, gpu, static = b["fps cpu"], b["fps gpu"], b["fps static"]
+    cpu, gpu, static, before = b["fps cpu"], b["fps gpu"], b["fps static"], b["fps before"]
     print(f"face driven by the take, morphing on the CPU (default): {cpu:6.1f} fps (aim >= 30)")
     print(f"same, three.js's GPU morph targets (morph: 'gpu'):      {gpu:6.1f} fps -> CPU / GPU {cpu / gpu:.2f}x")
     print(f"same meshes, nothing moving (baseline):                 {static:6.1f} fps "
           f"-> CPU morphing keeps {cpu / static:.2f}x of it, GPU morphing {gpu / static:.2f}x")
+    print(f"the defaults before (GPU morphing, MSAA):               {before:6.1f} fps -> now {cpu / before:.2f}x")
     print(f"pyrender offscreen, viewer/render.py (baseline):        {fps_pyrender:6.1f} fps "
           f"-> browser / pyrender {cpu / fps_pyrender:.2f}x")
     for name, *_ in KNOBS if args.knobs else []:
-        print(f"  knob: {name + ' (CPU morphing)' if 'gpu' not in name else name:36} {b['fps ' + name]:6.1f} fps "
-              f"-> {b['fps ' + name] / cpu:.2f}x the default")
+        print(f"  with {name + ',':31} CPU morphing: {b['fps ' + name]:6.1f} fps -> {b['fps ' + name] / cpu:.2f}x "
+              "the default")
     if image is not None:
         print(f"wrote {image.relative_to(REPO)}")
 
