@@ -1,6 +1,6 @@
 """The studio's face in headless Chromium (SwiftShader's software WebGL, as the browser tests run it): GLB size and
 export time, load time (fetch + parse, and to the first frame drawn), and frames per second at 640×480 driven by a
-bundled take's frames (the best of three passes), morphing on the CPU (face.js's default) against baselines in the
+bundled take's frames (the best of five interleaved passes), morphing on the CPU (face.js's default) against baselines in the
 same run: three.js's GPU morph targets (`morph: "gpu"`), the same meshes with nothing moving (what the morphing
 costs), the defaults before CPU morphing (GPU morphing with MSAA), and pyrender offscreen at the same size (the
 desktop viewer, viewer/render.py); then what each renderer setting costs (MSAA, preserveDrawingBuffer, pixel ratio,
@@ -32,7 +32,7 @@ from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
 from tests.viewer.browser_helpers import STATIC_DIR, chromium, static_server, wait_for_face  # noqa: E402
 
-ROUNDS = 3
+ROUNDS = 5
 
 # The faces measured, each a clone of the demo's face on a canvas of its own: name, createFace options, material
 # ("" keeps the viewer's look; "lambert"/"basic" are cheaper shadings), size factor, and whether it is driven by the
@@ -42,10 +42,12 @@ VARIANTS: list[Variant] = [
     ("cpu", {}, "", 1, True),
     ("gpu", {"morph": "gpu"}, "", 1, True),
     ("static", {}, "", 1, False),
-    ("before", {"morph": "gpu", "antialias": True}, "", 1, True),  # the defaults before CPU morphing
+    ("before", {"morph": "gpu", "antialias": True, "shading": "pixel"}, "", 1, True),  # the defaults before
 ]
-# What each renderer setting costs against the defaults (software GL: no MSAA, pixel ratio 1, Phong with wrap).
+# What each renderer setting costs against the defaults (software GL: no MSAA, pixel ratio 1, skin and sockets lit
+# per vertex).
 KNOBS: list[Variant] = [
+    ("shading: 'pixel' (all Phong)", {"shading": "pixel"}, "", 1, True),
     ("antialias (MSAA)", {"antialias": True}, "", 1, True),
     ("preserveDrawingBuffer", {"preserveDrawingBuffer": True}, "", 1, True),
     ("pixelRatio 2", {"pixelRatio": 2}, "", 1, True),
@@ -184,7 +186,7 @@ def pyrender_fps(frames: np.ndarray, seconds: float, width: int, height: int) ->
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=2.0, help="drawing time of one fps pass")
+    parser.add_argument("--seconds", type=float, default=1.0, help="drawing time of one fps pass")
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--no-image", action="store_true", help="do not write docs/images/face.png")
     parser.add_argument("--no-knobs", dest="knobs", action="store_false",
@@ -211,11 +213,11 @@ def main() -> None:
     print(f"same, three.js's GPU morph targets (morph: 'gpu'):      {gpu:6.1f} fps -> CPU / GPU {cpu / gpu:.2f}x")
     print(f"same meshes, nothing moving (baseline):                 {static:6.1f} fps "
           f"-> CPU morphing keeps {cpu / static:.2f}x of it, GPU morphing {gpu / static:.2f}x")
-    print(f"the defaults before (GPU morphing, MSAA):               {before:6.1f} fps -> now {cpu / before:.2f}x")
+    print(f"the defaults before (GPU, MSAA, Phong):                 {before:6.1f} fps -> now {cpu / before:.2f}x")
     print(f"pyrender offscreen, viewer/render.py (baseline):        {fps_pyrender:6.1f} fps "
           f"-> browser / pyrender {cpu / fps_pyrender:.2f}x")
     for name, *_ in KNOBS if args.knobs else []:
-        print(f"  with {name + ',':31} CPU morphing: {b['fps ' + name]:6.1f} fps -> {b['fps ' + name] / cpu:.2f}x "
+        print(f"  with {name + ',':33} CPU morphing: {b['fps ' + name]:6.1f} fps -> {b['fps ' + name] / cpu:.2f}x "
               "the default")
     if image is not None:
         print(f"wrote {image.relative_to(REPO)}")

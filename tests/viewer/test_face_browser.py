@@ -141,29 +141,35 @@ def _data_url_pixels(page, script: str) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB"))
 
 
-def test_cpu_and_gpu_morphing_draw_the_same_face(page) -> None:
+@pytest.mark.parametrize(("option", "other"), [("morph", "gpu"), ("shading", "pixel")])
+def test_cpu_and_gpu_morphing_and_vertex_and_pixel_shading_draw_the_same_face(page, option: str, other: str) -> None:
     weights = {"jawOpen": 0.6, "mouthSmileLeft": 0.8, "eyeBlinkRight": 1.0, "browInnerUp": 0.5, "cheekPuff": 0.3}
-    page.evaluate("""() => {
-        const canvas = Object.assign(document.createElement("canvas"), {width: 640, height: 480});
-        window.gpuFace = window.face.clone(canvas, {morph: "gpu", width: 640, height: 480});
-    }""")
+    page.evaluate(f"""() => {{
+        const canvas = Object.assign(document.createElement("canvas"), {{width: 640, height: 480}});
+        window.other = window.face.clone(canvas, {{{option}: "{other}", width: 640, height: 480}});
+    }}""")
     try:
-        assert page.evaluate("[window.face.morph, window.gpuFace.morph]") == ["cpu", "gpu"]
-        # three.js morphs on the GPU only where the geometry has morph attributes: the CPU face's have none.
-        assert page.evaluate("window.face.meshes.every((m) => !m.geometry.morphAttributes.position)")
-        assert page.evaluate("window.gpuFace.meshes.every((m) => m.geometry.morphAttributes.position.length === 55)")
+        assert page.evaluate(f"[window.face.{option}, window.other.{option}]") == [
+            {"morph": "cpu", "shading": "vertex"}[option], other]
+        if option == "morph":
+            # three.js morphs on the GPU only where the geometry has morph attributes: the CPU face's have none.
+            assert page.evaluate("window.face.meshes.every((m) => !m.geometry.morphAttributes.position)")
+            assert page.evaluate("window.other.meshes.every((m) => m.geometry.morphAttributes.position.length === 55)")
+        else:
+            assert page.evaluate("window.face.meshes.filter((m) => m.material.isShaderMaterial).length") == 3
+            assert page.evaluate("window.other.meshes.every((m) => m.material.isMeshPhongMaterial)")
         shots = {}
-        for name in ("face", "gpuFace"):
+        for name in ("face", "other"):
             shots[name] = _data_url_pixels(page, f"""() => {{ const f = window.{name};
                 f.setWeights(new Float32Array(52)); f.setWeights({weights}); f.setIdentity(2); f.render();
                 return f.canvas.toDataURL("image/png"); }}""")
-        neutral = _data_url_pixels(page, """() => { const f = window.gpuFace; f.setWeights(new Float32Array(52));
+        neutral = _data_url_pixels(page, """() => { const f = window.other; f.setWeights(new Float32Array(52));
             f.setIdentity(0); f.render(); return f.canvas.toDataURL("image/png"); }""")
     finally:
-        page.evaluate("() => { window.gpuFace.dispose(); window.face.setIdentity(0); }")
-    cpu, gpu = (shots[n].astype(int) for n in ("face", "gpuFace"))
-    assert (np.abs(gpu - neutral.astype(int)).max(axis=2) > 30).mean() > 0.02, "the weights did not move the face"
-    differ = np.abs(cpu - gpu).max(axis=2)
+        page.evaluate("() => { window.other.dispose(); window.face.setIdentity(0); }")
+    ours, theirs = (shots[n].astype(int) for n in ("face", "other"))
+    assert (np.abs(theirs - neutral.astype(int)).max(axis=2) > 30).mean() > 0.02, "the weights did not move the face"
+    differ = np.abs(ours - theirs).max(axis=2)
     assert differ.mean() < 0.5 and (differ > 8).mean() < 0.001, (differ.mean(), (differ > 8).mean())
 
 
@@ -180,5 +186,7 @@ def test_software_gl_draws_without_msaa_at_css_pixels_unless_asked(page) -> None
         asked.dispose();
         return result; }""")
     assert settings == {"default": [False, 1], "asked": [True, 2]}
-    assert page.evaluate("() => { try { window.face.clone(document.createElement('canvas'), {morph: 'shader'}); } "
-                         "catch (e) { return e.message; } }") == 'createFace: morph must be "cpu" or "gpu", got shader'
+    for option, allowed in (("morph", '"cpu" or "gpu"'), ("shading", '"pixel" or "vertex"')):
+        message = page.evaluate(f"""() => {{ try {{ window.face.clone(document.createElement("canvas"),
+            {{{option}: "x"}}); }} catch (e) {{ return e.message; }} }}""")
+        assert message == f"createFace: {option} must be {allowed}, got x"

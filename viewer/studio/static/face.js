@@ -64,6 +64,62 @@ function phongFrom(standard) {
   return phong;
 }
 
+// The same lighting per vertex (Gouraud): for the broad highlights of skin and sockets, which the dense mesh (a few
+// pixels per vertex) samples finely, software GL then shades each pixel with one interpolated colour. three.js's
+// morph chunks keep `morph: "gpu"` working.
+const VERTEX_LIT_VERTEX = `
+#include <common>
+#include <bsdfs>
+#include <lights_pars_begin>
+#include <morphtarget_pars_vertex>
+uniform vec3 diffuse;
+uniform vec3 specular;
+uniform float shininess;
+varying vec3 vLit;
+void main() {
+  #include <beginnormal_vertex>
+  #include <morphinstance_vertex>
+  #include <morphnormal_vertex>
+  #include <begin_vertex>
+  #include <morphtarget_vertex>
+  vec4 mvPosition = modelViewMatrix * vec4(transformed, 1.0);
+  vec3 n = normalize(normalMatrix * objectNormal);
+  vec3 viewDir = normalize(-mvPosition.xyz);
+  vec3 albedo = diffuse * color.rgb;
+  vec3 irradiance = ambientLightColor;
+  vec3 highlight = vec3(0.0);
+  for (int i = 0; i < NUM_DIR_LIGHTS; i++) {
+    vec3 l = directionalLights[i].direction;
+    float dotNL = dot(n, l);
+    irradiance += saturate((dotNL + ${WRAP.toFixed(3)}) / ${(1 + WRAP).toFixed(3)}) * directionalLights[i].color;
+    highlight += saturate(dotNL) * directionalLights[i].color * BRDF_BlinnPhong(l, viewDir, n, specular, shininess);
+  }
+  vLit = irradiance * BRDF_Lambert(albedo) + highlight;
+  gl_Position = projectionMatrix * mvPosition;
+}`;
+const VERTEX_LIT_FRAGMENT = `
+varying vec3 vLit;
+void main() {
+  gl_FragColor = vec4(vLit, 1.0);
+  #include <colorspace_fragment>
+}`;
+
+const BROAD_SHININESS = 16; // highlights this broad or broader are lit per vertex with `shading: "vertex"`
+const vertexLitOf = new WeakMap(); // Phong material → its per-vertex twin, shared by every face on one download
+
+function vertexLit(phong) {
+  if (phong.transparent || phong.shininess > BROAD_SHININESS) return phong;
+  if (!vertexLitOf.has(phong)) vertexLitOf.set(phong, new THREE.ShaderMaterial({
+    name: phong.name, vertexColors: true, lights: true, side: phong.side,
+    uniforms: THREE.UniformsUtils.merge([THREE.UniformsLib.lights, {
+      diffuse: { value: phong.color.clone() }, specular: { value: phong.specular.clone() },
+      shininess: { value: phong.shininess },
+    }]),
+    vertexShader: VERTEX_LIT_VERTEX, fragmentShader: VERTEX_LIT_FRAGMENT,
+  }));
+  return vertexLitOf.get(phong);
+}
+
 /**
  * Download and parse a face GLB once; any number of faces can share the result (createFace's `asset`).
  * @param {string} glbUrl
@@ -100,6 +156,11 @@ function softwareGL() {
 
 class Face {
   constructor(canvas, asset, options = {}) {
+    const shading = options.shading ?? "vertex";
+    if (shading !== "pixel" && shading !== "vertex") {
+      throw new Error(`createFace: shading must be "pixel" or "vertex", got ${shading}`);
+    }
+    this.shading = shading;
     const morph = options.morph ?? "cpu";
     if (morph !== "cpu" && morph !== "gpu") throw new Error(`createFace: morph must be "cpu" or "gpu", got ${morph}`);
     this.morph = morph;
@@ -122,6 +183,7 @@ class Face {
     // On the CPU from the sparse deltas by default: three.js's GPU morphing fetches every target per vertex, which
     // software GL (SwiftShader) pays for with most of a frame.
     this.morphs = morph === "cpu" ? this.meshes.map((mesh) => new CpuMorph(mesh)) : [];
+    if (shading === "vertex") for (const mesh of this.meshes) mesh.material = vertexLit(mesh.material);
     const dictionary = this.meshes[0].morphTargetDictionary;
     // ARKit channel c drives morph target slots[c] (-1 where the rig has no shape for it).
     this.slots = Int32Array.from(ARKIT_NAMES, (name) => dictionary[name] ?? -1);
@@ -251,7 +313,7 @@ class Face {
 
   /** Another face on `canvas` sharing this one's download, with its own weights, identity and view. */
   clone(canvas, options = {}) {
-    const twin = new Face(canvas, this.asset, { morph: this.morph, ...options });
+    const twin = new Face(canvas, this.asset, { morph: this.morph, shading: this.shading, ...options });
     twin.setWeights(this.weights);
     twin.setIdentity(this.identity);
     return twin;
@@ -271,9 +333,10 @@ class Face {
  * A face drawn on `canvas`.
  * @param {HTMLCanvasElement} canvas
  * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean,
- *          pixelRatio?: number, preserveDrawingBuffer?: boolean, morph?: "cpu" | "gpu"}} options `asset` (from
- *   loadFace) or `glbUrl`; `morph`: move the vertices in JS from the sparse deltas (default) or with three.js's morph
- *   targets in the vertex shader.
+ *          pixelRatio?: number, preserveDrawingBuffer?: boolean, morph?: "cpu" | "gpu", shading?: "vertex" | "pixel"}}
+ *   options `asset` (from loadFace) or `glbUrl`; `morph`: move the vertices in JS from the sparse deltas (default) or
+ *   with three.js's morph targets in the vertex shader; `shading`: light skin and sockets per vertex (default) or
+ *   everything per pixel (three.js's Phong).
  * @returns {Promise<Face>}
  */
 export async function createFace(canvas, { glbUrl, asset, ...options } = {}) {
