@@ -29,6 +29,7 @@ from onmodel.refine.embedding import EmbedConfig
 from onmodel.refine.service import ERROR_CODES, RefineService
 from onmodel.refine.thumbnails import Thumbnailer
 from onmodel.rpc import MAX_REQUEST_BYTES
+from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 
 class Server:
@@ -296,3 +297,83 @@ def test_the_refine_client_raises_the_one_timeout_naming_the_service(tmp_path: P
         rc.ping()
     assert isinstance(err.value, TimeoutError) and "refinement service" in str(err.value)
     assert "is `onmodel refine serve` running?" in str(err.value)
+
+
+def test_a_point_at_huge_coordinates_is_refused_and_the_current_point_stays(service: RefineService,
+                                                                           expressive: np.ndarray) -> None:
+    """``decode`` at [1e308, -1e308] used to fail with ``internal`` after moving the current point there, so the
+    next ``previews`` failed too."""
+    e = service.handle({"op": "embed", "face": expressive[0].tolist(), "map": False})
+    sid = e["embedding"]
+    for point in ([1e308, -1e308], [1e300, 0.0], [0.0, -1e20]):
+        reply = service.handle_bytes(json.dumps({"op": "decode", "embedding": sid, "point": point}).encode())
+        err = json.loads(reply)["error"]
+        assert err["code"] == "bad_argument" and err["field"] == "point", err
+    many = json.loads(service.handle_bytes(json.dumps({"op": "decode", "embedding": sid,
+                                                       "points": [[0, 0], [1e308, 1]]}).encode()))
+    assert many["error"]["code"] == "bad_argument"
+    previews = service.handle({"op": "previews", "embedding": sid})
+    assert previews["ok"] and np.allclose(previews["point"], e["x0_point"], atol=1e-6)
+
+
+@pytest.mark.parametrize("ref", [10**30, 2**63, -(2**63) - 1, 2**64])
+def test_bookmark_ids_out_of_range_are_unknown_bookmarks(service: RefineService, ref: int) -> None:
+    """``delete`` with id 10^30 and ``rename`` with 2^63 used to be ``internal: OverflowError``."""
+    for request in ({"op": "bookmark.delete", "bookmark": ref}, {"op": "bookmark.rename", "bookmark": ref,
+                                                                  "name": "x"}):
+        reply = json.loads(service.handle_bytes(json.dumps(request).encode()))
+        assert reply["error"]["code"] == "unknown_bookmark", reply
+
+
+@pytest.mark.parametrize("request_", [
+    {"op": "embed", "face": [True] * 52},
+    {"op": "embed", "face": [0.2] * 51 + [False]},
+    {"op": "bookmark.add", "weights": [True] * 52},
+])
+def test_booleans_are_not_numbers(service: RefineService, request_: dict) -> None:
+    reply = service.handle(request_)
+    assert reply["error"]["code"] == "bad_face" and "number" in reply["error"]["message"], reply
+
+
+@pytest.mark.parametrize("flag", ["map", "bookmarks"])
+def test_flags_are_booleans(service: RefineService, expressive: np.ndarray, flag: str) -> None:
+    """``"map": "no"`` used to be true (any non-empty value was)."""
+    reply = service.handle({"op": "embed", "face": expressive[0].tolist(), flag: "no"})
+    assert reply["error"]["code"] == "bad_argument" and reply["error"]["field"] == flag
+
+
+def test_a_boolean_point_is_refused(service: RefineService, expressive: np.ndarray) -> None:
+    sid = service.handle({"op": "embed", "face": expressive[0].tolist(), "map": False})["embedding"]
+    reply = service.handle({"op": "decode", "embedding": sid, "point": [True, False]})
+    assert reply["error"]["code"] == "bad_argument"
+
+
+def test_a_request_over_the_socket_limit_still_gets_too_large(server: Server) -> None:
+    """Requests over 16 MiB used to get no reply at all: libzmq dropped the connection and the client timed out."""
+    ctx = zmq.Context.instance()
+    with ctx.socket(zmq.REQ) as sock:
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(server.endpoint)
+        sock.send(b" " * (17 << 20))
+        assert sock.poll(30000), "no reply to a 17 MiB request"
+        assert json.loads(sock.recv())["error"]["code"] == "too_large"
+
+
+def test_an_endless_multipart_request_cannot_grow_the_service(tmp_path: Path) -> None:
+    """Raw ZMTP: 15 MiB parts (each under the socket's part limit), the last never sent; 30 of them used to take the
+    service to 1.2 GiB. Now its memory budget resets the socket, and it answers again."""
+    srv = Server(tmp_path, f"ipc://{tmp_path / 'refine'}")
+    try:
+        start = peak = rss_bytes(srv.proc.pid)
+        part = frame(b"x" * (15 << 20), FLAG_MORE)
+        with RawPeer(srv.endpoint, "REQ", timeout_s=10) as peer:
+            peer.send(frame(b"", FLAG_MORE))  # REQ's empty delimiter
+            for _ in range(30):
+                if not peer.send(part):
+                    break
+                peak = max(peak, rss_bytes(srv.proc.pid))
+        assert peak - start < 400 << 20, f"grew {(peak - start) >> 20} MiB"
+        with RefineClient(srv.endpoint, timeout=30.0) as c:
+            assert c.ping()["ok"] and c.stats()["socket_resets"] >= 1
+    finally:
+        srv.stop()
