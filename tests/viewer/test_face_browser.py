@@ -186,7 +186,7 @@ def test_software_gl_draws_without_msaa_at_css_pixels_unless_asked(page) -> None
         asked.dispose();
         return result; }""")
     assert settings == {"default": [False, 1], "asked": [True, 2]}
-    for option, allowed in (("morph", '"cpu" or "gpu"'), ("shading", '"pixel" or "vertex"')):
+    for option, allowed in (("morph", '"cpu" or "gpu"'), ("shading", '"vertex" or "pixel"')):
         message = page.evaluate(f"""() => {{ try {{ window.face.clone(document.createElement("canvas"),
             {{{option}: "x"}}); }} catch (e) {{ return e.message; }} }}""")
         assert message == f"createFace: {option} must be {allowed}, got x"

@@ -154,20 +154,23 @@ function softwareGL() {
   return software;
 }
 
+/** options[name], one of `allowed` (the first when not given). */
+function choice(options, name, allowed) {
+  const value = options[name] ?? allowed[0];
+  if (!allowed.includes(value)) {
+    throw new Error(`createFace: ${name} must be ${allowed.map((a) => `"${a}"`).join(" or ")}, got ${value}`);
+  }
+  return value;
+}
+
 class Face {
   constructor(canvas, asset, options = {}) {
-    const shading = options.shading ?? "vertex";
-    if (shading !== "pixel" && shading !== "vertex") {
-      throw new Error(`createFace: shading must be "pixel" or "vertex", got ${shading}`);
-    }
-    this.shading = shading;
-    const morph = options.morph ?? "cpu";
-    if (morph !== "cpu" && morph !== "gpu") throw new Error(`createFace: morph must be "cpu" or "gpu", got ${morph}`);
-    this.morph = morph;
+    const morph = this.morph = choice(options, "morph", ["cpu", "gpu"]);
+    const shading = this.shading = choice(options, "shading", ["vertex", "pixel"]);
     this.canvas = canvas;
     this.asset = asset;
     // Software GL gets no MSAA and CSS-pixel resolution unless asked (the pyrender viewer's live frames have no
-    // MSAA either): on SwiftShader 4× MSAA alone cost two thirds of a frame.
+    // MSAA either): on SwiftShader MSAA alone costs more than half of a frame.
     const software = softwareGL();
     this.renderer = new THREE.WebGLRenderer({
       canvas, antialias: options.antialias ?? !software, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
