@@ -1,11 +1,11 @@
 """The studio's face in headless Chromium (SwiftShader's software WebGL, as the browser tests run it): GLB size and
 export time, load time (fetch + parse, and to the first frame drawn), and frames per second at 640×480 driven by a
-bundled take's frames (the best of five interleaved passes), morphing on the CPU (face.js's default) against baselines in the
-same run: three.js's GPU morph targets (`morph: "gpu"`), the same meshes with nothing moving (what the morphing
-costs), the defaults before CPU morphing (GPU morphing with MSAA), and pyrender offscreen at the same size (the
-desktop viewer, viewer/render.py); then what each renderer setting costs (MSAA, preserveDrawingBuffer, pixel ratio,
-cheaper materials, canvas size). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame) unless
---no-image.
+bundled take's frames (the best of five interleaved passes) with face.js's defaults (CPU morphing), against
+baselines in the same run: three.js's GPU morph targets (`morph: "gpu"`), the same meshes with nothing moving (what
+the morphing costs), the defaults before (GPU morphing, MSAA, Phong per pixel), and pyrender offscreen at the same
+size (the desktop viewer, viewer/render.py); then what each setting costs (shading, MSAA, preserveDrawingBuffer,
+pixel ratio, cheaper materials, canvas size). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame)
+unless --no-image.
 
     python benchmarks/studio_face.py [--seconds S] [--size WxH] [--no-knobs] [--no-image]
 """
