@@ -4,23 +4,31 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 
 import numpy as np
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
 from onmodel.daemon.config import OscTarget
-from onmodel.daemon.osc_out import FaceEncoder, OscSender, VmcEncoder, build_face_message, build_vmc_bundle
+from onmodel.daemon.osc_out import FaceEncoder, OscSender, build_face_message
+from onmodel.daemon.vmc import VmcEncoder, blendshape_names, build_vmc_bundle
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES
 
 
 def test_patched_packets_equal_python_osc_encoding() -> None:
     rng = np.random.default_rng(0)
-    vmc, face = VmcEncoder(), FaceEncoder(2)
-    for _ in range(20):
+    encoders = {spec: VmcEncoder(blendshape_names(spec)) for spec in ("arkit", "perfectsync")}
+    face = FaceEncoder(2)
+    for i in range(20):
         x = rng.random(52).astype(np.float32)
         d1, d2 = rng.random(2).astype(np.float32), rng.random(2).astype(np.float32)
-        assert vmc.encode(x) == build_vmc_bundle(x)
+        pose = None if i % 2 else Pose.from_euler(tuple(rng.uniform(-0.5, 0.5, 3)), tuple(rng.uniform(-0.3, 0.3, 3)),
+                                                   tuple(rng.uniform(-0.3, 0.3, 3)))
+        t_s = float(rng.uniform(0, 1000))
+        for spec, vmc in encoders.items():
+            assert vmc.encode(x, pose, t_s) == build_vmc_bundle(x, blendshape_names(spec), pose, t_s)
         assert face.encode(x, d1, d2) == build_face_message(x, d1, d2)
 
 
@@ -41,7 +49,7 @@ def test_a_real_osc_server_receives_vmc_names_values_then_apply() -> None:
     vals = [m for m in got if m[0] == "/VMC/Ext/Blend/Val"]
     assert [m[1] for m in vals] == list(ARKIT_NAMES)
     np.testing.assert_allclose([m[2] for m in vals], x, atol=1e-7)
-    assert got.index(("/VMC/Ext/Blend/Apply",)) == 52  # Apply closes the bundle, after every value
+    assert got[-2] == ("/VMC/Ext/Blend/Apply",)  # Apply closes the bundle, after every value (the face follows)
     face = next(m for m in got if m[0] == "/onmodel/face")
     np.testing.assert_allclose(face[1:], np.concatenate([x, [0.1, 0.2, 0.01, 0.02]]), atol=1e-7)
 
@@ -50,7 +58,12 @@ def test_send_to_nobody_counts_errors_and_never_raises() -> None:
     sender = OscSender([OscTarget("127.0.0.1", 9, vmc=True, face=False), OscTarget("256.0.0.1", 9)], n_regions=2)
     for _ in range(3):
         sender.send(np.zeros(52, np.float32), np.zeros(2, np.float32), np.zeros(2, np.float32))
-    assert sender.errors >= 6  # the bad address fails both packets each time
+        time.sleep(0.01)
+    assert sender.errors == 6  # the bad address fails both packets each time
+    nobody, bad = sender.report()
+    # a port with nothing listening is no error of ours: its refusals are counted on the target
+    assert nobody["refused"] >= 1 and nobody["errors"] == 0 and nobody["listening"] is False
+    assert bad["errors"] == 6 and bad["sent"] == 0
     sender.set_regions(3)
     sender.send(np.zeros(52, np.float32), np.zeros(3, np.float32), np.zeros(3, np.float32))
     sender.close()
