@@ -150,6 +150,8 @@ def test_kill_9_mid_write_loses_no_committed_bookmark_and_tears_none(tmp_path: P
             acked.append(int(line))
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
+        # acknowledgements the writer printed before it died but the loop above had not read yet count too
+        acked += [int(line) for line in proc.stdout.read().split()]
     finally:
         if proc.poll() is None:
             proc.kill()
