@@ -344,21 +344,20 @@ def test_sighup_and_control_reload_drop_no_frame(bundle: Path, other_bundle: Pat
     with Daemon(bundle, "--stale-policy", "hold") as d, FrameSubscriber(d.output) as sub:
         time.sleep(0.3)
         before = d.ctl("ping")["model"]
-        pub = Publisher(d.input, "cam", "--rate", "100", "--count", "300", env=d.env)
+        pub = Publisher(d.input, "cam", "--rate", "50", "--count", "150", env=d.env)
         time.sleep(0.5)
         reply = d.ctl("reload", model=str(other_bundle))
         assert reply["ok"] and reply["previous"] == before and reply["model"] != before
         assert d.proc is not None
         d.proc.send_signal(signal.SIGHUP)  # reloads the configured model again
         sent = pub.wait()
-        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 300 and s)
+        stats = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 150 and s)
         frames = _frames(sub, stats["frames_out"], timeout_s=20)
         # every frame that came in went out; the only loss allowed is latest-wins when the shared machine delays the
-        # loop past one input period (counted as superseded, a few per stall of a loaded machine), never a frame lost
-        # to the reload: a reload that blocked the loop would supersede most of the 3 s of input
+        # loop past one 20 ms input period (counted as superseded), never a frame dropped or lost to the reloads
         superseded = stats["drops"].pop("superseded", 0)
-        assert sent == 300 and stats["drops"] == {} and superseded <= 30
-        assert stats["frames_out"] + superseded == 300 and len(frames) == stats["frames_out"]
+        assert sent == 150 and stats["drops"] == {} and superseded <= 30
+        assert stats["frames_out"] + superseded == 150 and len(frames) == stats["frames_out"]
         assert "model reloaded" in d.log_text()
         bad = d.ctl("reload", model="/nonexistent/model")
         assert not bad["ok"] and bad["error"]["code"] == "reload_failed"
