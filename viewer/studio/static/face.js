@@ -11,6 +11,7 @@
 import * as THREE from "three";
 import { GLTFLoader } from "./vendor/three/examples/jsm/loaders/GLTFLoader.js";
 import { OrbitControls } from "./vendor/three/examples/jsm/controls/OrbitControls.js";
+import { CpuMorph } from "./morph.js";
 
 /** The 52 ARKit blendshape names in Apple's order: onmodel/schema.py's ARKIT_NAMES (the wire's channel order). */
 export const ARKIT_NAMES = Object.freeze([
@@ -63,6 +64,62 @@ function phongFrom(standard) {
   return phong;
 }
 
+// The same lighting per vertex (Gouraud): for the broad highlights of skin and sockets, which the dense mesh (a few
+// pixels per vertex) samples finely, software GL then shades each pixel with one interpolated colour. three.js's
+// morph chunks keep `morph: "gpu"` working.
+const VERTEX_LIT_VERTEX = `
+#include <common>
+#include <bsdfs>
+#include <lights_pars_begin>
+#include <morphtarget_pars_vertex>
+uniform vec3 diffuse;
+uniform vec3 specular;
+uniform float shininess;
+varying vec3 vLit;
+void main() {
+  #include <beginnormal_vertex>
+  #include <morphinstance_vertex>
+  #include <morphnormal_vertex>
+  #include <begin_vertex>
+  #include <morphtarget_vertex>
+  vec4 mvPosition = modelViewMatrix * vec4(transformed, 1.0);
+  vec3 n = normalize(normalMatrix * objectNormal);
+  vec3 viewDir = normalize(-mvPosition.xyz);
+  vec3 albedo = diffuse * color.rgb;
+  vec3 irradiance = ambientLightColor;
+  vec3 highlight = vec3(0.0);
+  for (int i = 0; i < NUM_DIR_LIGHTS; i++) {
+    vec3 l = directionalLights[i].direction;
+    float dotNL = dot(n, l);
+    irradiance += saturate((dotNL + ${WRAP.toFixed(3)}) / ${(1 + WRAP).toFixed(3)}) * directionalLights[i].color;
+    highlight += saturate(dotNL) * directionalLights[i].color * BRDF_BlinnPhong(l, viewDir, n, specular, shininess);
+  }
+  vLit = irradiance * BRDF_Lambert(albedo) + highlight;
+  gl_Position = projectionMatrix * mvPosition;
+}`;
+const VERTEX_LIT_FRAGMENT = `
+varying vec3 vLit;
+void main() {
+  gl_FragColor = vec4(vLit, 1.0);
+  #include <colorspace_fragment>
+}`;
+
+const BROAD_SHININESS = 16; // highlights this broad or broader are lit per vertex with `shading: "vertex"`
+const vertexLitOf = new WeakMap(); // Phong material → its per-vertex twin, shared by every face on one download
+
+function vertexLit(phong) {
+  if (phong.transparent || phong.shininess > BROAD_SHININESS) return phong;
+  if (!vertexLitOf.has(phong)) vertexLitOf.set(phong, new THREE.ShaderMaterial({
+    name: phong.name, vertexColors: true, lights: true, side: phong.side,
+    uniforms: THREE.UniformsUtils.merge([THREE.UniformsLib.lights, {
+      diffuse: { value: phong.color.clone() }, specular: { value: phong.specular.clone() },
+      shininess: { value: phong.shininess },
+    }]),
+    vertexShader: VERTEX_LIT_VERTEX, fragmentShader: VERTEX_LIT_FRAGMENT,
+  }));
+  return vertexLitOf.get(phong);
+}
+
 /**
  * Download and parse a face GLB once; any number of faces can share the result (createFace's `asset`).
  * @param {string} glbUrl
@@ -83,14 +140,42 @@ export async function loadFace(glbUrl) {
   return { gltf, info, template: gltf.scene };
 }
 
+let software; // whether this page's WebGL is a software rasteriser (asked once, on a throwaway context)
+
+/** SwiftShader, llvmpipe and the like: every sample is paid for on the CPU, so MSAA and high pixel ratios cost most. */
+function softwareGL() {
+  if (software === undefined) {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const info = gl?.getExtension("WEBGL_debug_renderer_info");
+    const name = (info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : gl?.getParameter(gl.RENDERER)) ?? "";
+    software = /swiftshader|llvmpipe|softpipe|software/i.test(name);
+    gl?.getExtension("WEBGL_lose_context")?.loseContext();
+  }
+  return software;
+}
+
+/** options[name], one of `allowed` (the first when not given). */
+function choice(options, name, allowed) {
+  const value = options[name] ?? allowed[0];
+  if (!allowed.includes(value)) {
+    throw new Error(`createFace: ${name} must be ${allowed.map((a) => `"${a}"`).join(" or ")}, got ${value}`);
+  }
+  return value;
+}
+
 class Face {
   constructor(canvas, asset, options = {}) {
+    const morph = this.morph = choice(options, "morph", ["cpu", "gpu"]);
+    const shading = this.shading = choice(options, "shading", ["vertex", "pixel"]);
     this.canvas = canvas;
     this.asset = asset;
+    // Software GL gets no MSAA and CSS-pixel resolution unless asked (the pyrender viewer's live frames have no
+    // MSAA either): on SwiftShader MSAA alone costs more than half of a frame.
+    const software = softwareGL();
     this.renderer = new THREE.WebGLRenderer({
-      canvas, antialias: options.antialias ?? true, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
+      canvas, antialias: options.antialias ?? !software, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
     });
-    this.renderer.setPixelRatio(options.pixelRatio ?? window.devicePixelRatio ?? 1);
+    this.renderer.setPixelRatio(options.pixelRatio ?? (software ? 1 : window.devicePixelRatio ?? 1));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color().setRGB(...BACKGROUND, THREE.SRGBColorSpace);
     this.root = asset.template.clone(true); // shares geometry and materials; morph weights are its own
@@ -98,6 +183,10 @@ class Face {
     this.meshes = [];
     this.root.traverse((node) => { if (node.isMesh && node.morphTargetInfluences) this.meshes.push(node); });
     if (!this.meshes.length) throw new Error("face.js: the GLB has no morph targets");
+    // On the CPU from the sparse deltas by default: three.js's GPU morphing fetches every target per vertex, which
+    // software GL (SwiftShader) pays for with most of a frame.
+    this.morphs = morph === "cpu" ? this.meshes.map((mesh) => new CpuMorph(mesh)) : [];
+    if (shading === "vertex") for (const mesh of this.meshes) mesh.material = vertexLit(mesh.material);
     const dictionary = this.meshes[0].morphTargetDictionary;
     // ARKit channel c drives morph target slots[c] (-1 where the rig has no shape for it).
     this.slots = Int32Array.from(ARKIT_NAMES, (name) => dictionary[name] ?? -1);
@@ -209,6 +298,7 @@ class Face {
   /** Draw now. */
   render() {
     if (this.disposed) return;
+    for (const m of this.morphs) m.update();
     this.renderer.render(this.scene, this.camera);
     const now = performance.now();
     this.frames += 1;
@@ -226,7 +316,7 @@ class Face {
 
   /** Another face on `canvas` sharing this one's download, with its own weights, identity and view. */
   clone(canvas, options = {}) {
-    const twin = new Face(canvas, this.asset, options);
+    const twin = new Face(canvas, this.asset, { morph: this.morph, shading: this.shading, ...options });
     twin.setWeights(this.weights);
     twin.setIdentity(this.identity);
     return twin;
@@ -237,6 +327,7 @@ class Face {
     this.disposed = true;
     if (this.pending) cancelAnimationFrame(this.pending);
     this.controls.dispose();
+    for (const m of this.morphs) m.dispose();
     this.renderer.dispose();
   }
 }
@@ -245,7 +336,10 @@ class Face {
  * A face drawn on `canvas`.
  * @param {HTMLCanvasElement} canvas
  * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean,
- *          pixelRatio?: number, preserveDrawingBuffer?: boolean}} options `asset` (from loadFace) or `glbUrl`.
+ *          pixelRatio?: number, preserveDrawingBuffer?: boolean, morph?: "cpu" | "gpu", shading?: "vertex" | "pixel"}}
+ *   options `asset` (from loadFace) or `glbUrl`; `morph`: move the vertices in JS from the sparse deltas (default) or
+ *   with three.js's morph targets in the vertex shader; `shading`: light skin and sockets per vertex (default) or
+ *   everything per pixel (three.js's Phong).
  * @returns {Promise<Face>}
  */
 export async function createFace(canvas, { glbUrl, asset, ...options } = {}) {
