@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import logging
 import signal
 import socket
 import subprocess
 import time
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -33,31 +31,18 @@ log = logging.getLogger(__name__)
 FALLBACK_THRESHOLD = 0.5
 
 
-def natural_threshold(model_dir: Path | None, regions: list[str], daemon_model: str | None = None) -> Any:
-    """Per region, the distance up to which a face counts as natural: the model manifest's calibrated
-    ``projection.natural_band`` where it has one (and it is the model the daemon runs, ``daemon_model`` its version),
-    else :data:`FALLBACK_THRESHOLD`; with where it came from."""
+def natural_threshold(state: dict[str, Any]) -> Any:
+    """Per region, the distance up to which a face counts as natural, with where the figure comes from: the band the
+    daemon reports for the model it runs (``get``'s ``natural_band``), else :data:`FALLBACK_THRESHOLD`."""
     from onmodel.viewer.studio.server import Threshold
 
-    manifest = (model_dir / "manifest.json") if model_dir else \
-        Path(str(resources.files("onmodel.projector").joinpath("models/default/manifest.json")))
-    try:
-        data = json.loads(manifest.read_text())
-    except (OSError, ValueError) as err:
-        log.warning("cannot read %s (%s): using the fallback threshold", manifest, err)
-        data = {}
-    band = (data.get("projection") or {}).get("natural_band") if isinstance(data, dict) else None
-    names = regions or (list(band) if isinstance(band, dict) else [])
-    sha = str(data.get("weights_sha256", "")) if isinstance(data, dict) else ""
-    if daemon_model and not sha.startswith(daemon_model):
-        return Threshold({r: FALLBACK_THRESHOLD for r in names},
-                         f"fallback {FALLBACK_THRESHOLD:g} (the daemon runs model {daemon_model}, not {manifest}'s; "
-                         "--model DIR names its bundle)")
-    if isinstance(band, dict) and all(isinstance(band.get(r), int | float) for r in names) and names:
-        return Threshold({r: float(band[r]) for r in names}, f"the model's calibrated natural band ({manifest.name}, "
-                                                             "projection.natural_band)")
-    return Threshold({r: FALLBACK_THRESHOLD for r in names},
-                     f"fallback {FALLBACK_THRESHOLD:g} (the model manifest has no calibrated natural band)")
+    regions = [str(r) for r in state.get("regions") or []]
+    band = state.get("natural_band")
+    if isinstance(band, dict) and regions and all(isinstance(band.get(r), int | float) for r in regions):
+        return Threshold({r: float(band[r]) for r in regions},
+                         f"the calibrated natural band of model {state.get('model')}")
+    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
+                     f"fallback {FALLBACK_THRESHOLD:g} (model {state.get('model')} has no calibrated natural band)")
 
 
 def _answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
@@ -139,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     args.refine = args.refine or local_endpoint("refine")
     got, children = ensure_services(args)
     try:
-        asyncio.run(_serve(args, list(got.get("regions") or []), got.get("model")))
+        asyncio.run(_serve(args, got))
     finally:
         stop_all(children)
     return 0
@@ -203,7 +188,7 @@ def _listen(host: str, port: int) -> socket.socket:
     return sock
 
 
-async def _serve(args: argparse.Namespace, regions: list[str], model: str | None) -> None:
+async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None:
     from onmodel.viewer.studio.access import Access, host_names, new_token
     from onmodel.viewer.studio.app import build_app
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
@@ -211,7 +196,7 @@ async def _serve(args: argparse.Namespace, regions: list[str], model: str | None
 
     daemon = DaemonLink(args.control, args.input, args.output)
     refine = RefineLink(args.refine)
-    studio = Studio(daemon, refine, natural_threshold(args.model, regions, model), None)
+    studio = Studio(daemon, refine, natural_threshold(daemon_state), None)
     runner: web.AppRunner | None = None
     tasks = [asyncio.create_task(loop()) for loop in (studio.frames_loop, studio.keepalive_loop,
                                                       studio.status_loop)]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -21,34 +20,24 @@ from tests.viewer.studio.helpers import ENV
 URL = re.compile(r"^http://127\.0\.0\.1:\d+/\?token=[\w-]{20,}$")
 
 
-def _model_with(tmp_path: Path, **fields: object) -> Path:
-    from importlib import resources
+def test_the_threshold_is_the_band_the_daemon_reports_else_the_fallback_says_so() -> None:
+    state = {"model": "3f2a", "regions": ["top", "bottom"], "natural_band": {"top": 0.21, "bottom": 0.34}}
+    band = natural_threshold(state)
+    assert band.values == {"top": 0.21, "bottom": 0.34} and "calibrated natural band of model 3f2a" in band.source
+    for lacking in ({"top": 0.21}, None, {"top": 0.21, "bottom": "x"}):
+        fallback = natural_threshold({**state, "natural_band": lacking})
+        assert fallback.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD}
+        assert "fallback" in fallback.source and "3f2a" in fallback.source
 
-    manifest = json.loads(resources.files("onmodel.projector").joinpath("models/default/manifest.json").read_text())
-    manifest.pop("projection", None)
-    manifest.update(fields)
-    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
-    return tmp_path
 
+def test_the_bundled_models_band_reaches_the_studio() -> None:
+    from onmodel.daemon.config import FilterConfig, SmoothingConfig
+    from onmodel.daemon.filter import FrameFilter
+    from onmodel.projector.manifold import Manifold
 
-def test_the_threshold_comes_from_the_manifests_natural_band_else_the_fallback_says_so(tmp_path: Path) -> None:
-    regions = ["top", "bottom"]
-    band = natural_threshold(_model_with(tmp_path, projection={"natural_band": {"top": 0.21, "bottom": 0.34}}),
-                             regions)
-    assert band.values == {"top": 0.21, "bottom": 0.34} and "calibrated natural band" in band.source
-    sha = json.loads((tmp_path / "manifest.json").read_text())["weights_sha256"]
-    assert natural_threshold(tmp_path, regions, daemon_model=sha[:12]).values == band.values
-    other = natural_threshold(tmp_path, regions, daemon_model="0123456789ab")
-    assert other.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD} and "0123456789ab" in other.source
-    partial = tmp_path / "partial"
-    partial.mkdir()
-    lacking = natural_threshold(_model_with(partial, projection={"natural_band": {"top": 0.21}}), regions)
-    assert lacking.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD}
-    bare = tmp_path / "bare"
-    bare.mkdir()
-    fallback = natural_threshold(_model_with(bare), regions)
-    assert fallback.values == {"top": FALLBACK_THRESHOLD, "bottom": FALLBACK_THRESHOLD}
-    assert "fallback" in fallback.source and "no calibrated" in fallback.source
+    default = Manifold.load()
+    band = natural_threshold(FrameFilter(default, FilterConfig(), SmoothingConfig()).state())
+    assert band.values == pytest.approx(dict(zip(default.regions, default.natural_band().tolist(), strict=True)))
 
 
 def _serving_in(runtime: Path) -> list[str]:
