@@ -12,9 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from onmodel.daemon.client import ControlClient
-from onmodel.errors import RequestTimeout
+from onmodel.daemon.config import load_config
+from onmodel.errors import ConfigError, RequestTimeout
 from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.schema import DEFAULT_REGIONS
 
@@ -37,6 +39,15 @@ def make_bundle(path: Path, seed: int) -> Path:
                        training={"seed": seed}, metrics={})
 
 
+
+
+def assert_bad_config(tmp_path: Path, text: str, message: str) -> None:
+    """A config file holding ``text`` is refused with an error naming the file and saying ``message``."""
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert str(path) in str(err.value) and message in str(err.value), str(err.value)
 
 
 def child_env(runtime_dir: Path) -> dict[str, str]:

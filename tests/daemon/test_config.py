@@ -12,6 +12,7 @@ from onmodel.cli import build_parser
 from onmodel.daemon.cli import config_from_args
 from onmodel.daemon.config import DaemonConfig, load_config
 from onmodel.errors import ConfigError, SecurityError
+from tests.daemon.daemon_helpers import assert_bad_config
 
 TOML = """
 model = "/models/alice"
@@ -86,11 +87,7 @@ def test_flags_over_file(tmp_path: Path) -> None:
     ("[merge\n", "not valid TOML"),
 ])
 def test_bad_config_names_file_and_key(tmp_path: Path, text: str, message: str) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        load_config(path)
-    assert str(path) in str(err.value) and message in str(err.value)
+    assert_bad_config(tmp_path, text, message)
 
 
 def test_missing_file_and_bad_flags_are_config_errors(tmp_path: Path) -> None:
@@ -121,11 +118,7 @@ def test_missing_file_and_bad_flags_are_config_errors(tmp_path: Path) -> None:
     ("x = " + "[" * 5000 + "]" * 5000, "nested too deeply"),
 ])
 def test_every_value_is_checked_at_load(tmp_path: Path, text: str, message: str) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        load_config(path)
-    assert str(path) in str(err.value) and message in str(err.value)
+    assert_bad_config(tmp_path, text, message)
 
 
 def test_non_utf8_and_non_regular_config_files_are_clear_errors(tmp_path: Path) -> None:

@@ -14,9 +14,8 @@ import pytest
 from onmodel.daemon.config import FilterConfig, PresetConfig, SmoothingConfig, default_presets, load_config
 from onmodel.daemon.control import ControlHandler
 from onmodel.daemon.filter import FrameFilter
-from onmodel.errors import ConfigError
 from onmodel.projector.manifold import Manifold
-from tests.daemon.daemon_helpers import Daemon, short_dir
+from tests.daemon.daemon_helpers import Daemon, assert_bad_config, short_dir
 
 
 class Target:
@@ -139,11 +138,7 @@ def test_presets_from_the_config_file(tmp_path: Path) -> None:
     ('[[presets]]\nname = "a"\nsmoothing = true', "presets[0].smoothing must be a table"),
 ])
 def test_bad_presets_name_file_and_key(tmp_path: Path, text: str, message: str) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        load_config(path)
-    assert str(path) in str(err.value) and message in str(err.value), str(err.value)
+    assert_bad_config(tmp_path, text, message)
 
 
 def test_ctl_preset_against_a_real_daemon(bundle: Path) -> None:
