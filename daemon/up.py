@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from onmodel.children import spawn
+from onmodel.children import spawn, wait_until_up
 from onmodel.children import stop as stop_child
 from onmodel.daemon.cli import add_engine_flags, engine_flag_args
 from onmodel.daemon.client import ControlClient
@@ -153,18 +153,6 @@ class StatusWindow:
         return f"in {rate_in:6.1f}/s  out {rate_out:6.1f}/s  {self.distances()}  {self.latency()}"
 
 
-def _wait_for_daemon(client: ControlClient, daemon: subprocess.Popen[bytes], timeout_s: float) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if daemon.poll() is not None:
-            raise DeviceError(f"the daemon exited with status {daemon.returncode} while starting (see above)")
-        try:
-            return client.request("ping", timeout_s=0.5)
-        except RequestTimeout:
-            continue
-    raise DeviceError(f"the daemon did not answer within {timeout_s:g} s")
-
-
 def daemon_argv(args: argparse.Namespace, plan: dict[str, list[str]]) -> list[str]:
     """The ``onmodel daemon`` arguments for ``up``'s flags, binding exactly the endpoints of ``plan``."""
     argv = ["daemon", "-q"]
@@ -211,7 +199,7 @@ def _up(args: argparse.Namespace) -> int:
         studio: subprocess.Popen[bytes] | None = None
         client = ControlClient(control, timeout_s=2.0)
         try:
-            pong = _wait_for_daemon(client, daemon, args.start_timeout)
+            pong = wait_until_up(control, "ping", daemon, "daemon", args.start_timeout)
             reach = _reach(client.request("get", timeout_s=2.0).get("endpoints") or {})
             driver_args += ["--input", reach["input"], "--control", control]
             print(f"onmodel up: daemon ready (model {pong['model']}), driver: {' '.join(driver_args[:2])}; "

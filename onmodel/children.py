@@ -13,8 +13,13 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
+
+from onmodel import rpc
+from onmodel.errors import DeviceError, RequestError, RequestTimeout
+from onmodel.net import JsonRequester
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +32,29 @@ def spawn(args: list[str], **popen: Any) -> subprocess.Popen[bytes]:
     _die_with_parent). ``popen`` goes to :class:`subprocess.Popen` (``stdout=...``)."""
     return subprocess.Popen([sys.executable, "-m", "onmodel.cli", *args], start_new_session=True,
                             preexec_fn=_die_with_parent(), **popen)
+
+
+def answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
+    """The reply to ``op`` at ``endpoint``, or None when nothing there answers it."""
+    with JsonRequester(endpoint, timeout_s) as req:
+        try:
+            return rpc.check_reply(req.request(rpc.request(op)))
+        except (RequestTimeout, RequestError):
+            return None
+
+
+def wait_until_up(endpoint: str, op: str, proc: subprocess.Popen[bytes], what: str,
+                  timeout_s: float) -> dict[str, Any]:
+    """The first reply to ``op`` from the service ``proc`` starts at ``endpoint``; DeviceError if ``proc`` exits
+    first or nothing answers within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise DeviceError(f"the {what} exited with status {proc.returncode} while starting (see above)")
+        reply = answers(endpoint, op, 0.5)
+        if reply is not None:
+            return reply
+    raise DeviceError(f"the {what} did not answer at {endpoint} within {timeout_s:g} s")
 
 
 def stop(proc: subprocess.Popen[Any], name: str, timeout_s: float = 5.0) -> int:

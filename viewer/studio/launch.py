@@ -19,10 +19,8 @@ from typing import Any
 
 from aiohttp import web
 
-from onmodel import rpc
-from onmodel.children import spawn, stop
-from onmodel.errors import ConfigError, DeviceError, RequestError, RequestTimeout, SecurityError
-from onmodel.net import JsonRequester
+from onmodel.children import answers, spawn, stop, wait_until_up
+from onmodel.errors import ConfigError, DeviceError, SecurityError
 from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
@@ -45,32 +43,11 @@ def natural_threshold(state: dict[str, Any]) -> Any:
                      f"fallback {FALLBACK_THRESHOLD:g} (model {state.get('model')} has no calibrated natural band)")
 
 
-def _answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
-    """The reply to ``op`` at ``endpoint``, or None when nothing there answers it."""
-    with JsonRequester(endpoint, timeout_s) as req:
-        try:
-            return rpc.check_reply(req.request(rpc.request(op)))
-        except (RequestTimeout, RequestError):
-            return None
-
-
-def _wait_until_up(endpoint: str, op: str, proc: subprocess.Popen[bytes], what: str,
-                   timeout_s: float) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise DeviceError(f"the {what} exited with status {proc.returncode} while starting (see above)")
-        reply = _answers(endpoint, op, 0.5)
-        if reply is not None:
-            return reply
-    raise DeviceError(f"the {what} did not answer at {endpoint} within {timeout_s:g} s")
-
-
 def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tuple[str, subprocess.Popen[bytes]]]]:
     """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
     the children started, to stop at the end."""
     children: list[tuple[str, subprocess.Popen[bytes]]] = []
-    got = _answers(args.control, "get", 0.5)
+    got = answers(args.control, "get", 0.5)
     try:
         if got is None:
             if args.no_start:
@@ -81,12 +58,12 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
             if args.model:
                 cmd += ["--model", str(args.model)]
             children.append(("daemon", spawn(cmd)))
-            _wait_until_up(args.control, "ping", children[-1][1], "daemon", args.start_timeout)
-            got = _answers(args.control, "get", 2.0)
+            wait_until_up(args.control, "ping", children[-1][1], "daemon", args.start_timeout)
+            got = answers(args.control, "get", 2.0)
             if got is None:
                 raise DeviceError(f"the daemon at {args.control} answers ping but not get")
             print(f"onmodel studio: started the daemon (model {got.get('model')})", flush=True)
-        if _answers(args.refine, "ping", 0.5) is None:
+        if answers(args.refine, "ping", 0.5) is None:
             if args.no_start:
                 raise DeviceError(f"no refinement service answers at {args.refine} (start `onmodel refine serve`, "
                                   "or drop --no-start)")
@@ -96,7 +73,7 @@ def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tupl
             if args.db:
                 cmd += ["--db", str(args.db)]
             children.append(("refinement service", spawn(cmd, stdout=subprocess.DEVNULL)))
-            _wait_until_up(args.refine, "ping", children[-1][1], "refinement service", args.start_timeout)
+            wait_until_up(args.refine, "ping", children[-1][1], "refinement service", args.start_timeout)
             print("onmodel studio: started the refinement service", flush=True)
     except BaseException:
         stop_all(children)
