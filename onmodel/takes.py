@@ -15,6 +15,7 @@ numpy only: drivers use this module too, and drivers never import the projector.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import logging
 import math
@@ -147,6 +148,18 @@ def write_take(path: str | Path, take: Take, weights: np.ndarray | None = None) 
     ``weights`` (n_frames, 52) overrides ``take.weights``. Values equal (as float32) to what was read are written
     from ``source_values``, so a channel the caller did not change comes back exactly as it was read.
     """
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        _write_csv(fh, take, weights)
+
+
+def take_csv(take: Take, weights: np.ndarray | None = None) -> str:
+    """The text :func:`write_take` would write, for a caller that sends it rather than saves it."""
+    out = io.StringIO(newline="")
+    _write_csv(out, take, weights)
+    return out.getvalue()
+
+
+def _write_csv(fh: TextIO, take: Take, weights: np.ndarray | None) -> None:
     new = np.asarray(take.weights if weights is None else weights, dtype=np.float32)
     n = take.n_frames
     if new.shape != (n, N_CHANNELS):
@@ -180,10 +193,9 @@ def write_take(path: str | Path, take: Take, weights: np.ndarray | None = None) 
             columns.append([r[position[h]] for r in text])
         else:
             raise ValueError(f"header column {h!r} has no data in the take")
-    with Path(path).open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(header)
-        writer.writerows(zip(*columns, strict=True))
+    writer = csv.writer(fh, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(zip(*columns, strict=True))
 
 
 def _bounded_lines(fh: TextIO, path: Path) -> Iterator[str]:

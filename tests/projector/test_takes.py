@@ -11,7 +11,7 @@ import pytest
 from onmodel.errors import InputFormatError
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, INDEX, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES
-from onmodel.takes import Take, read_take, read_takes, write_take
+from onmodel.takes import Take, read_take, read_takes, take_csv, write_take
 
 
 def _livelink_text(rows: np.ndarray, timecodes: list[str] | None = None) -> str:
@@ -275,3 +275,13 @@ def test_a_fifo_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     with pytest.raises(InputFormatError, match="not a regular file"):
         read_take(fifo)
+
+
+def test_take_csv_is_the_text_write_take_writes(tmp_path):
+    take = read_take(bundled_takes()[0])
+    weights = take.weights.copy()
+    weights[::7, INDEX["jawOpen"]] = 0.25
+    out = tmp_path / "copy.csv"
+    write_take(out, take, weights)
+    assert take_csv(take, weights) == out.read_text(encoding="utf-8")
+    assert take_csv(take).splitlines()[0].split(",")[:2] == list(take.header[:2])

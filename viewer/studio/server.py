@@ -11,7 +11,6 @@ import asyncio
 import json
 import logging
 import math
-import tempfile
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +19,11 @@ from typing import Any
 import numpy as np
 from aiohttp import web
 
+from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
-from onmodel.takes import Take, read_take, write_take
+from onmodel.takes import Take, read_take, take_csv
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
 from onmodel.wire import CorrectedFrame, Mode
@@ -347,11 +347,8 @@ class Studio:
         if not marks:
             raise MessageError("no_bookmarks", "no bookmarks to export yet")
         take = Take(weights=np.asarray([m["weights"] for m in marks], np.float32), format="arkit",
-                    extra_columns={"bookmark": [m["name"] for m in marks]})
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "bookmarks.csv"
-            write_take(path, take)
-            return path.read_bytes()
+                    extra_columns={EXPORT_NAME_COLUMN: [m["name"] for m in marks]})
+        return take_csv(take).encode()
 
     # --- what goes to the daemon and back
     def _publish(self, input_id: int | None) -> None:
