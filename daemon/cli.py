@@ -47,8 +47,11 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--allow-remote", action="store_true", default=None,
                    help="allow non-loopback binds (they need CURVE keys: plaintext remote binds are refused) and "
                         "non-loopback OSC targets (plaintext UDP)")
-    g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
-    g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in")
+    g.add_argument("--curve-key", "--curve-secret-key", dest="curve_secret_key", metavar="NAME|FILE",
+                   help="this host's CURVE key for remote binds: a name from `onmodel keys new NAME`, or a "
+                        ".key_secret certificate file")
+    g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in "
+                   "(default: the keys trusted with `onmodel keys trust`)")
     g = p.add_argument_group("filtering")
     g.add_argument("--mode", choices=("off", "project", "blend", "pinned"), help="projection mode (default: project)")
     g.add_argument("--alpha", type=float, help="blend factor for --mode blend, in [0, 1]")
@@ -215,6 +218,9 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for the reply")
     p.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    p.add_argument("--curve-server", metavar="NAME|FILE", help="a daemon on another host: its public CURVE key "
+                   "(trusted with `onmodel keys trust`); needs --curve-key")
+    p.add_argument("--curve-key", metavar="NAME|FILE", help="this host's CURVE key, which that daemon trusts")
     c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
     c.add_parser("ping", help="is the daemon there? (its version and model)")
     c.add_parser("get", help="the current mode, alpha, pins, smoothing, preset, model and endpoints")
@@ -270,10 +276,14 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
 
 def _ctl(args: argparse.Namespace) -> int:
     from onmodel.daemon.client import ControlClient
+    from onmodel.keys import ClientKeys
     from onmodel.paths import default_control_endpoint
 
     request = ctl_request(args)
-    with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout) as client:
+    if bool(args.curve_server) != bool(args.curve_key):
+        raise ConfigError("CURVE needs both --curve-server (the daemon's key) and --curve-key (this host's)")
+    curve = ClientKeys.load(args.curve_server, args.curve_key) if args.curve_key else None
+    with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout, curve=curve) as client:
         reply = client.send(request)
     if args.json:
         print(json.dumps(reply, indent=2))

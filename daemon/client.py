@@ -11,6 +11,7 @@ from typing import Any
 import zmq
 
 from onmodel import rpc
+from onmodel.keys import ClientKeys
 from onmodel.net import JsonRequester
 
 
@@ -18,10 +19,13 @@ class ControlClient:
     """Requests to the daemon's control endpoint; a timed-out request resets the socket and raises
     :class:`~onmodel.errors.RequestTimeout`."""
 
-    def __init__(self, endpoint: str, timeout_s: float = 2.0, context: zmq.Context | None = None) -> None:
+    def __init__(self, endpoint: str, timeout_s: float = 2.0, context: zmq.Context | None = None,
+                 curve: ClientKeys | None = None) -> None:
+        """``curve``: keys for a daemon that serves its control socket with CURVE (on another host)."""
         self.endpoint = endpoint
-        self._req = JsonRequester(endpoint, timeout_s, context, peer="the daemon",
-                                  hint="is `onmodel daemon` running?")
+        self._req = JsonRequester(endpoint, timeout_s, context, curve.apply if curve is not None else None,
+                                  peer="the daemon", hint="is `onmodel daemon` running?"
+                                  + (" Are our keys trusted there?" if curve is not None else ""))
 
     def request(self, op: str, timeout_s: float | None = None, **fields: Any) -> dict[str, Any]:
         """Send ``{"op": op, **fields}`` and return the reply, ``ok`` true or false."""

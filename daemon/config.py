@@ -88,9 +88,11 @@ class EndpointsConfig:
     #: Binding a non-loopback address needs this flag *and* CURVE keys; plaintext remote binds are refused.
     #: Sending OSC to a non-loopback target needs this flag too (OSC has no encryption).
     allow_remote: bool = False
-    #: A ZeroMQ certificate file holding the server's secret key (``zmq.auth.create_certificates``).
+    #: The server's CURVE key: a key name (``onmodel keys new NAME``) or a ZeroMQ certificate file holding the secret
+    #: key (``zmq.auth.create_certificates``).
     curve_secret_key: str | None = None
-    #: A directory of client public-key certificates allowed to connect.
+    #: A directory of client public-key certificates allowed to connect (default: the trusted keys,
+    #: ``onmodel keys trust``).
     curve_clients_dir: str | None = None
     #: ZeroMQ high-water marks: messages queued per peer before ZeroMQ drops (PUB) or stops reading (SUB).
     input_hwm: int = 1000

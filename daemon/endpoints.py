@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import zmq
-import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+from onmodel import keys
 from onmodel.daemon.config import (
     DEFAULT_CONTROL_PORT,
     DEFAULT_INPUT_PORT,
@@ -27,7 +27,7 @@ from onmodel.daemon.config import (
 )
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.net import is_local
-from onmodel.paths import local_endpoint
+from onmodel.paths import local_endpoint, trusted_keys_dir
 
 log = logging.getLogger(__name__)
 
@@ -74,25 +74,25 @@ def check_binds(config: EndpointsConfig) -> bool:
         raise SecurityError(
             f"refusing to bind {', '.join(remote)}: not a loopback address. The face stream would be readable and "
             "writable by anyone on the network. Bind 127.0.0.1 or ipc://, or pass --allow-remote together with "
-            "CURVE keys (--curve-secret-key SERVER.key_secret --curve-clients DIR).")
-    if not (config.curve_secret_key and config.curve_clients_dir):
+            "a CURVE key (--curve-key NAME, made with `onmodel keys new NAME`).")
+    if not config.curve_secret_key:
         raise SecurityError(
             f"refusing plaintext remote bind of {', '.join(remote)}: --allow-remote needs CURVE keys "
-            "(--curve-secret-key SERVER.key_secret and --curve-clients DIR of allowed client .key files; "
-            "make them with zmq.auth.create_certificates).")
+            "(--curve-key NAME: this host's key, made with `onmodel keys new NAME`; clients are let in when their "
+            "public keys are trusted with `onmodel keys trust FILE`, or are in --curve-clients DIR).")
     return True
 
 
 def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
-    """Load the server keys and start a ZAP authenticator allowing the client keys in ``curve_clients_dir``."""
-    assert config.curve_secret_key and config.curve_clients_dir
-    secret_file, clients = Path(config.curve_secret_key), Path(config.curve_clients_dir)
+    """Load the server keys (a key name or a certificate file) and start a ZAP authenticator allowing the client
+    keys in ``curve_clients_dir`` (default: the keys this host trusts, :func:`onmodel.paths.trusted_keys_dir`)."""
+    assert config.curve_secret_key
+    secret_file = keys.secret_file(config.curve_secret_key)
+    clients = Path(config.curve_clients_dir) if config.curve_clients_dir else trusted_keys_dir()
     if not clients.is_dir():
-        raise ConfigError(f"{clients}: CURVE clients directory does not exist")
-    try:
-        public, secret = zmq.auth.load_certificate(secret_file)
-    except (OSError, ValueError) as err:
-        raise ConfigError(f"{secret_file}: cannot load CURVE certificate: {err}") from err
+        raise ConfigError(f"{clients}: CURVE clients directory does not exist (no client is trusted yet: "
+                          "`onmodel keys trust CLIENT.key` for each)")
+    public, secret = keys.load_certificate(secret_file)
     if not secret:
         raise ConfigError(f"{secret_file}: holds no secret key (use the .key_secret file)")
     auth = ThreadAuthenticator(ctx)

@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 _EPILOG = """\
 host flags (after NAME): --input ENDPOINT, --control ENDPOINT, --source-id ID, --max-rate HZ, --retry-max S,
---curve-server-key FILE --curve-key FILE (a daemon on another host), -v.
+--curve-server NAME --curve-key NAME (a daemon on another host; keys by name, see `onmodel keys`), -v.
 `onmodel drive NAME --help` lists them with the driver's own flags. Examples:
   onmodel drive --list
   onmodel drive replay take.csv --rate 2 --loop --noise 0.02
@@ -63,11 +63,15 @@ def add_host_arguments(parser: argparse.ArgumentParser) -> None:
                    help="publish at most this many frames per second, coalescing bursts (default: no limit)")
     g.add_argument("--retry-max", metavar="S", type=float, default=5.0,
                    help="longest wait between attempts to reopen an absent device (default: %(default)s)")
-    g.add_argument("--curve-server-key", metavar="FILE",
-                   help="a remote daemon's public CURVE certificate (server.key); needs --curve-key")
-    g.add_argument("--curve-key", metavar="FILE",
-                   help="this driver's CURVE certificate with its secret key (client.key_secret), whose public half "
-                        "is in the daemon's --curve-clients directory")
+    g.add_argument("--curve-server", "--curve-server-key", dest="curve_server_key", metavar="NAME|FILE",
+                   help="a remote daemon's public CURVE key: a name trusted with `onmodel keys trust`, or its .key "
+                        "file; needs --curve-key")
+    g.add_argument("--curve-key", metavar="NAME|FILE",
+                   help="this host's CURVE key (made with `onmodel keys new NAME`, or a .key_secret file), whose "
+                        "public half the daemon trusts")
+    g.add_argument("--clock-offset", metavar="S", type=float, default=0.0,
+                   help="add S seconds to every capture time, as a host whose clock is S seconds ahead would "
+                        "(to check the daemon's clock estimate across hosts; default: 0)")
     g.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
 
 
@@ -93,15 +97,17 @@ def _drive(args: argparse.Namespace) -> int:
 
 
 def _host(name: str, driver: Driver, opts: argparse.Namespace) -> int:
-    from onmodel.drivers.host import CurveKeys, Host, HostConfig, default_source_id
+    from onmodel.drivers.host import Host, HostConfig, default_source_id
+    from onmodel.keys import ClientKeys
 
     if bool(opts.curve_server_key) != bool(opts.curve_key):
-        raise ConfigError("CURVE needs both --curve-server-key (the daemon's) and --curve-key (this driver's)")
-    curve = CurveKeys.load(opts.curve_server_key, opts.curve_key) if opts.curve_key else None
+        raise ConfigError("CURVE needs both --curve-server (the daemon's key) and --curve-key (this driver's)")
+    curve = ClientKeys.load(opts.curve_server_key, opts.curve_key) if opts.curve_key else None
     try:
         config = HostConfig(input_endpoint=opts.input, control_endpoint=opts.control or None,
                             source_id=opts.source_id or default_source_id(name, os.getpid()),
-                            max_rate_hz=opts.max_rate, retry_max_s=max(opts.retry_max, 0.25), curve=curve)
+                            max_rate_hz=opts.max_rate, retry_max_s=max(opts.retry_max, 0.25), curve=curve,
+                            clock_offset_s=opts.clock_offset)
     except ValueError as err:
         raise ConfigError(str(err)) from err
     print(announcement(name, driver, config), file=sys.stderr, flush=True)

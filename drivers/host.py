@@ -22,16 +22,15 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import zmq
-import zmq.auth
 from zmq.utils.monitor import recv_monitor_message
 
 from onmodel import rpc
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.errors import ConfigError, DeviceError, RequestError, RequestTimeout, SecurityError
+from onmodel.errors import DeviceError, RequestError, RequestTimeout, SecurityError
+from onmodel.keys import ClientKeys
 from onmodel.net import JsonRequester, is_local
 from onmodel.pose import Pose
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
@@ -47,37 +46,6 @@ _HANDSHAKE_FAILED = (zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_
 SEND_HWM = 64
 
 
-@dataclass(frozen=True)
-class CurveKeys:
-    """CURVE keys for a daemon on another host: its public key, and this driver's own key pair (which the daemon's
-    ``--curve-clients`` directory must hold the public half of). Files as ``zmq.auth.create_certificates`` makes."""
-
-    server_public: bytes
-    public: bytes
-    secret: bytes = field(repr=False)
-
-    @classmethod
-    def load(cls, server_key: str | Path, client_key: str | Path) -> CurveKeys:
-        """ConfigError naming the file when one cannot be read or the client file lacks its secret key."""
-        server_public, _ = _certificate(server_key)
-        public, secret = _certificate(client_key)
-        if not secret:
-            raise ConfigError(f"{client_key}: holds no secret key (give this driver's .key_secret file)")
-        return cls(server_public=server_public, public=public, secret=secret)
-
-    def apply(self, sock: zmq.Socket) -> None:
-        sock.curve_serverkey = self.server_public
-        sock.curve_publickey = self.public
-        sock.curve_secretkey = self.secret
-
-
-def _certificate(path: str | Path) -> tuple[bytes, bytes | None]:
-    try:
-        return zmq.auth.load_certificate(path)
-    except (OSError, ValueError) as err:
-        raise ConfigError(f"{path}: cannot load CURVE certificate: {err}") from err
-
-
 @dataclass
 class HostConfig:
     """How the host publishes. ``max_rate_hz`` None or 0 means no limit."""
@@ -91,11 +59,16 @@ class HostConfig:
     control_timeout_s: float = 2.0
     reconnect_ivl_ms: int = 100
     reconnect_ivl_max_ms: int = 2000
-    curve: CurveKeys | None = None
+    curve: ClientKeys | None = None
+    #: Seconds added to every capture time, as a host whose clock runs that far ahead would stamp them: lets a test
+    #: (or a person checking a stage) see that the daemon's per-source clock estimate takes it out again.
+    clock_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_rate_hz is not None and (not math.isfinite(self.max_rate_hz) or self.max_rate_hz < 0):
             raise ValueError(f"max rate must be a non-negative number of Hz, got {self.max_rate_hz}")
+        if not math.isfinite(self.clock_offset_s) or abs(self.clock_offset_s) > 86400:
+            raise ValueError(f"clock offset must be a number of seconds within a day, got {self.clock_offset_s}")
         if not 0 < self.retry_initial_s <= self.retry_max_s:
             raise ValueError("retry delays must satisfy 0 < initial <= max")
         RawFrame(source=self.source_id, seq=0, weights=np.zeros(N_CHANNELS))  # the wire's rule for source ids
@@ -138,7 +111,7 @@ class ControlForwarder:
     """
 
     def __init__(self, ctx: zmq.Context, endpoint: str, timeout_s: float, stats: HostStats,
-                 curve: CurveKeys | None = None) -> None:
+                 curve: ClientKeys | None = None) -> None:
         self._ctx, self._endpoint, self._timeout_ms = ctx, endpoint, int(timeout_s * 1000)
         self._curve = curve
         self._stats = stats
@@ -182,6 +155,7 @@ class Host:
         self._weights = np.zeros(N_CHANNELS, np.float32)
         self._pose: Pose | None = None  # the last pose the driver gave: published with every frame, like weights
         self._seq = 0
+        self._clock_offset_ns = round(config.clock_offset_s * 1e9)
         self._mask_for: tuple[tuple[str, ...], int] = ((), 0)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
 
@@ -315,7 +289,7 @@ class Host:
     def encode(self, frame: DriverFrame) -> bytes:
         """The wire bytes of the current state, stamped with ``frame``'s capture time; advances the sequence."""
         data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=self._mask(),
-                        t_capture_ns=frame.t_capture_ns, pose=self._pose).to_bytes()
+                        t_capture_ns=frame.t_capture_ns + self._clock_offset_ns, pose=self._pose).to_bytes()
         self._seq += 1
         return data
 

@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Iterator, Sequence
 
-from onmodel import __version__, logs
+from onmodel import __version__, keys_cli, logs
 from onmodel.errors import OnmodelError
 
 #: Packages whose ``cli`` module adds subcommands, in the order ``--help`` lists them.
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for package in SUBCOMMAND_PACKAGES:
         importlib.import_module(f"onmodel.{package}.cli").register(sub)
+    keys_cli.register(sub)
     for leaf in _leaves(parser):  # -v/-q after any subcommand's name too
         if leaf is not parser:
             logs.add_verbosity(leaf)

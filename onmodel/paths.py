@@ -36,6 +36,18 @@ def data_dir() -> Path:
     return _xdg("XDG_DATA_HOME", ".local/share")
 
 
+def keys_dir() -> Path:
+    """``keys/`` in :func:`config_dir`: this host's CURVE certificates, ``NAME.key`` and ``NAME.key_secret``
+    (:mod:`onmodel.keys`). Not created."""
+    return config_dir() / "keys"
+
+
+def trusted_keys_dir() -> Path:
+    """``keys/trusted/`` in :func:`config_dir`: public certificates of the peers this host lets in (a daemon's
+    allowed clients) or connects to (a daemon's public key). Not created."""
+    return keys_dir() / "trusted"
+
+
 def bookmarks_db() -> Path:
     """The user's bookmark database: ``bookmarks.sqlite`` in :func:`data_dir`."""
     return data_dir() / "bookmarks.sqlite"

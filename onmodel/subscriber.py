@@ -15,6 +15,7 @@ from typing import Protocol
 import zmq
 
 from onmodel.errors import ConfigError, ProtocolError
+from onmodel.keys import ClientKeys
 from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
 
 log = logging.getLogger(__name__)
@@ -40,11 +41,12 @@ class SubscriberCounts:
 class FrameSubscriber:
     """SUB on ``endpoint`` (anything it accepts: ``ipc://``, ``tcp://``), subscribed to every frame.
 
-    ``counts`` may be shared with a caller's own statistics (the viewer's); ``hwm`` bounds the queue.
+    ``counts`` may be shared with a caller's own statistics (the viewer's); ``hwm`` bounds the queue; ``curve``
+    holds the keys for a daemon on another host (its output is CURVE there).
     """
 
     def __init__(self, endpoint: str, context: zmq.Context | None = None, hwm: int = 1000,
-                 counts: Counts | None = None) -> None:
+                 counts: Counts | None = None, curve: ClientKeys | None = None) -> None:
         self.endpoint = endpoint
         self.counts: Counts = counts if counts is not None else SubscriberCounts()
         self._sock = (context or zmq.Context.instance()).socket(zmq.SUB)
@@ -52,6 +54,8 @@ class FrameSubscriber:
         self._sock.setsockopt(zmq.RCVHWM, hwm)
         self._sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)  # anything bigger is not ours: the peer is cut
         self._sock.setsockopt(zmq.SUBSCRIBE, b"")
+        if curve is not None:
+            curve.apply(self._sock)
         try:
             self._sock.connect(endpoint)
         except zmq.ZMQError as err:

@@ -260,7 +260,7 @@ def test_curve_keys_reach_a_curve_daemon_and_a_stranger_is_refused(tmp_path):
         daemon.close()
     out = subprocess.run([ONMODEL, "drive", "replay", str(take), "--curve-key", client_secret], capture_output=True,
                          text=True, timeout=60, env=host_env())
-    assert out.returncode == 2 and "--curve-server-key" in out.stderr
+    assert out.returncode == 2 and "--curve-server" in out.stderr
 
 
 def _request(ctx: zmq.Context, endpoint: str, request: dict[str, object]) -> dict[str, object]:
