@@ -82,14 +82,22 @@ def encode_reply(reply: Reply) -> bytes:
         return json.dumps(error_reply(RequestError("internal", f"reply could not be encoded: {err}"), rid)).encode()
 
 
+def parse_json(data: bytes | str, max_bytes: int, what: str = "request") -> Any:
+    """``data`` parsed as JSON, bounded: RequestError ``too_large`` past ``max_bytes`` (unparsed), ``bad_json`` for
+    whatever the parser refuses, however it refuses (not UTF-8, nested past its recursion limit, an integer of more
+    digits than Python converts). ``what`` names the message in the error."""
+    size = len(data) if isinstance(data, bytes) else len(data.encode(errors="surrogatepass"))
+    if size > max_bytes:
+        raise RequestError("too_large", f"{what} is {size} bytes, the limit is {max_bytes}")
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:  # RecursionError: "[[[[..." past the limit
+        raise RequestError("bad_json", f"{what} is not JSON: {err}") from None
+
+
 def decode_request(data: bytes, max_bytes: int = MAX_REQUEST_BYTES) -> dict[str, Any]:
     """One request message as a dict with a string :data:`REQUEST_KEY`; RequestError otherwise."""
-    if len(data) > max_bytes:
-        raise RequestError("too_large", f"request is {len(data)} bytes, the limit is {max_bytes}")
-    try:
-        req = json.loads(data)
-    except (UnicodeDecodeError, ValueError, RecursionError) as err:  # RecursionError: "[[[[..." past the limit
-        raise RequestError("bad_json", f"request is not JSON: {err}") from None
+    req = parse_json(data, max_bytes)
     if not isinstance(req, dict):
         raise RequestError("bad_json", f'a request is a JSON object with an "{REQUEST_KEY}", '
                                        f'e.g. {{"{REQUEST_KEY}": "ping"}}')

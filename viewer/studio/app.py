@@ -11,7 +11,7 @@ from aiohttp import WSMsgType, web
 
 from onmodel.errors import RequestError, RequestTimeout
 from onmodel.viewer.studio.access import Access, make_middleware
-from onmodel.viewer.studio.protocol import MessageError, error_message
+from onmodel.viewer.studio.protocol import MAX_WEBSOCKET_BYTES, MessageError, error_message
 from onmodel.viewer.studio.server import STATIC_DIR, Page, Studio
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
         if origin is not None and origin not in access.origins():
             log.warning("refused a WebSocket from origin %r", origin)
             return web.Response(status=403, text=f"403: WebSocket from a foreign origin {origin!r}")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=256 * 1024)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_WEBSOCKET_BYTES)
         await ws.prepare(request)
         page = Page(ws)
         studio.pages.add(page)

@@ -7,16 +7,21 @@ naming the field at fault; the server answers that with an ``error`` message and
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from onmodel.errors import RequestError
+from onmodel.rpc import parse_json
 from onmodel.schema import ARKIT_NAMES, INDEX, N_CHANNELS
 
-#: Text messages larger than this are refused unparsed (a face with every field is far below 8 KiB).
+#: Text messages larger than this are answered ``too_large`` unparsed, the connection kept (a face with every field
+#: is far below 8 KiB).
 MAX_MESSAGE_BYTES = 64 * 1024
+#: WebSocket messages larger than this are not even read: the server closes the connection (1009, message too big),
+#: so a page cannot make the server buffer more than this for one message.
+MAX_WEBSOCKET_BYTES = 256 * 1024
 #: The slider groups of the page, in the order it shows them: (group, name prefixes).
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("brows", ("brow",)),
@@ -166,12 +171,10 @@ def _choice(value: Any, key: str, choices: tuple[str, ...]) -> str:
 
 def parse(text: str | bytes) -> Request:
     """Validate one WebSocket message; MessageError says what is wrong and where."""
-    if len(text) > MAX_MESSAGE_BYTES:
-        raise MessageError("too_large", f"message of {len(text)} bytes is over the {MAX_MESSAGE_BYTES} byte limit")
     try:
-        message = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise MessageError("bad_json", f"message is not JSON: {err}") from None
+        message = parse_json(text, MAX_MESSAGE_BYTES, "message")
+    except RequestError as err:
+        raise MessageError(err.code, err.message) from None
     if not isinstance(message, dict):
         raise MessageError("bad_json", 'a message is a JSON object, e.g. {"type": "ping"}')
     raw_id = message.get("id")

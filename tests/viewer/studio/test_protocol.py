@@ -74,3 +74,13 @@ def test_every_message_type_is_documented() -> None:
 
     doc = (Path(__file__).parents[3] / "docs" / "studio.md").read_text()
     assert all(f"| `{kind}` |" in doc for kind in SPEC), [k for k in SPEC if f"| `{k}` |" not in doc]
+
+
+@pytest.mark.parametrize("message", [
+    '{"type": "ping", "id": ' + "9" * 5000 + "}",  # past the digits Python converts to an int: ValueError
+    "[" * 50_000,  # past the parser's recursion limit: RecursionError
+])
+def test_messages_the_json_parser_chokes_on_are_bad_json(message: str) -> None:
+    with pytest.raises(MessageError) as err:
+        parse(message)
+    assert err.value.code == "bad_json" and "not JSON" in str(err.value)
