@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -87,7 +86,7 @@ class ReplayDriver(Driver):
     def from_args(cls, args: argparse.Namespace) -> ReplayDriver:
         if args.take is None:
             raise ConfigError("replay: name a take, a CSV file or a bundled take (see --list-takes)")
-        take = read_take(resolve_take(args.take))  # InputFormatError names the file, line and field
+        take = read_take(args.take)  # a file or a bundled take's name; InputFormatError names the file, line and field
         try:
             return cls(take.weights, args.fps or take.fps or DEFAULT_FPS, rate=args.rate, loop=args.loop,
                        noise=args.noise, dropout=args.dropout, seed=args.seed, poses=poses_from_take(take.angles))
@@ -121,19 +120,3 @@ class ReplayDriver(Driver):
                 row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
             return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns(),
                                pose=self.poses[at] if self.poses is not None else None)
-
-
-def resolve_take(take: str) -> Path:
-    """``take`` as a file when one is there, else the bundled take of that name (with or without ``.csv``).
-
-    ConfigError naming both when it is neither.
-    """
-    path = Path(take)
-    if path.exists() or path.parent != Path("."):
-        return path  # a path: read_take reports a missing or malformed file
-    bundled = {p.stem: p for p in bundled_takes()}
-    found = bundled.get(path.stem if path.suffix == ".csv" else take)
-    if found is None:
-        raise ConfigError(f"replay: {take}: no such file, nor a bundled take of that name "
-                          f"(bundled: {', '.join(bundled) or 'none'}; see --list-takes)")
-    return found

@@ -8,17 +8,17 @@ file, so the command line and light tools stay fast)::
     take = onmodel.read_take("take.csv")
     onmodel.write_take("clean.csv", take, manifold.project(take.weights, pins={"jawOpen": 0.3}))
     with onmodel.FrameSubscriber(onmodel.default_output_endpoint()) as live:
-        frame = live.latest(timeout_s=1.0)           # a CorrectedFrame, or None
+        frame = live.latest(timeout_s=1.0)           # a CorrectedFrame, or None when none came in 1 s
 
 The shared core lives in this folder (the blendshape schema, the wire protocol, takes, bookmarks, the request/reply
 layer, errors, paths); the folders beside it are installed as ``onmodel.projector``, ``onmodel.daemon``,
 ``onmodel.drivers``, ``onmodel.viewer`` and ``onmodel.refine``.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING, Any
+# No ``from __future__ import annotations`` and only underscored imports: ``dir(onmodel)`` lists the API and nothing
+# this file needs to provide it.
+import importlib as _importlib
+from typing import TYPE_CHECKING as _TYPE_CHECKING
 
 __version__ = "0.1.0"
 
@@ -47,7 +47,7 @@ __all__ = [  # spelled out for tools that read it statically; a test checks it m
     "BundleError", "ProtocolError", "DeviceError", "SecurityError", "RequestError", "RequestTimeout",
 ]
 
-if TYPE_CHECKING:  # for type checkers and editors; at run time __getattr__ imports on first use
+if _TYPE_CHECKING:  # for type checkers and editors; at run time __getattr__ imports on first use
     from onmodel.bookmarks import BookmarkStore
     from onmodel.daemon.client import ControlClient
     from onmodel.drivers.base import Driver, DriverFrame
@@ -72,15 +72,16 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time __getattr__ impo
     from onmodel.wire import CorrectedFrame, Mode, RawFrame
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     """PEP 562: import a public name's module the first time the name is asked for."""
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'onmodel' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    value = getattr(_importlib.import_module(module), name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+    """The public API (``__all__``) and the module's own dunders; none of the helpers above."""
+    return sorted({*__all__, *(n for n in globals() if n.startswith("__") and n.endswith("__"))})

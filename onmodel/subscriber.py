@@ -1,7 +1,9 @@
 """The corrected-frame subscriber: a SUB socket on the daemon's output stream.
 
 ``next()`` returns every frame in order (a recorder, a test counting frames); ``latest()`` drains what is queued and
-returns only the newest (a viewer: frames queued behind a slow render are skipped, never shown late). Malformed
+returns only the newest (a viewer: frames queued behind a slow render are skipped, never shown late). Both return
+None when no frame came within their timeout: a quiet stream (no daemon yet, no driver) is a normal state for a
+subscriber, unlike a request with no reply, which the request/reply clients raise ``RequestTimeout`` for. Malformed
 messages are counted, logged and dropped. Light on purpose: pyzmq and the wire protocol only.
 """
 
@@ -63,7 +65,8 @@ class FrameSubscriber:
         return self.counts.malformed
 
     def next(self, timeout_s: float | None = None) -> CorrectedFrame | None:
-        """The next well-formed frame within ``timeout_s`` (None: wait forever); None when none came."""
+        """The next well-formed frame within ``timeout_s`` (None: wait forever); None when none came in time
+        (never raises for a timeout)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             if deadline is not None and not self._sock.poll(max(0, int((deadline - time.monotonic()) * 1000))):

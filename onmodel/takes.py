@@ -29,6 +29,7 @@ import numpy as np
 
 from onmodel.errors import InputFormatError
 from onmodel.files import open_regular
+from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -89,9 +90,24 @@ class Take:
         return LIVELINK_TIMECODE if self.format == "livelink" else "time"
 
 
+def resolve_take(take: str | Path) -> Path:
+    """``take`` as a file when one is there, else the bundled take of that name (``alex_rom_3``, with or without
+    ``.csv``), as the command line finds them from any directory. InputFormatError naming both when it is neither."""
+    path = Path(take)
+    if path.exists() or path.parent != Path("."):
+        return path  # a path: read_take reports a missing or malformed file
+    bundled = {p.stem: p for p in bundled_takes()}
+    found = bundled.get(path.stem if path.suffix == ".csv" else str(take))
+    if found is None:
+        raise InputFormatError(f"no such file, nor a bundled take of that name (bundled: "
+                               f"{', '.join(bundled) or 'none'})", path=path)
+    return found
+
+
 def read_take(path: str | Path) -> Take:
-    """Read one take, sniffing its format from the header. InputFormatError on anything malformed."""
-    path = Path(path)
+    """Read one take, sniffing its format from the header. ``path`` is a CSV file or the name of a bundled take
+    (:func:`resolve_take`). InputFormatError on anything malformed."""
+    path = resolve_take(path)
     if not path.exists():
         raise InputFormatError("no such file", path=path)
     fd = open_regular(path, lambda problem: InputFormatError(problem, path=path), MAX_TAKE_BYTES)

@@ -65,6 +65,8 @@ def test_import_onmodel_is_light_and_the_facade_resolves_every_name() -> None:
     code = ("import sys, onmodel\n"
             "print(sorted(m for m in sys.modules if m.startswith('onmodel') or m in ('numpy', 'zmq')))\n"
             "assert set(onmodel.__all__) == {'__version__', *onmodel._EXPORTS}, 'spelled-out __all__ drifted'\n"
+            "public = [n for n in dir(onmodel) if not n.startswith('__')]\n"
+            "assert public == sorted(set(onmodel.__all__) - {'__version__'}), public  # no Any, importlib...\n"
             "for name in onmodel.__all__: getattr(onmodel, name)\n"
             "print(sorted(m for m in ('torch', 'GPy', 'pyrender', 'cv2', 'sklearn', 'matplotlib') "
             "if m in sys.modules))\n")

@@ -12,7 +12,7 @@ from onmodel.paths import bundled_takes
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR
 from onmodel.schema import INDEX
 from onmodel.takes import read_take
-from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir
+from tests.daemon.daemon_helpers import Daemon, Publisher, child_env, short_dir
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -26,7 +26,7 @@ def _python_block() -> str:
 
 def test_the_readme_python_example_runs(tmp_path: Path) -> None:
     code = _python_block()
-    assert len(code.strip().splitlines()) <= 14
+    assert len(code.strip().splitlines()) <= 17
     shutil.copy(bundled_takes()[0], tmp_path / "take.csv")
     runtime = short_dir()
     (runtime / "onmodel").mkdir(mode=0o700)
@@ -45,3 +45,14 @@ def test_the_readme_python_example_runs(tmp_path: Path) -> None:
     original = read_take(tmp_path / "take.csv")
     assert clean.n_frames == original.n_frames and clean.format == original.format
     assert abs(clean.weights[:, INDEX["jawOpen"]] - 0.3).max() < 1e-3  # the pin held in every frame
+
+
+def test_the_readme_python_example_says_so_when_no_daemon_runs(tmp_path: Path) -> None:
+    shutil.copy(bundled_takes()[0], tmp_path / "take.csv")
+    runtime = short_dir()
+    (runtime / "onmodel").mkdir(mode=0o700)
+    done = subprocess.run([sys.executable, "-c", _python_block()], cwd=tmp_path, env=child_env(runtime),
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "no frames: is `onmodel daemon` running?"
+    assert (tmp_path / "take.clean.csv").exists()

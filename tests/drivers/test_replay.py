@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from onmodel.drivers.replay import DEFAULT_FPS, ReplayDriver
-from onmodel.errors import ConfigError
+from onmodel.errors import ConfigError, InputFormatError
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.takes import Take, read_take, write_take
@@ -137,8 +137,8 @@ def test_a_bundled_take_is_found_by_name_from_any_directory(tmp_path, monkeypatc
     local = tmp_path / f"{first.stem}.csv"  # a file in the working directory wins over the bundled take
     write_take(local, Take(weights=take.weights[:7], format="arkit"))
     assert len(ReplayDriver.from_args(_replay_args(local.name)).weights) == 7
-    with pytest.raises(ConfigError, match=r"replay: nosuch: no such file, nor a bundled take of that name "
-                                          r"\(bundled: alex_rom_3, alex_rom_4; see --list-takes\)"):
+    with pytest.raises(InputFormatError, match=r"nosuch: no such file, nor a bundled take of that name "
+                                               r"\(bundled: alex_rom_3, alex_rom_4\)"):
         ReplayDriver.from_args(_replay_args("nosuch"))
     with pytest.raises(ConfigError, match="name a take"):
         ReplayDriver.from_args(_replay_args())

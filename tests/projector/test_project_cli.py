@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,3 +116,16 @@ def test_export_onnx_end_to_end(tmp_path, bundle_dir):
     corrected, distance = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
         None, {"weights": x})
     np.testing.assert_allclose(corrected, Manifold.load(bundle_dir).project(x), atol=1e-5)
+
+
+def test_the_docs_spell_export_with_the_flags_its_help_lists():
+    import re
+
+    repo = Path(__file__).resolve().parents[2]
+    help_text = onmodel("export", "--help").stdout
+    spelled = [m for doc in (repo / "README.md", *sorted((repo / "docs").glob("*.md")))
+               for m in re.findall(r"`onmodel export ([^`]*)`", doc.read_text(encoding="utf-8"))]
+    assert len(spelled) >= 3
+    for flags in spelled:
+        for flag in re.findall(r"(?<![\w-])(--?[a-z][\w-]*)", flags):
+            assert re.search(rf"(?<![\w-]){re.escape(flag)}\b", help_text), f"`onmodel export {flags}`: {flag}"

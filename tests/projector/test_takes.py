@@ -285,3 +285,15 @@ def test_take_csv_is_the_text_write_take_writes(tmp_path):
     write_take(out, take, weights)
     assert take_csv(take, weights) == out.read_text(encoding="utf-8")
     assert take_csv(take).splitlines()[0].split(",")[:2] == list(take.header[:2])
+
+
+def test_a_bundled_take_opens_by_name_from_python_as_from_the_cli(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    first = bundled_takes()[0]
+    by_path = read_take(first)
+    for name in (first.stem, first.name):
+        take = read_take(name)
+        assert take.path == first
+        np.testing.assert_array_equal(take.weights, by_path.weights)
+    with pytest.raises(InputFormatError, match=r"nosuch: no such file, nor a bundled take of that name \(bundled: "):
+        read_take("nosuch")
