@@ -198,6 +198,8 @@ class Manifold:
         }
         self.regions: tuple[str, ...] = tuple(self._regions)
         self.trust = TrustRegion.from_manifest(manifest.get("projection"), self.regions)
+        # Faces whose set channels are known are never guessed partial: the held channels do what the guess did.
+        self._estimated_trust = None if self.trust is None else dataclasses.replace(self.trust, sparse=None)
         self._build_fused()
         self._local = threading.local()
 
@@ -255,13 +257,18 @@ class Manifold:
     # --- the projection --------------------------------------------------------------------------------------------
 
     def project(self, x: Any, mode: str = "project", alpha: float = 1.0,
-                pins: Mapping[str, float] | None = None) -> np.ndarray:
+                pins: Mapping[str, float] | None = None, *, set_channels: Any = None) -> np.ndarray:
         """The corrected face, same shape as ``x`` ((52,) or (n, 52)), float32 in [0, 1].
 
         ``mode``: "project" (the operator of the module docstring), "off" (``x`` clipped), "blend"
         (``(1 - alpha)·x + alpha·project(x)``). ``pins`` {ARKit name: value in [0, 1]}: those channels keep their
         values exactly and the rest of their region settles on a natural face that agrees. Gaze passes through.
+        ``set_channels``: bool, broadcastable to ``x`` ((52,) or (n, 52)), ARKit order: True where a person set the
+        channel directly (it holds), False where a model estimated it (denoised); None: unknown, a sparse face's
+        active channels count as set.
         """
+        if set_channels is not None:
+            return self._correct(_as_faces(x), mode, alpha, pins, _check_set(set_channels, x))
         if mode == "project" and not pins:
             if self.trust is None and type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case, bare P
                 try:
@@ -298,11 +305,15 @@ class Manifold:
         return np.all(d <= self.trust.band, axis=-1)
 
     def project_with_distance(self, x: Any, mode: str = "project", alpha: float = 1.0,
-                              pins: Mapping[str, float] | None = None
+                              pins: Mapping[str, float] | None = None, *, set_channels: Any = None
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(corrected, distance of ``x``, distance of corrected): the daemon's one call per frame."""
+        """(corrected, distance of ``x``, distance of corrected): the daemon's one call per frame. Arguments as
+        :meth:`project`."""
         x = _as_faces(x)
         ws = self._workspace(x)
+        if set_channels is not None:
+            corrected = self._correct(x, mode, alpha, pins, _check_set(set_channels, x))
+            return corrected, self._distance(ws, self._forward(ws, x)), self.distance(corrected)
         if mode == "project" and not pins and self.trust is None:
             # Both distances in one go: the two moves, squared, summed per region by one matmul, square-rooted.
             y = ws.run(x)
@@ -401,10 +412,13 @@ class Manifold:
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
 
-    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False) -> Any:
+    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False, *,
+                 trust: TrustRegion | None | str = "default") -> Any:
         """The operator on clip(x) (module docstring): the corrected face, and with ``with_distance`` also the
-        per-region distance ‖x − P(x)‖. Written into the workspace's buffers: a frame costs a few µs more than P."""
-        trust = self.trust
+        per-region distance ‖x − P(x)‖. Written into the workspace's buffers: a frame costs a few µs more than P.
+        ``trust`` overrides the bundle's trust region."""
+        if isinstance(trust, str):
+            trust = self.trust
         if trust is not None and x.ndim == 1:
             y = self._operate_frame(ws, x, trust, with_distance)
             if y is not None:
@@ -473,8 +487,9 @@ class Manifold:
             np.fmax(y, np.multiply(np.dot(partial, self._membership_t, out=ws.floor), xc, out=ws.floor), out=y)
         return (y, d) if with_distance else y
 
-    def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None) -> np.ndarray:
-        """The corrected face for any mode and pins (the general path of :meth:`project`)."""
+    def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None,
+                 set_mask: np.ndarray | None = None) -> np.ndarray:
+        """The corrected face for any mode, pins and set channels (the general path of :meth:`project`)."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
         if mode == "blend":
@@ -485,20 +500,40 @@ class Manifold:
         if mode == "off":
             return xc
         ws = self._workspace(xc)
-        projected = self._operate(ws, xc)
-        if pin_index.size:
-            # Alternate between the operator and the faces that keep the pins; only the pinned regions take part.
-            pinned = np.flatnonzero(np.dot(self._membership[pin_index].sum(0), self._membership.T) > 0.0)
-            y = projected.copy()
-            for _ in range(PIN_PASSES - 1):
-                y[..., pin_index] = pin_values
-                y = self._operate(ws, y)
-            projected[..., pinned] = y[..., pinned]
-            projected[..., pin_index] = pin_values
+        if set_mask is not None:
+            held = np.broadcast_to(set_mask, xc.shape).copy()
+            held[..., pin_index] = True
+            projected = self._hold(ws, xc, held, self._estimated_trust)
+        else:
+            projected = self._operate(ws, xc)
+            if pin_index.size:
+                held = np.zeros(xc.shape, bool)
+                held[..., pin_index] = True
+                projected = self._hold(ws, xc, held, self.trust, projected)
         if mode == "project":
             return projected
         out = ((1.0 - alpha) * xc + alpha * projected).astype(_F32)
         out[..., pin_index] = pin_values
+        return out
+
+    def _hold(self, ws: _Workspace, xc: np.ndarray, held: np.ndarray, trust: TrustRegion | None,
+              first: np.ndarray | None = None) -> np.ndarray:
+        """The face whose ``held`` channels keep ``xc``'s values and whose other channels settle on a natural face
+        that agrees: alternate between the operator under ``trust`` and writing the held values back. Regions
+        without held channels take one pass (``first``, when already computed)."""
+        if first is None:
+            first = self._operate(ws, xc, trust=trust)
+        if not held.any():
+            return first
+        y = first.copy()
+        for _ in range(PIN_PASSES - 1):
+            np.copyto(y, xc, where=held)
+            y = self._operate(ws, y, trust=trust)
+        # Only the regions with a held channel (per face) take the alternated result.
+        touched = np.dot(held.astype(_F32), self._membership) > 0.0
+        in_touched = np.dot(touched.astype(_F32), self._membership_t) > 0.0
+        out = np.where(in_touched, y, first).astype(_F32, copy=False)
+        np.copyto(out, xc, where=held)
         return out
 
 
@@ -573,6 +608,21 @@ def _check_alpha(alpha: Any) -> float:
     if not 0.0 <= a <= 1.0:
         raise ValueError(f"alpha must be a number in [0, 1], got {alpha!r}")
     return a
+
+
+def _check_set(set_channels: Any, x: Any) -> np.ndarray:
+    """``set_channels`` as a bool array broadcastable to the faces ``x``; ValueError naming the shapes."""
+    mask = np.asarray(set_channels)
+    if mask.dtype != bool:
+        raise ValueError(f"set_channels must be a bool array, got dtype {mask.dtype}")
+    shape = np.shape(x)
+    try:
+        np.broadcast_shapes(mask.shape, shape)
+    except ValueError:
+        raise ValueError(f"set_channels of shape {mask.shape} does not broadcast to faces of shape {shape}") from None
+    if mask.ndim > len(shape):
+        raise ValueError(f"set_channels of shape {mask.shape} has more dimensions than faces of shape {shape}")
+    return mask
 
 
 def _check_pins(pins: Mapping[str, float] | None) -> tuple[np.ndarray, np.ndarray]:

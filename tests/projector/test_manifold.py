@@ -429,3 +429,27 @@ def test_default_model_pins_on_real_frames(default_model, held_out):
         after, before = default_model.distance(y)[:, j], default_model.distance(raw)[:, j]
         assert after.mean() < 0.9 * before.mean() and np.all(after <= before + 1e-3)
         assert after.mean() < 1.15 * default_model.natural_band()[j]
+
+
+def test_set_channels_hold_and_estimated_faces_are_denoised(model, faces):
+    set_mask = np.zeros(N_CHANNELS, bool)
+    set_mask[[INDEX["jawOpen"], INDEX["eyeBlinkLeft"]]] = True
+    for x in (faces, faces[0]):
+        y = model.project(x, set_channels=set_mask)
+        np.testing.assert_array_equal(y[..., set_mask], np.clip(x, 0, 1)[..., set_mask])
+        assert not np.allclose(y[..., ~set_mask], x[..., ~set_mask])
+        corrected, d_in, d_out = model.project_with_distance(x, set_channels=set_mask)
+        np.testing.assert_array_equal(corrected, y)
+        np.testing.assert_allclose(d_in, model.distance(x), atol=1e-6)
+        np.testing.assert_allclose(d_out, model.distance(y), atol=1e-6)
+    # Per-face masks: each row holds its own channels; a face with none set is the estimated face's correction.
+    rows = np.zeros((len(faces), N_CHANNELS), bool)
+    rows[::2, INDEX["mouthSmileLeft"]] = True
+    y = model.project(faces, set_channels=rows)
+    np.testing.assert_array_equal(y[::2, INDEX["mouthSmileLeft"]], faces[::2, INDEX["mouthSmileLeft"]])
+    nothing_set = model.project(faces, set_channels=np.zeros(N_CHANNELS, bool))
+    np.testing.assert_array_equal(y[1::2], nothing_set[1::2])
+    with pytest.raises(ValueError, match="bool"):
+        model.project(faces, set_channels=np.zeros(N_CHANNELS))
+    with pytest.raises(ValueError, match="broadcast"):
+        model.project(faces, set_channels=np.zeros(51, bool))
