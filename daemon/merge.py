@@ -64,6 +64,9 @@ class Merger:
     def __init__(self, config: MergeConfig) -> None:
         self.config = config
         self._sources: dict[str, Source] = {}
+        #: The counts of sources no longer tracked (eased out or evicted), so that per-source figures plus these
+        #: add up exactly to the daemon's totals.
+        self.forgotten = {"sources": 0, "frames_in": 0, "lost": 0, "superseded": 0}
         self._timeout_ns = int(config.stale_timeout_s * 1e9)
         self._ease_ns = int(config.ease_s * 1e9)
 
@@ -112,7 +115,7 @@ class Merger:
             if gain <= 0.0:
                 log.info("source %r stale for %.1f s: eased to neutral, forgotten", src.name,
                          (now_ns - src.t_last_ns) / 1e9)
-                del self._sources[src.name]
+                self._forget(src)
                 continue
             np.copyto(out, src.values if gain == 1.0 else src.values * np.float32(gain), where=src.channels)
             mask |= src.mask
@@ -159,5 +162,13 @@ class Merger:
             return False
         oldest = min(stale, key=lambda s: s.t_last_ns)
         log.info("source %r evicted (stale) to make room for a new source", oldest.name)
-        del self._sources[oldest.name]
+        self._forget(oldest)
         return True
+
+    def _forget(self, src: Source) -> None:
+        del self._sources[src.name]
+        f = self.forgotten
+        f["sources"] += 1
+        f["frames_in"] += src.rate.total
+        f["lost"] += src.lost
+        f["superseded"] += src.superseded

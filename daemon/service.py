@@ -299,13 +299,13 @@ class DaemonService:
         t_capture = 0
         # known sources first: a new one may evict a stale source, never one that has just spoken again
         for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
-            if count > 1:
-                self.counters.drops["superseded"] += count - 1
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
                                       pose=frame.pose):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
-                                         "(merge.max_sources)", now)
+                                         "(merge.max_sources)", now, count)
                 continue
+            if count > 1:  # counted once the merger has taken them, so the per-source counts add up to this
+                self.counters.drops["superseded"] += count - 1
             captured = self._believable(frame.t_capture_ns, now)
             t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
@@ -385,8 +385,8 @@ class DaemonService:
         self.counters.bad_timestamps += 1
         return now
 
-    def _drop(self, reason: str, message: str, now: int) -> None:
-        self.counters.drops[reason] += 1
+    def _drop(self, reason: str, message: str, now: int, frames: int = 1) -> None:
+        self.counters.drops[reason] += frames
         self._drop_log.warn(reason, message, now)
 
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
@@ -461,6 +461,7 @@ class DaemonService:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
+                "forgotten_sources": dict(self.merger.forgotten),
                 **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report()}
 

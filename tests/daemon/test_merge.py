@@ -90,3 +90,18 @@ def test_sequence_gaps_count_as_lost_and_superseded_frames_are_counted() -> None
     m.update("cam", face(), 1, 0, 3 * MS)  # a restarted driver: no error, no loss
     r = m.report(4 * MS)["cam"]
     assert r["lost"] == 4 and r["superseded"] == 2 and r["frames_in"] == 6
+
+
+def test_forgotten_sources_keep_their_counts_so_the_totals_add_up() -> None:
+    m = Merger(MergeConfig(max_sources=2, stale_timeout_s=0.1, stale_policy="ease", ease_s=0.1))
+    m.update("eased", face(), 1, 0, 0, received=4)  # 3 superseded
+    m.update("evicted", face(), 1, 3, 10 * MS, received=2)  # 1 superseded
+    m.update("evicted", face(), 1, 6, 20 * MS)  # 4 and 5 lost
+    m.merged(205 * MS)  # "eased" is past its ease: forgotten; "evicted" still easing
+    assert "eased" not in m and m.forgotten == {"sources": 1, "frames_in": 4, "lost": 0, "superseded": 3}
+    m.update("kept", face(), 1, 0, 210 * MS)
+    assert m.update("new", face(), 1, 0, 215 * MS, received=3)  # "evicted" is stale: evicted for "new"
+    assert "evicted" not in m
+    assert m.forgotten == {"sources": 2, "frames_in": 7, "lost": 2, "superseded": 4}
+    live = m.report(216 * MS)
+    assert sum(s["superseded"] for s in live.values()) + m.forgotten["superseded"] == 3 + 1 + 2

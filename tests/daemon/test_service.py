@@ -272,7 +272,8 @@ def test_overload_keeps_latency_bounded_and_counts_drops(bundle: Path) -> None:
             for p in floods:
                 p.stop()
         assert stats["drops"].get("superseded", 0) > 0  # latest wins: older frames counted, not hidden
-        superseded = sum(s["superseded"] for s in stats["sources"].values())
+        # exact accounting, even when a source stalled by load went stale and was forgotten in between
+        superseded = sum(s["superseded"] for s in stats["sources"].values()) + stats["forgotten_sources"]["superseded"]
         assert superseded == stats["drops"]["superseded"]
         assert stats["frames_out"] < stats["frames_in"] / 5
         # Bounded: latency does not grow with the length of the flood (unbounded queueing would add seconds in 3 s),

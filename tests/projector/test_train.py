@@ -168,32 +168,64 @@ def test_missing_grid_is_a_config_error(takes):
         train(takes, small_config(grid={"top": ((7, 4, 7),)}), progress=False)
 
 
+# The settings a model records, each the TrainConfig field of the same name (derived figures are compared apart).
+RECORDED_SETTINGS = ("seed", "epochs", "samples", "clusters", "batch_size", "learning_rate", "corruption",
+                     "noise_std", "dropout", "dropout_at", "lambda_l1")
+
+# How far a retrained model's figures may sit from the committed model's. Training is seeded but floating-point
+# rounding differs between processors (SIMD widths, fused multiply-add), and 150 epochs of Adam amplify it: the weights
+# differ, the model's behaviour must not. Each bound is several times the spread seen between processors.
+FIGURE_TOLERANCE = {
+    "natural move": 0.02,            # mean L2 move of held-out natural faces
+    "gaussian": 0.03,                # mean L2 error after projecting Gaussian-corrupted faces
+    "conflicting": 0.03,             # the same for faces with conflicting channels switched on
+    "intent kept": 0.05,             # mean share of a lone channel's value kept
+    "random natural": 0.10,          # share of projected random faces judged natural
+}
+
+
+def model_figures(report) -> dict[str, float]:
+    return {"natural move": report.natural["manifold"],
+            "gaussian": report.denoising["gaussian"]["manifold"],
+            "conflicting": report.denoising["conflicting"]["manifold"],
+            "intent kept": report.intent["mean_kept"],
+            "random natural": report.random["natural_manifold"]}
+
+
 @pytest.mark.slow
-def test_default_model_is_what_onmodel_train_makes_with_the_defaults():
-    """Retrain the committed model's chosen widths with the defaults (~30 s; the whole grid takes minutes): the
-    committed weights come back. A CPU with other SIMD widths may round differently in the last bits, hence a
-    tolerance rather than equality."""
+def test_default_model_is_what_onmodel_train_makes_with_the_defaults(tmp_path):
+    """The committed model records today's defaults exactly, and retraining its chosen widths with them (~1 min; the
+    whole grid takes minutes) gives a model that behaves the same: the same split, and eval figures and natural bands
+    within stated tolerances. Not bit-equal weights: see docs/manifold.md, "What is reproducible"."""
     from onmodel.paths import bundled_takes
     from onmodel.projector.bundle import DEFAULT_MODEL_DIR
+    from onmodel.projector.evaluate import evaluate
     from onmodel.projector.train import DEFAULT_DECISION, TrainConfig, projection_section
     from onmodel.takes import read_takes
 
-    manifest, weights = load_bundle(DEFAULT_MODEL_DIR)
-    training = manifest["training"]
-    assert training["width_grid"] == {k: [list(w) for w in v] for k, v in TrainConfig().grid.items()}
+    manifest, _ = load_bundle(DEFAULT_MODEL_DIR)
+    training, defaults = manifest["training"], TrainConfig()
+    assert {k: training[k] for k in RECORDED_SETTINGS} == json.loads(json.dumps(
+        {k: getattr(defaults, k) for k in RECORDED_SETTINGS}))
+    assert training["width_grid"] == {k: [list(w) for w in v] for k, v in defaults.grid.items()}
+    assert manifest["projection"]["decision"] == DEFAULT_DECISION
     # Only the chosen widths, and restarts up to the chosen one: the chosen fit is still the best of those.
     config = TrainConfig(grid={k: (tuple(v),) for k, v in training["chosen"].items()},
                          restarts=max(training["chosen_restart"].values()) + 1)
-    result = train(read_takes(bundled_takes()), config, progress=False)
-    assert result.training_section()["holdout"] == training["holdout"]
-    for region, layers in weights.items():
-        for (w, b), (w2, b2) in zip(layers, result.weights[region], strict=True):
-            np.testing.assert_allclose(w2, w, atol=1e-3)
-            np.testing.assert_allclose(b2, b, atol=1e-3)
-    # The trust region comes from the same calibration, and the model records why the defaults are what they are.
+    corpus = bundled_takes()
+    result = train(read_takes(corpus), config, progress=False)
+    retrained = result.training_section()
+    assert retrained["holdout"] == training["holdout"] and retrained["split"] == training["split"]
+    for region, losses in training["validation_loss"].items():
+        for width, loss in losses.items():
+            assert retrained["validation_loss"][region][width] == pytest.approx(loss, rel=0.25)
     projection = projection_section(result)
     for region, band in manifest["projection"]["natural_band"].items():
-        assert projection["natural_band"][region] == pytest.approx(band, rel=1e-3)
+        assert projection["natural_band"][region] == pytest.approx(band, rel=0.15)
     assert {k: v for k, v in manifest["projection"].items() if k not in ("natural_band", "far", "decision")} == {
         k: v for k, v in projection.items() if k not in ("natural_band", "far")}
-    assert manifest["projection"]["decision"] == DEFAULT_DECISION
+
+    committed = model_figures(evaluate(DEFAULT_MODEL_DIR, corpus))
+    again = model_figures(evaluate(save_model(result, tmp_path / "retrained"), corpus))
+    off = {k: (committed[k], again[k]) for k, tol in FIGURE_TOLERANCE.items() if abs(committed[k] - again[k]) > tol}
+    assert not off, f"retrained figures (committed, retrained) outside tolerance: {off}"
