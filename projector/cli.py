@@ -94,9 +94,11 @@ def _register_project(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                    help="project onto the manifold (default), off (raw, clipped), or blend with --alpha")
     p.add_argument("--alpha", type=float, default=None, metavar="A",
                    help="blend weight in [0, 1]: 0 = raw, 1 = projected (with --mode blend; default 0.5)")
-    p.add_argument("--pin", action="append", default=[], metavar="NAME=VALUE",
-                   help="hold a channel at a value in [0, 1] in every frame; the rest of its region follows the "
-                        "closest natural face (repeatable; ARKit or Live Link names, e.g. jawOpen=0.3)")
+    p.add_argument("--pin", action="append", default=[], metavar="NAME=VALUE[@FIRST-LAST]",
+                   help="hold a channel at a value in [0, 1] in every frame, or over frames FIRST..LAST (counted "
+                        "from 0, both included; @FRAME for one); the rest of its region follows the closest natural "
+                        "face (repeatable, the later of overlapping pins holds; ARKit or Live Link names, e.g. "
+                        "jawOpen=0.3 or jawOpen=0.3@120-180)")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.set_defaults(func=_project)
 
@@ -105,11 +107,12 @@ def _project(args: argparse.Namespace) -> int:
     import numpy as np
 
     from onmodel.errors import ConfigError
-    from onmodel.pins import parse_pins
+    from onmodel.pins import parse_take_pins
+    from onmodel.projector.cleanup import project_take
     from onmodel.projector.manifold import Manifold
     from onmodel.takes import read_take, write_take
 
-    pins = parse_pins(args.pin)
+    pins = parse_take_pins(args.pin)
     if args.alpha is not None and args.mode != "blend":
         raise ConfigError("--alpha only applies with --mode blend")
     alpha = 0.5 if args.alpha is None else args.alpha
@@ -119,7 +122,7 @@ def _project(args: argparse.Namespace) -> int:
         raise ConfigError(f"refusing to overwrite the input {args.input}: choose another -o")
     take = read_take(args.input)
     manifold = Manifold.load(args.model)
-    corrected, before, after = manifold.project_with_distance(take.weights, args.mode, alpha, pins)
+    corrected, before, after = project_take(manifold, take.weights, pins, args.mode, alpha)
     try:
         write_take(args.output, take, corrected)
     except OSError as err:

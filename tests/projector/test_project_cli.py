@@ -61,6 +61,16 @@ def test_project_arkit_csv_with_pins_and_blend(tmp_path, bundle_dir, real_take):
     assert "alpha 0.5" in run.stdout and "2 pinned" in run.stdout
 
 
+def test_pins_over_frame_ranges_hold_there_only(tmp_path, bundle_dir, real_take):
+    out = tmp_path / "pinned.csv"
+    run = onmodel("project", real_take, "-o", out, "--model", bundle_dir, "--pin", "JawOpen=0.4@100-199")
+    assert run.returncode == 0, run.stderr
+    got, j = read_take(out).weights, INDEX["jawOpen"]
+    assert np.all(got[100:200, j] == np.float32(0.4))
+    expected = Manifold.load(bundle_dir).project(read_take(real_take).weights)
+    np.testing.assert_allclose(np.r_[got[:100], got[200:]], np.r_[expected[:100], expected[200:]], atol=1e-6)
+
+
 def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take):
     out = tmp_path / "same.csv"
     assert onmodel("project", real_take, "-o", out, "--mode", "off", "--model", bundle_dir).returncode == 0
@@ -79,6 +89,7 @@ def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take
     (["--pin", "jawOpen=high"], "'high' is not a number"),
     (["--pin", "jawOpen=1.5"], "value must be in [0, 1]"),
     (["--pin", "jawOpen=0.1", "--pin", "JawOpen=0.2"], "pinned twice"),
+    (["--pin", "jawOpen=0.1@3809"], "frame 3809 is past the end of the take (3809 frames, 0..3808)"),
     (["--mode", "blend", "--alpha", "1.5"], "--alpha must be in [0, 1]"),
     (["--alpha", "0.5"], "--alpha only applies with --mode blend"),
 ])
