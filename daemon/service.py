@@ -26,6 +26,7 @@ from typing import Any, cast
 import numpy as np
 import zmq
 
+from onmodel.daemon.clock import SourceClocks
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
 from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
@@ -48,8 +49,9 @@ log = logging.getLogger(__name__)
 SOCKET_MAX_MESSAGE_BYTES = 64 * 1024
 #: Poll timeout when idle: how soon a stop request is noticed at the latest.
 IDLE_POLL_MS = 50
-#: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
-#: receive time stands in for them, and they are counted as ``bad_timestamps``.
+#: Capture times further than this from the daemon's clock, once the source's clock offset is taken out
+#: (:mod:`onmodel.daemon.clock`), are not believed (a broken or unset driver clock): the receive time stands in for
+#: them, and they are counted as ``bad_timestamps``.
 CLOCK_TOLERANCE_NS = 3600 * 10**9
 #: Longest a tick spends draining input before it sends a frame: under a flood a frame still goes out at least once
 #: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
@@ -115,6 +117,7 @@ class DaemonService:
         self.filter = FrameFilter(manifold, config.filter, config.smoothing)
         self.merger = Merger(config.merge)
         self.counters = DaemonStats()
+        self.clocks = SourceClocks(limit=2 * config.merge.max_sources, max_offset_ns=CLOCK_TOLERANCE_NS)
         self.received = RateMeter()
         self.osc = OscSender(config.osc, len(manifold.regions))
         self.livelink = LiveLinkSender(config.livelink)
@@ -294,6 +297,7 @@ class DaemonService:
             else:
                 self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
         newest = self._newest_valid(batch, now)
+        drained = time.time_ns()  # every frame of this drain had arrived by now: the clocks' receipt time
         self.received.add(n, now)
         self.counters.drained(n)
         t_capture = 0
@@ -306,7 +310,8 @@ class DaemonService:
                 continue
             if count > 1:  # counted once the merger has taken them, so the per-source counts add up to this
                 self.counters.drops["superseded"] += count - 1
-            captured = self._believable(frame.t_capture_ns, now)
+            self.clocks.observe(frame.source, frame.t_capture_ns, drained)
+            captured = self._believable(self.clocks.to_local(frame.source, frame.t_capture_ns), now)
             t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
                 self.recorders["raw"].write(frame.weights, captured, frame.pose)
@@ -460,7 +465,7 @@ class DaemonService:
     def stats(self) -> dict[str, Any]:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
-                "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
+                "rate_in_hz": round(self.received.rate(now), 1), "sources": self.clocks.report(self.merger.report(now)),
                 "forgotten_sources": dict(self.merger.forgotten),
                 **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report()}
