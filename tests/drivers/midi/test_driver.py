@@ -12,6 +12,7 @@ import subprocess
 import threading
 import time
 import tomllib
+from typing import Any
 
 import mido
 import pytest
@@ -235,6 +236,10 @@ def board(jack):
         def reopen(self) -> None:
             self.port = jack.open_output(name, virtual=True, client_name=f"client-{name}")
 
+        def wait_routed(self, timeout_s: float = 30.0) -> None:
+            """Wait until JACK has connected the board to a reader: a message sent before that is lost."""
+            wait_jack_connected(f"client-{name}:{name}", timeout_s)
+
     b = Board()
     yield b
     b.port.close()
@@ -249,11 +254,22 @@ def _mapping(tmp_path, text: str):
 JAW = "[[fader]]\ncc = 0\nchannels = ['jawOpen']\n"
 
 
-def _connected(driver: MidiDriver) -> MidiDriver:
-    """Open ``driver`` and give JACK a few process cycles to route the new connection (else the first message
-    sent at once can be lost)."""
+def wait_jack_connected(port: str, timeout_s: float) -> None:
+    """Wait until ``jack_lsp -c`` lists a connection of ``port`` (the server is the tests' JACK_DEFAULT_SERVER)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        listed = subprocess.run(["jack_lsp", "-c"], capture_output=True, text=True, timeout=timeout_s)
+        lines = listed.stdout.splitlines()
+        if port in lines and (i := lines.index(port)) + 1 < len(lines) and lines[i + 1].startswith(" "):
+            return
+        assert time.monotonic() < deadline, f"JACK never connected {port}: {lines}"
+        time.sleep(0.02)
+
+
+def _connected(driver: MidiDriver, board: Any) -> MidiDriver:
+    """Open ``driver`` and wait until JACK routes the board to it (else the first message sent can be lost)."""
     driver.open()
-    time.sleep(0.2)
+    board.wait_routed()
     return driver
 
 
@@ -269,7 +285,7 @@ def _frames_until(driver: MidiDriver, n_values: int, timeout: float = 5.0) -> li
 def test_real_messages_reach_the_driver(board, tmp_path):
     mapping = load_mapping(_mapping(tmp_path, "soft_takeover = false\n" + JAW
                                     + "[[fader]]\ncc = 2\nbits = 14\nchannels = ['cheekPuff']\n"))
-    with _connected(MidiDriver(mapping, port=board.name, api="jack")) as driver:
+    with _connected(MidiDriver(mapping, port=board.name, api="jack"), board) as driver:
         board.send(cc(0, 127), cc(2, 100), cc(34, 5), gap=0.02)
         frames = _frames_until(driver, 3)
     values: dict[str, float] = {}
@@ -281,7 +297,7 @@ def test_real_messages_reach_the_driver(board, tmp_path):
 
 def test_a_burst_becomes_one_frame(board, tmp_path):
     mapping = load_mapping(_mapping(tmp_path, "soft_takeover = false\n" + JAW))
-    with _connected(MidiDriver(mapping, port=board.name, api="jack")) as driver:
+    with _connected(MidiDriver(mapping, port=board.name, api="jack"), board) as driver:
         board.send(*(cc(0, v) for v in range(0, 128, 8)))
         time.sleep(0.3)  # all queued before the first read
         frame = driver.read(timeout=2)
@@ -302,7 +318,7 @@ def test_an_absent_port_and_an_unplugged_one_are_device_errors(board, tmp_path):
             driver.read(timeout=0.1)
     driver.close()
     board.reopen()
-    with _connected(driver):  # replugged: it opens again
+    with _connected(driver, board):  # replugged: it opens again
         board.send(cc(0, 0), gap=0.05)
         assert _frames_until(driver, 1)
 
@@ -329,7 +345,7 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
     jaw = INDEX["jawOpen"]
     try:
         at = log.wait_for("device open", timeout=30)
-        time.sleep(0.2)  # JACK routes the new connection within a few process cycles
+        board.wait_routed()
         board.send(cc(0, 127), cc(0, 64), cc(0, 0), cc(0, 32), cc(0, 96), gap=0.05)  # picked up on the way down
         frames = sub.wait_for(lambda fs: fs and abs(fs[-1].weights[jaw] - 96 / 127) < 1e-6)
         assert frames[0].weights[jaw] < 0.05  # nothing was published before the fader reached the face
@@ -340,7 +356,7 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
         at = log.wait_for("device lost", after=at)
         board.reopen()
         at = log.wait_for("device back", after=at, timeout=20)
-        time.sleep(0.2)
+        board.wait_routed()
         # after replugging the fader must take over again: 20 is below the face's 96/127, 110 above
         board.send(cc(0, 20), cc(0, 110), gap=0.05)
         frames = sub.wait_for(lambda fs: abs(fs[-1].weights[jaw] - 110 / 127) < 1e-6)
@@ -379,7 +395,7 @@ def test_learn_mode_writes_the_mapping(board, tmp_path):
 
     try:
         expect("Move a fader")
-        time.sleep(0.2)
+        board.wait_routed()
         board.send(*(m for v in range(0, 128, 16) for m in (cc(3, v, channel=4), cc(35, v, channel=4))), gap=0.01)
         expect("CC 3/35 (14-bit) on MIDI channel 5")
         expect("> ")
