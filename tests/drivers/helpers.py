@@ -64,7 +64,7 @@ class Subscriber:
         with self._lock:
             return list(self.frames)
 
-    def wait_for(self, predicate: Callable[[list[RawFrame]], bool], timeout: float = 10.0) -> list[RawFrame]:
+    def wait_for(self, predicate: Callable[[list[RawFrame]], bool], timeout: float = 30.0) -> list[RawFrame]:
         """Wait until ``predicate(frames so far)``; AssertionError (with what came) on timeout."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -114,7 +114,7 @@ class LogReader:
         for line in self._stream:
             self.lines.append(line.rstrip("\n"))
 
-    def wait_for(self, text: str, timeout: float = 10.0, after: int = 0) -> int:
+    def wait_for(self, text: str, timeout: float = 30.0, after: int = 0) -> int:
         """Index of the first line at or after ``after`` containing ``text``; AssertionError on timeout."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

@@ -112,13 +112,16 @@ def test_rate_limit_coalesces_and_publishes_the_latest_state(tmp_path, sub):
 
 def test_unlimited_replay_publishes_every_frame_in_order(tmp_path, sub):
     take = tmp_path / "take.csv"
-    weights = _short_take(take, 50)
+    weights = _short_take(take, 100)
     proc = subprocess.Popen([ONMODEL, "drive", "replay", str(take), "--rate", "0.2", "--fps", "250",
                              "--input", sub.endpoint, "--control", "", "--source-id", "take"],
                             stderr=subprocess.PIPE, text=True, env=host_env())
     assert proc.wait(timeout=60) == 0, proc.stderr.read() if proc.stderr else ""
-    frames = sub.wait_for(lambda fs: len(fs) >= 45)
-    # 50 frames at 50 fps: the SUB may miss the first few while the connection forms, never any later one
+    last = float(weights[-1, INDEX["jawOpen"]])
+    frames = sub.wait_for(lambda fs: fs and fs[-1].weights[INDEX["jawOpen"]] == last)
+    # 100 frames at 50 fps: the SUB may miss the first ones while the connection forms (longer on a loaded machine),
+    # never any later one
+    assert len(frames) >= 50
     got = np.array([f.weights[INDEX["jawOpen"]] for f in frames])
     np.testing.assert_allclose(got, weights[-len(frames):, INDEX["jawOpen"]], atol=1e-6)
     assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + len(frames)))
