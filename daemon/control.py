@@ -36,6 +36,12 @@ class Controlled(Protocol):
     def request_reload(self, model: str | None) -> None:
         """Start loading a model in the background; the service replies once it is swapped in (or failed)."""
 
+    def start_recording(self, path: str) -> dict[str, Any]:
+        """Record the corrected frames to a new Live Link Face CSV at ``path``."""
+
+    def stop_recording(self) -> dict[str, Any]:
+        """Stop that recording; say where it went and how many frames it holds."""
+
 
 class ControlError(RequestError):
     """A control request the daemon refuses (code ``bad_argument`` unless given)."""
@@ -65,6 +71,8 @@ class ControlHandler:
             "set_pins": self._set_pins,
             "set_smoothing": self._set_smoothing,
             "reload": self._reload,
+            "record_start": self._record_start,
+            "record_stop": lambda r: self.target.stop_recording(),
             # device commands forwarded by the driver host (DriverFrame.commands)
             "mode:toggle": lambda r: self._apply_mode("off" if self._mode() != "off" else self._last_on_mode),
             "smoothing:toggle": lambda r: self._smoothing(enabled=not self.target.filter.smoothing.enabled),
@@ -165,6 +173,13 @@ class ControlHandler:
         log.info("preset %s: mode %s, alpha %.2f, smoothing %s", p.name, p.mode, p.alpha,
                  "on" if self.target.filter.smoothing.enabled else "off")
         return self._state()
+
+    def _record_start(self, r: dict[str, Any]) -> Reply:
+        path = r.get("path")
+        if not isinstance(path, str) or not path.startswith("/"):
+            raise ControlError('record_start needs "path": an absolute path of a new CSV file (the daemon\'s working '
+                               "directory is not the caller's)", "path")
+        return self.target.start_recording(path)
 
     def _reload(self, r: dict[str, Any]) -> None:
         model = r.get("model")

@@ -43,10 +43,11 @@ def timecode(t_ns: int, fps: int = TIMECODE_FPS) -> str:
 class TakeRecorder:
     """Appends (52,) faces as rows of a Live Link Face CSV; each row is flushed to the OS as it is written."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, new_file: bool = False) -> None:
+        """Start ``path`` (replaced if it exists; with ``new_file``, ConfigError instead)."""
         self.path = Path(path)
         try:
-            self._fh: TextIO | None = self.path.open("w", encoding="utf-8", newline="")
+            self._fh: TextIO | None = self.path.open("x" if new_file else "w", encoding="utf-8", newline="")
         except OSError as err:
             raise ConfigError(f"{self.path}: cannot record there: {err.strerror}") from err
         self._fh.write(",".join(_HEADER) + "\n")

@@ -464,8 +464,25 @@ class DaemonService:
                 **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report()}
 
+    def start_recording(self, path: str) -> dict[str, Any]:
+        if "corrected" in self.recorders:
+            raise ControlError(f"already recording the corrected frames to {self.recorders['corrected'].path} "
+                               "(record_stop first)", "path", code="busy")
+        self.recorders["corrected"] = TakeRecorder(path, new_file=True)
+        log.info("recording the corrected frames to %s", path)
+        return {"record": str(path)}
+
+    def stop_recording(self) -> dict[str, Any]:
+        recorder = self.recorders.pop("corrected", None)
+        if recorder is None:
+            raise ControlError("not recording the corrected frames (record_start first)", code="not_recording")
+        recorder.close()
+        return {"record": str(recorder.path), "frames": recorder.rows}
+
     def info(self) -> dict[str, Any]:
+        path = self.filter.manifold.path
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
+                "model_path": None if path is None else str(Path(path).resolve()),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
                 "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
                 "record": {k: str(r.path) for k, r in self.recorders.items()}}

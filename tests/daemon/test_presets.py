@@ -34,6 +34,12 @@ class Target:
     def request_reload(self, model: str | None) -> None:
         raise AssertionError("no reload in these tests")
 
+    def start_recording(self, path: str) -> dict[str, Any]:
+        raise AssertionError("no recording in these tests")
+
+    def stop_recording(self) -> dict[str, Any]:
+        raise AssertionError("no recording in these tests")
+
 
 @pytest.fixture(scope="module")
 def manifold(bundle: Path) -> Manifold:

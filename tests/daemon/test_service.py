@@ -382,6 +382,26 @@ def test_records_live_link_csv_as_it_goes(bundle: Path, tmp_path: Path) -> None:
     assert not np.allclose(corrected.weights, recorded_raw.weights)
 
 
+def test_control_starts_and_stops_a_recording_with_timecodes(bundle: Path, tmp_path: Path) -> None:
+    out = tmp_path / "take.csv"
+    with Daemon(bundle) as d:
+        refused = d.ctl("record_start", path="relative.csv")
+        assert refused["error"]["field"] == "path" and "absolute path" in refused["error"]["message"]
+        assert d.ctl("record_stop")["error"]["code"] == "not_recording"
+        assert d.ctl("record_start", path=str(out))["record"] == str(out)
+        assert d.ctl("record_start", path=str(tmp_path / "b.csv"))["error"]["code"] == "busy"
+        Publisher(d.input, "cam", "--rate", "100", "--count", "40", env=d.env).wait()
+        n = wait_for(lambda: (s := d.ctl("stats"))["frames_in"] == 40 and s)["frames_out"]
+        stopped = d.ctl("record_stop")
+        assert stopped["ok"] and stopped["record"] == str(out) and stopped["frames"] == n
+        again = d.ctl("record_start", path=str(out))  # a recording is never written over
+        assert not again["ok"] and "cannot record there" in again["error"]["message"]
+        assert d.ctl("get")["model_path"] == str(bundle.resolve())
+    take = read_take(out)
+    assert take.n_frames == n and take.format == "livelink" and take.timecodes is not None
+    assert all(len(tc.split(":")) == 4 for tc in take.timecodes) and take.timecodes == sorted(take.timecodes)
+
+
 def test_plaintext_non_loopback_bind_is_refused(bundle: Path) -> None:
     d = Daemon(bundle, "--input-endpoint", "tcp://0.0.0.0:0")
     result = subprocess.run(d.cmd, env=d.env, capture_output=True, text=True, timeout=60)
