@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...`` and ``onmodel up``."""
+"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...``, ``onmodel up`` and ``onmodel stage``."""
 
 from __future__ import annotations
 
@@ -20,9 +20,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
     _register_daemon(sub)
     _register_ctl(sub)
+    from onmodel.daemon.stage import register as register_stage
     from onmodel.daemon.up import register as register_up
 
     register_up(sub)
+    register_stage(sub)
 
 
 # --- onmodel daemon

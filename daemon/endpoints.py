@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import logging
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import zmq
+import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
 from onmodel import keys
@@ -45,6 +47,29 @@ def resolved(config: EndpointsConfig, role: str) -> list[str]:
     return list(getattr(config, role)) or default_endpoints(role, config.tcp)
 
 
+class TrustedClients:
+    """The ZAP check of client keys: the certificates in the clients directory, and the daemon's own key (whoever
+    holds its secret is this host: ``onmodel stage`` and ``onmodel ctl`` on the stage host use it). Counts each
+    refusal (``curve_refused`` in stats) and logs it at most once a second."""
+
+    def __init__(self, allowed: set[bytes], where: Path) -> None:
+        self._allowed, self._where = allowed, where
+        self.refused = 0
+        self._last_log = 0.0
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        """Called on the authenticator's thread with the client's Z85 public key."""
+        if key in self._allowed:
+            return True
+        self.refused += 1
+        if time.monotonic() - self._last_log >= 1.0:
+            self._last_log = time.monotonic()
+            log.warning("refused a client whose CURVE key %s is not trusted (%d refused so far; trusted keys are in "
+                        "%s: `onmodel keys trust CLIENT.key`)", key.decode("ascii", "replace"), self.refused,
+                        self._where)
+        return False
+
+
 @dataclass
 class Curve:
     """The server's CURVE keys and the authenticator thread that checks client keys."""
@@ -52,6 +77,7 @@ class Curve:
     public: bytes
     secret: bytes
     auth: ThreadAuthenticator
+    clients: TrustedClients
 
     def apply(self, sock: zmq.Socket) -> None:
         sock.curve_secretkey = self.secret
@@ -95,11 +121,13 @@ def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
     public, secret = keys.load_certificate(secret_file)
     if not secret:
         raise ConfigError(f"{secret_file}: holds no secret key (use the .key_secret file)")
+    allowed = set(zmq.auth.load_certificates(clients)) | {public}
+    trusted = TrustedClients(allowed, clients)
     auth = ThreadAuthenticator(ctx)
     auth.start()
-    auth.configure_curve(domain="*", location=str(clients))
-    log.info("CURVE on: clients allowed from %s", clients)
-    return Curve(public=public, secret=secret, auth=auth)
+    auth.configure_curve_callback(domain="*", credentials_provider=trusted)
+    log.info("CURVE on: %d client keys allowed from %s", len(allowed) - 1, clients)
+    return Curve(public=public, secret=secret, auth=auth, clients=trusted)
 
 
 def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:

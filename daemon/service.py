@@ -468,7 +468,8 @@ class DaemonService:
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.clocks.report(self.merger.report(now)),
                 "forgotten_sources": dict(self.merger.forgotten),
                 **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
-                "udp_targets": self.osc.report() + self.livelink.report()}
+                "udp_targets": self.osc.report() + self.livelink.report(),
+                "curve_refused": self._curve.clients.refused if self._curve is not None else 0}
 
     def start_recording(self, path: str) -> dict[str, Any]:
         if "corrected" in self.recorders:

@@ -57,8 +57,15 @@ class HostConfig:
     retry_initial_s: float = 0.25
     retry_max_s: float = 5.0
     control_timeout_s: float = 2.0
+    #: Between attempts to reach an absent daemon. Kept short (and each TCP attempt bounded by
+    #: ``connect_timeout_ms``) so frames flow again within about half a second of a cut network link returning.
     reconnect_ivl_ms: int = 100
-    reconnect_ivl_max_ms: int = 2000
+    reconnect_ivl_max_ms: int = 250
+    connect_timeout_ms: int = 250
+    #: ZMTP heartbeats: a connection whose peer stays silent past the timeout (a cut link; TCP alone would retry for
+    #: minutes) is closed with the frames queued on it, which would be stale, and made again.
+    heartbeat_ivl_ms: int = 250
+    heartbeat_timeout_ms: int = 1000
     curve: ClientKeys | None = None
     #: Seconds added to every capture time, as a host whose clock runs that far ahead would stamp them: lets a test
     #: (or a person checking a stage) see that the daemon's per-source clock estimate takes it out again.
@@ -169,6 +176,9 @@ class Host:
         pub.setsockopt(zmq.IMMEDIATE, 1)  # no queueing for a daemon that is not there: those frames would be stale
         pub.setsockopt(zmq.RECONNECT_IVL, self.config.reconnect_ivl_ms)
         pub.setsockopt(zmq.RECONNECT_IVL_MAX, self.config.reconnect_ivl_max_ms)
+        pub.setsockopt(zmq.CONNECT_TIMEOUT, self.config.connect_timeout_ms)
+        pub.setsockopt(zmq.HEARTBEAT_IVL, self.config.heartbeat_ivl_ms)
+        pub.setsockopt(zmq.HEARTBEAT_TIMEOUT, self.config.heartbeat_timeout_ms)
         pub.setsockopt(zmq.LINGER, 500)  # let the last frames out on a clean exit, but never hang on one
         if self.config.curve is not None:
             self.config.curve.apply(pub)

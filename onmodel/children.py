@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import zmq
+
 from onmodel import rpc
 from onmodel.errors import DeviceError, RequestError, RequestTimeout
 from onmodel.net import JsonRequester
@@ -34,9 +36,11 @@ def spawn(args: list[str], **popen: Any) -> subprocess.Popen[bytes]:
                             preexec_fn=_die_with_parent(), **popen)
 
 
-def answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
-    """The reply to ``op`` at ``endpoint``, or None when nothing there answers it."""
-    with JsonRequester(endpoint, timeout_s) as req:
+def answers(endpoint: str, op: str, timeout_s: float,
+            configure: Callable[[zmq.Socket], None] | None = None) -> dict[str, Any] | None:
+    """The reply to ``op`` at ``endpoint``, or None when nothing there answers it. ``configure`` sets up the
+    socket before it connects (CURVE keys, for a service on a remote bind)."""
+    with JsonRequester(endpoint, timeout_s, configure=configure) as req:
         try:
             return rpc.check_reply(req.request(rpc.request(op)))
         except (RequestTimeout, RequestError):
@@ -44,14 +48,14 @@ def answers(endpoint: str, op: str, timeout_s: float) -> dict[str, Any] | None:
 
 
 def wait_until_up(endpoint: str, op: str, proc: subprocess.Popen[bytes], what: str,
-                  timeout_s: float) -> dict[str, Any]:
+                  timeout_s: float, configure: Callable[[zmq.Socket], None] | None = None) -> dict[str, Any]:
     """The first reply to ``op`` from the service ``proc`` starts at ``endpoint``; DeviceError if ``proc`` exits
-    first or nothing answers within ``timeout_s``."""
+    first or nothing answers within ``timeout_s``. ``configure`` as for :func:`answers`."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise DeviceError(f"the {what} exited with status {proc.returncode} while starting (see above)")
-        reply = answers(endpoint, op, 0.5)
+        reply = answers(endpoint, op, 0.5, configure)
         if reply is not None:
             return reply
     raise DeviceError(f"the {what} did not answer at {endpoint} within {timeout_s:g} s")
