@@ -14,7 +14,6 @@ import json
 import math
 import os
 import tempfile
-import zipfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 from onmodel import __version__
 from onmodel.errors import BundleError
 from onmodel.files import open_regular, read_regular
+from onmodel.npz import read_npz
 from onmodel.schema import ARKIT_NAMES, INDEX
 
 FORMAT = "onmodel-manifold"
@@ -38,8 +38,6 @@ DEFAULT_MODEL_DIR = Path(__file__).resolve().parent / "models" / "default"
 #: Bundles are small (the default is 20 kB): larger files are refused before they are read.
 MAX_MANIFEST_BYTES = 16 << 20
 MAX_WEIGHTS_BYTES = 256 << 20
-#: Room for a .npy member's magic and header besides its data.
-_NPY_HEADER_MAX = 4096
 
 #: Activations the run time implements: ReLU (or identity) hidden layers, a sigmoid output keeping weights in (0, 1).
 HIDDEN_ACTIVATIONS = frozenset({"relu", "linear"})
@@ -151,52 +149,11 @@ def load_bundle(path: str | Path) -> tuple[dict[str, Any], Weights]:
             raise BundleError(f"{weights_path}: sha256 {digest[:12]}... does not match the manifest's "
                               f"{str(manifest['weights_sha256'])[:12]}... (corrupt or replaced)")
         fh.seek(0)
-        arrays = _read_members(fh, _expected_shapes(manifest), weights_path)
+        # float64 at most: a member is refused unread when its size could not be the manifest's shape
+        limits = {key: 8 * math.prod(shape) for key, shape in _expected_shapes(manifest).items()}
+        arrays = read_npz(fh, limits, lambda problem: BundleError(f"{weights_path}: {problem}"),
+                          owner="the manifest")
     return manifest, _check_weights(manifest, arrays, weights_path)
-
-
-def _read_members(fh: Any, expected: Mapping[str, tuple[int, ...]], where: Path) -> dict[str, np.ndarray]:
-    """The archive's arrays, each checked before its data is read: a ``.npy`` member the manifest names, whose
-    header's size fits the manifest's shape (as float64 at most), and which needs no pickle."""
-    try:
-        with zipfile.ZipFile(fh) as zf:
-            members = {}
-            for info in zf.infolist():
-                if not info.filename.endswith(".npy"):
-                    raise BundleError(f"{where}: member {info.filename!r} is not a .npy array")
-                members[info.filename[:-4]] = info
-            unexpected = sorted(set(members) - set(expected))
-            if unexpected:
-                raise BundleError(f"{where}: arrays the manifest does not describe: {', '.join(unexpected[:5])}")
-            arrays = {}
-            for key, info in members.items():
-                limit = 8 * math.prod(expected[key]) + _NPY_HEADER_MAX
-                if info.file_size > limit:
-                    raise BundleError(f"{where}: {key} is {info.file_size} bytes, more than its manifest shape "
-                                      f"{expected[key]} can hold")
-                with zf.open(info) as member:
-                    arrays[key] = _read_npy(member, key, limit, where)
-            return arrays
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        if isinstance(err, BundleError):
-            raise
-        raise BundleError(f"{where}: cannot read as a numpy archive without pickle: {err}") from err
-
-
-def _read_npy(member: Any, key: str, limit: int, where: Path) -> np.ndarray:
-    """One ``.npy`` member: its header read and checked first (dtype, size), then exactly its data."""
-    fmt = np.lib.format
-    version = fmt.read_magic(member)
-    shape, fortran, dtype = (fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0)(member)
-    if dtype.hasobject:
-        raise BundleError(f"{where}: {key} holds Python objects: cannot read as a numpy archive without pickle")
-    nbytes = math.prod(shape) * dtype.itemsize
-    if nbytes > limit:
-        raise BundleError(f"{where}: {key} has shape {shape}, more than its manifest shape can hold")
-    data = member.read(nbytes)
-    if len(data) != nbytes:
-        raise BundleError(f"{where}: {key} is truncated ({len(data)} of {nbytes} bytes)")
-    return np.frombuffer(data, dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def region_specs(manifest: Mapping[str, Any]) -> list[RegionSpec]:

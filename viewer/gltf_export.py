@@ -45,6 +45,9 @@ NORMAL_TOLERANCE = 5e-3
 N_IDENTITY_PRESETS = 10
 #: glTF is in metres; the rig is in centimetres.
 METRES_PER_UNIT = 0.01
+#: The normal of a vertex whose triangles have no area (degenerate, or collapsed by a shape): glTF wants unit normals,
+#: and any unit vector draws such a vertex as well as another; +z faces the viewer's camera.
+FALLBACK_NORMAL = (0.0, 0.0, 1.0)
 
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -73,6 +76,14 @@ def identity_targets(rig: Rig) -> list[Target]:
     n = len(rig.identity_names)
     return [Target(name, rig.identity_base(np.eye(n, dtype=np.float32)[i]) - rig.neutral)
             for i, name in enumerate(rig.identity_names)]
+
+
+def unit_normals(normals: np.ndarray) -> np.ndarray:
+    """``normals`` (n, 3) with :data:`FALLBACK_NORMAL` where a row is not a unit vector (zero: no area around it)."""
+    out = np.array(normals, np.float32)
+    length = np.linalg.norm(out, axis=1)
+    out[~(np.abs(length - 1.0) < 1e-3)] = FALLBACK_NORMAL  # NaN lengths fail the test too
+    return out
 
 
 def roughness(shininess: float) -> float:
@@ -146,7 +157,11 @@ def build_glb(rig: Rig, identity: np.ndarray | None = None) -> bytes:
     """The GLB bytes of ``rig`` on the base face ``identity`` (identity coefficients; None: the neutral)."""
     base = rig.identity_base(identity)
     groups = style_groups(rig)
-    normals_of = VertexNormals(np.concatenate(list(groups.values())), rig.n_vertices)
+    vertex_normals = VertexNormals(np.concatenate(list(groups.values())), rig.n_vertices)
+
+    def normals_of(vertices: np.ndarray) -> np.ndarray:
+        return unit_normals(vertex_normals(vertices))
+
     base_normals = normals_of(base)
     painted = srgb_to_linear(vertex_colours(rig, base))
     occlusion = vertex_occlusion(rig, base)

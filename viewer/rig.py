@@ -9,12 +9,12 @@ Normals are area-weighted face normals summed per vertex (a sparse incidence pro
 from __future__ import annotations
 
 import logging
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from onmodel.errors import BundleError
+from onmodel.npz import load_npz
 from onmodel.schema import N_CHANNELS
 from onmodel.viewer.name_map import mapping_matrix, unmapped_channels
 from onmodel.viewer.rig_import import BUNDLE_KEYS, FORMAT, VERSION
@@ -24,6 +24,39 @@ log = logging.getLogger(__name__)
 #: The committed default rig: ICT-FaceKit (MIT), built by ``onmodel rig import``.
 DEFAULT_RIG = Path(__file__).resolve().parent / "rigs" / "ict" / "ict-facekit.npz"
 
+# What a rig bundle may hold, checked from the archive's headers before any array is read, and from the arrays
+# before the evaluation matrices are built. ICT-FaceKit, for scale: a 3.5 MB file of 6 MB of arrays, 26,719
+# vertices, 53 shapes, 0.4 million moving (shape, vertex) entries, 17 MB of evaluation matrix.
+MAX_RIG_FILE_BYTES = 256 << 20
+MAX_RIG_ARRAY_BYTES = 1 << 30
+MAX_VERTICES = 1 << 20
+MAX_TRIANGLES = 1 << 21
+MAX_PARTS = 256
+#: Expression shapes, and identity shapes, each.
+MAX_SHAPES = 1024
+#: Moving (shape, vertex) entries of all expression shapes together, and of all identity shapes.
+MAX_ENTRIES = 1 << 24
+MAX_NAME_CHARS = 256
+#: The float32 (n_shapes, 3·n_moving) matrix evaluation multiplies by, for expressions and for identities each.
+MAX_BASIS_BYTES = 1 << 30
+#: Positions and deltas beyond this many centimetres (1 km) are no face: refused before float32 turns them to Inf.
+MAX_COORDINATE_CM = 1e5
+
+
+def _member_limits() -> dict[str, int]:
+    """Bundle key -> the most data bytes its array may hold (8-byte numbers, 4 bytes a character of text); a single
+    value may be a name's worth of anything, so that a wrong type gets the type check's clearer error."""
+    text, number = 4 * MAX_NAME_CHARS, 8
+    limits = {"format": text, "version": text, "source": text, "max_error_cm": text, "tolerance_cm": text,
+              "neutral": 3 * number * MAX_VERTICES, "triangles": 3 * number * MAX_TRIANGLES,
+              "part_names": text * MAX_PARTS, "part_triangle_ranges": 2 * number * MAX_PARTS,
+              "map_channels": number * N_CHANNELS * MAX_SHAPES, "map_shapes": number * N_CHANNELS * MAX_SHAPES,
+              "landmarks": number * MAX_VERTICES}
+    for prefix in ("shape", "identity"):
+        limits |= {f"{prefix}_names": text * MAX_SHAPES, f"{prefix}_offsets": number * (MAX_SHAPES + 1),
+                   f"{prefix}_vertices": number * MAX_ENTRIES, f"{prefix}_deltas": 3 * number * MAX_ENTRIES}
+    return limits
+
 
 def _str_list(arr: np.ndarray) -> tuple[str, ...]:
     return tuple(str(s) for s in arr.reshape(-1))
@@ -32,14 +65,22 @@ def _str_list(arr: np.ndarray) -> tuple[str, ...]:
 def _check_sparse(arrays: dict[str, np.ndarray], prefix: str, n_vertices: int) -> None:
     names, offsets = arrays[f"{prefix}_names"], arrays[f"{prefix}_offsets"]
     vertices, deltas = arrays[f"{prefix}_vertices"], arrays[f"{prefix}_deltas"]
+    if len(names) > MAX_SHAPES:
+        raise BundleError(f"{prefix}_names: {len(names)} shapes, more than the {MAX_SHAPES} a rig may have")
     if offsets.shape != (len(names) + 1,) or offsets[0] != 0 or (np.diff(offsets) < 0).any():
         raise BundleError(f"{prefix}_offsets must rise from 0 with one entry per shape plus one")
     if vertices.shape != (offsets[-1],) or deltas.shape != (offsets[-1], 3):
         raise BundleError(f"{prefix}_vertices/{prefix}_deltas do not match {prefix}_offsets")
     if vertices.size and (vertices.min() < 0 or vertices.max() >= n_vertices):
         raise BundleError(f"{prefix}_vertices refer to vertices outside the mesh")
-    if not np.isfinite(deltas).all():
-        raise BundleError(f"{prefix}_deltas hold NaN or Inf")
+    _check_coordinates(deltas, f"{prefix}_deltas")
+
+
+def _check_coordinates(values: np.ndarray, key: str) -> None:
+    if not np.isfinite(values).all():
+        raise BundleError(f"{key} hold NaN or Inf")
+    if values.size and float(np.abs(values).max()) > MAX_COORDINATE_CM:
+        raise BundleError(f"{key} hold values beyond ±{MAX_COORDINATE_CM:g} cm: not a face")
 
 
 #: What each bundle array must be before its values are looked at: (numpy kinds, number of dimensions).
@@ -55,12 +96,15 @@ _KIND_NAMES = {_TEXT: "text", _INT: "integers", _NUMBER: "numbers"}
 
 
 def _check_types(arrays: dict[str, np.ndarray]) -> None:
-    """BundleError naming the first array of the wrong kind or rank (a string neutral, 0-d names, text versions)."""
+    """BundleError naming the first array of the wrong kind or rank (a string neutral, 0-d names, text versions), or
+    text longer than :data:`MAX_NAME_CHARS`."""
     for key, (kinds, ndim) in _ARRAY_TYPES.items():
         arr = arrays[key]
         if arr.dtype.kind not in kinds or arr.ndim != ndim:
             want = f"a single {_KIND_NAMES[kinds][:-1]}" if ndim == 0 else f"a {ndim}-d array of {_KIND_NAMES[kinds]}"
             raise BundleError(f"{key} must be {want}, got {arr.dtype} with shape {arr.shape}")
+        if kinds == _TEXT and arr.size and max(len(str(t)) for t in arr.reshape(-1)) > MAX_NAME_CHARS:
+            raise BundleError(f"{key}: a name longer than {MAX_NAME_CHARS} characters")
 
 
 def validate(arrays: dict[str, np.ndarray]) -> None:
@@ -75,13 +119,15 @@ def validate(arrays: dict[str, np.ndarray]) -> None:
     neutral, triangles = arrays["neutral"], arrays["triangles"]
     if neutral.ndim != 2 or neutral.shape[1] != 3 or not np.isfinite(neutral).all():
         raise BundleError("neutral must be finite (n_vertices, 3)")
+    _check_coordinates(neutral, "neutral")
     n = len(neutral)
     if (not len(triangles) or triangles.shape[1] != 3 or triangles.min() < 0 or triangles.max() >= n
             or not np.isfinite(arrays["max_error_cm"])):
         raise BundleError("triangles must be (n_triangles >= 1, 3) vertex indices, with a finite max_error_cm")
     ranges = arrays["part_triangle_ranges"]
-    if ranges.shape != (len(arrays["part_names"]), 2) or (ranges < 0).any() or (ranges > len(triangles)).any():
-        raise BundleError("part_triangle_ranges must give one [start, end) triangle range per part")
+    if (ranges.shape != (len(arrays["part_names"]), 2) or (ranges < 0).any() or (ranges > len(triangles)).any()
+            or (ranges[:, 0] > ranges[:, 1]).any()):
+        raise BundleError("part_triangle_ranges must give one [start, end) triangle range per part, start <= end")
     _check_sparse(arrays, "shape", n)
     _check_sparse(arrays, "identity", n)
     channels, shapes = arrays["map_channels"], arrays["map_shapes"]
@@ -160,15 +206,15 @@ class Rig:
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Rig:
-        """Load and validate a bundle (the default ICT rig when ``path`` is None)."""
+        """Load and validate a bundle (the default ICT rig when ``path`` is None): a regular file within the limits
+        above, each array checked from its header before it is read (:mod:`onmodel.npz`)."""
         path = Path(path) if path is not None else DEFAULT_RIG
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise BundleError(f"{path}: no such rig bundle") from None
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-            raise BundleError(f"{path}: not a readable rig bundle ({err})") from err
+        if not path.exists():
+            raise BundleError(f"{path}: no such rig bundle")
+        arrays = load_npz(path, _member_limits(), lambda problem: BundleError(f"{path}: not a readable rig bundle "
+                                                                             f"({problem})"),
+                          max_file_bytes=MAX_RIG_FILE_BYTES, owner="a rig bundle",
+                          max_total_bytes=MAX_RIG_ARRAY_BYTES)
         try:
             return cls(arrays, path)
         except BundleError as err:
@@ -181,6 +227,9 @@ class Rig:
         offsets, vertices = arrays[f"{prefix}_offsets"], arrays[f"{prefix}_vertices"].astype(np.int64)
         deltas = arrays[f"{prefix}_deltas"].astype(np.float32)
         moving, row = np.unique(vertices, return_inverse=True)
+        if 12 * (len(offsets) - 1) * len(moving) > MAX_BASIS_BYTES:
+            raise BundleError(f"{len(offsets) - 1} {prefix} shapes over {len(moving)} moving vertices need more than "
+                              f"the {MAX_BASIS_BYTES >> 20} MiB of evaluation matrix a rig may have")
         shape = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
         basis = np.zeros((len(offsets) - 1, len(moving), 3), np.float32)
         basis[shape, row] = deltas

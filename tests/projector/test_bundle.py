@@ -197,7 +197,7 @@ def test_a_member_larger_than_its_manifest_shape_is_refused_unread(bundle_dir):
     data["top.0.bias"] = np.zeros(1 << 20, np.float32)
     np.savez(bundle_dir / WEIGHTS_FILE, **data)
     _resign(bundle_dir)
-    with pytest.raises(BundleError, match="top.0.bias is .* bytes, more than its manifest shape"):
+    with pytest.raises(BundleError, match="top.0.bias is .* bytes, more than the manifest allows"):
         load_bundle(bundle_dir)
     with zipfile.ZipFile(bundle_dir / WEIGHTS_FILE, "w") as zf:
         zf.writestr("top.0.weight", b"not an array")

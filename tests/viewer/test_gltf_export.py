@@ -128,3 +128,33 @@ def test_glb_header_and_bad_arguments(glb: Path, tmp_path: Path) -> None:
         done = subprocess.run([sys.executable, "-m", "onmodel.cli", "rig", "export", *args, "-o",
                                str(tmp_path / "x.glb")], capture_output=True, text=True, timeout=120)
         assert done.returncode != 0 and message in done.stderr and "Traceback" not in done.stderr
+
+
+def test_degenerate_triangles_get_a_unit_fallback_normal(rig: Rig) -> None:
+    """A vertex whose only triangle has no area used to export a zero-length normal (glTF requires unit normals)."""
+    import pygltflib
+
+    from onmodel.viewer.gltf_export import FALLBACK_NORMAL, build_glb
+
+    with np.load(rig.path) as data:
+        arrays = {k: data[k] for k in data.files}
+    n = len(arrays["neutral"])
+    face = list(arrays["part_names"]).index("face")
+    end = int(arrays["part_triangle_ranges"][face, 1])
+    arrays["neutral"] = np.vstack([arrays["neutral"], np.repeat(arrays["neutral"][:1], 3, axis=0)])
+    arrays["triangles"] = np.insert(arrays["triangles"], end, [n, n + 1, n + 2], axis=0)
+    ranges = arrays["part_triangle_ranges"].copy()
+    ranges[face, 1] += 1
+    ranges[face + 1:] += 1
+    arrays["part_triangle_ranges"] = ranges
+    gltf = pygltflib.GLTF2.load_from_bytes(build_glb(Rig(arrays)))
+    skin = gltf.meshes[0].primitives[0]
+    normals = _accessor(gltf, skin.attributes.NORMAL)
+    assert np.isfinite(normals).all()
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-4)
+    positions = _accessor(gltf, skin.attributes.POSITION)
+    collapsed = np.flatnonzero((positions == arrays["neutral"][n]).all(axis=1))
+    assert len(collapsed) >= 3 and (normals[collapsed[-3:]] == FALLBACK_NORMAL).all()
+    for prim in gltf.meshes[0].primitives:
+        for target in prim.targets:
+            assert np.isfinite(_accessor(gltf, target["NORMAL"])).all()
