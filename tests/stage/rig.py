@@ -1,0 +1,169 @@
+"""The stage of the namespace tests: a stage host running ``onmodel stage`` (a daemon per performer), performer
+hosts running replay drivers, an engine host recording what Unreal and a VMC app would get, and a stranger.
+
+Every host has its own config directory, so keys are made and exchanged as docs/stage.md tells a person to:
+``onmodel keys new`` on each host, the public halves trusted across (the stage trusts everyone, the others trust
+the stage). Every TCP hop is CURVE.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from onmodel.paths import bundled_takes
+from onmodel.takes import Take, read_take, write_take
+from tests.stage.netns import STAGE, Hosts
+
+HERE = Path(__file__).resolve().parent
+PY = sys.executable
+PERFORMERS = ("alice", "bob", "carol")
+PORT_BASE = 5600
+VMC_BASE = 39540
+LIVELINK_PORT = 11111
+FPS = 60.0
+#: The daemons' stale timeout and ease (the defaults, stated here because the link-cut test reasons with them).
+STALE_S = 0.5
+EASE_S = 0.5
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, log: Callable[[], str] = str) -> Any:
+    """``predicate()``'s first truthy value within ``timeout_s``; fails naming ``what`` (and the log) otherwise."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}\n{log()}")
+
+
+def make_take(path: Path, performer: int, frames: int) -> np.ndarray:
+    """A take of ``frames`` rows from a bundled take, each row made unique to this performer and frame (through
+    tongueOut), so any frame seen at the engine says whose it is and which it was. The rows, as read back."""
+    source = read_take(bundled_takes()[0]).weights
+    start = 400 * performer
+    rows = source[start:start + frames].copy()
+    rows[:, -1] = 0.05 + 0.3 * performer + np.arange(frames) * 1e-4  # tongueOut: the last ARKit channel
+    write_take(path, Take(weights=rows, format="arkit"))
+    return read_take(path).weights
+
+
+@dataclass
+class Rig:
+    hosts: Hosts
+    stage_proc: subprocess.Popen[str]
+    runs: int = 0
+    procs: list[subprocess.Popen[str]] = field(default_factory=list)
+
+    @property
+    def stage_address(self) -> str:
+        return self.hosts.address(STAGE)
+
+    def port(self, performer: str, role: str) -> int:
+        return PORT_BASE + 10 * PERFORMERS.index(performer) + ("input", "output", "control").index(role)
+
+    def endpoint(self, performer: str, role: str) -> str:
+        return f"tcp://{self.stage_address}:{self.port(performer, role)}"
+
+    def onmodel(self, host: str, *args: str) -> list[str]:
+        return [PY, "-m", "onmodel.cli", *args]
+
+    def stats(self, performer: str) -> dict[str, Any]:
+        """The performer's daemon's stats, asked on the stage host with the stage's own key."""
+        done = self.hosts.run(STAGE, self.onmodel(STAGE, "ctl", "--control", self.endpoint(performer, "control"),
+                                                  "--curve-server", "stage", "--curve-key", "stage", "--json",
+                                                  "stats"))
+        assert done.returncode == 0, done.stdout + done.stderr
+        return json.loads(done.stdout)
+
+    def driver(self, performer: str, take: Path, source: str, *extra: str) -> subprocess.Popen[str]:
+        """The replay driver on the performer's host, at 60 Hz, into its daemon over CURVE."""
+        return self.hosts.start(performer, self.onmodel(
+            performer, "drive", "replay", str(take), "--fps", str(FPS), "--input", self.endpoint(performer, "input"),
+            "--control", "", "--source-id", source, "--curve-server", "stage", "--curve-key", performer, *extra),
+            log=f"driver-{source}.log")
+
+    def probe(self, name: str, idle_s: float = 2.0) -> tuple[subprocess.Popen[str], Path]:
+        """The engine host's recorder, ready (every subscription keyed and accepted) when this returns."""
+        out = self.hosts.workdir / f"{name}.json"
+        engine = self.hosts.address("engine")
+        argv = [PY, str(HERE / "engine_probe.py"), str(out), "--livelink", f"{engine}:{LIVELINK_PORT}",
+                "--curve-key", "engine", "--curve-server", "stage", "--idle", str(idle_s), "--max-seconds", "150"]
+        for i, p in enumerate(PERFORMERS):
+            argv += ["--sub", f"{p}={self.endpoint(p, 'output')}", "--vmc", f"{p}={engine}:{VMC_BASE + i}"]
+        proc = self.hosts.start("engine", argv, log=f"{name}.log")
+        wait_until(lambda: "ready" in self.hosts.log(f"{name}.log") or proc.poll() is not None, 60,
+                   "the engine's subscriptions", lambda: self.hosts.log(f"{name}.log"))
+        assert proc.poll() is None, self.hosts.log(f"{name}.log")
+        return proc, out
+
+    def capture(self, host: str, name: str) -> tuple[subprocess.Popen[str], Path]:
+        out = self.hosts.workdir / f"{name}.json"
+        proc = self.hosts.start(host, [PY, str(HERE / "capture.py"), "eth0", str(out)], log=f"{name}.log")
+        wait_until(lambda: "capturing" in self.hosts.log(f"{name}.log") or proc.poll() is not None, 30,
+                   f"the capture on {host}", lambda: self.hosts.log(f"{name}.log"))
+        assert proc.poll() is None, self.hosts.log(f"{name}.log")
+        return proc, out
+
+
+def make_keys(hosts: Hosts) -> None:
+    """Each host makes its key; the stage trusts every other host's public key, and every host trusts the stage's."""
+    def keys(host: str, *args: str) -> None:
+        done = subprocess.run([PY, "-m", "onmodel.cli", "keys", *args], env=hosts.env(host), capture_output=True,
+                              text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+
+    others = ("engine", *PERFORMERS)
+    for host in (STAGE, *others):
+        keys(host, "new", host)
+    for host in others:
+        keys(STAGE, "trust", str(hosts.home(host) / "config/onmodel/keys" / f"{host}.key"))
+        keys(host, "trust", str(hosts.home(STAGE) / "config/onmodel/keys/stage.key"))
+
+
+def stage_file(hosts: Hosts) -> Path:
+    path = hosts.home(STAGE) / "stage.toml"
+    performers = "".join(f'[[performer]]\nname = "{p}"\n' for p in PERFORMERS)
+    path.write_text(f'bind = "{hosts.address(STAGE)}"\nkey = "stage"\nengine = "{hosts.address("engine")}"\n'
+                    f"port_base = {PORT_BASE}\nvmc_port_base = {VMC_BASE}\nlivelink_port = {LIVELINK_PORT}\n"
+                    f'daemon_args = ["--stale-timeout", "{STALE_S}", "--ease", "{EASE_S}"]\n{performers}')
+    return path
+
+
+def start_stage(workdir: Path) -> Rig:
+    hosts = Hosts(workdir)
+    try:
+        for host in ("engine", *PERFORMERS, "stranger"):
+            hosts.add(host)
+        make_keys(hosts)
+        proc = hosts.start(STAGE, [PY, "-m", "onmodel.cli", "stage", str(stage_file(hosts)), "--status-interval",
+                                   "2"], log="stage.log")
+        wait_until(lambda: "performers up" in hosts.log("stage.log") or proc.poll() is not None, 120,
+                   "the stage's daemons", lambda: hosts.log("stage.log"))
+        assert proc.poll() is None, hosts.log("stage.log")
+        return Rig(hosts, proc)
+    except BaseException:
+        hosts.close()
+        raise
+
+
+def engine_frames(record: dict[str, Any], performer: str) -> list[list[Any]]:
+    """The ZeroMQ frames of ``performer`` the engine got: [t_recv, seq, source, t_capture, t_in, t_out, mask, raw,
+    corrected] each."""
+    return list(record["zmq"].get(performer, []))
+
+
+def matched_rows(frames: list[list[Any]], take: np.ndarray) -> list[int]:
+    """The take row each frame's raw input is (exactly, as float32), in order of arrival; -1 for frames that are no
+    row (easing to neutral)."""
+    index = {row.tobytes(): i for i, row in enumerate(take.astype(np.float32))}
+    return [index.get(np.asarray(f[7], np.float32).tobytes(), -1) for f in frames]
