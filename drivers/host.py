@@ -179,6 +179,9 @@ class Host:
         pub.setsockopt(zmq.CONNECT_TIMEOUT, self.config.connect_timeout_ms)
         pub.setsockopt(zmq.HEARTBEAT_IVL, self.config.heartbeat_ivl_ms)
         pub.setsockopt(zmq.HEARTBEAT_TIMEOUT, self.config.heartbeat_timeout_ms)
+        # ...and the kernel gives up on what it could not deliver by then, rather than sending it when the link is back:
+        # frames seconds old, arriving behind newer ones on the new connection
+        pub.setsockopt(zmq.TCP_MAXRT, self.config.heartbeat_timeout_ms)
         pub.setsockopt(zmq.LINGER, 500)  # let the last frames out on a clean exit, but never hang on one
         if self.config.curve is not None:
             self.config.curve.apply(pub)

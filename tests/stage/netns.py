@@ -103,14 +103,14 @@ class Hosts:
         return subprocess.run(["ip", "netns", "exec", self.ns(host), *argv], env=self.env(host), capture_output=True,
                               text=True, timeout=timeout_s)
 
-    def start(self, host: str, argv: list[str], log: str | None = None,
-              stdout: int | IO[Any] | None = None) -> subprocess.Popen[str]:
+    def start(self, host: str, argv: list[str], log: str | None = None, stdout: int | IO[Any] | None = None,
+              stdin: int | None = None) -> subprocess.Popen[str]:
         """``argv`` running on ``host``; its output goes to ``log`` (a file in the work directory) or ``stdout``."""
         out: int | IO[Any] | None = stdout
         if log is not None:
             out = (self.workdir / log).open("w")
         proc = subprocess.Popen(["ip", "netns", "exec", self.ns(host), *argv], env=self.env(host), stdout=out,
-                                stderr=subprocess.STDOUT if log is not None else None, text=True)
+                                stderr=subprocess.STDOUT if log is not None else None, stdin=stdin, text=True)
         self._procs.append(proc)
         return proc
 
@@ -121,6 +121,8 @@ class Hosts:
     def close(self) -> None:
         """Stop every process started here, then remove every namespace (their links go with them)."""
         for proc in self._procs:
+            if proc.stdin is not None:
+                proc.stdin.close()
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + 15

@@ -13,7 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,8 +61,7 @@ def make_take(path: Path, performer: int, frames: int) -> np.ndarray:
 class Rig:
     hosts: Hosts
     stage_proc: subprocess.Popen[str]
-    runs: int = 0
-    procs: list[subprocess.Popen[str]] = field(default_factory=list)
+    _ask: subprocess.Popen[str] | None = None
 
     @property
     def stage_address(self) -> str:
@@ -74,22 +73,25 @@ class Rig:
     def endpoint(self, performer: str, role: str) -> str:
         return f"tcp://{self.stage_address}:{self.port(performer, role)}"
 
-    def onmodel(self, host: str, *args: str) -> list[str]:
-        return [PY, "-m", "onmodel.cli", *args]
-
     def stats(self, performer: str) -> dict[str, Any]:
         """The performer's daemon's stats, asked on the stage host with the stage's own key."""
-        done = self.hosts.run(STAGE, self.onmodel(STAGE, "ctl", "--control", self.endpoint(performer, "control"),
-                                                  "--curve-server", "stage", "--curve-key", "stage", "--json",
-                                                  "stats"))
-        assert done.returncode == 0, done.stdout + done.stderr
-        return json.loads(done.stdout)
+        if self._ask is None:
+            self._ask = self.hosts.start(STAGE, [PY, str(HERE / "ask.py"), "stage",
+                                                 *(self.endpoint(p, "control") for p in PERFORMERS)],
+                                         stdout=subprocess.PIPE, stdin=subprocess.PIPE)
+        assert self._ask.stdin is not None and self._ask.stdout is not None
+        self._ask.stdin.write(f"{PERFORMERS.index(performer)} stats\n")
+        self._ask.stdin.flush()
+        reply = json.loads(self._ask.stdout.readline())
+        assert reply.get("ok"), reply
+        return dict(reply)
 
     def driver(self, performer: str, take: Path, source: str, *extra: str) -> subprocess.Popen[str]:
         """The replay driver on the performer's host, at 60 Hz, into its daemon over CURVE."""
-        return self.hosts.start(performer, self.onmodel(
-            performer, "drive", "replay", str(take), "--fps", str(FPS), "--input", self.endpoint(performer, "input"),
-            "--control", "", "--source-id", source, "--curve-server", "stage", "--curve-key", performer, *extra),
+        return self.hosts.start(performer, [
+            PY, "-m", "onmodel.cli", "drive", "replay", str(take), "--fps", str(FPS),
+            "--input", self.endpoint(performer, "input"), "--control", "", "--source-id", source,
+            "--curve-server", "stage", "--curve-key", performer, *extra],
             log=f"driver-{source}.log")
 
     def probe(self, name: str, idle_s: float = 2.0) -> tuple[subprocess.Popen[str], Path]:

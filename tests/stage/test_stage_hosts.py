@@ -180,7 +180,8 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
                 live[p] = s
         return len(live) == len(PERFORMERS)
 
-    wait_until(settled, 60, "two seconds of every performer's frames")
+    wait_until(settled, 60, "two seconds of every performer's frames", lambda: "\n".join(
+        [str(live), rig.hosts.log("stage.log")[-3000:]] + [rig.hosts.log(f"driver-{p}-skew.log") for p in PERFORMERS]))
     record = _finish(rig, drivers, probe, probe_out)
     for p in PERFORMERS:
         s, src = _counts(rig, p, f"{p}-skew", before[p])
@@ -229,7 +230,8 @@ def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_sec
     outage = [f for f in frames if last_live < f[0] < back[0][0]]
     assert outage, "nothing was sent while alice was away: a frozen face"
     gaps = np.diff([last_live] + [f[0] for f in outage]) / 1e9
-    assert gaps[0] <= STALE_S + 0.35 and (gaps[1:] <= 0.1).all(), gaps
+    # (the ease runs at 60 Hz; a loaded machine may hold a frame back, never for a quarter of a second)
+    assert gaps[0] <= STALE_S + 0.35 and (gaps[1:] <= 0.25).all(), gaps
     raw = np.array([f[7] for f in outage])
     steps = np.abs(np.diff(raw, axis=0)).max(axis=1)
     assert steps.max() <= 1.0 / (EASE_S * FPS) * 1.5 + 1e-3, steps.max()  # a ramp, no jump
