@@ -34,6 +34,7 @@ from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.errors import ConfigError
+from onmodel.files import read_regular
 from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX, LIVELINK_NAMES
 
@@ -50,6 +51,10 @@ POSE_BONES = ("Head", "LeftEye", "RightEye")
 NAMINGS = ("arkit", "perfectsync")
 #: Bytes before the first element of an OSC bundle: "#bundle\0" and the 8-byte time tag.
 _BUNDLE_HEAD = 16
+#: A mapping file names at most 52 channels: larger files are refused before they are read.
+MAX_NAMES_FILE_BYTES = 64 << 10
+#: Longest name sent (UTF-8 bytes): 52 names of this length keep a frame's bundle well inside one UDP datagram.
+MAX_NAME_BYTES = 255
 
 #: (channel index, name sent) pairs, in the order the bundle carries them.
 Names = tuple[tuple[int, str], ...]
@@ -65,15 +70,15 @@ def blendshape_names(spec: str) -> Names:
 
 
 def _read_mapping(path: Path) -> Names:
+    """The pairs of a mapping file: a regular file (a FIFO or ``/dev/zero`` is refused unread) of at most
+    :data:`MAX_NAMES_FILE_BYTES`, names of at most :data:`MAX_NAME_BYTES`."""
+    if not path.exists():
+        raise ConfigError(f"VMC names {str(path)!r}: neither 'arkit', 'perfectsync' nor an existing mapping file")
+    raw = read_regular(path, lambda problem: ConfigError(f"{path}: {problem}"), MAX_NAMES_FILE_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"VMC names {str(path)!r}: neither 'arkit', 'perfectsync' nor an existing mapping file") \
-            from None
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not UTF-8 text (byte {err.start})") from None
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
     seen: dict[int, int] = {}  # channel -> line
     sent: dict[str, int] = {}  # name sent -> line
     pairs: list[tuple[int, str]] = []
@@ -89,6 +94,9 @@ def _read_mapping(path: Path) -> Names:
             raise ConfigError(f"{where}: {arkit!r} is not an ARKit blendshape name (e.g. 'eyeBlinkLeft')")
         if "\x00" in name:
             raise ConfigError(f"{where}: the name for {arkit} holds a NUL byte")
+        if len(name.encode()) > MAX_NAME_BYTES:
+            raise ConfigError(f"{where}: the name for {arkit} is {len(name.encode())} bytes, more than the "
+                              f"{MAX_NAME_BYTES} a VMC name may have")
         channel = INDEX[arkit]
         if channel in seen:
             raise ConfigError(f"{where}: {arkit} is already mapped on line {seen[channel]}")

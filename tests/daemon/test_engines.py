@@ -211,6 +211,45 @@ def test_bad_mapping_files_are_errors_naming_file_and_line(tmp_path: Path, text:
         blendshape_names(str(tmp_path / "missing.txt"))
 
 
+def test_a_name_longer_than_a_vmc_name_may_be_names_file_and_line(tmp_path: Path) -> None:
+    """A 100 KB name used to start a daemon whose every VMC bundle was too large to send."""
+    from onmodel.daemon.vmc import MAX_NAME_BYTES
+
+    path = tmp_path / "names.txt"
+    path.write_text("jawOpen = A\n# a long one\nmouthClose = " + "m" * (MAX_NAME_BYTES + 1) + "\n")
+    with pytest.raises(ConfigError, match=f"names.txt:3: the name for mouthClose is {MAX_NAME_BYTES + 1} bytes"):
+        blendshape_names(str(path))
+    path.write_text("jawOpen = " + "m" * MAX_NAME_BYTES + "\n")
+    assert blendshape_names(str(path)) == ((17, "m" * MAX_NAME_BYTES),)
+
+
+def test_huge_and_endless_mapping_files_are_refused_unread(tmp_path: Path) -> None:
+    """/dev/zero and a 3 GB file used to be read whole (past 4 GiB of memory)."""
+    from onmodel.daemon.vmc import MAX_NAMES_FILE_BYTES
+
+    with pytest.raises(ConfigError, match="/dev/zero: not a regular file"):
+        blendshape_names("/dev/zero")
+    huge = tmp_path / "huge.txt"
+    with huge.open("wb") as fh:
+        fh.truncate(3_000_000_000)  # sparse: no disk is written
+    with pytest.raises(ConfigError, match=f"huge.txt: 3000000000 bytes, more than the {MAX_NAMES_FILE_BYTES}"):
+        blendshape_names(str(huge))
+
+
+def test_a_fifo_as_vmc_names_is_refused_and_the_daemon_exits_with_the_reason(tmp_path: Path) -> None:
+    """A FIFO used to block the daemon's start for ever, waiting for a writer."""
+    import os
+
+    fifo = tmp_path / "names.fifo"
+    os.mkfifo(fifo)
+    done = subprocess.run([sys.executable, "-m", "onmodel.cli", "daemon", "--vmc-names", str(fifo),
+                           "--control-endpoint", f"ipc://{tmp_path}/c", "--input-endpoint", f"ipc://{tmp_path}/i",
+                           "--output-endpoint", f"ipc://{tmp_path}/o"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert f"{fifo}: not a regular file" in done.stderr and "Traceback" not in done.stderr
+
+
 def test_toml_sets_names_per_osc_target_and_livelink_targets(tmp_path: Path) -> None:
     (tmp_path / "names.txt").write_text("jawOpen = A\n")
     config = tmp_path / "d.toml"
