@@ -5,6 +5,11 @@ with, and the time. Every change is one SQLite transaction in WAL mode with ``sy
 any point leaves each bookmark either fully there or not there, and a committed one is never lost. Weights are stored
 as 208-byte little-endian float32 blobs with a CHECK on their length, so a half-written row cannot exist.
 
+Opening checks the file is ours (another application's SQLite file is refused) and whole (``PRAGMA quick_check``): a
+damaged one is served for reading, and every change to it is refused with :class:`StorageError`, since a change
+acknowledged into a damaged file may not read back. On a read-only filesystem the store opens read-only and serves
+reads; a full disk refuses the change it could not commit, and the store keeps serving.
+
 ``load_bookmark_frames(db)`` gives the weights as training frames (``onmodel train --with-bookmarks``);
 ``BookmarkStore.export_csv`` writes them as an ARKit CSV that :func:`onmodel.takes.read_take` reads.
 """
@@ -16,6 +21,8 @@ import os
 import sqlite3
 import tempfile
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -79,6 +86,23 @@ class BadName(BookmarkError):
     """The name is empty, too long, more than one line, or a bare number."""
 
 
+class StorageError(OnmodelError, OSError):
+    """The database cannot take (or give) what was asked. ``code``: ``storage_full`` (the disk), ``storage_read_only``
+    (opened read-only), ``storage_damaged`` (failed its integrity check), ``storage_failed`` (any other I/O error)."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+#: The columns of our table, in order: a file with ``user_version`` 1 and another layout is another application's.
+_COLUMNS = ("id", "name", "weights", "source", "model_version", "created")
+#: SQLite's primary result codes (``sqlite3.Error.sqlite_errorcode & 0xFF``) and what each means for a change.
+_STORAGE_CODES = {13: "storage_full", 8: "storage_read_only", 11: "storage_damaged", 26: "storage_damaged"}
+_STORAGE_SAYS = {"storage_full": "the disk is full: nothing was changed", "storage_read_only": "read-only",
+                 "storage_damaged": "the bookmark database is damaged"}
+
+
 @dataclass(frozen=True)
 class Bookmark:
     """One kept face: ``weights`` (52,) float32, ``source`` (52,) float32 or None, ``created`` ISO-8601 UTC."""
@@ -125,29 +149,107 @@ class BookmarkStore:
         self.path = Path(path) if path is not None else default_db_path()
         if not create and not self.path.exists():
             raise InputFormatError("no such bookmark database", path=self.path)
-        if create:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+        #: Why changes are refused (None: they are not): the file is on a read-only filesystem, or damaged.
+        self.read_only: str | None = None
+        self.damaged: str | None = None
+        #: True on a read-only filesystem: nothing can change the file, so SQLite may read it as immutable.
+        self._immutable = False
+        if self.path.exists() and not os.access(self.path, os.W_OK):
+            self._immutable = bool(os.statvfs(self.path).f_flag & os.ST_RDONLY)
+            self.read_only = "on a read-only filesystem" if self._immutable else "not writable by this user"
+        elif create:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise InputFormatError(f"cannot create the bookmark database's folder: {err.strerror}",
+                                       path=self.path) from err
         try:
-            # isolation_level=None: we issue BEGIN/COMMIT ourselves, so each change is exactly one transaction.
-            # check_same_thread=False: a service may open the store in one thread and serve from another; it is
-            # used by one thread at a time (a store is not for concurrent threads).
-            self._db = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
-            version = self._db.execute("PRAGMA user_version").fetchone()[0]
-            if version > SCHEMA_VERSION:
-                raise InputFormatError(f"bookmark database version {version} is newer than this onmodel "
-                                       f"({SCHEMA_VERSION})", path=self.path)
-            if version < SCHEMA_VERSION:
-                with self._transaction():
-                    self._db.execute(_SCHEMA)
-                    self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self._db = self._connect()
+            self._check_ours()  # before anything is written: another application's file is left as it was
+            if self.read_only is None:
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=FULL")
+            self._check_whole()
         except sqlite3.DatabaseError as err:
             raise InputFormatError(f"not a bookmark database: {err}", path=self.path) from err
+
+    def _connect(self) -> sqlite3.Connection:
+        # isolation_level=None: we issue BEGIN/COMMIT ourselves, so each change is exactly one transaction.
+        # check_same_thread=False: a service may open the store in one thread and serve from another; it is
+        # used by one thread at a time (a store is not for concurrent threads).
+        if self.read_only is not None:
+            # immutable where no -wal or -shm file can be made beside it and nothing can change it under us
+            mode = "immutable=1" if self._immutable else "mode=ro"
+            return sqlite3.connect(f"{self.path.resolve().as_uri()}?{mode}", uri=True, timeout=10.0,
+                                   isolation_level=None, check_same_thread=False)
+        return sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
+
+    def _check_ours(self) -> None:
+        """InputFormatError unless the file is an onmodel bookmark database, or empty (then it becomes one)."""
+        version = self._db.execute("PRAGMA user_version").fetchone()[0]
+        tables = [r[0] for r in self._db.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' ORDER BY name")]
+        if version > SCHEMA_VERSION:
+            raise InputFormatError(f"bookmark database version {version} is newer than this onmodel "
+                                   f"({SCHEMA_VERSION})", path=self.path)
+        if version == SCHEMA_VERSION:
+            columns = tuple(r[1] for r in self._db.execute("PRAGMA table_info(bookmarks)"))
+            if columns != _COLUMNS:
+                raise InputFormatError(f"not a bookmark database: user_version {version}, but tables "
+                                       f"{', '.join(tables) or '(none)'} are not onmodel's bookmarks table (another "
+                                       "application's SQLite file?)", path=self.path)
+            return
+        if tables:
+            raise InputFormatError(f"not a bookmark database: an SQLite file with tables {', '.join(tables)} "
+                                   "(another application's?)", path=self.path)
+        if self.read_only is not None:
+            raise InputFormatError(f"an empty database that cannot be made a bookmark database: {self.read_only}",
+                                   path=self.path)
+        with self._transaction():
+            self._db.execute(_SCHEMA)
+            self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    def _check_whole(self) -> None:
+        """Note (and log) a file that fails SQLite's structural check: it is then read, never written."""
+        try:
+            problems = [r[0] for r in self._db.execute("PRAGMA quick_check(5)")]
+        except sqlite3.DatabaseError as err:  # damage the check itself trips over
+            problems = [str(err)]
+        if problems != ["ok"]:
+            self.damaged = f"it fails SQLite's integrity check ({'; '.join(problems)})"
+            log.warning("%s: %s; bookmarks are served for reading only", self.path, self.damaged)
+        elif self.read_only is not None:
+            log.warning("%s: %s; bookmarks are served for reading only", self.path, self.read_only)
 
     # -- plumbing -------------------------------------------------------------------------------------------------
     def _transaction(self) -> _Transaction:
         return _Transaction(self._db)
+
+    @contextmanager
+    def _change(self) -> Iterator[None]:
+        """One change, as a transaction: refused up front when the file is read-only or damaged, and SQLite's
+        storage failures (disk full, I/O) as :class:`StorageError`, the transaction rolled back."""
+        if self.damaged is not None:
+            raise StorageError("storage_damaged", f"{self.path}: {self.damaged}: refusing to change it (a change "
+                                                  "might not read back); export what reads, then move it away")
+        if self.read_only is not None:
+            raise StorageError("storage_read_only", f"{self.path}: {self.read_only}: bookmarks can be listed, "
+                                                    "not changed")
+        with self._storage_errors(), self._transaction():
+            yield
+
+    @contextmanager
+    def _storage_errors(self) -> Iterator[None]:
+        try:
+            yield
+        except (sqlite3.OperationalError, sqlite3.DatabaseError) as err:
+            if isinstance(err, sqlite3.IntegrityError):
+                raise
+            code = _STORAGE_CODES.get((getattr(err, "sqlite_errorcode", 0) or 0) & 0xFF, "storage_failed")
+            if code == "storage_damaged" and self.damaged is None:
+                self.damaged = f"it is damaged ({err})"
+            raise StorageError(code, f"{self.path}: {_STORAGE_SAYS.get(code, 'cannot use the database')} "
+                                     f"({err})") from err
 
     def close(self) -> None:
         """Close the database; safe to call twice."""
@@ -169,6 +271,10 @@ class BookmarkStore:
                         created=row[5])
 
     def _find(self, ref: int | str) -> tuple[Any, ...]:
+        with self._storage_errors():
+            return self._find_row(ref)
+
+    def _find_row(self, ref: int | str) -> tuple[Any, ...]:
         if isinstance(ref, (int, np.integer)):
             if not 1 <= int(ref) <= _MAX_ID:  # SQLite ids are positive int64: anything else names no bookmark
                 raise UnknownBookmark(f"no bookmark {ref!r} in {self.path}")
@@ -187,7 +293,7 @@ class BookmarkStore:
         src = None if source is None else check_face(source, "source")
         clean = None if name is None else _check_name(name)
         created = datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-        with self._transaction():
+        with self._change():
             try:
                 cur = self._db.execute(
                     "INSERT INTO bookmarks (name, weights, source, model_version, created) VALUES (?, ?, ?, ?, ?)",
@@ -207,15 +313,17 @@ class BookmarkStore:
 
     def list(self) -> list[Bookmark]:
         """Every bookmark, oldest first."""
-        return [self._row(r) for r in self._db.execute("SELECT * FROM bookmarks ORDER BY id")]
+        with self._storage_errors():
+            return [self._row(r) for r in self._db.execute("SELECT * FROM bookmarks ORDER BY id").fetchall()]
 
     def __len__(self) -> int:
-        return int(self._db.execute("SELECT count(*) FROM bookmarks").fetchone()[0])
+        with self._storage_errors():
+            return int(self._db.execute("SELECT count(*) FROM bookmarks").fetchone()[0])
 
     def rename(self, ref: int | str, new_name: str) -> Bookmark:
         """Give bookmark ``ref`` the name ``new_name``; BookmarkError if it is taken."""
         clean = _check_name(new_name)
-        with self._transaction():
+        with self._change():
             row = self._find(ref)
             try:
                 self._db.execute("UPDATE bookmarks SET name = ? WHERE id = ?", (clean, row[0]))
@@ -225,14 +333,15 @@ class BookmarkStore:
 
     def delete(self, ref: int | str) -> Bookmark:
         """Remove bookmark ``ref``; returns what it held."""
-        with self._transaction():
+        with self._change():
             row = self._find(ref)
             self._db.execute("DELETE FROM bookmarks WHERE id = ?", (row[0],))
         return self._row(row)
 
     def frames(self) -> np.ndarray:
         """(n, 52) float32: every bookmark's weights, oldest first."""
-        rows = self._db.execute("SELECT weights FROM bookmarks ORDER BY id").fetchall()
+        with self._storage_errors():
+            rows = self._db.execute("SELECT weights FROM bookmarks ORDER BY id").fetchall()
         if not rows:
             return np.empty((0, N_CHANNELS), np.float32)
         return np.frombuffer(b"".join(r[0] for r in rows), dtype=_DTYPE).reshape(-1, N_CHANNELS).astype(np.float32)
@@ -270,7 +379,14 @@ class _Transaction:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self._db.execute("COMMIT" if exc_type is None else "ROLLBACK")
+        try:
+            if exc_type is None:
+                self._db.execute("COMMIT")
+        finally:
+            # after a failed statement or COMMIT; SQLite may have rolled back already (a full disk, an I/O error)
+            if self._db.in_transaction:
+                with suppress(sqlite3.Error):
+                    self._db.execute("ROLLBACK")
 
 
 def load_bookmark_frames(db_path: str | Path | None = None) -> np.ndarray:

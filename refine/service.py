@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from onmodel import rpc
-from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
+from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, StorageError, UnknownBookmark
 from onmodel.errors import RequestError
 from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
 from onmodel.projector.distances import ManifoldLike, distances
@@ -57,7 +57,8 @@ THUMB_RANGE = (16, 512)
 MAX_LATENT = 1e6
 
 #: Error codes of the protocol: the core's, and the service's own.
-ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists")
+ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists",
+                                        "storage_full", "storage_read_only", "storage_damaged", "storage_failed")
 
 
 @dataclass
@@ -158,6 +159,8 @@ def _bookmark_errors() -> Iterator[None]:
         raise RequestError("bookmark_exists", str(err), "name") from None
     except BookmarkError as err:
         raise RequestError("bad_argument", str(err), "name") from None
+    except StorageError as err:  # the database, not the request: said as it is, the service keeps serving
+        raise RequestError(err.code, str(err)) from None
 
 
 class RefineService:
@@ -229,7 +232,8 @@ class RefineService:
 
     def _new_session(self, x0: np.ndarray, config: EmbedConfig, original: np.ndarray, parent: str | None,
                      use_bookmarks: bool) -> Session:
-        marks = self.store.frames() if use_bookmarks else None
+        with _bookmark_errors():
+            marks = self.store.frames() if use_bookmarks else None
         emb = embed(x0, self.manifold, config, bookmarks=marks)
         sid = f"e{next(self._ids)}"
         session = Session(id=sid, embedding=emb, config=config, original=original, parent=parent,
@@ -341,7 +345,8 @@ class RefineService:
         return {"bookmark": self._bookmark_json(b)}
 
     def op_bookmark_list(self, req: dict[str, Any]) -> dict[str, Any]:
-        return {"bookmarks": [self._bookmark_json(b) for b in self.store.list()]}
+        with _bookmark_errors():
+            return {"bookmarks": [self._bookmark_json(b) for b in self.store.list()]}
 
     def op_bookmark_rename(self, req: dict[str, Any]) -> dict[str, Any]:
         ref, name = _bookmark_ref(req), _str(req, "name")

@@ -18,11 +18,13 @@ from onmodel.bookmarks import (
     EXPORT_NAME_COLUMN,
     BookmarkError,
     BookmarkStore,
+    StorageError,
     default_db_path,
     load_bookmark_frames,
 )
 from onmodel.errors import InputFormatError
 from onmodel.takes import read_take
+from tests.filesystems import small_filesystem
 
 
 @pytest.fixture()
@@ -170,3 +172,70 @@ def test_kill_9_mid_write_loses_no_committed_bookmark_and_tears_none(tmp_path: P
         i = int(name[1:])
         assert np.allclose(m.weights, (i % 997) / 997.0) and m.model_version == f"v{i}"
         assert m.source is not None and np.allclose(m.source, 0.5)
+
+
+# -- damaged, foreign, full and read-only databases ------------------------------------------------------------------
+def test_a_database_damaged_in_the_middle_refuses_changes_and_says_so(tmp_path: Path) -> None:
+    """It used to acknowledge ``add`` into a file that could not be read back."""
+    path = tmp_path / "bookmarks.sqlite"
+    with BookmarkStore(path) as store:
+        for i in range(2000):
+            store.add(_face(i), f"kept {i}")
+    size = path.stat().st_size
+    with path.open("r+b") as fh:  # one page in the middle overwritten with noise
+        fh.seek(size // 2 // 4096 * 4096)
+        fh.write(np.random.default_rng(0).bytes(4096))
+    with BookmarkStore(path) as store:
+        assert store.damaged is not None and "integrity check" in store.damaged
+        with pytest.raises(StorageError, match=f"{path}: it fails SQLite's integrity check") as info:
+            store.add(_face(1), "one more")
+        assert info.value.code == "storage_damaged"
+        with pytest.raises(StorageError) as info:  # what cannot be read says so, never as a bare sqlite3 error
+            store.list()
+        assert info.value.code == "storage_damaged" and "damaged" in str(info.value)
+
+
+@pytest.mark.parametrize("version", [0, 1])
+def test_another_applications_sqlite_file_is_refused_and_left_as_it_was(tmp_path: Path, version: int) -> None:
+    """With user_version 1 it used to open, and every operation then failed as ``internal``."""
+    path = tmp_path / "notes.sqlite"
+    with sqlite3.connect(path) as db:
+        db.execute("CREATE TABLE notes (id INTEGER PRIMARY KEY, text TEXT)")
+        db.execute(f"PRAGMA user_version = {version}")
+    before = path.read_bytes()
+    with pytest.raises(InputFormatError, match=f"{path}: not a bookmark database: .*notes"):
+        BookmarkStore(path)
+    assert path.read_bytes() == before
+
+
+def test_a_full_disk_refuses_the_change_and_every_acknowledged_bookmark_reads_back() -> None:
+    with small_filesystem("256k") as fs:
+        acked = []
+        with BookmarkStore(fs / "bookmarks.sqlite") as store:
+            with pytest.raises(StorageError, match="the disk is full: nothing was changed") as info:
+                for i in range(10_000):
+                    acked.append(store.add(_face(i), f"kept {i}").id)
+            assert info.value.code == "storage_full" and acked
+            assert [m.id for m in store.list()] == acked
+            with pytest.raises(StorageError):
+                store.add(_face(0), "still full")
+        with BookmarkStore(fs / "bookmarks.sqlite") as store:
+            assert [m.id for m in store.list()] == acked
+
+
+def test_a_read_only_filesystem_serves_reads_and_refuses_changes() -> None:
+    """The store used to refuse to open at all, so even ``bookmark list`` failed."""
+    with small_filesystem("4m") as fs:
+        path = fs / "bookmarks.sqlite"
+        with BookmarkStore(path) as store:
+            names = [store.add(_face(i), f"kept {i}").name for i in range(3)]
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True, timeout=30)
+        with BookmarkStore(path) as store:
+            assert [m.name for m in store.list()] == names and store.read_only == "on a read-only filesystem"
+            with pytest.raises(StorageError, match="bookmarks can be listed, not changed") as info:
+                store.add(_face(9), "new")
+            assert info.value.code == "storage_read_only"
+        listed = subprocess.run([sys.executable, "-m", "onmodel.cli", "refine", "bookmark", "list", "--db", str(path)],
+                                capture_output=True, text=True, timeout=120)
+        assert listed.returncode == 0 and all(n in listed.stdout for n in names), listed.stderr
+        assert "Traceback" not in listed.stderr

@@ -29,6 +29,7 @@ from onmodel.refine.embedding import EmbedConfig
 from onmodel.refine.service import ERROR_CODES, RefineService
 from onmodel.refine.thumbnails import Thumbnailer
 from onmodel.rpc import MAX_REQUEST_BYTES
+from tests.filesystems import small_filesystem
 from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 
@@ -231,6 +232,56 @@ def test_sigterm_stops_the_service_cleanly(tmp_path: Path) -> None:
     srv = Server(tmp_path, f"ipc://{tmp_path / 's'}")
     srv.proc.send_signal(signal.SIGTERM)
     assert srv.proc.wait(timeout=20) == 0
+
+
+def test_a_full_disk_answers_storage_full_without_a_traceback(tmp_path: Path, expressive: np.ndarray) -> None:
+    """A full disk used to answer ``internal`` to every add, each with a traceback in the log."""
+    with small_filesystem("256k") as fs:
+        srv = Server(tmp_path, "tcp://127.0.0.1:*", "--db", str(fs / "bookmarks.sqlite"))
+        try:
+            acked = []
+            with RefineClient(srv.endpoint, timeout=60.0) as c:
+                with pytest.raises(RefineServiceError) as info:
+                    for i in range(10_000):
+                        acked.append(c.bookmark_add(expressive[i % len(expressive)], name=f"kept {i}")["id"])
+                assert info.value.code == "storage_full" and "disk is full" in info.value.message and acked
+                assert [b["id"] for b in c.bookmark_list()] == acked  # every acknowledged one reads back
+                assert c.request("ping")["protocol"] == "onmodel-refine"
+        finally:
+            srv.proc.send_signal(signal.SIGTERM)
+            srv.proc.wait(timeout=30)
+        assert "Traceback" not in (srv.proc.stderr.read() if srv.proc.stderr else "")
+
+
+def test_on_a_read_only_filesystem_the_service_starts_and_serves_reads(tmp_path: Path,
+                                                                       expressive: np.ndarray) -> None:
+    """The service used to refuse to start there."""
+    with small_filesystem("4m") as fs:
+        db = fs / "bookmarks.sqlite"
+        with BookmarkStore(db) as store:
+            kept = store.add(expressive[0], "kept").id
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True, timeout=30)
+        srv = Server(tmp_path, "tcp://127.0.0.1:*", "--db", str(db))
+        try:
+            with RefineClient(srv.endpoint, timeout=60.0) as c:
+                assert [b["id"] for b in c.bookmark_list()] == [kept]
+                with pytest.raises(RefineServiceError) as info:
+                    c.bookmark_add(expressive[1], name="new")
+                assert info.value.code == "storage_read_only"
+        finally:
+            srv.stop()
+
+
+def test_another_applications_database_is_refused_at_start(tmp_path: Path) -> None:
+    """With user_version 1 it used to start, then answer ``internal`` to everything."""
+    db = tmp_path / "other.sqlite"
+    with sqlite3.connect(db) as conn:
+        conn.execute("CREATE TABLE notes (id INTEGER PRIMARY KEY, text TEXT)")
+        conn.execute("PRAGMA user_version = 1")
+    out = subprocess.run([sys.executable, "-m", "onmodel.cli", "refine", "serve", "--endpoint", "tcp://127.0.0.1:*",
+                          "--db", str(db)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and f"{db}: not a bookmark database" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
 
 
 def test_a_non_loopback_bind_is_refused(tmp_path: Path) -> None:
