@@ -4,7 +4,7 @@
 
 Packets: the blendshape-only VMC bundle (52 ``/VMC/Ext/Blend/Val`` + ``Apply``, what the daemon sent before VMC
 was complete: the baseline of the ratios), the full VMC bundle (``OK``, ``T``, root, the head and eye bones, the
-52 values and ``Apply``), the Live Link Face packet (Unreal), and ``/onmodel/face``. Each patched encoder is also
+52 values and ``Apply``, split into datagrams under the MTU: bytes are their sum), the Live Link Face packet (Unreal), and ``/onmodel/face``. Each patched encoder is also
 timed against python-osc building the same bytes (checked byte for byte equal first).
 """
 
@@ -19,7 +19,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.daemon.livelink import LiveLinkEncoder
 from onmodel.daemon.osc_out import FaceEncoder, build_face_message
-from onmodel.daemon.vmc import VMC_APPLY, VMC_VAL, PatchedBundle, VmcEncoder, blendshape_names, build_vmc_bundle
+from onmodel.daemon.vmc import VMC_APPLY, VMC_VAL, PatchedBundle, VmcEncoder, blendshape_names, build_vmc_bundles
 from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES
 
@@ -72,15 +72,15 @@ def main() -> None:
     vmc, face, livelink = VmcEncoder(names), FaceEncoder(2), LiveLinkEncoder("onmodel")
     t_ns = time.time_ns()
     base = blendshape_only(x)
-    assert vmc.encode(x, pose, 1.5) == build_vmc_bundle(x, names, pose, 1.5)
+    assert vmc.encode(x, pose, 1.5) == build_vmc_bundles(x, names, pose, 1.5)
     assert face.encode(x, d1, d2) == build_face_message(x, d1, d2)
     assert base() == blendshape_only_reference(x)
     rows: list[tuple[str, Callable[[], object] | None, Callable[[], object], int]] = [
         ("VMC blendshapes only (baseline)", lambda: blendshape_only_reference(x), base, len(base())),
-        ("VMC full, with pose", lambda: build_vmc_bundle(x, names, pose, 1.5), lambda: vmc.encode(x, pose, 1.5),
-         len(vmc.encode(x, pose, 1.5))),
-        ("VMC full, no pose", lambda: build_vmc_bundle(x, names, None, 1.5), lambda: vmc.encode(x, None, 1.5),
-         len(vmc.encode(x, None, 1.5))),
+        ("VMC full, with pose", lambda: build_vmc_bundles(x, names, pose, 1.5), lambda: vmc.encode(x, pose, 1.5),
+         sum(map(len, vmc.encode(x, pose, 1.5)))),
+        ("VMC full, no pose", lambda: build_vmc_bundles(x, names, None, 1.5), lambda: vmc.encode(x, None, 1.5),
+         sum(map(len, vmc.encode(x, None, 1.5)))),
         ("Live Link Face, with pose", None, lambda: livelink.encode(x, pose, t_ns),
          len(livelink.encode(x, pose, t_ns))),
         ("/onmodel/face (56 floats)", lambda: build_face_message(x, d1, d2), lambda: face.encode(x, d1, d2),

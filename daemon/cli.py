@@ -218,6 +218,8 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
     c.add_parser("ping", help="is the daemon there? (its version and model)")
     c.add_parser("get", help="the current mode, alpha, pins, smoothing, preset, model and endpoints")
+    c.add_parser("endpoints", help="what the daemon serves: its ZeroMQ endpoints (ipc, and TCP only with --tcp) and "
+                                   "its OSC and Live Link targets")
     c.add_parser("stats", help="frames in/out per source with rates, drops by reason, latency, queue depth")
     m = c.add_parser("mode", help="set the projection mode")
     m.add_argument("mode", choices=("off", "project", "blend", "pinned", "toggle"))
@@ -244,7 +246,7 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     """The JSON request that ``onmodel ctl`` arguments stand for."""
     cmd = args.ctl_command
-    if cmd in ("ping", "get", "stats"):
+    if cmd in ("ping", "get", "stats", "endpoints"):
         return rpc.request(cmd)
     if cmd == "mode":
         if args.mode == "toggle":
@@ -282,9 +284,22 @@ def _ctl(args: argparse.Namespace) -> int:
         print(f"error: {err.get('message', err) if isinstance(err, dict) else err}", file=sys.stderr)
     elif args.ctl_command == "stats":
         print(format_stats(reply))
+    elif args.ctl_command == "endpoints":
+        print(format_endpoints(reply))
     else:
         print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "version")}, indent=2))
     return 0 if isinstance(reply, dict) and reply.get("ok") else 1
+
+
+def format_endpoints(reply: dict[str, Any]) -> str:
+    """A human reading of an endpoints reply: one line per socket and target, and what to do for TCP."""
+    from onmodel.paths import TCP_ONLY_WITH_FLAG
+
+    lines = [f"{role:<8} {' '.join(eps)}" for role, eps in reply["endpoints"].items()]
+    lines += [f"{kind:<8} {' '.join(reply[kind])}" for kind in ("osc", "livelink") if reply.get(kind)]
+    if not reply["tcp"]:
+        lines.append(f"no TCP: {TCP_ONLY_WITH_FLAG}")
+    return "\n".join(lines)
 
 
 def format_stats(s: dict[str, Any]) -> str:

@@ -12,6 +12,15 @@ import zmq
 
 from onmodel import rpc
 from onmodel.net import JsonRequester
+from onmodel.paths import TCP_ONLY_WITH_FLAG
+
+
+def no_reply_hint(endpoint: str) -> str:
+    """What to check when the daemon at ``endpoint`` does not answer (for TCP: that it serves TCP only on request)."""
+    if endpoint.startswith("tcp://"):
+        return (f"is `onmodel daemon` running? Note: {TCP_ONLY_WITH_FLAG}; `onmodel ctl endpoints` lists what a "
+                "running daemon serves")
+    return "is `onmodel daemon` running?"
 
 
 class ControlClient:
@@ -20,8 +29,7 @@ class ControlClient:
 
     def __init__(self, endpoint: str, timeout_s: float = 2.0, context: zmq.Context | None = None) -> None:
         self.endpoint = endpoint
-        self._req = JsonRequester(endpoint, timeout_s, context, peer="the daemon",
-                                  hint="is `onmodel daemon` running?")
+        self._req = JsonRequester(endpoint, timeout_s, context, peer="the daemon", hint=no_reply_hint(endpoint))
 
     def request(self, op: str, timeout_s: float | None = None, **fields: Any) -> dict[str, Any]:
         """Send ``{"op": op, **fields}`` and return the reply, ``ok`` true or false."""

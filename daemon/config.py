@@ -39,6 +39,8 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     host = "127.0.0.1"
     port = 39539
     names = "arkit"                    # VMC blendshape names: arkit | perfectsync | a mapping file
+    face = false                       # true: also the compact /onmodel/face message (VMC receivers ignore it)
+    bone_positions = { Head = [0.0, 0.09, 0.01] }   # the avatar's own (metres), in place of typical ones
 
     [[livelink]]                       # Unreal Live Link, as the Live Link Face app sends it
     host = "127.0.0.1"
@@ -56,10 +58,16 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from onmodel.daemon.vmc import blendshape_names
+from onmodel.daemon.vmc import POSE_BONES, blendshape_names
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.files import read_toml
 from onmodel.net import is_loopback_host
+
+# TCP ports (loopback), bound beside the ipc paths only with ``--tcp`` / ``endpoints.tcp``; clients connect to
+# the ipc paths by default (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
+from onmodel.paths import DEFAULT_CONTROL_PORT as DEFAULT_CONTROL_PORT
+from onmodel.paths import DEFAULT_INPUT_PORT as DEFAULT_INPUT_PORT
+from onmodel.paths import DEFAULT_OUTPUT_PORT as DEFAULT_OUTPUT_PORT
 from onmodel.schema import INDEX
 
 FilterMode = Literal["off", "project", "blend", "pinned"]
@@ -68,11 +76,6 @@ SmoothingStage = Literal["before", "after"]
 
 #: ZeroMQ takes high-water marks as a C int.
 MAX_HWM = 2**31 - 1
-#: TCP ports (loopback), bound beside the ipc paths only with ``--tcp`` / ``endpoints.tcp``; clients connect to
-#: the ipc paths by default (:func:`onmodel.paths.local_endpoint`) and to these when given ``tcp://127.0.0.1:PORT``.
-DEFAULT_INPUT_PORT = 5560
-DEFAULT_OUTPUT_PORT = 5561
-DEFAULT_CONTROL_PORT = 5562
 
 
 @dataclass
@@ -168,7 +171,9 @@ RESERVED_PRESET_NAMES = ("next", "prev")
 
 @dataclass
 class OscTarget:
-    """One UDP destination. ``vmc``: the VMC bundle; ``face``: the compact ``/onmodel/face`` message.
+    """One UDP destination. ``vmc``: the VMC bundles; ``face``: the compact ``/onmodel/face`` message (off by
+    default: VMC receivers do not expect it). ``bone_positions``: ``{bone: [x, y, z]}`` in place of
+    :data:`onmodel.daemon.vmc.DEFAULT_BONE_POSITIONS` for the bones it names (the avatar's own, in metres).
 
     ``names``: how the VMC bundle names the blendshapes: ``arkit`` (camelCase, ``eyeBlinkLeft``), ``perfectsync``
     (PascalCase, ``EyeBlinkLeft``, as VMagicMirror and VRM perfect-sync avatars name them) or the path of a mapping
@@ -178,8 +183,9 @@ class OscTarget:
     host: str = "127.0.0.1"
     port: int = 39539
     vmc: bool = True
-    face: bool = True
+    face: bool = False
     names: str = "arkit"
+    bone_positions: dict[str, list[float]] = field(default_factory=dict)
 
 
 #: Unreal's Live Link Face listening port (the app's default).
@@ -248,6 +254,7 @@ class DaemonConfig:
                 raise ConfigError(f"osc[{i}].names must be arkit, perfectsync or a mapping file's path")
             if t.vmc:
                 blendshape_names(t.names)  # ConfigError naming the file and line of a bad mapping
+            _check_bone_positions(f"osc[{i}].bone_positions", t.bone_positions)
         for i, ll in enumerate(self.livelink):
             _check_udp_target(f"livelink[{i}]", "Live Link", ll.host, ll.port, self.endpoints.allow_remote)
             data = ll.subject.encode("utf-8") if isinstance(ll.subject, str) else b""
@@ -280,6 +287,16 @@ def _check_udp_target(where: str, kind: str, host: object, port: object, allow_r
         raise SecurityError(f"refusing {kind} target {host}:{port}: not a loopback address. {kind} is plaintext "
                             "UDP: every face would cross the network readable by anyone on it. Send to "
                             "127.0.0.1, or pass --allow-remote (endpoints.allow_remote = true) to mean it.")
+
+
+def _check_bone_positions(where: str, positions: object) -> None:
+    if not isinstance(positions, dict):
+        raise ConfigError(f"{where} must be a table of bone = [x, y, z]")
+    for bone, xyz in positions.items():
+        if bone not in POSE_BONES:
+            raise ConfigError(f"{where}: {bone!r} is not a bone onmodel sends (one of {', '.join(POSE_BONES)})")
+        if not (isinstance(xyz, list | tuple) and len(xyz) == 3 and all(_number(v) for v in xyz)):
+            raise ConfigError(f"{where}.{bone} must be [x, y, z], three finite numbers (metres), got {xyz!r}")
 
 
 def _check_int(where: str, value: object, lo: int, hi: int) -> None:

@@ -33,6 +33,9 @@ class Controlled(Protocol):
 
     def info(self) -> dict[str, Any]: ...
 
+    def served(self) -> dict[str, Any]:
+        """What the daemon serves: its bound ZeroMQ endpoints, whether TCP is among them, and its UDP targets."""
+
     def request_reload(self, model: str | None) -> None:
         """Start loading a model in the background; the service replies once it is swapped in (or failed)."""
 
@@ -60,6 +63,7 @@ class ControlHandler:
         self._commands: dict[str, rpc.Handler] = {
             "ping": lambda r: {"onmodel": __version__, "model": self.target.filter.manifold.version},
             "get": lambda r: {**self._state(), **self.target.info()},
+            "endpoints": lambda r: self.target.served(),
             "stats": lambda r: {**self.target.stats(), "preset": self._current_preset()},
             "set_mode": self._set_mode,
             "set_pins": self._set_pins,

@@ -1,5 +1,5 @@
-"""OSC output over UDP: the VMC protocol's bundle (:mod:`onmodel.daemon.vmc`) and the compact ``/onmodel/face``
-message.
+"""OSC output over UDP: the VMC protocol's bundles (:mod:`onmodel.daemon.vmc`) and the compact ``/onmodel/face``
+message (off by default: a VMC receiver does not expect it; ``face = true`` on a target sends it).
 
 ``/onmodel/face`` carries 52 corrected floats, then the distance to the manifold per region of the raw face, then per
 region of the corrected face (2 + 2 floats with the default model).
@@ -18,7 +18,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.daemon.config import OscTarget
 from onmodel.daemon.udp_target import UdpTarget
-from onmodel.daemon.vmc import VmcEncoder, blendshape_names
+from onmodel.daemon.vmc import VmcEncoder, blendshape_names, bone_positions
 from onmodel.pose import Pose
 from onmodel.schema import N_CHANNELS
 
@@ -59,10 +59,16 @@ class OscSender:
 
     def __init__(self, targets: list[OscTarget], n_regions: int) -> None:
         self.targets = [(t, UdpTarget(t.host, t.port, "OSC")) for t in targets]
-        self._vmc = {t.names: VmcEncoder(blendshape_names(t.names)) for t in targets if t.vmc}
+        # one encoder per naming and set of bone positions, shared by the targets that agree on both
+        self._vmc = {self._vmc_key(t): VmcEncoder(blendshape_names(t.names), bone_positions(t.bone_positions))
+                     for t in targets if t.vmc}
         self._face = FaceEncoder(n_regions) if any(t.face for t in targets) else None
         self._t0_ns: int | None = None
         self.errors = 0
+
+    @staticmethod
+    def _vmc_key(target: OscTarget) -> tuple[str, tuple[tuple[str, tuple[float, ...]], ...]]:
+        return target.names, tuple(sorted((b, tuple(p)) for b, p in target.bone_positions.items()))
 
     def set_regions(self, n_regions: int) -> None:
         """A reloaded model may have another region count: rebuild the face message's layout."""
@@ -82,12 +88,13 @@ class OscSender:
         if self._t0_ns is None:
             self._t0_ns = t_ns
         t_s = (t_ns - self._t0_ns) / 1e9
-        vmc = {names: enc.encode(values, pose, t_s) for names, enc in self._vmc.items()}
+        vmc = {key: enc.encode(values, pose, t_s) for key, enc in self._vmc.items()}
         face = self._face.encode(values, distance_raw, distance_corrected) if self._face is not None else b""
         errors_before = sum(udp.errors for _, udp in self.targets)
         for target, udp in self.targets:
             if target.vmc:
-                udp.send(vmc[target.names])
+                for datagram in vmc[self._vmc_key(target)]:
+                    udp.send(datagram)
             if target.face:
                 udp.send(face)
         failed = sum(udp.errors for _, udp in self.targets) - errors_before

@@ -38,6 +38,7 @@ from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.paths import TCP_ONLY_WITH_FLAG
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
 
@@ -153,6 +154,9 @@ class DaemonService:
         self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
+        if not self.served()["tcp"]:
+            log.info("no TCP endpoints: %s (clients in other languages can connect to the ipc paths above)",
+                     TCP_ONLY_WITH_FLAG)
 
     def _make_sockets(self, endpoints: dict[str, list[str]]) -> None:
         """Create, configure and bind the input, output and control sockets (registered with the poller)."""
@@ -463,6 +467,11 @@ class DaemonService:
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
                 **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report()}
+
+    def served(self) -> dict[str, Any]:
+        tcp = any(ep.startswith("tcp://") for eps in self.bound.values() for ep in eps)
+        return {"endpoints": self.bound, "tcp": tcp, "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "livelink": [f"{t.host}:{t.port}" for t in self.config.livelink]}
 
     def info(self) -> dict[str, Any]:
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),

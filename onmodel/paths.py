@@ -87,3 +87,13 @@ def default_output_endpoint() -> str:
 def default_control_endpoint() -> str:
     """The daemon's local control socket (JSON requests), where drivers forward device commands by default."""
     return local_endpoint("control")
+
+
+#: The daemon's loopback TCP ports, bound beside its ipc paths only with ``--tcp`` / ``endpoints.tcp``.
+DEFAULT_INPUT_PORT = 5560
+DEFAULT_OUTPUT_PORT = 5561
+DEFAULT_CONTROL_PORT = 5562
+#: What a client that finds nothing on TCP is told.
+TCP_ONLY_WITH_FLAG = (f"the daemon serves TCP only when started with --tcp (tcp://127.0.0.1:{DEFAULT_INPUT_PORT}, "
+                      f"{DEFAULT_OUTPUT_PORT} and {DEFAULT_CONTROL_PORT} for input, output and control); "
+                      "otherwise ipc paths only")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +16,7 @@ from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints, r
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.net import is_local
 from onmodel.paths import default_control_endpoint, default_input_endpoint
+from tests.daemon.daemon_helpers import Daemon, wait_for
 
 
 @pytest.mark.parametrize("ep", ["ipc:///tmp/x", "inproc://x", "tcp://127.0.0.1:5560", "tcp://127.3.2.1:1",
@@ -85,3 +89,27 @@ def test_no_tcp_port_by_default_and_loopback_ports_with_tcp() -> None:
     for role in ("input", "output", "control"):
         assert [ep.partition("://")[0] for ep in resolved(EndpointsConfig(), role)] == ["ipc"]
         assert resolved(EndpointsConfig(tcp=True), role)[1].startswith("tcp://127.0.0.1:")
+
+
+def test_a_client_that_finds_no_tcp_port_is_told_what_the_daemon_serves(bundle: Path) -> None:
+    """By default the daemon serves ipc paths only: its start-up log, `onmodel ctl endpoints` and a TCP client that
+    gets no answer all say so, and how to get TCP."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens there once closed
+    with Daemon(bundle) as d:
+        said = wait_for(lambda: next((ln for ln in d.log_text().splitlines() if "no TCP endpoints" in ln), None))
+        assert "--tcp" in said and "tcp://127.0.0.1:5560, 5561 and 5562" in said
+        reply = d.ctl("endpoints")
+        assert reply["ok"] and reply["tcp"] is False and reply["endpoints"]["output"] == [d.output]
+        ctl = [sys.executable, "-m", "onmodel.cli", "ctl"]
+        out = subprocess.run([*ctl, "--control", d.control, "endpoints"], capture_output=True, text=True,
+                             env=d.env, timeout=60)
+        assert out.returncode == 0, out.stderr
+        lines = out.stdout.splitlines()
+        assert f"output   {d.output}" in lines and lines[-1].startswith("no TCP: the daemon serves TCP only when "
+                                                                         "started with --tcp")
+        out = subprocess.run([*ctl, "--control", f"tcp://127.0.0.1:{port}", "--timeout", "0.5", "ping"],
+                             capture_output=True, text=True, env=d.env, timeout=60)
+        assert out.returncode != 0 and "Traceback" not in out.stderr
+        assert "started with --tcp" in out.stderr and "`onmodel ctl endpoints`" in out.stderr, out.stderr

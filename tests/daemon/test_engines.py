@@ -32,7 +32,7 @@ from onmodel.daemon.config import LiveLinkTarget, OscTarget, load_config
 from onmodel.daemon.livelink import LiveLinkEncoder, LiveLinkSender, device_id, frame_time
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.udp_target import UdpTarget
-from onmodel.daemon.vmc import VmcEncoder, blendshape_names
+from onmodel.daemon.vmc import DEFAULT_BONE_POSITIONS, MAX_DATAGRAM_BYTES, POSE_BONES, VmcEncoder, blendshape_names
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.livelink_pose import livelink_angles
 from onmodel.paths import bundled_takes
@@ -98,8 +98,11 @@ def test_the_sender_reaches_a_udp_listener_per_target_with_its_subject() -> None
 
 # --- VMC
 
-def _vmc_events(data: bytes) -> list[object]:
-    """oscpy parses the bundle; vmcp's events check each message against the VMC specification."""
+def _vmc_events(datagrams: bytes | list[bytes]) -> list[object]:
+    """oscpy parses each bundle; vmcp's events check each message against the VMC specification."""
+    if isinstance(datagrams, list):
+        return [e for d in datagrams for e in _vmc_events(d)]
+    data = datagrams
     kinds = {"/VMC/Ext/OK": StateEvent, "/VMC/Ext/T": RelativeTimeEvent, "/VMC/Ext/Root/Pos": RootTransformEvent,
              "/VMC/Ext/Bone/Pos": BoneTransformEvent, "/VMC/Ext/Blend/Val": BlendShapeEvent,
              "/VMC/Ext/Blend/Apply": BlendShapeApplyEvent}
@@ -118,6 +121,10 @@ def test_oscpy_and_vmcp_read_a_complete_vmc_frame(spec: str) -> None:
     assert isinstance(t, RelativeTimeEvent) and t.delta == pytest.approx(12.5)
     assert isinstance(root, RootTransformEvent) and (root.rotation.w, root.position.x) == (1.0, 0.0)
     assert [b.joint for b in bones] == [Bone.HEAD, Bone.LEFT_EYE, Bone.RIGHT_EYE]
+    # a typical humanoid's local positions, not 0 (which pulls the head onto the neck in EVMC4U)
+    for b, name in zip(bones, POSE_BONES, strict=True):
+        assert (b.position.x, b.position.y, b.position.z) == pytest.approx(DEFAULT_BONE_POSITIONS[name])
+    assert bones[0].position.y > 0.05 and bones[1].position.x < 0 < bones[2].position.x and bones[1].position.z > 0
     blends = [e for e in events if isinstance(e, BlendShapeEvent)]
     expected = ARKIT_NAMES if spec == "arkit" else tuple(LIVELINK_NAMES[n] for n in ARKIT_NAMES)
     assert [e.key for e in blends] == list(expected)
@@ -161,27 +168,61 @@ def test_vmcp_receives_the_daemons_osc_sender_over_udp() -> None:
             sender.close()
     assert isinstance(got[0], StateEvent) and isinstance(got[58], BlendShapeApplyEvent)
     assert [e.key for e in got[6:58] if isinstance(e, BlendShapeEvent)][:2] == ["EyeBlinkLeft", "EyeLookDownLeft"]
+    frames = _frames_of(got)
+    assert len(frames) >= 1 and all(len(f) == 59 for f in frames)  # every frame whole, split or not
+    assert all(isinstance(f[0], StateEvent) and isinstance(f[-1], BlendShapeApplyEvent) for f in frames)
+    assert all([e.key for e in f if isinstance(e, BlendShapeEvent)] == [LIVELINK_NAMES[n] for n in ARKIT_NAMES]
+               for f in frames)
 
 
-def test_liblo_oscdump_receives_every_message_of_the_bundle() -> None:
+def _frames_of(events: list[object]) -> list[list[object]]:
+    """The events of each frame: from a StateEvent (a frame's first message) to its Apply."""
+    frames: list[list[object]] = []
+    current: list[object] | None = None
+    for e in events:
+        if isinstance(e, StateEvent):
+            current = [e]
+        elif current is not None:
+            current.append(e)
+            if isinstance(e, BlendShapeApplyEvent):
+                frames.append(current)
+                current = None
+    return frames
+
+
+def test_liblo_oscdump_receives_every_frame_whole_in_datagrams_under_the_mtu() -> None:
     port = _free_udp_port()
     dump = subprocess.Popen(["oscdump", "-L", str(port)], stdout=subprocess.PIPE, text=True)
+    sizes: list[int] = []
     try:
-        sender = OscSender([OscTarget("127.0.0.1", port, names="perfectsync")], n_regions=2)
+        sender = OscSender([OscTarget("127.0.0.1", port, names="perfectsync", face=True)], n_regions=2)
         time.sleep(0.5)  # oscdump binds its port
-        sender.send(X, np.array([0.5, 0.25]), np.array([0.1, 0.05]), POSE)
+        for k in range(5):
+            sizes += [len(d) for d in VmcEncoder(blendshape_names("perfectsync")).encode(X * (k / 4), POSE)]
+            sender.send(X * (k / 4), np.array([0.5, 0.25]), np.array([0.1, 0.05]), POSE)
+            time.sleep(0.05)
         time.sleep(0.5)
         sender.close()
     finally:
         dump.terminate()
         out = dump.communicate(timeout=10)[0]
+    assert max(sizes) <= MAX_DATAGRAM_BYTES and len(sizes) >= 10
     lines = [line.split(" ", 1)[1] for line in out.splitlines()]  # drop the time tag
-    assert lines[0] == "/VMC/Ext/OK iiii 1 3 0 1"
-    assert lines[3].startswith('/VMC/Ext/Bone/Pos sfffffff "Head" 0.000000 0.000000 0.000000')
-    vals = [line.split() for line in lines if line.startswith("/VMC/Ext/Blend/Val")]
-    assert [v[2].strip('"') for v in vals] == [LIVELINK_NAMES[n] for n in ARKIT_NAMES]
-    np.testing.assert_allclose([float(v[3]) for v in vals], X, atol=1e-6)
-    assert lines[-2] == "/VMC/Ext/Blend/Apply " and lines[-1].startswith("/onmodel/face " + "f" * 56)
+    frames, current = [], []
+    for line in lines:
+        current.append(line)
+        if line.startswith("/onmodel/face "):  # each frame: the VMC bundles, then /onmodel/face
+            frames.append(current)
+            current = []
+    assert len(frames) == 5 and not current, out
+    for k, frame in enumerate(frames):
+        assert frame[0] == "/VMC/Ext/OK iiii 1 3 0 1"
+        assert frame[3].startswith('/VMC/Ext/Bone/Pos sfffffff "Head" 0.000000 0.090000 0.010000')
+        vals = [line.split() for line in frame if line.startswith("/VMC/Ext/Blend/Val")]
+        assert [v[2].strip('"') for v in vals] == [LIVELINK_NAMES[n] for n in ARKIT_NAMES]
+        np.testing.assert_allclose([float(v[3]) for v in vals], X * (k / 4), atol=1e-6)
+        assert frame[-2] == "/VMC/Ext/Blend/Apply " and frame[-1].startswith("/onmodel/face " + "f" * 56)
+        assert len(frame) == 6 + 52 + 2
 
 
 # --- naming files
@@ -229,6 +270,32 @@ def test_toml_sets_names_per_osc_target_and_livelink_targets(tmp_path: Path) -> 
     config.write_text('[[livelink]]\nsubject = ""\n')
     with pytest.raises(ConfigError, match="subject must be"):
         load_config(config)
+
+
+def test_bone_positions_are_overridden_per_target_and_checked(tmp_path: Path) -> None:
+    config = tmp_path / "d.toml"
+    config.write_text('[[osc]]\nport = 39540\nbone_positions = { Head = [0.0, 0.12, 0.0], LeftEye = [-0.03, 0.07, '
+                      '0.09] }\n')
+    target = load_config(config).osc[0]
+    receiver = _receiver()
+    sender = OscSender([OscTarget("127.0.0.1", receiver.getsockname()[1], bone_positions=target.bone_positions)],
+                       n_regions=2)
+    try:
+        sender.send(X, np.zeros(2), np.zeros(2), POSE)
+        events = []
+        while not events or not isinstance(events[-1], BlendShapeApplyEvent):
+            events += _vmc_events(receiver.recv(8192))
+    finally:
+        sender.close()
+        receiver.close()
+    bones = {e.joint: e.position for e in events if isinstance(e, BoneTransformEvent)}
+    assert (bones[Bone.HEAD].y, bones[Bone.LEFT_EYE].z) == (pytest.approx(0.12), pytest.approx(0.09))
+    assert bones[Bone.RIGHT_EYE].x == pytest.approx(DEFAULT_BONE_POSITIONS["RightEye"][0])  # not named: typical
+    for text, message in (('bone_positions = { Neck = [0, 0, 0] }', "'Neck' is not a bone onmodel sends"),
+                          ('bone_positions = { Head = [0, 1] }', r"Head must be \[x, y, z\]")):
+        config.write_text(f"[[osc]]\n{text}\n")
+        with pytest.raises(ConfigError, match=message):
+            load_config(config)
 
 
 def test_cli_flags_set_livelink_targets_subject_and_vmc_names() -> None:
@@ -292,8 +359,8 @@ def test_replayed_take_reaches_unreal_and_vmc_receivers_through_the_daemon(bundl
                                   env=d.env, stderr=subprocess.DEVNULL)
         try:
             packets = [_decoded(livelink.recv(4096)) for _ in range(30)]
-            datagrams = [vmc.recv(8192) for _ in range(120)]  # VMC bundles and /onmodel/face messages
-            bundles = [_vmc_events(g) for g in datagrams if g.startswith(b"#bundle")]
+            datagrams = [vmc.recv(8192) for _ in range(120)]  # each frame: several VMC bundles
+            bundles = _frames_of(_vmc_events(datagrams))
             stats = wait_for(lambda: _refused_somewhere(d.ctl("stats")))
         finally:
             driver.terminate()

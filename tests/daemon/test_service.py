@@ -120,12 +120,12 @@ def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
             assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 40))
         corrected = {tuple(np.round(f.corrected, 5)) for f in frames}
         for face in osc.faces[-30:]:
-            assert list(face) == list(ARKIT_NAMES)  # every shape, by its perfect-sync name, in one bundle
+            assert list(face) == list(ARKIT_NAMES)  # every shape, by its name, in the bundles before Apply
         # the catcher may have joined mid-stream, so its first face can lack the shapes sent before it listened
         matched = [face for face in osc.faces if set(face) >= set(ARKIT_NAMES)
                    and tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
         assert len(matched) >= 35  # the VMC values are the corrected frames' values
-        assert len(osc.compact[-1]) == 52 + 2 + 2
+        assert not osc.compact  # /onmodel/face is off by default: a VMC receiver does not expect it
         assert stats["sources"]["take"]["frames_in"] >= 40 and stats["osc_errors"] == 0
     finally:
         osc.close()
