@@ -37,7 +37,7 @@ min_cutoff = 2
 [[osc]]
 host = "127.0.0.1"
 port = 9000
-face = false
+face = true
 
 [[osc]]
 port = 39540
@@ -54,8 +54,8 @@ def test_file_over_defaults(tmp_path: Path) -> None:
     assert c.merge.stale_policy == "hold" and c.merge.priorities == {"pad": 3}
     assert c.filter.mode == "blend" and c.filter.alpha == 0.5
     assert c.smoothing.enabled and c.smoothing.min_cutoff == 2.0 and c.smoothing.beta == DaemonConfig().smoothing.beta
-    assert [(t.host, t.port, t.vmc, t.face) for t in c.osc] == [("127.0.0.1", 9000, True, False),
-                                                               ("127.0.0.1", 39540, True, True)]
+    assert [(t.host, t.port, t.vmc, t.face) for t in c.osc] == [("127.0.0.1", 9000, True, True),
+                                                               ("127.0.0.1", 39540, True, False)]
 
 
 def test_flags_over_file(tmp_path: Path) -> None:
