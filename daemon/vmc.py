@@ -199,16 +199,17 @@ class PatchedBundle:
         first_float = 0
         for run in runs:
             bundle = OscBundleBuilder(IMMEDIATELY)
-            slots, pos = [], _BUNDLE_HEAD
+            offsets: list[np.ndarray] = []
+            pos = _BUNDLE_HEAD
             for i in run:
                 dgram = built[i].dgram
                 first = pos + 4 + len(dgram) - 4 * n_floats[i]  # after the element's int32 size, the trailing floats
-                slots.append((first + 4 * np.arange(n_floats[i])[:, None] + np.arange(4)).ravel())
+                offsets.append((first + 4 * np.arange(n_floats[i])[:, None] + np.arange(4)).ravel())
                 pos += 4 + len(dgram)
                 bundle.add_content(built[i])
             buf = np.frombuffer(bytearray(bundle.build().dgram), np.uint8).copy()
             count = sum(n_floats[i] for i in run)
-            self._parts.append((buf, np.concatenate(slots), first_float, first_float + count))
+            self._parts.append((buf, np.concatenate(offsets), first_float, first_float + count))
             first_float += count
         self.floats = np.zeros(first_float, ">f4")
         for buf, slots, lo, hi in self._parts:  # the values it was built with
