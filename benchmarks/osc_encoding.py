@@ -3,9 +3,10 @@
     python benchmarks/osc_encoding.py
 
 Packets: the blendshape-only VMC bundle (52 ``/VMC/Ext/Blend/Val`` + ``Apply``, what the daemon sent before VMC
-was complete: the baseline of the ratios), the full VMC bundle (``OK``, ``T``, root, the head and eye bones, the
-52 values and ``Apply``, split into datagrams under the MTU: bytes are their sum), the Live Link Face packet (Unreal), and ``/onmodel/face``. Each patched encoder is also
-timed against python-osc building the same bytes (checked byte for byte equal first).
+was complete: the baseline of the ratios), the full VMC frame (``OK``, ``T``, root, the head and eye bones, the
+52 values and ``Apply``, split into datagrams under the MTU: bytes are their sum), the Live Link Face packet
+(Unreal), and ``/onmodel/face``. Each patched encoder is also timed against python-osc building the same bytes
+(checked byte for byte equal first).
 """
 
 from __future__ import annotations
