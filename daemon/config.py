@@ -96,7 +96,8 @@ class EndpointsConfig:
     input_hwm: int = 1000
     output_hwm: int = 1000
     #: Memory (MiB over the daemon's size once started) ZeroMQ may hold for peers' unfinished multipart messages
-    #: before every socket is closed and bound again (``socket_resets`` in stats): no socket option bounds it.
+    #: before the streaming peer's connection is dropped (``peers_dropped`` in stats; every socket is closed and bound
+    #: again, ``socket_resets``, only when no peer can be named): no socket option bounds it.
     max_buffered_mib: int = 64
 
 

@@ -38,6 +38,7 @@ from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.peers import PeerConnections
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
 
@@ -57,6 +58,14 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
+#: How often resident memory is checked against ``endpoints.max_buffered_mib`` (a /proc read): often enough that a
+#: peer streaming hundreds of MB/s is caught before most of its oversized messages are complete (a complete one
+#: costs the loop milliseconds to drop).
+MEMORY_CHECK_S = 0.01
+#: After dropping a peer, how long libzmq's I/O thread gets to free what it held before memory is judged again.
+DROP_SETTLE_S = 0.05
+#: How long memory must stay over budget, with no peer to name, before every socket is reset.
+RESET_AFTER_NS = 500_000_000
 
 
 class RateLimitedLog:
@@ -129,6 +138,8 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
+        self._peers = PeerConnections()
+        self._over_since_ns: int | None = None
         self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
@@ -150,7 +161,7 @@ class DaemonService:
             self.close()
             raise
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
-        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
+        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20, MEMORY_CHECK_S)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
 
@@ -162,10 +173,34 @@ class DaemonService:
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
         for role, sock in self._sockets.items():
+            self._peers.watch(sock)
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
         self._poller.register(self._sockets["control"], zmq.POLLIN)
+
+    def _watch_memory(self) -> None:
+        """Past the memory budget, drop the connection of the peer streaming into ZeroMQ (the others keep theirs);
+        reset every socket only when no peer can be named and the memory is still over once freed memory is handed
+        back (a peer dripping an endless message slowly: rare, as the budget takes long to fill)."""
+        verdict = self._memory.check()
+        if verdict == "ok":
+            self._over_since_ns = None
+            return
+        fd = self._peers.streaming()
+        if fd is not None and self._peers.drop(fd):
+            self.counters.peers_dropped += 1
+            self._memory.settle(DROP_SETTLE_S)
+            self._drop_log.warn("peer_dropped", "dropped the connection of a peer streaming an unfinished multipart "
+                                                "message past endpoints.max_buffered_mib "
+                                                f"({self.config.endpoints.max_buffered_mib} MiB)", time.time_ns())
+        elif verdict == "over_trimmed":
+            # what is transient (a dropped peer's memory not freed yet, a complete message not drained yet) passes
+            now = time.monotonic_ns()
+            self._over_since_ns = self._over_since_ns or now
+            if now - self._over_since_ns >= RESET_AFTER_NS:
+                self._over_since_ns = None
+                self._reset_sockets()
 
     def _reset_sockets(self) -> None:
         """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
@@ -174,6 +209,7 @@ class DaemonService:
         out), and a reload's reply, if one is pending, is not sent.
         """
         endpoints = {role: list(eps) for role, eps in self.bound.items()}
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -206,6 +242,7 @@ class DaemonService:
 
     def close(self) -> None:
         """Close sockets, then the context (never the other way round), the OSC socket and the recorders."""
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -236,8 +273,8 @@ class DaemonService:
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
         while not self.stop.is_set():
-            if self._memory.exceeded():
-                self._reset_sockets()
+            self._peers.sample()
+            self._watch_memory()
             inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
                 self.reload.clear()
@@ -287,7 +324,7 @@ class DaemonService:
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
                 while sock.getsockopt(zmq.RCVMORE):
-                    sock.recv()
+                    sock.recv(copy=False)  # dropped unread: no copy of what may be megabytes
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
             elif len(msg) in (RAW_BYTES, RAW_POSE_BYTES):
                 batch.append(msg)
@@ -461,7 +498,8 @@ class DaemonService:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
-                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
+                **self.counters.report(now), "peers_refused": self._peers.refused, "osc_errors": self.osc.errors,
+                "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report()}
 
     def info(self) -> dict[str, Any]:

@@ -93,6 +93,8 @@ class DaemonStats:
         self.queue_depth_max = 0
         #: Times every socket was closed and bound again because peers' unfinished messages held too much memory.
         self.socket_resets = 0
+        #: Connections dropped because that one peer's unfinished message held too much memory (the others kept theirs).
+        self.peers_dropped = 0
         #: Natural share of recent frames; stays empty for a model without a natural band.
         self.natural = NaturalShare()
 
@@ -112,5 +114,6 @@ class DaemonStats:
             "queue_depth": self.queue_depth,
             "queue_depth_max": self.queue_depth_max,
             "socket_resets": self.socket_resets,
+            "peers_dropped": self.peers_dropped,
             "natural": self.natural.summary(),
         }

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
+from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
@@ -616,9 +617,13 @@ def _stats_if_reachable(d: Daemon) -> dict | None:
 @pytest.mark.parametrize(("role", "socket_type"), [("input", "PUB"), ("control", "REQ")])
 def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role: str, socket_type: str) -> None:
     """Raw ZMTP: parts each under the 64 KiB limit, the last one never sent. libzmq holds them all before the daemon
-    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back."""
-    with Daemon(bundle) as d:
+    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back.
+    The streaming peer's connection alone is dropped: a subscriber connected all along keeps its connection."""
+    with Daemon(bundle) as d, zmq.Context() as ctx, ctx.socket(zmq.SUB) as bystander:
         assert d.proc is not None
+        events = bystander.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        bystander.connect(d.output)
+        assert events.poll(10_000) and recv_monitor_message(events)["event"] == zmq.EVENT_CONNECTED
         start = rss_bytes(d.proc.pid)
         peak, sent = start, 0
         part = frame(b"x" * 60_000, FLAG_MORE) * 16
@@ -626,7 +631,11 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
             while sent < 600 << 20 and peer.send(part):
                 sent += len(part)
                 peak = max(peak, rss_bytes(d.proc.pid))
-        wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1)  # counted, and answering
+        wait_for(lambda: (s := _stats_if_reachable(d)) and s["peers_dropped"] >= 1)  # counted, and answering
+        assert d.ctl("stats")["socket_resets"] == 0
+        assert not events.poll(0), "the bystander's connection was dropped too"
+        bystander.disable_monitor()
+        events.close(linger=0)
         time.sleep(0.5)
         after = rss_bytes(d.proc.pid)
         # the budget (64 MiB) plus what one check interval lets through
