@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...`` and ``onmodel up``."""
+"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...``, ``onmodel up`` and ``onmodel stage``."""
 
 from __future__ import annotations
 
@@ -20,9 +20,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
     _register_daemon(sub)
     _register_ctl(sub)
+    from onmodel.daemon.stage import register as register_stage
     from onmodel.daemon.up import register as register_up
 
     register_up(sub)
+    register_stage(sub)
 
 
 # --- onmodel daemon
@@ -47,8 +49,11 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--allow-remote", action="store_true", default=None,
                    help="allow non-loopback binds (they need CURVE keys: plaintext remote binds are refused) and "
                         "non-loopback OSC targets (plaintext UDP)")
-    g.add_argument("--curve-secret-key", metavar="FILE", help="server certificate with its secret key (CURVE)")
-    g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in")
+    g.add_argument("--curve-key", "--curve-secret-key", dest="curve_secret_key", metavar="NAME|FILE",
+                   help="this host's CURVE key for remote binds: a name from `onmodel keys new NAME`, or a "
+                        ".key_secret certificate file")
+    g.add_argument("--curve-clients", metavar="DIR", help="directory of client public certificates allowed in "
+                   "(default: the keys trusted with `onmodel keys trust`)")
     g = p.add_argument_group("filtering")
     g.add_argument("--mode", choices=("off", "project", "blend", "pinned"), help="projection mode (default: project)")
     g.add_argument("--alpha", type=float, help="blend factor for --mode blend, in [0, 1]")
@@ -215,9 +220,14 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for the reply")
     p.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    p.add_argument("--curve-server", metavar="NAME|FILE", help="a daemon on another host: its public CURVE key "
+                   "(trusted with `onmodel keys trust`); needs --curve-key")
+    p.add_argument("--curve-key", metavar="NAME|FILE", help="this host's CURVE key, which that daemon trusts")
     c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
     c.add_parser("ping", help="is the daemon there? (its version and model)")
     c.add_parser("get", help="the current mode, alpha, pins, smoothing, preset, model and endpoints")
+    c.add_parser("endpoints", help="what the daemon serves: its ZeroMQ endpoints (ipc, and TCP only with --tcp) and "
+                                   "its OSC and Live Link targets")
     c.add_parser("stats", help="frames in/out per source with rates, drops by reason, latency, queue depth")
     m = c.add_parser("mode", help="set the projection mode")
     m.add_argument("mode", choices=("off", "project", "blend", "pinned", "toggle"))
@@ -244,7 +254,7 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     """The JSON request that ``onmodel ctl`` arguments stand for."""
     cmd = args.ctl_command
-    if cmd in ("ping", "get", "stats"):
+    if cmd in ("ping", "get", "stats", "endpoints"):
         return rpc.request(cmd)
     if cmd == "mode":
         if args.mode == "toggle":
@@ -270,10 +280,14 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
 
 def _ctl(args: argparse.Namespace) -> int:
     from onmodel.daemon.client import ControlClient
+    from onmodel.keys import ClientKeys
     from onmodel.paths import default_control_endpoint
 
     request = ctl_request(args)
-    with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout) as client:
+    if bool(args.curve_server) != bool(args.curve_key):
+        raise ConfigError("CURVE needs both --curve-server (the daemon's key) and --curve-key (this host's)")
+    curve = ClientKeys.load(args.curve_server, args.curve_key) if args.curve_key else None
+    with ControlClient(args.control or default_control_endpoint(), timeout_s=args.timeout, curve=curve) as client:
         reply = client.send(request)
     if args.json:
         print(json.dumps(reply, indent=2))
@@ -282,9 +296,22 @@ def _ctl(args: argparse.Namespace) -> int:
         print(f"error: {err.get('message', err) if isinstance(err, dict) else err}", file=sys.stderr)
     elif args.ctl_command == "stats":
         print(format_stats(reply))
+    elif args.ctl_command == "endpoints":
+        print(format_endpoints(reply))
     else:
         print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "version")}, indent=2))
     return 0 if isinstance(reply, dict) and reply.get("ok") else 1
+
+
+def format_endpoints(reply: dict[str, Any]) -> str:
+    """A human reading of an endpoints reply: one line per socket and target, and what to do for TCP."""
+    from onmodel.paths import TCP_ONLY_WITH_FLAG
+
+    lines = [f"{role:<8} {' '.join(eps)}" for role, eps in reply["endpoints"].items()]
+    lines += [f"{kind:<8} {' '.join(reply[kind])}" for kind in ("osc", "livelink") if reply.get(kind)]
+    if not reply["tcp"]:
+        lines.append(f"no TCP: {TCP_ONLY_WITH_FLAG}")
+    return "\n".join(lines)
 
 
 def format_stats(s: dict[str, Any]) -> str:

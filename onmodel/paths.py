@@ -36,6 +36,18 @@ def data_dir() -> Path:
     return _xdg("XDG_DATA_HOME", ".local/share")
 
 
+def keys_dir() -> Path:
+    """``keys/`` in :func:`config_dir`: this host's CURVE certificates, ``NAME.key`` and ``NAME.key_secret``
+    (:mod:`onmodel.keys`). Not created."""
+    return config_dir() / "keys"
+
+
+def trusted_keys_dir() -> Path:
+    """``keys/trusted/`` in :func:`config_dir`: public certificates of the peers this host lets in (a daemon's
+    allowed clients) or connects to (a daemon's public key). Not created."""
+    return keys_dir() / "trusted"
+
+
 def bookmarks_db() -> Path:
     """The user's bookmark database: ``bookmarks.sqlite`` in :func:`data_dir`."""
     return data_dir() / "bookmarks.sqlite"
@@ -87,3 +99,13 @@ def default_output_endpoint() -> str:
 def default_control_endpoint() -> str:
     """The daemon's local control socket (JSON requests), where drivers forward device commands by default."""
     return local_endpoint("control")
+
+
+#: The daemon's loopback TCP ports, bound beside its ipc paths only with ``--tcp`` / ``endpoints.tcp``.
+DEFAULT_INPUT_PORT = 5560
+DEFAULT_OUTPUT_PORT = 5561
+DEFAULT_CONTROL_PORT = 5562
+#: What a client that finds nothing on TCP is told.
+TCP_ONLY_WITH_FLAG = (f"the daemon serves TCP only when started with --tcp (tcp://127.0.0.1:{DEFAULT_INPUT_PORT}, "
+                      f"{DEFAULT_OUTPUT_PORT} and {DEFAULT_CONTROL_PORT} for input, output and control); "
+                      "otherwise ipc paths only")
