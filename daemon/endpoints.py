@@ -11,7 +11,6 @@ face stream on the network is never the default, and never an accident.
 from __future__ import annotations
 
 import logging
-import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,35 +127,3 @@ def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
     auth.configure_curve_callback(domain="*", credentials_provider=trusted)
     log.info("CURVE on: %d client keys allowed from %s", len(allowed) - 1, clients)
     return Curve(public=public, secret=secret, auth=auth, clients=trusted)
-
-
-def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:
-    """Bind every endpoint; ConfigError naming the one that failed (in use, bad path...). Returns the bound names."""
-    bound = []
-    # TCP first: a port in use fails loudly, before an ipc bind could unlink a live daemon's socket file.
-    for ep in sorted(endpoints, key=lambda e: not e.startswith("tcp://")):
-        if ep.startswith("ipc://"):
-            path = Path(ep[len("ipc://"):])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if _ipc_in_use(path):
-                raise ConfigError(f"cannot bind {ep}: another process is listening there (a daemon already running?)")
-        try:
-            sock.bind(ep)
-        except zmq.ZMQError as err:
-            raise ConfigError(f"cannot bind {ep}: {err.strerror}") from err
-        bound.append(sock.getsockopt_string(zmq.LAST_ENDPOINT))
-    return bound
-
-
-def _ipc_in_use(path: Path) -> bool:
-    """True when a process accepts connections on the Unix socket at ``path`` (ZeroMQ would silently steal it)."""
-    if not path.exists():
-        return False
-    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    try:
-        probe.connect(str(path))
-    except OSError:
-        return False  # a stale file left by a process that died: safe to rebind
-    finally:
-        probe.close()
-    return True

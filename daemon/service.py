@@ -29,7 +29,7 @@ import zmq
 from onmodel.daemon.clock import SourceClocks
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
-from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
+from onmodel.daemon.endpoints import Curve, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
 from onmodel.daemon.livelink import LiveLinkSender
 from onmodel.daemon.merge import Merger
@@ -39,6 +39,7 @@ from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.net import bind_all
 from onmodel.paths import TCP_ONLY_WITH_FLAG
 from onmodel.peers import PeerConnections
 from onmodel.projector.manifold import Manifold

@@ -1,4 +1,5 @@
-"""ZeroMQ helpers every onmodel process shares: the loopback rule for binds, and a JSON REQ client.
+"""ZeroMQ helpers every onmodel process shares: the loopback rule for binds, binding without stealing a live ipc
+socket, and a JSON REQ client.
 
 The daemon's control channel, the refinement service and the driver host's command forwarding all speak JSON over
 REQ/REP (:mod:`onmodel.rpc`); this is the one client side of that, so timeouts behave the same everywhere: no reply
@@ -11,6 +12,7 @@ import ipaddress
 import json
 import socket
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zmq
@@ -114,3 +116,39 @@ class JsonRequester:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:
+    """Bind every endpoint; ConfigError naming the one that failed (in use, bad path...). Returns the bound names.
+
+    ZeroMQ binds an ``ipc://`` path by unlinking whatever is there, so a second process would silently take a live
+    one's socket (the first keeps running, unreachable): a path something answers on is refused instead.
+    """
+    bound = []
+    # TCP first: a port in use fails loudly, before an ipc bind could unlink a live process's socket file.
+    for ep in sorted(endpoints, key=lambda e: not e.startswith("tcp://")):
+        if ep.startswith("ipc://"):
+            path = Path(ep[len("ipc://"):])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if _ipc_in_use(path):
+                raise ConfigError(f"cannot bind {ep}: another process is listening there (already running?)")
+        try:
+            sock.bind(ep)
+        except zmq.ZMQError as err:
+            raise ConfigError(f"cannot bind {ep}: {err.strerror}") from err
+        bound.append(sock.getsockopt_string(zmq.LAST_ENDPOINT))
+    return bound
+
+
+def _ipc_in_use(path: Path) -> bool:
+    """True when a process accepts connections on the Unix socket at ``path`` (ZeroMQ would silently steal it)."""
+    if not path.exists():
+        return False
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        return False  # a stale file left by a process that died: safe to rebind
+    finally:
+        probe.close()
+    return True

@@ -30,6 +30,7 @@ from onmodel import rpc
 from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, StorageError, UnknownBookmark
 from onmodel.errors import RequestError
 from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
+from onmodel.net import bind_all
 from onmodel.projector.distances import ManifoldLike, distances
 from onmodel.refine.embedding import EmbedConfig, Embedding, embed
 from onmodel.refine.previews import previews
@@ -387,18 +388,17 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
     stop = stop or threading.Event()
     ctx = zmq.Context()
 
-    def bind(sock: zmq.Socket, where: str) -> zmq.Socket:
+    def configured(sock: zmq.Socket) -> zmq.Socket:
         sock.setsockopt(zmq.LINGER, 0)
         # far past the request limit, so a request up to 64 MiB still gets its too_large reply; the peer of a larger
         # part is dropped by ZeroMQ (unanswered), and the memory guard bounds what many parts can hold
         sock.setsockopt(zmq.MAXMSGSIZE, MAX_PART_BYTES)
-        sock.bind(where)
         return sock
 
-    sock = ctx.socket(zmq.REP)
+    sock = configured(ctx.socket(zmq.REP))
+    bound = ""
     try:
-        bind(sock, endpoint)
-        bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        bound = bind_all(sock, [endpoint])[0]  # ConfigError where another service answers: never take its socket
         log.info("refinement service on %s (model %s)", bound, service.manifold.version)
         if ready is not None:
             ready(bound)
@@ -408,7 +408,8 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
                 sock.close(linger=0)
                 time.sleep(0.05)
                 release_freed_memory()
-                sock = bind(ctx.socket(zmq.REP), bound)
+                sock = configured(ctx.socket(zmq.REP))
+                sock.bind(bound)  # our own path, just closed
                 service.socket_resets += 1
                 guard.rebase()
             if not sock.poll(min(poll_ms, 50)):
@@ -427,6 +428,8 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
         sock.close()
         ctx.term()
         service.close()
+        if bound.startswith("ipc://"):  # bound by us (a refused bind leaves ``bound`` empty)
+            Path(bound[len("ipc://"):]).unlink(missing_ok=True)  # ZeroMQ leaves the socket file behind
 
 
 def open_service(model: str | Path | None = None, db: str | Path | None = None,

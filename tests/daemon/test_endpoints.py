@@ -12,9 +12,9 @@ import zmq
 import zmq.auth
 
 from onmodel.daemon.config import EndpointsConfig
-from onmodel.daemon.endpoints import bind_all, check_binds, default_endpoints, resolved
+from onmodel.daemon.endpoints import check_binds, default_endpoints, resolved
 from onmodel.errors import ConfigError, SecurityError
-from onmodel.net import is_local
+from onmodel.net import bind_all, is_local
 from onmodel.paths import default_control_endpoint, default_input_endpoint
 from tests.daemon.daemon_helpers import Daemon, wait_for
 

@@ -228,10 +228,29 @@ def test_kill_9_of_the_service_loses_no_committed_bookmark(tmp_path: Path, expre
         again.stop()
 
 
-def test_sigterm_stops_the_service_cleanly(tmp_path: Path) -> None:
+def test_sigterm_stops_the_service_cleanly_and_removes_its_socket_file(tmp_path: Path) -> None:
     srv = Server(tmp_path, f"ipc://{tmp_path / 's'}")
+    assert (tmp_path / "s").is_socket()
     srv.proc.send_signal(signal.SIGTERM)
     assert srv.proc.wait(timeout=20) == 0
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_second_service_on_the_same_endpoint_is_refused_and_the_first_keeps_serving(tmp_path: Path) -> None:
+    """A second one used to take the ipc socket silently, leaving the first running and unreachable."""
+    first = Server(tmp_path, f"ipc://{tmp_path / 's'}")
+    try:
+        second = subprocess.run([sys.executable, "-m", "onmodel.cli", "refine", "serve", "--endpoint",
+                                 f"ipc://{tmp_path / 's'}", "--db", str(tmp_path / "other.sqlite")],
+                                capture_output=True, text=True, timeout=120,
+                                env=dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1"))
+        assert second.returncode == 2 and "another process is listening there" in second.stderr, second.stderr
+        assert "Traceback" not in second.stderr
+        with RefineClient(first.endpoint, timeout=30.0) as c:
+            assert c.request("ping")["bookmarks_db"] == str(first.db)
+        assert (tmp_path / "s").is_socket()  # the refused one removed nothing on its way out
+    finally:
+        first.stop()
 
 
 def test_a_full_disk_answers_storage_full_without_a_traceback(tmp_path: Path, expressive: np.ndarray) -> None:
