@@ -109,6 +109,11 @@ def add_engine_flags(g: argparse._ArgumentGroup, allow_remote: bool = False) -> 
                         "config's [[livelink]]; HOST defaults to 127.0.0.1, Live Link's port is 11111)")
     g.add_argument("--livelink-subject", metavar="NAME",
                    help="the subject name Unreal lists for every Live Link target (default: onmodel)")
+    g.add_argument("--osc-response", metavar="NAME",
+                   help="the per-shape response (a [responses.NAME] table of the config) every OSC target sends "
+                        "through")
+    g.add_argument("--livelink-response", metavar="NAME",
+                   help="the per-shape response every Live Link target sends through")
     g.add_argument("--vmc-names", metavar="arkit|perfectsync|FILE",
                    help="blendshape names in the VMC bundle of every OSC target: arkit (camelCase, the default), "
                         "perfectsync (PascalCase, VMagicMirror / VRM perfect sync) or a mapping file of "
@@ -120,7 +125,8 @@ def engine_flag_args(args: argparse.Namespace) -> list[str]:
     out: list[str] = ["--allow-remote"] if getattr(args, "allow_remote", False) else []
     for target in args.livelink or []:
         out += ["--livelink", target]
-    for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names)):
+    for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names),
+                        ("--osc-response", args.osc_response), ("--livelink-response", args.livelink_response)):
         if value is not None:
             out += [flag, value]
     return out
@@ -191,6 +197,10 @@ def config_from_args(args: argparse.Namespace) -> Any:
         c.livelink = [LiveLinkTarget(host=h, port=p) for h, p in map(livelink_host_port, args.livelink)]
     if args.livelink_subject is not None:
         c.livelink = [replace(t, subject=args.livelink_subject) for t in c.livelink]
+    if args.osc_response is not None:
+        c.osc = [replace(t, response=args.osc_response) for t in c.osc]
+    if args.livelink_response is not None:
+        c.livelink = [replace(t, response=args.livelink_response) for t in c.livelink]
     c.record = replace(c.record, corrected=args.record or c.record.corrected, raw=args.record_raw or c.record.raw)
     c.stream = args.stream or c.stream
     return c.validate()
@@ -244,6 +254,16 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     pre = c.add_parser("preset", help="apply a preset (named filter settings): the next, the previous, or one by name")
     pre.add_argument("preset", metavar="next|prev|NAME", help="next or prev step through the daemon's list (as a "
                      "gamepad's Y/X do); a name applies that preset (`onmodel ctl get` lists them)")
+    resp = c.add_parser("response", help="change a per-shape response (gain, offset, gamma or curve, dead zone)",
+                        description="Change the named response (a [responses.NAME] table) that output targets "
+                                    "send through: SETTING=VALUE for the whole face, SHAPE.SETTING=VALUE for one "
+                                    "ARKit shape. Settings: gain, offset, gamma, dead_zone, curve (points "
+                                    "x:y,x:y,... with x rising from 0 to 1), mirror (true/false, the face only). "
+                                    "E.g. `onmodel ctl response unreal jawOpen.gain=1.3 jawOpen.gamma=0.8`.")
+    resp.add_argument("name", metavar="NAME", help="the response (`onmodel ctl get` lists them)")
+    resp.add_argument("settings", nargs="*", metavar="[SHAPE.]SETTING=VALUE")
+    resp.add_argument("--replace", action="store_true",
+                      help="set the whole response to these settings (the rest neutral) instead of changing them")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
     r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
     raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"op\": \"mode:toggle\"}'")
@@ -267,6 +287,9 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
         return rpc.request("set_smoothing", **{k: v for k, v in fields.items() if v is not None})
     if cmd == "preset":
         return rpc.request(f"preset:{args.preset}")
+    if cmd == "response":
+        return rpc.request("set_response", name=args.name, response=response_table(args.settings),
+                           replace=args.replace)
     if cmd == "reload":
         return rpc.request("reload", **({"model": args.model} if args.model else {}))
     try:
@@ -276,6 +299,37 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     if not isinstance(request, dict) or not {rpc.REQUEST_KEY, rpc.LEGACY_REQUEST_KEY} & request.keys():
         raise ConfigError(f'a request is a JSON object with "{rpc.REQUEST_KEY}", e.g. \'{{"op": "stats"}}\'')
     return request
+
+
+def response_table(settings: list[str]) -> dict[str, Any]:
+    """``[SHAPE.]SETTING=VALUE`` arguments as a response table (the daemon checks names and ranges)."""
+    table: dict[str, Any] = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        if not sep or not key or not text:
+            raise ConfigError(f"response setting {item!r}: expected SETTING=VALUE or SHAPE.SETTING=VALUE")
+        shape, _, setting = key.rpartition(".")
+        value: Any
+        if setting == "mirror":
+            if text not in ("true", "false"):
+                raise ConfigError(f"response setting {item!r}: mirror is true or false")
+            value = text == "true"
+        elif setting == "curve":
+            try:
+                value = [[float(x), float(y)] for x, y in (p.split(":") for p in text.split(","))]
+            except ValueError:
+                raise ConfigError(f"response setting {item!r}: a curve is points x:y,x:y,... e.g. 0:0,0.5:0.3,1:1") \
+                    from None
+        else:
+            try:
+                value = float(text)
+            except ValueError:
+                raise ConfigError(f"response setting {item!r}: {text!r} is not a number") from None
+        if shape:
+            table.setdefault("shapes", {}).setdefault(shape, {})[setting] = value
+        else:
+            table[setting] = value
+    return table
 
 
 def _ctl(args: argparse.Namespace) -> int:

@@ -46,6 +46,11 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     host = "127.0.0.1"
     port = 11111
     subject = "onmodel"
+    response = "unreal"                # a [responses.NAME] table shapes what this target sends
+
+    [responses.unreal]                 # per-shape response (onmodel.daemon.response): gain, offset, gamma or
+    gain = 1.0                         # curve, dead_zone for every shape, mirror for the face, and per shape:
+    shapes = { jawOpen = { gain = 1.2, gamma = 0.8 }, eyeBlinkLeft = { dead_zone = 0.1 } }
 
     [record]
     corrected = "take.csv"
@@ -58,6 +63,7 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from onmodel.daemon.response import ResponseSpec, parse_responses
 from onmodel.daemon.vmc import POSE_BONES, blendshape_names
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.files import read_toml
@@ -188,6 +194,8 @@ class OscTarget:
     face: bool = False
     names: str = "arkit"
     bone_positions: dict[str, list[float]] = field(default_factory=dict)
+    #: The name of a ``[responses.NAME]`` table shaping what this target sends (None: the corrected face as it is).
+    response: str | None = None
 
 
 #: Unreal's Live Link Face listening port (the app's default).
@@ -203,6 +211,8 @@ class LiveLinkTarget:
     host: str = "127.0.0.1"
     port: int = DEFAULT_LIVELINK_PORT
     subject: str = "onmodel"
+    #: The name of a ``[responses.NAME]`` table shaping what this target sends (None: the corrected face as it is).
+    response: str | None = None
 
 
 @dataclass
@@ -224,6 +234,8 @@ class DaemonConfig:
     livelink: list[LiveLinkTarget] = field(default_factory=list)
     presets: list[PresetConfig] = field(default_factory=default_presets)
     record: RecordConfig = field(default_factory=RecordConfig)
+    #: Per-shape responses by name (:mod:`onmodel.daemon.response`), which output targets refer to.
+    responses: dict[str, ResponseSpec] = field(default_factory=dict)
     #: Name of the merged output stream (the ``source`` of every corrected frame).
     stream: str = "face"
 
@@ -263,6 +275,12 @@ class DaemonConfig:
             if not 0 < len(data) <= LIVELINK_SUBJECT_BYTES or b"\x00" in data:
                 raise ConfigError(f"livelink[{i}].subject must be 1..{LIVELINK_SUBJECT_BYTES} UTF-8 bytes without "
                                   f"NUL, got {ll.subject!r}")
+        uses = [(f"osc[{i}]", t.response) for i, t in enumerate(self.osc)]
+        uses += [(f"livelink[{i}]", t.response) for i, t in enumerate(self.livelink)]
+        for where, response in uses:
+            if response is not None and response not in self.responses:
+                raise ConfigError(f"{where}.response {response!r}: no [responses.{response}] table (configured: "
+                                  f"{', '.join(self.responses) or 'none'})")
         for name in ("input_hwm", "output_hwm"):
             _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
         _check_int("endpoints.max_buffered_mib", self.endpoints.max_buffered_mib, 8, 1 << 20)
@@ -391,6 +409,8 @@ def _merge(obj: Any, data: dict[str, Any], prefix: str) -> Any:
                 raise ConfigError(f"{key} must be an array of tables ([[{key}]])")
             target = OscTarget if key == "osc" else LiveLinkTarget
             changes[key] = [_merge(target(), v, f"{key}[{i}].") for i, v in enumerate(value)]
+        elif key == "responses":
+            changes[key] = parse_responses(value)
         elif key == "presets":
             if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
                 raise ConfigError("presets must be an array of tables ([[presets]] with name = ..., mode = ...)")

@@ -14,7 +14,8 @@ from typing import Any, Protocol
 from onmodel import __version__, rpc
 from onmodel.daemon.config import PresetConfig, default_presets
 from onmodel.daemon.filter import FrameFilter
-from onmodel.errors import OnmodelError, RequestError
+from onmodel.daemon.response import Responses
+from onmodel.errors import ConfigError, OnmodelError, RequestError
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +29,9 @@ class Controlled(Protocol):
     """What the control channel needs of the service."""
 
     filter: FrameFilter
+    responses: Responses
+
+    def response_report(self) -> dict[str, Any]: ...
 
     def stats(self) -> dict[str, Any]: ...
 
@@ -74,6 +78,7 @@ class ControlHandler:
             "set_mode": self._set_mode,
             "set_pins": self._set_pins,
             "set_smoothing": self._set_smoothing,
+            "set_response": self._set_response,
             "reload": self._reload,
             "record_start": self._record_start,
             "record_stop": lambda r: self.target.stop_recording(),
@@ -134,6 +139,21 @@ class ControlHandler:
         self.target.filter.set_pins(pins)
         log.info("pins set: %s", pins or "none")
         return self._state()
+
+    def _set_response(self, r: dict[str, Any]) -> Reply:
+        name, table, replace = r.get("name"), r.get("response", {}), r.get("replace", False)
+        if not isinstance(name, str):
+            raise ControlError('set_response needs "name": the response to change (a [responses.NAME] table), and '
+                               '"response": {"gain": 1.2, "shapes": {"jawOpen": {"gamma": 0.8}}, ...}', "name")
+        if not isinstance(replace, bool):
+            raise ControlError('"replace" must be true (set the whole response) or false (change what it names)',
+                               "replace")
+        try:
+            self.target.responses.set(name, table, replace)
+        except ConfigError as err:
+            raise ControlError(str(err), "response") from None
+        log.info("response %s: %s", name, self.target.responses.report()[name])
+        return self.target.response_report()
 
     def _set_smoothing(self, r: dict[str, Any]) -> Reply:
         return self._smoothing(**rpc.fields(r))

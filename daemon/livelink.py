@@ -25,6 +25,7 @@ import uuid
 import numpy as np
 
 from onmodel.daemon.config import LiveLinkTarget
+from onmodel.daemon.response import Responses
 from onmodel.daemon.udp_target import UdpTarget
 from onmodel.livelink_pose import livelink_angles
 from onmodel.pose import Pose
@@ -72,18 +73,22 @@ class LiveLinkEncoder:
 
 
 class LiveLinkSender:
-    """Sends each corrected face to every Live Link target. Never raises on send."""
+    """Sends each corrected face to every Live Link target, shaped by the target's response (``responses``).
+    Never raises on send."""
 
-    def __init__(self, targets: list[LiveLinkTarget]) -> None:
-        self.targets = [(LiveLinkEncoder(t.subject), UdpTarget(t.host, t.port, "Live Link")) for t in targets]
+    def __init__(self, targets: list[LiveLinkTarget], responses: Responses | None = None) -> None:
+        self.targets = [(LiveLinkEncoder(t.subject), UdpTarget(t.host, t.port, "Live Link"), t.response)
+                        for t in targets]
+        self.responses = responses if responses is not None else Responses({})
 
     def send(self, values: np.ndarray, pose: Pose | None, t_ns: int) -> int:
         """Send one frame to every target; returns the number of datagrams not sent."""
-        return sum(not udp.send(enc.encode(values, pose, t_ns)) for enc, udp in self.targets)
+        return sum(not udp.send(enc.encode(self.responses.shaped(response, values), pose, t_ns))
+                   for enc, udp, response in self.targets)
 
     def report(self) -> list[dict[str, object]]:
-        return [{**udp.report(), "subject": enc.subject} for enc, udp in self.targets]
+        return [{**udp.report(), "subject": enc.subject} for enc, udp, _ in self.targets]
 
     def close(self) -> None:
-        for _, udp in self.targets:
+        for _, udp, _ in self.targets:
             udp.close()

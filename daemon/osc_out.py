@@ -17,6 +17,7 @@ import numpy as np
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from onmodel.daemon.config import OscTarget
+from onmodel.daemon.response import Responses
 from onmodel.daemon.udp_target import UdpTarget
 from onmodel.daemon.vmc import VmcEncoder, blendshape_names, bone_positions
 from onmodel.pose import Pose
@@ -55,10 +56,11 @@ class FaceEncoder:
 
 class OscSender:
     """Sends each corrected face to every target, each on its own UDP socket (:class:`UdpTarget`: a target with
-    nothing listening is said once). Never raises on send."""
+    nothing listening is said once), shaped by the target's response (``responses``). Never raises on send."""
 
-    def __init__(self, targets: list[OscTarget], n_regions: int) -> None:
+    def __init__(self, targets: list[OscTarget], n_regions: int, responses: Responses | None = None) -> None:
         self.targets = [(t, UdpTarget(t.host, t.port, "OSC")) for t in targets]
+        self.responses = responses if responses is not None else Responses({})
         # one encoder per naming and set of bone positions, shared by the targets that agree on both
         self._vmc = {self._vmc_key(t): VmcEncoder(blendshape_names(t.names), bone_positions(t.bone_positions))
                      for t in targets if t.vmc}
@@ -88,15 +90,17 @@ class OscSender:
         if self._t0_ns is None:
             self._t0_ns = t_ns
         t_s = (t_ns - self._t0_ns) / 1e9
-        vmc = {key: enc.encode(values, pose, t_s) for key, enc in self._vmc.items()}
-        face = self._face.encode(values, distance_raw, distance_corrected) if self._face is not None else b""
         errors_before = sum(udp.errors for _, udp in self.targets)
+        shaped: dict[str | None, np.ndarray] = {}  # per response: the face it makes, once per frame
         for target, udp in self.targets:
+            face = shaped.get(target.response)
+            if face is None:
+                face = shaped[target.response] = self.responses.shaped(target.response, values)
             if target.vmc:
-                for datagram in vmc[self._vmc_key(target)]:
+                for datagram in self._vmc[self._vmc_key(target)].encode(face, pose, t_s):
                     udp.send(datagram)
-            if target.face:
-                udp.send(face)
+            if target.face and self._face is not None:
+                udp.send(self._face.encode(face, distance_raw, distance_corrected))
         failed = sum(udp.errors for _, udp in self.targets) - errors_before
         self.errors += failed
         return failed

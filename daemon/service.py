@@ -36,6 +36,7 @@ from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
+from onmodel.daemon.response import Responses
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
@@ -120,8 +121,9 @@ class DaemonService:
         self.counters = DaemonStats()
         self.clocks = SourceClocks(limit=2 * config.merge.max_sources, max_offset_ns=CLOCK_TOLERANCE_NS)
         self.received = RateMeter()
-        self.osc = OscSender(config.osc, len(manifold.regions))
-        self.livelink = LiveLinkSender(config.livelink)
+        self.responses = Responses(config.responses)
+        self.osc = OscSender(config.osc, len(manifold.regions), self.responses)
+        self.livelink = LiveLinkSender(config.livelink, self.responses)
         self._pose_smoothing = SmoothedPose()
         self.recorders = {kind: TakeRecorder(path) for kind, path in
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
@@ -501,4 +503,10 @@ class DaemonService:
                 "model_path": None if path is None else str(Path(path).resolve()),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
                 "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
-                "record": {k: str(r.path) for k, r in self.recorders.items()}}
+                "record": {k: str(r.path) for k, r in self.recorders.items()}, **self.response_report()}
+
+    def response_report(self) -> dict[str, Any]:
+        """The responses, and which one each output target sends through (``ctl get``)."""
+        uses = {f"{kind} {t.host}:{t.port}": t.response for kind, targets in
+                (("osc", self.config.osc), ("livelink", self.config.livelink)) for t in targets}
+        return {"responses": self.responses.report(), "target_responses": uses}
