@@ -1,5 +1,8 @@
 """The per-frame correction: optional One Euro smoothing, projection onto the manifold, distances before and after.
 
+Which channels a person sets (the merged set mask, plus the pins in ``pinned`` mode) goes to the projection as its
+``set_channels``: those hold, the rest is denoised. Unknown intent (no source said) lets the projection guess.
+
 The model is swapped whole (:meth:`FrameFilter.swap_model`) between two frames, so a hot reload never drops or
 half-processes one.
 """
@@ -11,9 +14,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from onmodel.daemon.config import FilterConfig, SmoothingConfig, validate_filter, validate_smoothing
+from onmodel.daemon.merge import mask_to_bool
 from onmodel.daemon.smoothing import OneEuroFilter
 from onmodel.errors import BundleError
 from onmodel.projector.manifold import Manifold
+from onmodel.schema import mask_of
 from onmodel.wire import MAX_REGIONS, Mode
 
 _WIRE_MODE = {"off": Mode.OFF, "project": Mode.PROJECT, "blend": Mode.BLEND, "pinned": Mode.PINNED}
@@ -21,7 +26,8 @@ _WIRE_MODE = {"off": Mode.OFF, "project": Mode.PROJECT, "blend": Mode.BLEND, "pi
 
 @dataclass(frozen=True)
 class Corrected:
-    """One filtered frame. Arrays: ``raw``/``corrected`` (52,) float32, distances (n_regions,) float32."""
+    """One filtered frame. Arrays: ``raw``/``corrected`` (52,) float32, distances (n_regions,) float32.
+    ``set_mask``: the channels the projection held as set (None: intent unknown and nothing pinned)."""
 
     raw: np.ndarray
     corrected: np.ndarray
@@ -29,6 +35,7 @@ class Corrected:
     distance_corrected: np.ndarray
     mode: Mode
     alpha: float
+    set_mask: int | None = None
 
 
 class FrameFilter:
@@ -39,6 +46,7 @@ class FrameFilter:
         self.config = FilterConfig(**asdict(config))
         self.smoothing = SmoothingConfig(**asdict(smoothing))
         self._euro = self._make_euro()
+        self._set_channels: tuple[int, np.ndarray] = (0, mask_to_bool(0))  # the last set mask, as bools
 
     # --- run-time settings (the control channel's "set" commands); each validates before it changes anything
     def set_mode(self, mode: str, alpha: float | None = None) -> None:
@@ -101,21 +109,32 @@ class FrameFilter:
                 "natural_band": None if band is None else dict(zip(self.manifold.regions, band.tolist(), strict=True))}
 
     # --- the frame path
-    def __call__(self, x: np.ndarray, t_s: float) -> Corrected:
-        """Correct the merged face ``x`` (52,) float32 observed at ``t_s`` seconds."""
+    def __call__(self, x: np.ndarray, t_s: float, set_mask: int | None = None) -> Corrected:
+        """Correct the merged face ``x`` (52,) float32 observed at ``t_s`` seconds; ``set_mask``: its channels a
+        person sets (None: unknown)."""
         euro, stage = self._euro, self.smoothing.stage
         if euro is not None and stage == "before":
             x = euro(x, t_s)
         cfg = self.config
         pins = cfg.pins if cfg.mode == "pinned" and cfg.pins else None
         manifold_mode = "project" if cfg.mode == "pinned" else cfg.mode
+        held = set_mask
+        if pins:  # pins are set channels too (the projection keeps them exactly)
+            held = (set_mask or 0) | mask_of(pins)
+        set_channels = None if set_mask is None else self._as_bools(held or 0)
         corrected, d_raw, d_corr = self.manifold.project_with_distance(x, mode=manifold_mode, alpha=cfg.alpha,
-                                                                       pins=pins)
+                                                                       pins=pins, set_channels=set_channels)
         if euro is not None and stage == "after":
             corrected = euro(corrected, t_s)
             d_corr = self.manifold.distance(corrected)  # what goes out is the smoothed face: measure that
         return Corrected(raw=x, corrected=corrected, distance_raw=d_raw, distance_corrected=d_corr,
-                         mode=_WIRE_MODE[cfg.mode], alpha=cfg.alpha)
+                         mode=_WIRE_MODE[cfg.mode], alpha=cfg.alpha, set_mask=held)
+
+    def _as_bools(self, mask: int) -> np.ndarray:
+        """``mask`` as (52,) bool, kept from the last frame (a source sets the same channels frame after frame)."""
+        if self._set_channels[0] != mask:
+            self._set_channels = (mask, mask_to_bool(mask))
+        return self._set_channels[1]
 
     def _make_euro(self) -> OneEuroFilter | None:
         s = self.smoothing

@@ -5,6 +5,11 @@ then the higher priority, then the source heard from most recently (latest wins)
 ``stale_timeout_s`` is stale: its channels ``hold`` their last values, or ``ease`` linearly back to neutral (0) over
 ``ease_s`` and the source is then forgotten. Channels nobody drives are neutral.
 
+Intent travels with the channels: a channel of the merged face is *set* (a person set it; the manifold holds it) when
+the source that wins it says so in its frames' set mask, *estimated* otherwise. A source that never says (an older
+driver) counts as estimated beside sources that do; when no winning source says, the merged intent is unknown (None)
+and the projection guesses from how sparse the face is.
+
 The pose (head and eyes) is not a channel: it comes whole from the source that would win a channel they all drove
 (live over stale, then priority, then the most recent) among those that send one, eased to the rest pose as its
 channels ease; None when no source has one.
@@ -51,6 +56,8 @@ class Source:
     superseded: int = 0
     #: The pose of its newest frame (None: the source sends none).
     pose: Pose | None = None
+    #: The channels of its newest frame that a person sets (None: the source does not say).
+    set_mask: int | None = None
 
     def report(self, now_ns: int, stale: bool) -> dict[str, object]:
         return {"frames_in": self.rate.total, "rate_hz": round(self.rate.rate(now_ns), 1), "lost": self.lost,
@@ -77,7 +84,7 @@ class Merger:
         return name in self._sources
 
     def update(self, name: str, weights: np.ndarray, mask: int, seq: int, now_ns: int, received: int = 1,
-               pose: Pose | None = None) -> bool:
+               pose: Pose | None = None, set_mask: int | None = None) -> bool:
         """Take the newest frame of ``name``; ``received`` counts it and the frames it superseded this tick.
 
         False (frame dropped) when the source is new and ``max_sources`` sources are live.
@@ -99,15 +106,21 @@ class Merger:
         # seq going backwards is a restarted driver, not an error: it simply continues from there
         if mask != src.mask:
             src.mask, src.channels = mask, mask_to_bool(mask)
-        src.values, src.last_seq, src.t_last_ns, src.pose = weights, seq, now_ns, pose
+        src.values, src.last_seq, src.t_last_ns, src.pose, src.set_mask = weights, seq, now_ns, pose, set_mask
         src.superseded += received - 1
         src.rate.add(received, now_ns)
         return True
 
     def merged(self, now_ns: int) -> tuple[np.ndarray, int]:
         """The face now: (52,) float32 and the mask of channels some source drives. Forgets eased-out sources."""
+        out, mask, _ = self.merged_with_intent(now_ns)
+        return out, mask
+
+    def merged_with_intent(self, now_ns: int) -> tuple[np.ndarray, int, int | None]:
+        """:meth:`merged`, and the mask of its channels a person sets: the union of the set channels of the sources
+        that win those channels (None when no winning source says which channels it sets)."""
         out = np.zeros(N_CHANNELS, np.float32)
-        mask = 0
+        mask = set_bits = declared = 0
         ranked = sorted(self._sources.values(),
                         key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns))
         for src in ranked:  # lowest precedence first: later sources overwrite
@@ -119,7 +132,13 @@ class Merger:
                 continue
             np.copyto(out, src.values if gain == 1.0 else src.values * np.float32(gain), where=src.channels)
             mask |= src.mask
-        return out, mask & ALL_CHANNELS_MASK
+            # the channels it wins take its intent, overwriting what lower-precedence sources said of them
+            set_bits &= ~src.mask
+            declared &= ~src.mask
+            if src.set_mask is not None:
+                set_bits |= src.set_mask & src.mask
+                declared |= src.mask
+        return out, mask & ALL_CHANNELS_MASK, set_bits if declared else None
 
     def merged_pose(self, now_ns: int) -> Pose | None:
         """The pose now: the winning source's among those with one (call after :meth:`merged`, which forgets

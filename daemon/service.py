@@ -39,7 +39,14 @@ from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
+from onmodel.wire import (
+    RAW_LAYOUTS,
+    RAW_SIZES,
+    RawFrame,
+    decode_source,
+    encode_corrected,
+    raw_batch_checks,
+)
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +64,10 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
+#: Up to this many messages in a drain are decoded one by one; more are validated together first
+#: (:func:`raw_batch_checks`). A frame or two is what a tick holds at device rates, and decoding it directly skips the
+#: batch's dozen numpy calls, each slow on a cache gone cold between frames (300 us measured at 60 Hz, against 50).
+DECODE_EACH_UP_TO = 4
 
 
 class RateLimitedLog:
@@ -289,18 +300,19 @@ class DaemonService:
                 while sock.getsockopt(zmq.RCVMORE):
                     sock.recv()
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
-            elif len(msg) in (RAW_BYTES, RAW_POSE_BYTES):
+            elif len(msg) in RAW_SIZES:
                 batch.append(msg)
             else:
-                self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
+                self._parse(msg, now)  # the wrong size for a frame: decoding names the reason
         newest = self._newest_valid(batch, now)
         self.received.add(n, now)
         self.counters.drained(n)
         t_capture = 0
         # known sources first: a new one may evict a stale source, never one that has just spoken again
         for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
+            self._clamp(frame)
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
-                                      pose=frame.pose):
+                                      pose=frame.pose, set_mask=frame.set_mask):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
                                          "(merge.max_sources)", now, count)
                 continue
@@ -317,23 +329,23 @@ class DaemonService:
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
 
-        Every message is validated (at once: a fraction of a microsecond each), each bad one counted under its own
-        reason, so only valid frames compete; only the frames kept are decoded in full. Sources the merger already
-        tracks always get in; at most ``max_sources`` new ones do.
+        Every message is validated, each bad one counted under its own reason, so only valid frames compete. A few
+        messages are decoded whole; a flood is validated at once (a fraction of a microsecond each) and only the
+        frames kept are decoded in full. Sources the merger already tracks always get in; at most ``max_sources``
+        new ones do.
         """
         if not batch:
             return {}
-        ok, sources = self._batch_checks(batch)
+        decoded: list[RawFrame | None] | None = None
+        if len(batch) <= DECODE_EACH_UP_TO:
+            decoded = [self._parse(msg, now) for msg in batch]
+            sources = [None if f is None else f.source for f in decoded]
+        else:
+            sources = self._batch_sources(batch, now)
         seen: dict[str, tuple[int, int]] = {}  # source -> (index of its newest valid frame, valid frames)
         new_sources = 0
-        for i, msg in enumerate(batch):
-            if not ok[i]:
-                self._decode(msg, now)  # decoding names the reason, and counts it
-                continue
-            try:
-                source = decode_source(sources[i])
-            except ProtocolError as err:
-                self._drop(err.reason, str(err), now)
+        for i, source in enumerate(sources):
+            if source is None:
                 continue
             got = seen.get(source)
             if got is None and source not in self.merger:
@@ -344,40 +356,52 @@ class DaemonService:
             seen[source] = (i, got[1] + 1 if got else 1)
         newest = {}
         for source, (i, count) in seen.items():
-            frame = self._decode(batch[i], now)
+            frame = decoded[i] if decoded is not None else self._parse(batch[i], now)
             if frame is not None:  # always: it passed the same checks above
                 newest[source] = (frame, count)
         return newest
 
-    @staticmethod
-    def _batch_checks(batch: list[bytes]) -> tuple[np.ndarray, list[bytes]]:
-        """(n,) bool of :func:`raw_batch_checks` for messages of either raw size (with or without a pose block),
-        checked a size at a time, and each message's padded source id; both in arrival order."""
+    def _batch_sources(self, batch: list[bytes], now: int) -> list[str | None]:
+        """Each message's source id, None for one that fails a check (counted under its reason): the checks of
+        :func:`raw_batch_checks`, a layout (with or without a pose block, a set mask) at a time."""
         ok = np.zeros(len(batch), bool)
-        sources = [b""] * len(batch)
-        for size, pose in ((RAW_BYTES, False), (RAW_POSE_BYTES, True)):
+        padded = [b""] * len(batch)
+        for size, (pose, set_mask) in RAW_LAYOUTS.items():
             at = [i for i, msg in enumerate(batch) if len(msg) == size]
             if at:
-                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose)
+                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose, set_mask=set_mask)
                 ok[at] = good
                 for i, source in zip(at, frames["source"].tolist(), strict=True):
-                    sources[i] = source
-        return ok, sources
+                    padded[i] = source
+        sources: list[str | None] = []
+        for i, msg in enumerate(batch):
+            if not ok[i]:
+                self._parse(msg, now)  # decoding names the reason, and counts it
+                sources.append(None)
+                continue
+            try:
+                sources.append(decode_source(padded[i]))
+            except ProtocolError as err:
+                self._drop(err.reason, str(err), now)
+                sources.append(None)
+        return sources
 
-    def _decode(self, msg: bytes, now: int) -> RawFrame | None:
+    def _parse(self, msg: bytes, now: int) -> RawFrame | None:
+        """The frame in ``msg``, or None (counted and logged under the reason) when it is not a valid one."""
         try:
-            frame = RawFrame.from_bytes(msg)
+            return RawFrame.from_bytes(msg)
         except ProtocolError as err:
             self._drop(err.reason, str(err), now)
-            return None
         except ValueError as err:  # a check the decoder missed: still the input's fault, never the daemon's end
             self._drop("malformed", str(err), now)
-            return None
+        return None
+
+    def _clamp(self, frame: RawFrame) -> None:
+        """Finite weights out of [0, 1] are clamped in place, the frame kept and counted."""
         w = frame.weights
-        if w.min() < 0.0 or w.max() > 1.0:  # finite but out of range: clamp, keep the frame, count it
+        if w.min() < 0.0 or w.max() > 1.0:
             np.clip(w, 0.0, 1.0, out=w)
             self.counters.clamped_frames += 1
-        return frame
 
     def _believable(self, t_capture: int, now: int) -> int:
         if abs(t_capture - now) <= CLOCK_TOLERANCE_NS:
@@ -390,13 +414,14 @@ class DaemonService:
         self._drop_log.warn(reason, message, now)
 
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
-        x, mask = self.merger.merged(now)
-        c = self.filter(x, now / 1e9)
+        x, mask, set_mask = self.merger.merged_with_intent(now)
+        c = self.filter(x, now / 1e9, set_mask)
         pose = self._pose_smoothing(self.merger.merged_pose(now), self.filter.smoothing, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
         data = encode_corrected(self.config.stream, self._seq, c.raw, c.corrected, c.distance_raw,
-                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose)
+                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose,
+                                set_mask=c.set_mask)
         self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
         if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected, pose, t_capture):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)

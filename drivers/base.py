@@ -21,13 +21,17 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from onmodel.errors import DeviceError
 from onmodel.pose import Pose
 from onmodel.schema import INDEX
 
-__all__ = ["Driver", "DriverFrame", "DeviceError"]
+__all__ = ["Driver", "DriverFrame", "DeviceError", "Intent"]
+
+#: Who decides a driver's channel values: "set", a person directly (a fader, a gamepad axis: the manifold holds
+#: them), or "estimated", a model (a webcam, a captured take: the manifold denoises them).
+Intent = Literal["set", "estimated"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,9 @@ class Driver(abc.ABC):
     channels: tuple[str, ...] = ()
     #: Natural frame rate in Hz, None when event-driven (MIDI, buttons).
     rate_hz: float | None = None
+    #: Whether a person sets this driver's channels or a model estimates them (:data:`Intent`); the host sends it in
+    #: every frame's set mask. None: the driver does not say, and the manifold guesses from how sparse the face is.
+    intent: Intent | None = None
 
     _is_open: bool = False
     _ended: bool = False
@@ -199,6 +206,9 @@ class Driver(abc.ABC):
         unknown = [c for c in self.channels if c not in INDEX]
         if unknown:
             raise ValueError(f"driver {self.name!r} declares unknown channels {unknown} (expected ARKit names)")
+        if self.intent not in (None, "set", "estimated"):
+            raise ValueError(f"driver {self.name!r} declares intent {self.intent!r} (expected 'set', 'estimated' or "
+                             "None)")
 
     def _check_values(self, values: Mapping[str, float]) -> None:
         if self._checked[0] is not self.channels:  # channels may be reassigned (e.g. a mapping reload)

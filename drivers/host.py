@@ -3,7 +3,8 @@
 Everything that is not particular to a device lives here, so a driver holds only its device hooks:
 
 * each :class:`~onmodel.drivers.base.DriverFrame` updates the host's copy of the driver's channels, and the host
-  publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, the host's own
+  publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, set mask = those
+  channels when the driver's ``intent`` is "set", none when "estimated", absent when it does not say; the host's own
   sequence numbers, and the last pose the driver gave, if any) through a ZeroMQ PUB that *connects* (the daemon
   binds; ZeroMQ reconnects by itself, the host logs when the daemon comes and goes);
 * ``max_rate_hz`` coalesces bursts: at most one frame per interval, always the latest state, never a stale one;
@@ -312,10 +313,15 @@ class Host:
             self._mask_for = (channels, mask_of(channels))
         return self._mask_for[1]
 
+    def _set_mask(self, mask: int) -> int | None:
+        intent = self.driver.intent
+        return None if intent is None else mask if intent == "set" else 0
+
     def encode(self, frame: DriverFrame) -> bytes:
         """The wire bytes of the current state, stamped with ``frame``'s capture time; advances the sequence."""
-        data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=self._mask(),
-                        t_capture_ns=frame.t_capture_ns, pose=self._pose).to_bytes()
+        mask = self._mask()
+        data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=mask,
+                        t_capture_ns=frame.t_capture_ns, pose=self._pose, set_mask=self._set_mask(mask)).to_bytes()
         self._seq += 1
         return data
 

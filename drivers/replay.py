@@ -34,6 +34,7 @@ class ReplayDriver(Driver):
     name = "replay"
     description = "play a recorded Live Link Face / ARKit CSV take at its frame rate, optionally noisy"
     channels = ARKIT_NAMES
+    intent = "estimated"  # a capture: a tracker's estimate of a face, not values a person set
 
     def __init__(self, weights: np.ndarray, fps: float = DEFAULT_FPS, *, rate: float = 1.0, loop: bool = False,
                  noise: float = 0.0, dropout: float = 0.0, seed: int | None = None,

@@ -9,7 +9,10 @@ Two message kinds share one 64-byte header:
 
 Either kind may end with an optional **pose block** (head rotation and position, each eye's rotation: see
 :mod:`onmodel.pose`); a frame without one is the same bytes as before. Version 2 added the block; version-1 frames
-(never with a pose) still decode.
+(never with a pose) still decode. A version-3 frame ends with the **set mask**: the channels a person sets directly (a
+slider, a fader, a gamepad axis, a pin), which the manifold holds, as opposed to channels a model estimated (a webcam,
+a captured take), which it denoises. A frame that says nothing about intent (``set_mask`` None) is written as
+version 2, the same bytes as before; version-1 and -2 frames decode with ``set_mask`` None (unknown).
 
 Times are nanoseconds since the Unix epoch (``time.time_ns()``), so latency can be measured across processes and,
 with synchronised clocks, across hosts. Decoding validates everything and raises ``ProtocolError`` with a short
@@ -31,9 +34,11 @@ from onmodel.pose import Pose
 from onmodel.schema import ALL_CHANNELS_MASK, N_CHANNELS, SCHEMA_ARKIT52
 
 MAGIC = b"ONMD"
-VERSION = 2
-#: Versions a decoder accepts: 1 (no pose block) and 2.
-ACCEPTED_VERSIONS = (1, 2)
+VERSION = 3
+#: What a frame without a set mask is written as: version 2 (a decoder of version 2 still reads it).
+VERSION_WITHOUT_SET_MASK = 2
+#: Versions a decoder accepts: 1 (no pose block), 2 (optional pose block) and 3 (then the set mask).
+ACCEPTED_VERSIONS = (1, 2, 3)
 SOURCE_ID_BYTES = 32
 #: Distance slots in a corrected frame; unused slots are NaN. Slot order is the model's region order.
 MAX_REGIONS = 4
@@ -87,6 +92,8 @@ _POSE_FIELDS = [
     ("left_eye", "f", 4),
     ("right_eye", "f", 4),
 ]
+#: The set mask that ends a version-3 frame, after the pose block if there is one.
+_SET_FIELDS = [("set_mask", "Q", 1)]
 _NUMPY_CODES = {"B": "<u1", "H": "<u2", "Q": "<u8", "f": "<f4"}
 
 
@@ -105,19 +112,27 @@ RAW_DTYPE = _dtype(_RAW_FIELDS)
 CORRECTED_DTYPE = _dtype(_CORRECTED_FIELDS)
 RAW_POSE_DTYPE = _dtype(_RAW_FIELDS + _POSE_FIELDS)
 CORRECTED_POSE_DTYPE = _dtype(_CORRECTED_FIELDS + _POSE_FIELDS)
+RAW_SET_DTYPE = _dtype(_RAW_FIELDS + _SET_FIELDS)
+RAW_POSE_SET_DTYPE = _dtype(_RAW_FIELDS + _POSE_FIELDS + _SET_FIELDS)
 HEADER_BYTES = _dtype(_HEADER_FIELDS).itemsize
 RAW_BYTES = RAW_DTYPE.itemsize
 CORRECTED_BYTES = CORRECTED_DTYPE.itemsize
 POSE_BYTES = _dtype(_POSE_FIELDS).itemsize
 RAW_POSE_BYTES = RAW_BYTES + POSE_BYTES
 CORRECTED_POSE_BYTES = CORRECTED_BYTES + POSE_BYTES
+SET_BYTES = 8
+#: Every size a raw frame may have -> (it has a pose block, it ends with the set mask).
+RAW_LAYOUTS = {RAW_BYTES: (False, False), RAW_POSE_BYTES: (True, False), RAW_BYTES + SET_BYTES: (False, True),
+               RAW_POSE_BYTES + SET_BYTES: (True, True)}
+RAW_SIZES = tuple(RAW_LAYOUTS)
 _POSE = _struct(_POSE_FIELDS)
+_SET = _struct(_SET_FIELDS)
 _HEADER = _struct(_HEADER_FIELDS)
 # The scalar fields of a corrected frame after the header; its float arrays follow, read with np.frombuffer.
 _CORRECTED_SCALARS = _struct(_CORRECTED_FIELDS[len(_HEADER_FIELDS):len(_HEADER_FIELDS) + 6])
 _DISTANCES_AT = HEADER_BYTES + _CORRECTED_SCALARS.size
 assert _struct(_RAW_FIELDS).size == RAW_BYTES and _struct(_CORRECTED_FIELDS).size == CORRECTED_BYTES
-assert _POSE.size == POSE_BYTES
+assert _POSE.size == POSE_BYTES and _SET.size == SET_BYTES
 
 
 def encode_pose(pose: Pose | None) -> bytes:
@@ -127,14 +142,25 @@ def encode_pose(pose: Pose | None) -> bytes:
     return _POSE.pack(*pose.head_rotation, *pose.head_position, *pose.left_eye, *pose.right_eye)
 
 
-def _decode_pose(data: bytes, offset: int) -> Pose | None:
-    if len(data) == offset:
+def _decode_pose(data: bytes, offset: int, end: int) -> Pose | None:
+    """The pose block at ``offset`` when the frame's fields end at ``end`` after it, else None."""
+    if end == offset:
         return None
     v = _POSE.unpack_from(data, offset)
     try:
         return Pose(v[0:4], v[4:7], v[7:11], v[11:15])
     except ValueError as err:  # NaN, Inf or a zero quaternion
         raise ProtocolError(f"pose block: {err}", reason="bad_pose") from None
+
+
+def encode_set_mask(set_mask: int | None) -> bytes:
+    """The set mask that ends a version-3 frame (empty for None: the frame is then a version-2 frame)."""
+    return b"" if set_mask is None else _SET.pack(set_mask)
+
+
+def _check_set_mask(set_mask: int | None) -> None:
+    if set_mask is not None and not 0 <= set_mask <= ALL_CHANNELS_MASK:
+        raise ValueError(f"set_mask must fit in {N_CHANNELS} bits, got {set_mask:#x}")
 
 
 def _encode_source(source: str) -> bytes:
@@ -164,21 +190,23 @@ def _trusted(cls: type[_T], **fields: object) -> _T:
 
 def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarray, distance_raw: np.ndarray,
                      distance_corrected: np.ndarray, mode: Mode, alpha: float, mask: int, t_capture_ns: int,
-                     t_in_ns: int, t_out_ns: int, n_regions: int | None = None, pose: Pose | None = None) -> bytes:
+                     t_in_ns: int, t_out_ns: int, n_regions: int | None = None, pose: Pose | None = None,
+                     set_mask: int | None = None) -> bytes:
     """The bytes of a corrected frame from fields the caller vouches for, without building a ``CorrectedFrame``.
 
     The daemon's hot path. ``raw``/``corrected`` are float32 (52,); the distances have at most MAX_REGIONS slots
-    and are NaN-padded here; ``n_regions`` defaults to the number of slots given; ``pose`` adds the pose block.
+    and are NaN-padded here; ``n_regions`` defaults to the number of slots given; ``pose`` adds the pose block,
+    ``set_mask`` the set mask (a version-3 frame).
     """
     n = distance_raw.shape[0]
     distances = np.full(2 * MAX_REGIONS, np.nan, "<f4")
     distances[:n] = distance_raw
     distances[MAX_REGIONS:MAX_REGIONS + n] = distance_corrected
     return b"".join((
-        _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52),
+        _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52, set_mask),
         _CORRECTED_SCALARS.pack(int(mode), n if n_regions is None else n_regions, 0, alpha, t_in_ns, t_out_ns),
         distances.tobytes(), raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
-        encode_pose(pose),
+        encode_pose(pose), encode_set_mask(set_mask),
     ))
 
 
@@ -187,6 +215,8 @@ class RawFrame:
     """One frame from a driver. ``weights`` is float32[52] in ARKit order; only channels set in ``mask`` count.
 
     ``pose``: the head and eye pose, for a source that tracks one (None: the frame carries no pose block).
+    ``set_mask``: bit *i* set where a person sets channel *i* directly (it holds), clear where a model estimated it
+    (it is denoised); None where the source does not say (the manifold then guesses from how sparse the face is).
     """
 
     source: str
@@ -196,30 +226,34 @@ class RawFrame:
     t_capture_ns: int = field(default_factory=time.time_ns)
     schema: int = SCHEMA_ARKIT52
     pose: Pose | None = None
+    set_mask: int | None = None
 
     def __post_init__(self) -> None:
         _encode_source(self.source)
         object.__setattr__(self, "weights", _weights(self.weights, "weights"))
         if not 0 <= self.mask <= ALL_CHANNELS_MASK:
             raise ValueError(f"mask must fit in {N_CHANNELS} bits, got {self.mask:#x}")
+        _check_set_mask(self.set_mask)
 
     def to_bytes(self) -> bytes:
-        return _pack_header(Kind.RAW, self.source, self.seq, self.t_capture_ns, self.mask, self.schema) \
-            + self.weights.astype("<f4", copy=False).tobytes() + encode_pose(self.pose)
+        return _pack_header(Kind.RAW, self.source, self.seq, self.t_capture_ns, self.mask, self.schema,
+                            self.set_mask) \
+            + self.weights.astype("<f4", copy=False).tobytes() + encode_pose(self.pose) + encode_set_mask(self.set_mask)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> RawFrame:
-        source, seq, t_capture_ns, mask = _check(data, Kind.RAW, RAW_BYTES)
+        source, seq, t_capture_ns, mask, end, set_mask = _check(data, Kind.RAW, RAW_BYTES)
         weights = np.frombuffer(data, "<f4", N_CHANNELS, HEADER_BYTES).astype(np.float32)
         _check_finite(weights, "weights")
         return _trusted(cls, source=source, seq=seq, weights=weights, mask=mask, t_capture_ns=t_capture_ns,
-                        schema=SCHEMA_ARKIT52, pose=_decode_pose(data, RAW_BYTES))
+                        schema=SCHEMA_ARKIT52, pose=_decode_pose(data, RAW_BYTES, end), set_mask=set_mask)
 
 
 @dataclass(frozen=True, slots=True)
 class CorrectedFrame:
     """One frame from the daemon: raw and corrected weights, distances per region (NaN-padded to MAX_REGIONS),
-    and the merged source's pose when one has a pose (passed through, smoothed but never projected)."""
+    the merged source's pose when one has a pose (passed through, smoothed but never projected), and the channels
+    the correction held as set (``set_mask``; None when no source said which channels a person sets)."""
 
     source: str
     seq: int
@@ -235,9 +269,11 @@ class CorrectedFrame:
     t_out_ns: int = 0
     schema: int = SCHEMA_ARKIT52
     pose: Pose | None = None
+    set_mask: int | None = None
 
     def __post_init__(self) -> None:
         _encode_source(self.source)
+        _check_set_mask(self.set_mask)
         object.__setattr__(self, "raw", _weights(self.raw, "raw"))
         object.__setattr__(self, "corrected", _weights(self.corrected, "corrected"))
         for name in ("distance_raw", "distance_corrected"):
@@ -256,11 +292,11 @@ class CorrectedFrame:
     def to_bytes(self) -> bytes:
         return encode_corrected(self.source, self.seq, self.raw, self.corrected, self.distance_raw,
                                 self.distance_corrected, self.mode, self.alpha, self.mask, self.t_capture_ns,
-                                self.t_in_ns, self.t_out_ns, self.n_regions, self.pose)
+                                self.t_in_ns, self.t_out_ns, self.n_regions, self.pose, self.set_mask)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> CorrectedFrame:
-        source, seq, t_capture_ns, mask = _check(data, Kind.CORRECTED, CORRECTED_BYTES)
+        source, seq, t_capture_ns, mask, end, set_mask = _check(data, Kind.CORRECTED, CORRECTED_BYTES)
         mode, _, _, alpha, t_in_ns, t_out_ns = _CORRECTED_SCALARS.unpack_from(data, HEADER_BYTES)
         try:
             mode = Mode(mode)
@@ -273,16 +309,28 @@ class CorrectedFrame:
         return _trusted(cls, source=source, seq=seq, raw=raw, corrected=corrected,
                         distance_raw=floats[:MAX_REGIONS], distance_corrected=floats[MAX_REGIONS:2 * MAX_REGIONS],
                         mode=mode, alpha=alpha, mask=mask, t_capture_ns=t_capture_ns, t_in_ns=t_in_ns,
-                        t_out_ns=t_out_ns, schema=SCHEMA_ARKIT52, pose=_decode_pose(data, CORRECTED_BYTES))
+                        t_out_ns=t_out_ns, schema=SCHEMA_ARKIT52, pose=_decode_pose(data, CORRECTED_BYTES, end),
+                        set_mask=set_mask)
 
 
-def _pack_header(kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int, schema: int) -> bytes:
-    return _HEADER.pack(MAGIC, VERSION, int(kind), schema, _encode_source(source), seq, t_capture_ns, mask)
+def _pack_header(kind: Kind, source: str, seq: int, t_capture_ns: int, mask: int, schema: int,
+                 set_mask: int | None) -> bytes:
+    version = VERSION_WITHOUT_SET_MASK if set_mask is None else VERSION
+    return _HEADER.pack(MAGIC, version, int(kind), schema, _encode_source(source), seq, t_capture_ns, mask)
 
 
-def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
-    """Validate the header and size of ``data`` (``size`` without a pose block, or with one from version 2 on);
-    return its (source, seq, t_capture_ns, mask)."""
+def _sizes(version: int, size: int) -> tuple[int, ...]:
+    """The sizes a frame of ``version`` may have, ``size`` being its kind's fields alone."""
+    if version == 1:
+        return (size,)
+    with_pose = (size, size + POSE_BYTES)
+    return with_pose if version == 2 else tuple(s + SET_BYTES for s in with_pose)
+
+
+def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int, int, int | None]:
+    """Validate the header and size of ``data`` (``size`` is its kind's fields alone: a pose block may follow from
+    version 2 on, and the set mask ends a version-3 frame); return its (source, seq, t_capture_ns, mask, where the
+    pose block would end, set mask or None)."""
     if len(data) < HEADER_BYTES:
         raise ProtocolError(f"message of {len(data)} bytes is shorter than the {HEADER_BYTES}-byte header",
                             reason="short")
@@ -296,27 +344,41 @@ def _check(data: bytes, kind: Kind, size: int) -> tuple[str, int, int, int]:
                             f"{', '.join(map(str, ACCEPTED_VERSIONS))})", reason="bad_version")
     if got_kind != kind:
         raise ProtocolError(f"expected message kind {int(kind)} ({kind.name}), got {got_kind}", reason="bad_kind")
-    if len(data) != size and not (version >= 2 and len(data) == size + POSE_BYTES):
-        sizes = f"{size}" if version < 2 else f"{size} or {size + POSE_BYTES} (with a pose block)"
-        raise ProtocolError(f"{kind.name} version-{version} message must be {sizes} bytes, got {len(data)}",
+    sizes = _sizes(version, size)
+    if len(data) not in sizes:
+        told = f"{sizes[0]}" if len(sizes) == 1 else f"{sizes[0]} or {sizes[1]} (with a pose block)"
+        raise ProtocolError(f"{kind.name} version-{version} message must be {told} bytes, got {len(data)}",
                             reason="bad_size")
     if schema != SCHEMA_ARKIT52:
         raise ProtocolError(f"unknown schema id {schema}", reason="bad_schema")
     if mask > ALL_CHANNELS_MASK:
         raise ProtocolError(f"mask {mask:#x} sets bits beyond channel {N_CHANNELS - 1}", reason="bad_mask")
-    return decode_source(source), seq, t_capture_ns, mask
+    if version < 3:
+        return decode_source(source), seq, t_capture_ns, mask, len(data), None
+    end = len(data) - SET_BYTES
+    (set_mask,) = _SET.unpack_from(data, end)
+    if set_mask > ALL_CHANNELS_MASK:
+        raise ProtocolError(f"set mask {set_mask:#x} sets bits beyond channel {N_CHANNELS - 1}", reason="bad_mask")
+    return decode_source(source), seq, t_capture_ns, mask, end, set_mask
 
 
-def raw_batch_checks(data: bytes, pose: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """The checks :meth:`RawFrame.from_bytes` makes, at once for ``data``: n raw frames of RAW_BYTES back to back
-    (of RAW_POSE_BYTES, each with its pose block, with ``pose``).
+_RAW_BATCH_DTYPES = {(False, False): RAW_DTYPE, (True, False): RAW_POSE_DTYPE, (False, True): RAW_SET_DTYPE,
+                     (True, True): RAW_POSE_SET_DTYPE}
 
-    Returns (the frames as a RAW_DTYPE or RAW_POSE_DTYPE array, (n,) bool: passed every check but the source id's,
+
+def raw_batch_checks(data: bytes, pose: bool = False, set_mask: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The checks :meth:`RawFrame.from_bytes` makes, at once for ``data``: n raw frames of one size back to back
+    (RAW_BYTES; with ``pose`` each has its pose block, with ``set_mask`` each ends with the set mask).
+
+    Returns (the frames as a structured array of that layout, (n,) bool: passed every check but the source id's,
     which :func:`decode_source` makes one frame at a time). A receiver draining a flood validates every frame this
     way for a fraction of a microsecond each, and decodes fully only the frames it uses.
     """
-    frames = np.frombuffer(data, RAW_POSE_DTYPE if pose else RAW_DTYPE)
-    version = np.isin(frames["version"], ACCEPTED_VERSIONS) & (frames["version"] >= 2 if pose else True)
+    frames = np.frombuffer(data, _RAW_BATCH_DTYPES[pose, set_mask])
+    if set_mask:
+        version = (frames["version"] == 3) & (frames["set_mask"] <= ALL_CHANNELS_MASK)
+    else:
+        version = (frames["version"] == 2) | ((frames["version"] == 1) & (not pose))
     ok = ((frames["magic"] == MAGIC) & version & (frames["kind"] == Kind.RAW)
           & (frames["schema"] == SCHEMA_ARKIT52) & (frames["mask"] <= ALL_CHANNELS_MASK)
           & np.isfinite(frames["weights"]).all(axis=1))

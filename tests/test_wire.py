@@ -18,6 +18,8 @@ from onmodel.wire import (
     POSE_BYTES,
     RAW_BYTES,
     RAW_POSE_BYTES,
+    RAW_SIZES,
+    SET_BYTES,
     CorrectedFrame,
     Mode,
     RawFrame,
@@ -106,6 +108,48 @@ def test_version_1_frames_still_decode() -> None:
     assert err.value.reason == "bad_size"
 
 
+SET = mask_of(["jawOpen"])
+
+
+@pytest.mark.parametrize("pose", [None, POSE])
+def test_set_mask_round_trips_on_both_kinds(pose: Pose | None) -> None:
+    f = RawFrame(source="gamepad-1", seq=3, weights=W, mask=mask_of(["jawOpen", "browInnerUp"]), pose=pose,
+                 set_mask=SET)
+    data = f.to_bytes()
+    assert data[4] == 3 and len(data) == (RAW_POSE_BYTES if pose else RAW_BYTES) + SET_BYTES
+    assert int.from_bytes(data[-SET_BYTES:], "little") == SET  # the set mask ends the frame, after any pose block
+    g = RawFrame.from_bytes(data)
+    assert (g.set_mask, g.mask, g.seq) == (SET, f.mask, 3)
+    if pose is not None:
+        _same_pose(g.pose, POSE)
+    c = CorrectedFrame(source="face", seq=2, raw=W, corrected=W, distance_raw=[0.1], distance_corrected=[0.0],
+                       pose=pose, set_mask=0)  # 0: every channel estimated, which is not "unknown"
+    data = c.to_bytes()
+    assert data[4] == 3 and len(data) == (CORRECTED_POSE_BYTES if pose else CORRECTED_BYTES) + SET_BYTES
+    assert CorrectedFrame.from_bytes(data).set_mask == 0
+
+
+def test_a_frame_that_says_nothing_of_intent_is_the_version_2_bytes() -> None:
+    """None (unknown) is written as version 2: what an older decoder reads, and what older encoders wrote."""
+    assert GOOD[4] == 2 and len(GOOD) == RAW_BYTES and RawFrame.from_bytes(GOOD).set_mask is None
+    old = _patched(GOOD, 4, b"\x01")
+    assert RawFrame.from_bytes(old).set_mask is None
+    assert CorrectedFrame.from_bytes(corrected().to_bytes()).set_mask is None
+    assert set(RAW_SIZES) == {272, 332, 280, 340}
+
+
+def test_bad_set_masks_are_refused() -> None:
+    data = RawFrame(source="gamepad-1", seq=3, weights=W, set_mask=SET).to_bytes()
+    with pytest.raises(ProtocolError) as err:
+        RawFrame.from_bytes(data[:-SET_BYTES] + (1 << 55).to_bytes(8, "little"))
+    assert err.value.reason == "bad_mask" and "set mask" in str(err.value)
+    with pytest.raises(ProtocolError) as err:  # a version-2 frame has no set mask: 8 bytes more is the wrong size
+        RawFrame.from_bytes(_patched(data, 4, b"\x02"))
+    assert err.value.reason == "bad_size"
+    with pytest.raises(ValueError):
+        RawFrame("a", 0, W, set_mask=1 << 52)
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_bad_pose_is_refused(bad: float) -> None:
     data = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
@@ -120,7 +164,7 @@ def test_bad_pose_is_refused(bad: float) -> None:
 
 def test_little_endian_layout() -> None:
     data = raw().to_bytes()
-    assert data[:4] == b"ONMD" and data[4] == 2 and data[5] == 1
+    assert data[:4] == b"ONMD" and data[4] == 2 and data[5] == 1  # version 2: no set mask
     assert int.from_bytes(data[6:8], "little") == 1  # schema
     assert data[8:17] == b"gamepad-1" and data[17:40] == bytes(23)
     assert int.from_bytes(data[40:48], "little") == 7
@@ -141,7 +185,8 @@ NAN = _patched(GOOD, 64, np.float32(np.nan).tobytes())
     (GOOD[:10], "short"),
     (GOOD + bytes(MAX_MESSAGE_BYTES), "oversized"),
     (b"XXXX" + GOOD[4:], "bad_magic"),
-    (_patched(GOOD, 4, b"\x03"), "bad_version"),
+    (_patched(GOOD, 4, b"\x04"), "bad_version"),
+    (_patched(GOOD, 4, b"\x03"), "bad_size"),  # version 3 ends with the set mask: 8 bytes more
     (_patched(GOOD, 5, b"\x02"), "bad_kind"),
     (GOOD[:-4], "bad_size"),
     (_patched(GOOD, 6, b"\x09\x00"), "bad_schema"),
@@ -181,6 +226,7 @@ def test_encoding_refuses_bad_frames() -> None:
 
 _SPLICE = st.binary(min_size=1, max_size=16)
 GOOD_POSE = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
+GOOD_SET = RawFrame(source="midi", seq=1, weights=W, pose=POSE, set_mask=SET).to_bytes()
 
 
 @settings(max_examples=500, deadline=None)
@@ -189,6 +235,8 @@ GOOD_POSE = RawFrame(source="webcam", seq=1, weights=W, pose=POSE).to_bytes()
                  st.builds(lambda i, b: _patched(corrected().to_bytes(), i % CORRECTED_BYTES, b),
                            st.integers(0, CORRECTED_BYTES), _SPLICE),
                  st.builds(lambda i, b: _patched(GOOD_POSE, i % RAW_POSE_BYTES, b), st.integers(0, RAW_POSE_BYTES),
+                           _SPLICE),
+                 st.builds(lambda i, b: _patched(GOOD_SET, i % len(GOOD_SET), b), st.integers(0, len(GOOD_SET)),
                            _SPLICE)))
 def test_decoding_garbage_raises_only_protocol_errors(data: bytes) -> None:
     for decode in (RawFrame.from_bytes, CorrectedFrame.from_bytes):
@@ -215,7 +263,7 @@ def _doc_table(text: str, heading: str) -> list[tuple[int, int, str]]:
 def test_protocol_doc_matches_the_dtypes() -> None:
     from pathlib import Path
 
-    from onmodel.wire import CORRECTED_DTYPE, CORRECTED_POSE_DTYPE, RAW_DTYPE, RAW_POSE_DTYPE
+    from onmodel.wire import CORRECTED_DTYPE, CORRECTED_POSE_DTYPE, RAW_DTYPE, RAW_POSE_DTYPE, RAW_POSE_SET_DTYPE
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
     header = _doc_table(text, "### Header")
@@ -231,6 +279,13 @@ def test_protocol_doc_matches_the_dtypes() -> None:
         assert documented + with_pose == [(pose_dtype.fields[n][1], pose_dtype.fields[n][0].itemsize, n)
                                           for n in pose_dtype.names]
     assert f"{POSE_BYTES} bytes" in text.split("### Pose block", 1)[1].split("\n", 1)[0]
+    # the set mask ends a version-3 frame, after the pose block when there is one
+    set_block = _doc_table(text, "### Set mask")
+    end = RAW_POSE_DTYPE.itemsize
+    assert [(end + o, size, name) for o, size, name in set_block] == [
+        (RAW_POSE_SET_DTYPE.fields[n][1], RAW_POSE_SET_DTYPE.fields[n][0].itemsize, n)
+        for n in RAW_POSE_SET_DTYPE.names[len(RAW_POSE_DTYPE.names):]]
+    assert f"{SET_BYTES} bytes" in text.split("### Set mask", 1)[1].split("\n", 1)[0]
 
 
 def test_protocol_doc_lists_the_52_names_with_their_indices() -> None:
@@ -248,14 +303,16 @@ def test_protocol_doc_lists_the_52_names_with_their_indices() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(edits=st.lists(st.tuples(st.integers(0, RAW_POSE_BYTES - 1), st.integers(0, 255)), max_size=6),
-       with_pose=st.booleans())
-def test_the_batch_checks_agree_with_the_decoder(edits: list[tuple[int, int]], with_pose: bool) -> None:
+       with_pose=st.booleans(), with_set=st.booleans())
+def test_the_batch_checks_agree_with_the_decoder(edits: list[tuple[int, int]], with_pose: bool,
+                                                 with_set: bool) -> None:
     """A frame passes raw_batch_checks (and decode_source) exactly when RawFrame.from_bytes decodes it, with and
-    without a pose block."""
-    data = bytearray(RawFrame("src", 7, np.full(52, 0.25, np.float32), pose=POSE if with_pose else None).to_bytes())
+    without a pose block, with and without the set mask."""
+    data = bytearray(RawFrame("src", 7, np.full(52, 0.25, np.float32), pose=POSE if with_pose else None,
+                              set_mask=SET if with_set else None).to_bytes())
     for at, value in edits:
         data[at % len(data)] = value
-    frames, ok = raw_batch_checks(bytes(data) * 2, pose=with_pose)
+    frames, ok = raw_batch_checks(bytes(data) * 2, pose=with_pose, set_mask=with_set)
     try:
         RawFrame.from_bytes(bytes(data))
         decodes = True

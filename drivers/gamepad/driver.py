@@ -68,6 +68,7 @@ class GamepadDriver(Driver):
     description = ("gamepad over hidapi (Xbox Bluetooth, DualShock 4, DualSense, any HID pad), libusb (Xbox 360/One "
                    "wired) or evdev, mapped to face channels by a TOML file")
     rate_hz = None  # a pad publishes on change (plus keep-alives)
+    intent = "set"  # a person holds each stick and trigger where the face should be
 
     def __init__(self, mapping: GamepadMapping | None = None, *, backend: str = "auto", device: str | None = None,
                  keepalive_s: float = 0.5, hid_api: Any = None, usb_core: Any = None, evdev_api: Any = None) -> None:

@@ -44,6 +44,7 @@ class MidiDriver(Driver):
     name = "midi"
     description = "MIDI faders, knobs and buttons (7/14-bit CC, pitch bend) with soft takeover and a learn mode"
     rate_hz = None
+    intent = "set"  # a fader stays where a person put it
 
     def __init__(self, mapping: MidiMapping, *, port: str | None = None, api: str = "auto",
                  client_name: str = "onmodel") -> None:

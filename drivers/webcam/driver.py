@@ -91,6 +91,7 @@ class WebcamDriver(Driver):
     name = "webcam"
     description = "webcam FACS estimation (MediaPipe face landmarker models in LiteRT, head and eye pose)"
     channels = WEBCAM_CHANNELS
+    intent = "estimated"  # a model reads the face off the image: noisy, to be denoised
 
     def __init__(self, source: Source | str, *, size: tuple[int, int] = DEFAULT_SIZE, fps: float = DEFAULT_FPS,
                  calibrate: bool = False, calibration_path: str | Path | None = None, loop: bool = False,

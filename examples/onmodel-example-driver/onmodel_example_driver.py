@@ -19,6 +19,7 @@ class BreathingDriver(Driver):
     name = "breathing"
     description = "example plugin: a slow breathing motion (sine wave on jawOpen and the nostrils)"
     channels = ("jawOpen", "noseSneerLeft", "noseSneerRight")
+    intent = "set"  # the values are meant exactly as generated: the manifold keeps them and completes the rest
 
     def __init__(self, period_s: float = 4.0, depth: float = 0.15, fps: float = 30.0) -> None:
         if period_s <= 0 or fps <= 0 or not 0 <= depth <= 1:

@@ -98,3 +98,38 @@ def test_natural_judges_a_face_by_the_models_band(manifold: Manifold) -> None:
     take = read_take(bundled_takes()[0]).weights[::50]
     out = f(take[0], 0.0)
     assert f.natural(out.distance_corrected) == bool(default.is_natural(out.distance_corrected))
+
+
+def test_set_channels_reach_the_projection_and_pins_count_as_set(manifold: Manifold) -> None:
+    """The merged set mask is the projection's set_channels (the same result as asking the manifold directly);
+    pins join it in pinned mode; unknown intent (None) is the projection's own guess."""
+    x = np.random.default_rng(3).random(52).astype(np.float32)
+    jaw, smile = INDEX["jawOpen"], INDEX["mouthSmileLeft"]
+    f = FrameFilter(manifold, FilterConfig(), SmoothingConfig())
+    held = np.zeros(52, bool)
+    held[jaw] = True
+    c = f(x, 0.0, 1 << jaw)
+    np.testing.assert_array_equal(c.corrected, manifold.project(x, set_channels=held))
+    assert c.set_mask == 1 << jaw
+    c = f(x, 0.1, None)
+    np.testing.assert_array_equal(c.corrected, manifold.project(x))
+    assert c.set_mask is None
+    f.set_pins({"mouthSmileLeft": 0.5})
+    f.set_mode("pinned")
+    c = f(x, 0.2, 1 << jaw)
+    assert c.set_mask == (1 << jaw) | (1 << smile)
+    held[smile] = True
+    np.testing.assert_array_equal(c.corrected, manifold.project(x, pins={"mouthSmileLeft": 0.5}, set_channels=held))
+    assert f(x, 0.3, None).set_mask == 1 << smile  # unknown intent, but a pin is known to be set
+
+
+def test_a_set_slider_over_a_full_face_holds_on_the_bundled_model() -> None:
+    """jawOpen 0.62 and mouthSmileLeft 0.86 set over a replayed take's face stay where they were set."""
+    take = read_take(bundled_takes()[0])
+    f = FrameFilter(Manifold.load(), FilterConfig(), SmoothingConfig())
+    jaw, smile = INDEX["jawOpen"], INDEX["mouthSmileLeft"]
+    for row in (100, 300, 600):
+        x = np.clip(take.weights[row], 0, 1).astype(np.float32)
+        x[jaw], x[smile] = 0.62, 0.86
+        c = f(x, row / 60, (1 << jaw) | (1 << smile))
+        assert abs(c.corrected[jaw] - 0.62) <= 0.05 and abs(c.corrected[smile] - 0.86) <= 0.05, row

@@ -105,3 +105,34 @@ def test_forgotten_sources_keep_their_counts_so_the_totals_add_up() -> None:
     assert m.forgotten == {"sources": 2, "frames_in": 7, "lost": 2, "superseded": 4}
     live = m.report(216 * MS)
     assert sum(s["superseded"] for s in live.values()) + m.forgotten["superseded"] == 3 + 1 + 2
+
+
+def test_the_merged_set_mask_is_the_union_of_what_the_winning_sources_set() -> None:
+    """A channel is set when the source that wins it sets it: a held studio slider over a webcam's full face."""
+    m = Merger(MergeConfig(priorities={"studio": 10}))
+    jaw, smile = mask_of(["jawOpen"]), mask_of(["mouthSmileLeft"])
+    m.update("webcam", np.full(52, 0.2, np.float32), ALL_CHANNELS_MASK, 0, 0, set_mask=0)
+    m.update("studio", face(jawOpen=0.62), jaw, 0, 1 * MS, set_mask=jaw)
+    m.update("midi", face(mouthSmileLeft=0.86), smile, 0, 2 * MS, set_mask=smile)
+    out, mask, set_mask = m.merged_with_intent(3 * MS)
+    assert set_mask == jaw | smile and mask == ALL_CHANNELS_MASK
+    assert out[INDEX["jawOpen"]] == pytest.approx(0.62)
+    # the webcam sends a newer frame: it wins mouthSmileLeft over midi (equal priority, most recent), which turns
+    # estimated; the studio's priority keeps jawOpen set
+    m.update("webcam", np.full(52, 0.3, np.float32), ALL_CHANNELS_MASK, 1, 4 * MS, set_mask=0)
+    assert m.merged_with_intent(5 * MS)[2] == jaw
+
+
+def test_a_source_that_does_not_say_is_estimated_beside_one_that_does_and_unknown_alone() -> None:
+    m = Merger(MergeConfig())
+    jaw = mask_of(["jawOpen"])
+    m.update("old-replay", np.full(52, 0.2, np.float32), ALL_CHANNELS_MASK, 0, 0)  # set_mask None: an older driver
+    assert m.merged_with_intent(1 * MS)[2] is None
+    m.update("pad", face(jawOpen=0.5), jaw, 0, 2 * MS, set_mask=jaw)
+    assert m.merged_with_intent(3 * MS)[2] == jaw
+    m.update("pad", face(jawOpen=0.5), jaw, 1, 4 * MS, set_mask=0)  # a source may change what it sets
+    assert m.merged_with_intent(5 * MS)[2] == 0
+    # set bits outside a source's mask mean nothing
+    m2 = Merger(MergeConfig())
+    m2.update("pad", face(jawOpen=0.5), jaw, 0, 0, set_mask=ALL_CHANNELS_MASK)
+    assert m2.merged_with_intent(1 * MS)[2] == jaw

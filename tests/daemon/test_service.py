@@ -640,3 +640,33 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
                 assert len(_frames(sub, 3)) == 3
             finally:
                 pub.stop()
+
+
+def test_the_set_mask_travels_from_the_sources_through_the_merge_into_the_corrected_frame(bundle: Path) -> None:
+    """A studio slider set over a camera's estimated face: the corrected frame says jawOpen was held as set; a source
+    that says nothing of intent (a version-2 frame) alone leaves it unknown."""
+    jaw = mask_of(["jawOpen"])
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.connect(d.input)
+        try:
+            wait_for(lambda: _sent_and_seen(pub, sub, RawFrame("cam", 1, np.full(52, 0.2, np.float32)), None))
+            for seq in range(2, 200):
+                pub.send(RawFrame("cam", seq, np.full(52, 0.2, np.float32), set_mask=0).to_bytes())
+                pub.send(RawFrame("studio", seq, np.full(52, 0.62, np.float32), mask=jaw, set_mask=jaw).to_bytes())
+                frame = sub.next(timeout_s=1.0)
+                if frame is not None and frame.set_mask == jaw:
+                    break
+            else:
+                raise AssertionError("no corrected frame carried the studio's set jawOpen")
+            assert frame.raw[INDEX["jawOpen"]] == pytest.approx(0.62)
+            assert set(d.ctl("stats")["drops"]) <= {"superseded"}
+        finally:
+            pub.close()
+
+
+def _sent_and_seen(pub: zmq.Socket, sub: FrameSubscriber, frame: RawFrame, set_mask: int | None) -> bool:
+    """Send ``frame``; True once a corrected frame with ``set_mask`` comes back."""
+    pub.send(frame.to_bytes())
+    got = sub.next(timeout_s=0.2)
+    return got is not None and got.set_mask == set_mask and got.raw[0] == pytest.approx(frame.weights[0])

@@ -366,3 +366,23 @@ def test_the_pose_a_driver_gives_is_published_with_every_frame_after_it(sub):
     for f in frames[first_posed:]:
         assert f.pose is not None
         np.testing.assert_allclose(f.pose.head_rotation, pose.head_rotation, atol=1e-6)
+
+
+@pytest.mark.parametrize(("intent", "expected"), [("set", mask_of(["jawOpen", "mouthSmileLeft"])), ("estimated", 0),
+                                                  (None, None)])
+def test_the_drivers_intent_is_every_frames_set_mask(sub, intent, expected):
+    """A driver that sets its channels sends them all as set, one that estimates them none; one that does not say
+    sends version-2 frames (set mask unknown)."""
+    time.sleep(0.2)
+    driver = ScriptDriver([{"jawOpen": 0.3}] * 20)
+    driver.intent = intent
+    _run_host(driver, sub.endpoint)
+    frames = sub.wait_for(lambda fs: len(fs) >= 5)
+    assert {f.set_mask for f in frames} == {expected}
+
+
+def test_a_driver_declaring_an_unknown_intent_is_refused_on_open():
+    driver = ScriptDriver([])
+    driver.intent = "guessed"  # type: ignore[assignment]
+    with pytest.raises(ValueError, match="intent 'guessed'"):
+        driver.open()

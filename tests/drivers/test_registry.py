@@ -102,3 +102,10 @@ def test_a_builtin_driver_without_its_library_says_what_to_install(driver, modul
                             capture_output=True, text=True, env=host_env(), timeout=60)
     line = next(ln for ln in listed.stdout.splitlines() if ln.startswith(driver))
     assert line.split(None, 2) == [driver, "unavailable", missing]
+
+
+@pytest.mark.parametrize(("name", "intent"), [("gamepad", "set"), ("midi", "set"), ("webcam", "estimated"),
+                                              ("replay", "estimated")])
+def test_each_builtin_driver_declares_whether_a_person_sets_its_channels(name, intent):
+    """A person holds a stick or a fader (set: the manifold keeps it); a webcam or a take is a model's estimate."""
+    assert registry.load(name).intent == intent
