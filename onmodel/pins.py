@@ -1,5 +1,7 @@
 """Pins on the command line: ``NAME=VALUE`` holds a channel at a value. One parser for ``onmodel project --pin``,
 ``onmodel daemon --pin`` and ``onmodel ctl pin``; names are ARKit's (``jawOpen``) or Live Link Face's (``JawOpen``).
+Set channels too (``onmodel project --set jawOpen,mouthSmileLeft``): channels a person set, which hold at their own
+values frame by frame, where a pin holds one value.
 
 A take's pins may hold over some frames only: ``NAME=VALUE@FIRST-LAST`` (or ``@FRAME``), frames counted from 0 and
 both ends included. :class:`Pin` is one such pin; :func:`parse_take_pins` reads them and :func:`pin_spec` writes one
@@ -73,6 +75,22 @@ def check_frames(pins: Iterable[Pin], n_frames: int, flag: str = "--pin") -> Non
         if pin.frames is not None and pin.frames[1] >= n_frames:
             raise ConfigError(f"{flag} {pin_spec(pin)!r}: frame {pin.frames[1]} is past the end of the take "
                               f"({n_frames} frames, 0..{n_frames - 1})")
+
+
+def parse_set_channels(specs: Iterable[str], flag: str = "--set") -> tuple[str, ...]:
+    """ARKit names of ``specs``, each a comma-separated list of names (ARKit or Live Link), in the order given;
+    ConfigError naming the spec at fault (an unknown or empty name, a name given twice)."""
+    names: list[str] = []
+    for spec in specs:
+        for given in spec.split(","):
+            name = _FROM_LIVELINK.get(given.strip(), given.strip())
+            if name not in INDEX:
+                raise ConfigError(f"{flag} {spec!r}: {given.strip()!r} is not an ARKit blendshape name (e.g. "
+                                  "jawOpen; Live Link names such as JawOpen work too)")
+            if name in names:
+                raise ConfigError(f"{flag} {spec!r}: {name} is given twice")
+            names.append(name)
+    return tuple(names)
 
 
 def _parse(spec: str, flag: str, frames_allowed: bool) -> Pin:

@@ -14,7 +14,7 @@ import numpy as np
 
 from onmodel.pins import Pin, check_frames
 from onmodel.projector.manifold import Manifold
-from onmodel.schema import N_CHANNELS
+from onmodel.schema import INDEX, N_CHANNELS
 
 
 def pins_by_frames(pins: Sequence[Pin], n_frames: int) -> list[tuple[dict[str, float], np.ndarray]]:
@@ -35,9 +35,13 @@ def pins_by_frames(pins: Sequence[Pin], n_frames: int) -> list[tuple[dict[str, f
 
 
 def project_take(manifold: Manifold, weights: np.ndarray, pins: Sequence[Pin] = (), mode: str = "project",
-                 alpha: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 alpha: float = 0.5, set_channels: Sequence[str] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(corrected (n, 52) float32, distance of ``weights`` (n, n_regions), distance of corrected) of a take's
-    ``weights`` (n, 52), each frame under the pins that hold in it (ConfigError for a pin past the take's end)."""
+    ``weights`` (n, 52), each frame under the pins that hold in it (ConfigError for a pin past the take's end).
+
+    ``set_channels``: the channels a person set (they hold; the rest is denoised), pinned ones joining them where
+    their pins hold; None: the projection guesses from how sparse each frame is."""
     weights = np.asarray(weights, np.float32)
     if weights.ndim != 2 or weights.shape[1] != N_CHANNELS:
         raise ValueError(f"weights must be (n_frames, {N_CHANNELS}), got {weights.shape}")
@@ -47,6 +51,16 @@ def project_take(manifold: Manifold, weights: np.ndarray, pins: Sequence[Pin] = 
     after = np.empty((n, n_regions), np.float32)
     for held, frames in pins_by_frames(pins, n):
         rows = weights if len(frames) == n else weights[frames]  # one group: the whole take, as it was read
-        c, b, a = manifold.project_with_distance(rows, mode, alpha, held or None)
+        c, b, a = manifold.project_with_distance(rows, mode, alpha, held or None,
+                                                 set_channels=_set_mask(set_channels, held))
         corrected[frames], before[frames], after[frames] = c, b, a
     return corrected, before, after
+
+
+def _set_mask(set_channels: Sequence[str] | None, pinned: dict[str, float]) -> np.ndarray | None:
+    """(52,) bool of the set channels and the pinned ones, or None when no channel is said to be set."""
+    if set_channels is None:
+        return None
+    mask = np.zeros(N_CHANNELS, bool)
+    mask[[INDEX[name] for name in (*set_channels, *pinned)]] = True
+    return mask

@@ -99,6 +99,11 @@ def _register_project(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
                         "from 0, both included; @FRAME for one); the rest of its region follows the closest natural "
                         "face (repeatable, the later of overlapping pins holds; ARKit or Live Link names, e.g. "
                         "jawOpen=0.3 or jawOpen=0.3@120-180)")
+    p.add_argument("--set", action="append", default=None, dest="set_channels", metavar="CH,...",
+                   help="channels a person set (keyed by hand, from a fader or a rig control): they hold their own "
+                        "values frame by frame and the rest of their region is completed around them; every other "
+                        "channel is denoised as an estimate (repeatable; ARKit or Live Link names). Without it, a "
+                        "sparse frame's active channels count as set")
     p.add_argument("--model", type=Path, default=None, metavar="DIR", help="model bundle (default: the bundled one)")
     p.set_defaults(func=_project)
 
@@ -107,12 +112,13 @@ def _project(args: argparse.Namespace) -> int:
     import numpy as np
 
     from onmodel.errors import ConfigError
-    from onmodel.pins import parse_take_pins
+    from onmodel.pins import parse_set_channels, parse_take_pins
     from onmodel.projector.cleanup import project_take
     from onmodel.projector.manifold import Manifold
     from onmodel.takes import read_take, write_take
 
     pins = parse_take_pins(args.pin)
+    set_channels = None if args.set_channels is None else parse_set_channels(args.set_channels)
     if args.alpha is not None and args.mode != "blend":
         raise ConfigError("--alpha only applies with --mode blend")
     alpha = 0.5 if args.alpha is None else args.alpha
@@ -122,7 +128,7 @@ def _project(args: argparse.Namespace) -> int:
         raise ConfigError(f"refusing to overwrite the input {args.input}: choose another -o")
     take = read_take(args.input)
     manifold = Manifold.load(args.model)
-    corrected, before, after = project_take(manifold, take.weights, pins, args.mode, alpha)
+    corrected, before, after = project_take(manifold, take.weights, pins, args.mode, alpha, set_channels)
     try:
         write_take(args.output, take, corrected)
     except OSError as err:
@@ -130,7 +136,8 @@ def _project(args: argparse.Namespace) -> int:
     per_region = ", ".join(f"{r} {b:.3f} -> {a:.3f}" for r, b, a in
                            zip(manifold.regions, before.mean(axis=0), after.mean(axis=0), strict=True))
     print(f"{args.input.name}: {take.n_frames} frames ({take.format}), mode {args.mode}"
-          f"{f' alpha {alpha:g}' if args.mode == 'blend' else ''}{f', {len(pins)} pinned' if pins else ''}, "
+          f"{f' alpha {alpha:g}' if args.mode == 'blend' else ''}{f', {len(pins)} pinned' if pins else ''}"
+          f"{f', {len(set_channels)} set' if set_channels is not None else ''}, "
           f"model {manifold.version}; mean distance to the manifold {np.mean(before):.3f} -> {np.mean(after):.3f} "
           f"({per_region}); wrote {args.output}")
     return 0

@@ -72,6 +72,22 @@ def test_pins_over_frame_ranges_hold_there_only(tmp_path, bundle_dir, real_take)
     np.testing.assert_allclose(np.r_[got[:100], got[200:]], np.r_[expected[:100], expected[200:]], atol=1e-6)
 
 
+def test_set_channels_hold_frame_by_frame(tmp_path, real_take):
+    """`--set` is the projection's set_channels: jawOpen and mouthSmileLeft keep each frame's own value on the
+    bundled model, exactly what Manifold.project gives with the same mask."""
+    out = tmp_path / "set.csv"
+    run = onmodel("project", real_take, "-o", out, "--set", "jawOpen,MouthSmileLeft")
+    assert run.returncode == 0, run.stderr
+    assert "2 set" in run.stdout
+    source, got = read_take(real_take).weights, read_take(out).weights
+    held = np.zeros(52, bool)
+    held[[INDEX["jawOpen"], INDEX["mouthSmileLeft"]]] = True
+    np.testing.assert_allclose(got, Manifold.load().project(source, set_channels=held), atol=1e-5)
+    for name in ("jawOpen", "mouthSmileLeft"):
+        j = INDEX[name]
+        assert np.abs(got[:, j] - np.clip(source[:, j], 0, 1)).mean() < 0.02, name
+
+
 def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take):
     out = tmp_path / "same.csv"
     assert onmodel("project", real_take, "-o", out, "--mode", "off", "--model", bundle_dir).returncode == 0
@@ -93,6 +109,8 @@ def test_off_mode_writes_the_take_back_unchanged(tmp_path, bundle_dir, real_take
     (["--pin", "jawOpen=0.1@3809"], "frame 3809 is past the end of the take (3809 frames, 0..3808)"),
     (["--mode", "blend", "--alpha", "1.5"], "--alpha must be in [0, 1]"),
     (["--alpha", "0.5"], "--alpha only applies with --mode blend"),
+    (["--set", "jawOpen,jawOpened"], "--set 'jawOpen,jawOpened': 'jawOpened' is not an ARKit blendshape name"),
+    (["--set", "jawOpen", "--set", "JawOpen"], "jawOpen is given twice"),
 ])
 def test_bad_flags_are_one_line_errors(tmp_path, bundle_dir, real_take, args, message):
     run = onmodel("project", real_take, "-o", tmp_path / "o.csv", "--model", bundle_dir, *args)

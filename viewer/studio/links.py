@@ -65,12 +65,14 @@ class DaemonLink:
     async def request(self, op: str, **fields: Any) -> dict[str, Any]:
         return await self._control(op, fields)
 
-    def publish(self, weights: np.ndarray, mask: int) -> int:
-        """Send the sliders as one raw frame; returns its capture time (ns), which the corrected frame carrying it
-        repeats. Never blocks: with no daemon connected the frame is dropped, as a device's would be."""
+    def publish(self, weights: np.ndarray, mask: int, set_mask: int = 0) -> int:
+        """Send the sliders as one raw frame (``set_mask``: the channels a person holds); returns its capture time
+        (ns), which the corrected frame carrying it repeats. Never blocks: with no daemon connected the frame is
+        dropped, as a device's would be."""
         self._seq += 1
         t = time.time_ns()
-        frame = RawFrame(SOURCE, self._seq, np.asarray(weights, np.float32).reshape(N_CHANNELS), mask, t)
+        frame = RawFrame(SOURCE, self._seq, np.asarray(weights, np.float32).reshape(N_CHANNELS), mask, t,
+                         set_mask=set_mask & mask)
         try:
             self._pub.send(frame.to_bytes(), zmq.NOBLOCK)
         except zmq.Again:

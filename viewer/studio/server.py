@@ -97,6 +97,9 @@ class Studio:
         self.pages: set[Page] = set()
         self.values = np.zeros(N_CHANNELS, np.float32)
         self.mask = 0
+        #: The channels a person holds with a slider or a pin: set (the manifold keeps them); the rest of ``mask``
+        #: (a random face, a take's frame, a decoded point) is an estimate it denoises.
+        self.set_mask = 0
         self.pins: dict[str, float] = {}
         self.mode = "project"
         self.alpha = 0.5
@@ -168,12 +171,13 @@ class Studio:
         self.refined = False
         if r.fields.get("replace"):  # exactly these channels from now on (undo): the others are released
             self.values[:] = 0
-            self.mask = 0
+            self.mask = self.set_mask = 0
         for name, value in r.fields["values"].items():
             self.values[INDEX[name]] = value
             if name in self.pins:
                 self.pins[name] = value
         self.mask |= mask_of(r.fields["values"])
+        self.set_mask |= mask_of(r.fields["values"])
         if set(r.fields["values"]) & set(self.pins):
             await self._apply_filter()
         self._publish(r.id)
@@ -186,6 +190,7 @@ class Studio:
         """Drive every channel with ``face`` (a random face, a take's frame, a bookmark, a decoded point)."""
         self.values[:] = face
         self.mask = ALL_CHANNELS_MASK
+        self.set_mask = mask_of(self.pins)
         if self.pins:
             self.pins = {name: float(face[INDEX[name]]) for name in self.pins}
             await self._apply_filter()
@@ -195,7 +200,7 @@ class Studio:
         self.refined = False
         self.values[:] = 0
         self._publish(r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
-        self.mask = 0
+        self.mask = self.set_mask = 0
         had_pins, self.pins = bool(self.pins), {}
         if had_pins:
             await self._apply_filter()
@@ -209,6 +214,7 @@ class Studio:
                 self.values[i] = self.frame.raw[i]
             self.pins[name] = float(self.values[i])
             self.mask |= 1 << i
+            self.set_mask |= 1 << i
             self._publish(r.id)
         else:
             self.pins.pop(name, None)
@@ -356,7 +362,7 @@ class Studio:
             self._last_input = input_id
         if not self.mask:
             return
-        t = self.daemon.publish(self.values, self.mask)
+        t = self.daemon.publish(self.values, self.mask, self.set_mask)
         self._inputs[t] = self._last_input
         if len(self._inputs) > 256:
             self._inputs.pop(next(iter(self._inputs)))

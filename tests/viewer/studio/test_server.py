@@ -101,7 +101,9 @@ def test_sliders_go_through_the_daemon_and_come_back_corrected(studio: Studio) -
                 j = INDEX["jawOpen"]
                 assert frame["raw"][j] == pytest.approx(0.6, abs=1e-4)
                 assert frame["mask"] == ["jawOpen"] or "jawOpen" in frame["mask"]
-                assert frame["mode"] == "project" and frame["corrected"][j] != pytest.approx(0.6, abs=1e-3)
+                # a slider is set: it holds, and the manifold completes the face around it (the daemon's face)
+                assert frame["mode"] == "project" and frame["corrected"][j] == pytest.approx(0.6, abs=0.05)
+                assert max(abs(c - r) for c, r in zip(frame["corrected"], frame["raw"], strict=True)) > 0.01
                 # what the page got is what the daemon published, read by an independent subscriber
                 seen = [sub.next(timeout_s=5) for _ in range(5)]
                 assert any(f is not None and f.corrected[j] == pytest.approx(frame["corrected"][j], abs=1e-4)
