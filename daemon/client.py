@@ -13,6 +13,15 @@ import zmq
 from onmodel import rpc
 from onmodel.keys import ClientKeys
 from onmodel.net import JsonRequester
+from onmodel.paths import TCP_ONLY_WITH_FLAG
+
+
+def no_reply_hint(endpoint: str) -> str:
+    """What to check when the daemon at ``endpoint`` does not answer (for TCP: that it serves TCP only on request)."""
+    if endpoint.startswith("tcp://"):
+        return (f"is `onmodel daemon` running? Note: {TCP_ONLY_WITH_FLAG}; `onmodel ctl endpoints` lists what a "
+                "running daemon serves")
+    return "is `onmodel daemon` running?"
 
 
 class ControlClient:
@@ -23,9 +32,9 @@ class ControlClient:
                  curve: ClientKeys | None = None) -> None:
         """``curve``: keys for a daemon that serves its control socket with CURVE (on another host)."""
         self.endpoint = endpoint
+        hint = no_reply_hint(endpoint) + (" Are our keys trusted there?" if curve is not None else "")
         self._req = JsonRequester(endpoint, timeout_s, context, curve.apply if curve is not None else None,
-                                  peer="the daemon", hint="is `onmodel daemon` running?"
-                                  + (" Are our keys trusted there?" if curve is not None else ""))
+                                  peer="the daemon", hint=hint)
 
     def request(self, op: str, timeout_s: float | None = None, **fields: Any) -> dict[str, Any]:
         """Send ``{"op": op, **fields}`` and return the reply, ``ok`` true or false."""

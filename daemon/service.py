@@ -36,9 +36,12 @@ from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
+from onmodel.daemon.response import Responses
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.paths import TCP_ONLY_WITH_FLAG
+from onmodel.peers import PeerConnections
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import (
     RAW_LAYOUTS,
@@ -70,6 +73,14 @@ EASE_TICK_HZ = 60.0
 #: (:func:`raw_batch_checks`). A frame or two is what a tick holds at device rates, and decoding it directly skips the
 #: batch's dozen numpy calls, each slow on a cache gone cold between frames (300 us measured at 60 Hz, against 50).
 DECODE_EACH_UP_TO = 4
+#: How often resident memory is checked against ``endpoints.max_buffered_mib`` (a /proc read): often enough that a
+#: peer streaming hundreds of MB/s is caught before most of its oversized messages are complete (a complete one
+#: costs the loop milliseconds to drop).
+MEMORY_CHECK_S = 0.01
+#: After dropping a peer, how long libzmq's I/O thread gets to free what it held before memory is judged again.
+DROP_SETTLE_S = 0.05
+#: How long memory must stay over budget, with no peer to name, before every socket is reset.
+RESET_AFTER_NS = 500_000_000
 
 
 class RateLimitedLog:
@@ -130,8 +141,9 @@ class DaemonService:
         self.counters = DaemonStats()
         self.clocks = SourceClocks(limit=2 * config.merge.max_sources, max_offset_ns=CLOCK_TOLERANCE_NS)
         self.received = RateMeter()
-        self.osc = OscSender(config.osc, len(manifold.regions))
-        self.livelink = LiveLinkSender(config.livelink)
+        self.responses = Responses(config.responses)
+        self.osc = OscSender(config.osc, len(manifold.regions), self.responses)
+        self.livelink = LiveLinkSender(config.livelink, self.responses)
         self._pose_smoothing = SmoothedPose()
         self.recorders = {kind: TakeRecorder(path) for kind, path in
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
@@ -143,6 +155,8 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
+        self._peers = PeerConnections()
+        self._over_since_ns: int | None = None
         self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
@@ -164,9 +178,12 @@ class DaemonService:
             self.close()
             raise
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
-        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
+        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20, MEMORY_CHECK_S)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
+        if not self.served()["tcp"]:
+            log.info("no TCP endpoints: %s (clients in other languages can connect to the ipc paths above)",
+                     TCP_ONLY_WITH_FLAG)
 
     def _make_sockets(self, endpoints: dict[str, list[str]]) -> None:
         """Create, configure and bind the input, output and control sockets (registered with the poller)."""
@@ -176,10 +193,34 @@ class DaemonService:
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
         for role, sock in self._sockets.items():
+            self._peers.watch(sock)
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
         self._poller.register(self._sockets["control"], zmq.POLLIN)
+
+    def _watch_memory(self) -> None:
+        """Past the memory budget, drop the connection of the peer streaming into ZeroMQ (the others keep theirs);
+        reset every socket only when no peer can be named and the memory is still over once freed memory is handed
+        back (a peer dripping an endless message slowly: rare, as the budget takes long to fill)."""
+        verdict = self._memory.check()
+        if verdict == "ok":
+            self._over_since_ns = None
+            return
+        fd = self._peers.streaming()
+        if fd is not None and self._peers.drop(fd):
+            self.counters.peers_dropped += 1
+            self._memory.settle(DROP_SETTLE_S)
+            self._drop_log.warn("peer_dropped", "dropped the connection of a peer streaming an unfinished multipart "
+                                                "message past endpoints.max_buffered_mib "
+                                                f"({self.config.endpoints.max_buffered_mib} MiB)", time.time_ns())
+        elif verdict == "over_trimmed":
+            # what is transient (a dropped peer's memory not freed yet, a complete message not drained yet) passes
+            now = time.monotonic_ns()
+            self._over_since_ns = self._over_since_ns or now
+            if now - self._over_since_ns >= RESET_AFTER_NS:
+                self._over_since_ns = None
+                self._reset_sockets()
 
     def _reset_sockets(self) -> None:
         """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
@@ -188,6 +229,7 @@ class DaemonService:
         out), and a reload's reply, if one is pending, is not sent.
         """
         endpoints = {role: list(eps) for role, eps in self.bound.items()}
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -220,6 +262,7 @@ class DaemonService:
 
     def close(self) -> None:
         """Close sockets, then the context (never the other way round), the OSC socket and the recorders."""
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -250,8 +293,8 @@ class DaemonService:
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
         while not self.stop.is_set():
-            if self._memory.exceeded():
-                self._reset_sockets()
+            self._peers.sample()
+            self._watch_memory()
             inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
                 self.reload.clear()
@@ -301,7 +344,7 @@ class DaemonService:
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
                 while sock.getsockopt(zmq.RCVMORE):
-                    sock.recv()
+                    sock.recv(copy=False)  # dropped unread: no copy of what may be megabytes
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
             elif len(msg) in RAW_SIZES:
                 batch.append(msg)
@@ -492,8 +535,10 @@ class DaemonService:
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.clocks.report(self.merger.report(now)),
                 "forgotten_sources": dict(self.merger.forgotten),
-                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
-                "udp_targets": self.osc.report() + self.livelink.report()}
+                **self.counters.report(now), "peers_refused": self._peers.refused, "osc_errors": self.osc.errors,
+                "model": self.filter.manifold.version,
+                "udp_targets": self.osc.report() + self.livelink.report(),
+                "curve_refused": self._curve.clients.refused if self._curve is not None else 0}
 
     def start_recording(self, path: str) -> dict[str, Any]:
         if "corrected" in self.recorders:
@@ -510,10 +555,21 @@ class DaemonService:
         recorder.close()
         return {"record": str(recorder.path), "frames": recorder.rows}
 
+    def served(self) -> dict[str, Any]:
+        tcp = any(ep.startswith("tcp://") for eps in self.bound.values() for ep in eps)
+        return {"endpoints": self.bound, "tcp": tcp, "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "livelink": [f"{t.host}:{t.port}" for t in self.config.livelink]}
+
     def info(self) -> dict[str, Any]:
         path = self.filter.manifold.path
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
                 "model_path": None if path is None else str(Path(path).resolve()),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
                 "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
-                "record": {k: str(r.path) for k, r in self.recorders.items()}}
+                "record": {k: str(r.path) for k, r in self.recorders.items()}, **self.response_report()}
+
+    def response_report(self) -> dict[str, Any]:
+        """The responses, and which one each output target sends through (``ctl get``)."""
+        uses = {f"{kind} {t.host}:{t.port}": t.response for kind, targets in
+                (("osc", self.config.osc), ("livelink", self.config.livelink)) for t in targets}
+        return {"responses": self.responses.report(), "target_responses": uses}

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
+from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
@@ -120,12 +121,12 @@ def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
             assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 40))
         corrected = {tuple(np.round(f.corrected, 5)) for f in frames}
         for face in osc.faces[-30:]:
-            assert list(face) == list(ARKIT_NAMES)  # every shape, by its perfect-sync name, in one bundle
+            assert list(face) == list(ARKIT_NAMES)  # every shape, by its name, in the bundles before Apply
         # the catcher may have joined mid-stream, so its first face can lack the shapes sent before it listened
         matched = [face for face in osc.faces if set(face) >= set(ARKIT_NAMES)
                    and tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
         assert len(matched) >= 35  # the VMC values are the corrected frames' values
-        assert len(osc.compact[-1]) == 52 + 2 + 2
+        assert not osc.compact  # /onmodel/face is off by default: a VMC receiver does not expect it
         assert stats["sources"]["take"]["frames_in"] >= 40 and stats["osc_errors"] == 0
     finally:
         osc.close()
@@ -638,9 +639,13 @@ def _stats_if_reachable(d: Daemon) -> dict | None:
 @pytest.mark.parametrize(("role", "socket_type"), [("input", "PUB"), ("control", "REQ")])
 def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role: str, socket_type: str) -> None:
     """Raw ZMTP: parts each under the 64 KiB limit, the last one never sent. libzmq holds them all before the daemon
-    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back."""
-    with Daemon(bundle) as d:
+    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back.
+    The streaming peer's connection alone is dropped: a subscriber connected all along keeps its connection."""
+    with Daemon(bundle) as d, zmq.Context() as ctx, ctx.socket(zmq.SUB) as bystander:
         assert d.proc is not None
+        events = bystander.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        bystander.connect(d.output)
+        assert events.poll(10_000) and recv_monitor_message(events)["event"] == zmq.EVENT_CONNECTED
         start = rss_bytes(d.proc.pid)
         peak, sent = start, 0
         part = frame(b"x" * 60_000, FLAG_MORE) * 16
@@ -648,7 +653,11 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
             while sent < 600 << 20 and peer.send(part):
                 sent += len(part)
                 peak = max(peak, rss_bytes(d.proc.pid))
-        wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1)  # counted, and answering
+        wait_for(lambda: (s := _stats_if_reachable(d)) and s["peers_dropped"] >= 1)  # counted, and answering
+        assert d.ctl("stats")["socket_resets"] == 0
+        assert not events.poll(0), "the bystander's connection was dropped too"
+        bystander.disable_monitor()
+        events.close(linger=0)
         time.sleep(0.5)
         after = rss_bytes(d.proc.pid)
         # the budget (64 MiB) plus what one check interval lets through
