@@ -89,6 +89,7 @@ def main() -> int:
 
     record: dict[str, dict[str, list[object]]] = {"zmq": {}, "livelink": {}, "vmc": {}}
     last_seen: dict[str, float] = {}
+    pending: dict[str, dict[str, float]] = {}
     end = time.monotonic() + args.max_seconds
     expected = len(subs) + (1 if args.livelink else 0) + len(args.vmc)
     while not stop[0] and time.monotonic() < end:
@@ -96,7 +97,6 @@ def main() -> int:
         if len(last_seen) == expected and all(now - t > args.idle for t in last_seen.values()):
             break
         for item, _ in poller.poll(100):
-            t_ns = time.time_ns()
             if isinstance(item, zmq.Socket):
                 name = subs[item]
                 while True:
@@ -104,6 +104,7 @@ def main() -> int:
                         f = CorrectedFrame.from_bytes(item.recv(zmq.NOBLOCK))
                     except zmq.Again:
                         break
+                    t_ns = time.time_ns()  # each message's own arrival: one may land while others are read
                     record["zmq"].setdefault(name, []).append(
                         [t_ns, f.seq, f.source, f.t_capture_ns, f.t_in_ns, f.t_out_ns, f.mask,
                          f.raw.tolist(), f.corrected.tolist()])
@@ -115,6 +116,7 @@ def main() -> int:
                     data = sock.recv(65536)
                 except BlockingIOError:
                     break
+                t_ns = time.time_ns()
                 if kind == "livelink":
                     found, face = PyLiveLinkFace.decode(data)
                     if not found:
@@ -122,13 +124,14 @@ def main() -> int:
                     values = [face.get_blendshape(FaceBlendShape(i)) for i in range(52)]
                     record["livelink"].setdefault(face.name, []).append([t_ns, values])
                     last_seen["livelink"] = time.monotonic()
-                else:
-                    blends = {}
+                else:  # a VMC frame may span datagrams: its blendshapes count once Blend/Apply comes
+                    blends = pending.setdefault(name, {})
                     for address, _, values, _ in read_packet(data):
                         if address == b"/VMC/Ext/Blend/Val":
                             blends[values[0].decode()] = values[1]
-                    if blends:
-                        record["vmc"].setdefault(name, []).append([t_ns, [blends.get(n) for n in ARKIT_NAMES]])
+                        elif address == b"/VMC/Ext/Blend/Apply":
+                            record["vmc"].setdefault(name, []).append([t_ns, [blends.get(n) for n in ARKIT_NAMES]])
+                            blends.clear()
                     last_seen[f"vmc:{name}"] = time.monotonic()
     with open(args.out, "w") as fh:
         json.dump(record, fh)
