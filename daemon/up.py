@@ -1,8 +1,9 @@
 """``onmodel up``: the daemon on the bundled model, a driver, VMC output, the studio, and a live one-line status.
 
 The driver is the webcam when a camera is present (``/dev/video*``), else a looped replay of a bundled take with
-device-like noise; when the webcam yields no frame within a few seconds (a video node that is no camera, a driver
-that cannot load), ``up`` falls back to the replay. Both run as child processes in their own sessions, so Ctrl-C
+device-like noise and faults (conflicting channels, dropouts, spikes, which the correction visibly repairs); when
+the webcam yields no frame within a few seconds (a video node that is no camera, a driver that cannot load), ``up``
+falls back to the replay. Both run as child processes in their own sessions, so Ctrl-C
 reaches ``up`` alone and it stops them in order (driver, then daemon) with SIGTERM. Should ``up`` die without that
 chance (kill -9, a crash), Linux sends each child SIGTERM itself (``PR_SET_PDEATHSIG``), so none is left serving.
 The status line comes from subscribing to the daemon's output. The studio (``onmodel studio``, the browser page;
@@ -43,6 +44,9 @@ log = logging.getLogger(__name__)
 
 #: Standard deviation of the noise added to the replayed take: about what a phone's face tracker jitters.
 REPLAY_NOISE = 0.02
+#: How often a tracker's fault (conflicting channels, a dropout, a spike) starts in the replayed take: jitter alone
+#: stays inside the natural band, so without faults the status line would show no correction happen.
+REPLAY_FAULTS = 0.05
 STATUS_INTERVAL_S = 0.5
 #: How long ``up`` waits for the first webcam frame before it falls back to a replay.
 WEBCAM_GRACE_S = 8.0
@@ -54,8 +58,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "up", help="start everything: daemon + a driver (webcam, else a take replay) + VMC output, with live status",
         description="Start the projection daemon on the bundled model with a driver — the webcam when a camera is "
-                    "present, else a looped replay of a bundled take with device-like noise — and VMC output to "
-                    "127.0.0.1:39539, then show a live status line. Ctrl-C stops everything.")
+                    "present, else a looped replay of a bundled take with device-like noise and faults — and VMC "
+                    "output to 127.0.0.1:39539, then show a live status line. Ctrl-C stops everything.")
     p.add_argument("--model", metavar="DIR", help="model bundle (default: the bundled model)")
     p.add_argument("--driver", choices=("auto", "webcam", "replay"), default="auto",
                    help="which driver (default: webcam if /dev/video* exists, else replay)")
@@ -117,7 +121,7 @@ def choose_driver(choice: str, take: str | None) -> list[str]:
         if not takes:
             raise ConfigError("no bundled take to replay (the package data is missing); pass --take FILE.csv")
         take = str(takes[0])
-    return ["replay", take, "--loop", "--noise", str(REPLAY_NOISE)]
+    return ["replay", take, "--loop", "--noise", str(REPLAY_NOISE), "--faults", str(REPLAY_FAULTS)]
 
 
 @dataclass

@@ -1,8 +1,10 @@
 """Take replay: play a recorded Live Link Face or ARKit CSV as if it were a device, for demos, tests and benchmarks.
 
-``onmodel drive replay TAKE [--rate R] [--loop] [--noise σ] [--dropout p] [--seed S]`` paces frames at the take's
-frame rate times ``R`` (``--rate 0``: flat out), and can corrupt them like a noisy device: Gaussian noise of standard
-deviation σ on every weight (clipped to [0, 1]) and frames lost with probability p. ``TAKE`` is a CSV file, or the
+``onmodel drive replay TAKE [--rate R] [--loop] [--noise σ] [--dropout p] [--faults q] [--seed S]`` paces frames at
+the take's frame rate times ``R`` (``--rate 0``: flat out), and can corrupt them like a noisy device: Gaussian noise of
+standard deviation σ on every weight (clipped to [0, 1]), frames lost with probability p, and episodes of a tracker's
+faults (conflicting channels, a region dropping out, spikes: :mod:`onmodel.drivers.faults`) starting with probability
+q a frame. ``TAKE`` is a CSV file, or the
 name of a take bundled with onmodel (``alex_rom_3``; ``--list-takes`` shows them), found from any directory. A Live
 Link Face take's head and eye angle columns play as the frames' pose (:mod:`onmodel.livelink_pose`); a take without
 them, or with them all zero, plays without a pose.
@@ -16,6 +18,7 @@ import time
 import numpy as np
 
 from onmodel.drivers.base import Driver, DriverFrame
+from onmodel.drivers.faults import DeviceFaults
 from onmodel.errors import ConfigError
 from onmodel.livelink_pose import poses_from_take
 from onmodel.paths import bundled_takes
@@ -37,7 +40,7 @@ class ReplayDriver(Driver):
     intent = "estimated"  # a capture: a tracker's estimate of a face, not values a person set
 
     def __init__(self, weights: np.ndarray, fps: float = DEFAULT_FPS, *, rate: float = 1.0, loop: bool = False,
-                 noise: float = 0.0, dropout: float = 0.0, seed: int | None = None,
+                 noise: float = 0.0, dropout: float = 0.0, faults: float = 0.0, seed: int | None = None,
                  poses: list[Pose] | None = None) -> None:
         weights = np.asarray(weights, np.float32)
         if weights.ndim != 2 or weights.shape[1] != len(ARKIT_NAMES) or weights.shape[0] == 0:
@@ -52,8 +55,10 @@ class ReplayDriver(Driver):
             raise ValueError(f"noise sigma must be >= 0, got {noise}")
         if not 0 <= dropout < 1:
             raise ValueError(f"dropout must be a probability in [0, 1), got {dropout}")
+        if not 0 <= faults <= 1:
+            raise ValueError(f"faults must be a probability in [0, 1], got {faults}")
         self.weights, self.fps, self.rate, self.loop = weights, float(fps), float(rate), loop
-        self.noise, self.dropout, self.seed = float(noise), float(dropout), seed
+        self.noise, self.dropout, self.faults, self.seed = float(noise), float(dropout), float(faults), seed
         self.poses = poses
         self.rate_hz = self.fps * self.rate if self.rate > 0 else None
 
@@ -73,6 +78,9 @@ class ReplayDriver(Driver):
                        help="Gaussian noise with this standard deviation on every weight, clipped to [0, 1]")
         g.add_argument("--dropout", type=float, default=0.0, metavar="P",
                        help="probability that a frame is lost, like a flaky device (default: 0)")
+        g.add_argument("--faults", type=float, default=0.0, metavar="Q",
+                       help="probability a frame that a tracker's fault starts: conflicting channels, a region "
+                            "dropping out, spikes, each lasting a few frames (default: 0)")
         g.add_argument("--seed", type=int, default=None, help="random seed for noise and dropout")
 
     @classmethod
@@ -90,7 +98,8 @@ class ReplayDriver(Driver):
         take = read_take(args.take)  # a file or a bundled take's name; InputFormatError names the file, line and field
         try:
             return cls(take.weights, args.fps or take.fps or DEFAULT_FPS, rate=args.rate, loop=args.loop,
-                       noise=args.noise, dropout=args.dropout, seed=args.seed, poses=poses_from_take(take.angles))
+                       noise=args.noise, dropout=args.dropout, faults=args.faults, seed=args.seed,
+                       poses=poses_from_take(take.angles))
         except ValueError as err:
             raise ConfigError(f"replay: {err}") from err
 
@@ -98,6 +107,7 @@ class ReplayDriver(Driver):
 
     def _open(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        self._faults = DeviceFaults(self.faults, self._rng)
         self._index = 0  # frames played (dropped ones included): frame i is due at _t0 + i / (fps * rate)
         self._t0 = time.monotonic()
 
@@ -119,5 +129,6 @@ class ReplayDriver(Driver):
                 continue  # lost: its time slot passes without a frame
             if self.noise:
                 row = np.clip(row + self._rng.normal(0.0, self.noise, row.shape), 0.0, 1.0)
+            row = self._faults(row)
             return DriverFrame(values=dict(zip(ARKIT_NAMES, row.tolist(), strict=True)), t_capture_ns=time.time_ns(),
                                pose=self.poses[at] if self.poses is not None else None)
