@@ -7,6 +7,10 @@ Everything that is not particular to a device lives here, so a driver holds only
   sequence numbers, and the last pose the driver gave, if any) through a ZeroMQ PUB that *connects* (the daemon
   binds; ZeroMQ reconnects by itself, the host logs when the daemon comes and goes);
 * ``max_rate_hz`` coalesces bursts: at most one frame per interval, always the latest state, never a stale one;
+* an event-driven driver (``rate_hz`` None: MIDI faders, buttons, a controller that sends on change) is silent
+  while its values hold, and the daemon takes a silent source for a lost one (stale after ``merge.stale_timeout_s``,
+  0.5 s by default, then eased to neutral): so the host re-publishes the held state every ``keepalive_s`` (0.2 s)
+  while the driver is silent, and the values hold as long as the driver runs; when it stops, they go stale;
 * hot-plug: a ``DeviceError`` from open ("absent") or read ("unplugged") closes the driver and retries with
   exponential backoff, logging "waiting for device…" once and "device back" when it returns;
 * ``DriverFrame.commands`` go to the daemon's control socket (REQ, JSON) from a background thread, so a slow or
@@ -42,6 +46,8 @@ log = logging.getLogger(__name__)
 POLL_S = 0.1
 _HANDSHAKE_FAILED = (zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
                      | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
+#: How often an event-driven driver's held state is re-published while it is silent (HostConfig.keepalive_s).
+KEEPALIVE_S = 0.2
 #: Frames queued for a daemon that is slow to read; beyond this the oldest matter less than dropping new ones.
 SEND_HWM = 64
 
@@ -70,12 +76,17 @@ class HostConfig:
     #: Seconds added to every capture time, as a host whose clock runs that far ahead would stamp them: lets a test
     #: (or a person checking a stage) see that the daemon's per-source clock estimate takes it out again.
     clock_offset_s: float = 0.0
+    #: An event-driven driver's held state is published again after this many silent seconds (0: never), so the
+    #: daemon does not take the silence for a lost source; well under its default stale timeout of 0.5 s.
+    keepalive_s: float = KEEPALIVE_S
 
     def __post_init__(self) -> None:
         if self.max_rate_hz is not None and (not math.isfinite(self.max_rate_hz) or self.max_rate_hz < 0):
             raise ValueError(f"max rate must be a non-negative number of Hz, got {self.max_rate_hz}")
         if not math.isfinite(self.clock_offset_s) or abs(self.clock_offset_s) > 86400:
             raise ValueError(f"clock offset must be a number of seconds within a day, got {self.clock_offset_s}")
+        if not (math.isfinite(self.keepalive_s) and self.keepalive_s >= 0):
+            raise ValueError(f"keep-alive must be a non-negative number of seconds, got {self.keepalive_s}")
         if not 0 < self.retry_initial_s <= self.retry_max_s:
             raise ValueError("retry delays must satisfy 0 < initial <= max")
         RawFrame(source=self.source_id, seq=0, weights=np.zeros(N_CHANNELS))  # the wire's rule for source ids
@@ -94,6 +105,7 @@ class HostStats:
     frames_sent: int = 0
     frames_coalesced: int = 0  # merged into a later frame by the rate limit
     frames_dropped: int = 0  # the send queue was full
+    frames_kept_alive: int = 0  # an event-driven driver's held state, published again while it was silent
     commands_sent: int = 0
     device_losses: int = 0
     last_error: str | None = field(default=None, repr=False)
@@ -243,6 +255,7 @@ class Host:
         """Read and publish until stop (False) or the driver's end (True). DeviceError when it is unplugged."""
         pending: DriverFrame | None = None  # read but not yet published (rate limit)
         next_send = next_monitor = 0.0
+        last_sent: float | None = None  # when the state last went out (None: nothing to hold yet)
         while not stop.is_set():
             if time.monotonic() >= next_monitor:  # connection news is for the log: no need to look every frame
                 self._log_connection(monitor)
@@ -266,11 +279,21 @@ class Host:
                     if pending is not None:
                         self.stats.frames_coalesced += 1
                     pending = frame
-            if pending is not None and time.monotonic() >= next_send:
+            now = time.monotonic()
+            if pending is not None and now >= next_send:
                 self._publish(pub, pending)
                 pending = None
-                next_send = time.monotonic() + interval
+                last_sent, next_send = now, now + interval
+            elif pending is None and last_sent is not None and self._keeps_alive() and \
+                    now - last_sent >= self.config.keepalive_s:
+                self._publish(pub, DriverFrame(values={}, t_capture_ns=time.time_ns()))  # the held state, now
+                self.stats.frames_kept_alive += 1
+                last_sent = now
         return False
+
+    def _keeps_alive(self) -> bool:
+        """Whether silence means "held" (an event-driven driver) rather than "lost" (a camera that stopped)."""
+        return self.driver.rate_hz is None and self.config.keepalive_s > 0
 
     # -- frames --------------------------------------------------------------------------------------------------
 
