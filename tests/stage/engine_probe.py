@@ -4,9 +4,10 @@
                            --curve-key KEY --curve-server KEY [--idle S] [--max-seconds S]
 
 Live Link packets are decoded by pylivelinkface and VMC bundles by oscpy (decoders that are not onmodel's); the
-ZeroMQ subscriptions use CURVE (keys by name from this host's config directory). Prints ``ready`` once every
-subscription's CURVE handshake succeeded, then records until every stream has been quiet for ``--idle`` seconds
-after its first message (or ``--max-seconds``, or SIGTERM), and writes what arrived, with arrival times, to OUT.json.
+ZeroMQ subscriptions use CURVE (keys by name from this host's config directory) unless no key is given. Prints
+``ready`` once every subscription's handshake succeeded, then records until every stream has been quiet for
+``--idle`` seconds after its first message (or ``--max-seconds``, or SIGTERM), and writes what arrived, with
+arrival times, to OUT.json.
 """
 
 from __future__ import annotations
@@ -37,20 +38,46 @@ def _udp(text: str) -> socket.socket:
     return sock
 
 
+def decode(arrivals: list[tuple[int, str, str, bytes]]) -> dict[str, dict[str, list[object]]]:
+    """What arrived, by protocol and stream: ZeroMQ frames (ours), Live Link by subject (pylivelinkface), VMC frames
+    by port name (oscpy; a frame may span datagrams: its blendshapes count once Blend/Apply comes)."""
+    record: dict[str, dict[str, list[object]]] = {"zmq": {}, "livelink": {}, "vmc": {}}
+    pending: dict[str, dict[str, float]] = {}
+    for t_ns, kind, name, data in arrivals:
+        if kind == "zmq":
+            f = CorrectedFrame.from_bytes(data)
+            record["zmq"].setdefault(name, []).append([t_ns, f.seq, f.source, f.t_capture_ns, f.t_in_ns, f.t_out_ns,
+                                                       f.mask, f.raw.tolist(), f.corrected.tolist()])
+        elif kind == "livelink":
+            found, face = PyLiveLinkFace.decode(data)
+            if found:
+                values = [face.get_blendshape(FaceBlendShape(i)) for i in range(52)]
+                record["livelink"].setdefault(face.name, []).append([t_ns, values])
+        else:
+            blends = pending.setdefault(name, {})
+            for address, _, values, _ in read_packet(data):
+                if address == b"/VMC/Ext/Blend/Val":
+                    blends[values[0].decode()] = values[1]
+                elif address == b"/VMC/Ext/Blend/Apply":
+                    record["vmc"].setdefault(name, []).append([t_ns, [blends.get(n) for n in ARKIT_NAMES]])
+                    blends.clear()
+    return record
+
+
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("out")
     p.add_argument("--livelink")
     p.add_argument("--vmc", action="append", default=[], metavar="NAME=HOST:PORT")
     p.add_argument("--sub", action="append", default=[], metavar="NAME=ENDPOINT")
-    p.add_argument("--curve-key", required=True)
-    p.add_argument("--curve-server", required=True)
+    p.add_argument("--curve-key", help="this host's key (omitted: no CURVE, a daemon on loopback)")
+    p.add_argument("--curve-server")
     p.add_argument("--idle", type=float, default=2.0)
     p.add_argument("--max-seconds", type=float, default=120.0)
     args = p.parse_args()
     stop = [False]
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
-    keys = ClientKeys.load(args.curve_server, args.curve_key)
+    keys = ClientKeys.load(args.curve_server, args.curve_key) if args.curve_key else None
     ctx = zmq.Context()
     poller = zmq.Poller()
     subs: dict[zmq.Socket, str] = {}
@@ -62,7 +89,8 @@ def main() -> int:
         sock.setsockopt(zmq.SUBSCRIBE, b"")
         sock.setsockopt(zmq.HEARTBEAT_IVL, 250)
         sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 1000)
-        keys.apply(sock)
+        if keys is not None:
+            keys.apply(sock)
         monitors.append(sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED))
         sock.connect(endpoint)
         subs[sock] = name
@@ -87,9 +115,10 @@ def main() -> int:
         monitor.close()
     print("ready", flush=True)
 
-    record: dict[str, dict[str, list[object]]] = {"zmq": {}, "livelink": {}, "vmc": {}}
+    # arrivals only while recording (a timestamp and the bytes: microseconds), decoded once it ends, so a slow
+    # decoder on a loaded machine never delays the next arrival's timestamp
+    arrivals: list[tuple[int, str, str, bytes]] = []
     last_seen: dict[str, float] = {}
-    pending: dict[str, dict[str, float]] = {}
     end = time.monotonic() + args.max_seconds
     expected = len(subs) + (1 if args.livelink else 0) + len(args.vmc)
     while not stop[0] and time.monotonic() < end:
@@ -98,41 +127,18 @@ def main() -> int:
             break
         for item, _ in poller.poll(100):
             if isinstance(item, zmq.Socket):
-                name = subs[item]
-                while True:
-                    try:
-                        f = CorrectedFrame.from_bytes(item.recv(zmq.NOBLOCK))
-                    except zmq.Again:
-                        break
-                    t_ns = time.time_ns()  # each message's own arrival: one may land while others are read
-                    record["zmq"].setdefault(name, []).append(
-                        [t_ns, f.seq, f.source, f.t_capture_ns, f.t_in_ns, f.t_out_ns, f.mask,
-                         f.raw.tolist(), f.corrected.tolist()])
-                last_seen[f"zmq:{name}"] = time.monotonic()
-                continue
-            kind, name, sock = udp[item]
+                kind, name, read = "zmq", subs[item], lambda s=item: s.recv(zmq.NOBLOCK)
+            else:
+                kind, name, sock = udp[item]
+                read = sock.recv
             while True:
                 try:
-                    data = sock.recv(65536)
-                except BlockingIOError:
+                    data = read(65536) if kind != "zmq" else read()
+                except (zmq.Again, BlockingIOError):
                     break
-                t_ns = time.time_ns()
-                if kind == "livelink":
-                    found, face = PyLiveLinkFace.decode(data)
-                    if not found:
-                        continue
-                    values = [face.get_blendshape(FaceBlendShape(i)) for i in range(52)]
-                    record["livelink"].setdefault(face.name, []).append([t_ns, values])
-                    last_seen["livelink"] = time.monotonic()
-                else:  # a VMC frame may span datagrams: its blendshapes count once Blend/Apply comes
-                    blends = pending.setdefault(name, {})
-                    for address, _, values, _ in read_packet(data):
-                        if address == b"/VMC/Ext/Blend/Val":
-                            blends[values[0].decode()] = values[1]
-                        elif address == b"/VMC/Ext/Blend/Apply":
-                            record["vmc"].setdefault(name, []).append([t_ns, [blends.get(n) for n in ARKIT_NAMES]])
-                            blends.clear()
-                    last_seen[f"vmc:{name}"] = time.monotonic()
+                arrivals.append((time.time_ns(), kind, name, data))  # each message's own arrival time
+            last_seen[f"{kind}:{name}"] = time.monotonic()
+    record = decode(arrivals)
     with open(args.out, "w") as fh:
         json.dump(record, fh)
     for sock in subs:

@@ -59,13 +59,24 @@ def make_take(path: Path, performer: int, frames: int) -> np.ndarray:
 
 @dataclass
 class Rig:
+    """The running stage. ``loopback``: the same processes all on the stage host over 127.0.0.1 (no CURVE: nothing
+    leaves the machine), the baseline the benchmark measures the network hops against."""
+
     hosts: Hosts
     stage_proc: subprocess.Popen[str]
+    loopback: bool = False
     _ask: subprocess.Popen[str] | None = None
 
     @property
     def stage_address(self) -> str:
-        return self.hosts.address(STAGE)
+        return "127.0.0.1" if self.loopback else self.hosts.address(STAGE)
+
+    def host(self, role: str) -> str:
+        """The namespace a role runs in: its own host, or the stage host when all is on loopback."""
+        return STAGE if self.loopback else role
+
+    def curve(self, key: str) -> list[str]:
+        return [] if self.loopback else ["--curve-server", "stage", "--curve-key", key]
 
     def port(self, performer: str, role: str) -> int:
         return PORT_BASE + 10 * PERFORMERS.index(performer) + ("input", "output", "control").index(role)
@@ -76,7 +87,7 @@ class Rig:
     def stats(self, performer: str) -> dict[str, Any]:
         """The performer's daemon's stats, asked on the stage host with the stage's own key."""
         if self._ask is None:
-            self._ask = self.hosts.start(STAGE, [PY, str(HERE / "ask.py"), "stage",
+            self._ask = self.hosts.start(STAGE, [PY, str(HERE / "ask.py"), "-" if self.loopback else "stage",
                                                  *(self.endpoint(p, "control") for p in PERFORMERS)],
                                          stdout=subprocess.PIPE, stdin=subprocess.PIPE)
         assert self._ask.stdin is not None and self._ask.stdout is not None
@@ -88,21 +99,21 @@ class Rig:
 
     def driver(self, performer: str, take: Path, source: str, *extra: str) -> subprocess.Popen[str]:
         """The replay driver on the performer's host, at 60 Hz, into its daemon over CURVE."""
-        return self.hosts.start(performer, [
+        return self.hosts.start(self.host(performer), [
             PY, "-m", "onmodel.cli", "drive", "replay", str(take), "--fps", str(FPS),
             "--input", self.endpoint(performer, "input"), "--control", "", "--source-id", source,
-            "--curve-server", "stage", "--curve-key", performer, *extra],
+            *self.curve(performer), *extra],
             log=f"driver-{source}.log")
 
     def probe(self, name: str, idle_s: float = 2.0) -> tuple[subprocess.Popen[str], Path]:
         """The engine host's recorder, ready (every subscription keyed and accepted) when this returns."""
         out = self.hosts.workdir / f"{name}.json"
-        engine = self.hosts.address("engine")
+        engine = "127.0.0.1" if self.loopback else self.hosts.address("engine")
         argv = [PY, str(HERE / "engine_probe.py"), str(out), "--livelink", f"{engine}:{LIVELINK_PORT}",
-                "--curve-key", "engine", "--curve-server", "stage", "--idle", str(idle_s), "--max-seconds", "150"]
+                *self.curve("engine"), "--idle", str(idle_s), "--max-seconds", "150"]
         for i, p in enumerate(PERFORMERS):
             argv += ["--sub", f"{p}={self.endpoint(p, 'output')}", "--vmc", f"{p}={engine}:{VMC_BASE + i}"]
-        proc = self.hosts.start("engine", argv, log=f"{name}.log")
+        proc = self.hosts.start(self.host("engine"), argv, log=f"{name}.log")
         wait_until(lambda: "ready" in self.hosts.log(f"{name}.log") or proc.poll() is not None, 60,
                    "the engine's subscriptions", lambda: self.hosts.log(f"{name}.log"))
         assert proc.poll() is None, self.hosts.log(f"{name}.log")
@@ -132,27 +143,29 @@ def make_keys(hosts: Hosts) -> None:
         keys(host, "trust", str(hosts.home(STAGE) / "config/onmodel/keys/stage.key"))
 
 
-def stage_file(hosts: Hosts) -> Path:
+def stage_file(hosts: Hosts, loopback: bool = False) -> Path:
     path = hosts.home(STAGE) / "stage.toml"
     performers = "".join(f'[[performer]]\nname = "{p}"\n' for p in PERFORMERS)
-    path.write_text(f'bind = "{hosts.address(STAGE)}"\nkey = "stage"\nengine = "{hosts.address("engine")}"\n'
+    where = 'bind = "127.0.0.1"\nengine = "127.0.0.1"\n' if loopback else \
+        f'bind = "{hosts.address(STAGE)}"\nkey = "stage"\nengine = "{hosts.address("engine")}"\n'
+    path.write_text(f"{where}"
                     f"port_base = {PORT_BASE}\nvmc_port_base = {VMC_BASE}\nlivelink_port = {LIVELINK_PORT}\n"
                     f'daemon_args = ["--stale-timeout", "{STALE_S}", "--ease", "{EASE_S}"]\n{performers}')
     return path
 
 
-def start_stage(workdir: Path) -> Rig:
+def start_stage(workdir: Path, loopback: bool = False) -> Rig:
     hosts = Hosts(workdir)
     try:
         for host in ("engine", *PERFORMERS, "stranger"):
             hosts.add(host)
         make_keys(hosts)
-        proc = hosts.start(STAGE, [PY, "-m", "onmodel.cli", "stage", str(stage_file(hosts)), "--status-interval",
-                                   "2"], log="stage.log")
+        proc = hosts.start(STAGE, [PY, "-m", "onmodel.cli", "stage", str(stage_file(hosts, loopback)),
+                                   "--status-interval", "2"], log="stage.log")
         wait_until(lambda: "performers up" in hosts.log("stage.log") or proc.poll() is not None, 120,
                    "the stage's daemons", lambda: hosts.log("stage.log"))
         assert proc.poll() is None, hosts.log("stage.log")
-        return Rig(hosts, proc)
+        return Rig(hosts, proc, loopback)
     except BaseException:
         hosts.close()
         raise
