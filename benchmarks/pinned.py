@@ -1,4 +1,4 @@
-"""Pinned mode per frame: the run time's alternating passes against the latent Levenberg–Marquardt solver it replaced.
+"""Pinned mode per frame: the run time's completion passes against the latent Levenberg–Marquardt solver it replaced.
 
     python benchmarks/pinned.py [--model DIR] [--frames N]
 
@@ -8,7 +8,9 @@ solver, kept here only to be measured against: Levenberg–Marquardt on ``Σ w (
 latent space (pins weighted 100, 20 iterations at most, the decoder's exact Jacobian), started at encode(target).
 Printed per pin set: median and p99 ms per frame (one frame per call, as the daemon calls it), the ratio, whether the
 pins are kept exactly, and the pinned region's mean distance to the manifold after each (lower: more natural), with
-the input's (pins written in) for reference. Target: <= 0.5 ms per frame median, pins kept exactly.
+the input's (pins written in) for reference, and the same frames with the pinned channels marked as set
+(``set_channels``: the same completion, told rather than pinned). Target: <= 0.1 ms per frame median, pins kept
+exactly.
 """
 
 from __future__ import annotations
@@ -124,10 +126,13 @@ def main() -> None:
     frames = frames[np.linspace(0, len(frames) - 1, args.frames).astype(int)]
     print(f"model {model.version}; {len(frames)} held-out frames per pin set, one frame per call")
     print(f"{'pins':44s} {'new ms':>7s} {'p99':>6s} {'old ms':>7s} {'p99':>6s} {'old/new':>7s} {'exact':>5s}  "
-          f"{'distance: input':>15s} {'new':>6s} {'old':>6s}")
+          f"{'distance: input':>15s} {'new':>6s} {'old':>6s} {'set ms':>7s}")
     medians = []
     for pins in PIN_SETS:
         new_t = per_frame_ms(lambda x, p=pins: model.project(x, pins=p), frames)
+        held = np.zeros(52, bool)
+        held[[INDEX[n] for n in pins]] = True
+        set_t = per_frame_ms(lambda x, h=held: model.project(x, set_channels=h), frames)
         old_t = per_frame_ms(lambda x, p=pins: baseline(model, x, p), frames)
         new = model.project(frames, pins=pins)
         old = np.stack([baseline(model, x, pins) for x in frames])
@@ -139,10 +144,11 @@ def main() -> None:
         d = [float(model.distance(f)[:, region].mean()) for f in (raw, new, old)]
         label = ", ".join(f"{n} {v}" for n, v in pins.items())
         print(f"{label:44s} {new_t[0]:7.3f} {new_t[1]:6.3f} {old_t[0]:7.3f} {old_t[1]:6.3f} "
-              f"{old_t[0] / new_t[0]:7.1f} {'yes' if exact else 'NO':>5s}  {d[0]:15.3f} {d[1]:6.3f} {d[2]:6.3f}")
+              f"{old_t[0] / new_t[0]:7.1f} {'yes' if exact else 'NO':>5s}  {d[0]:15.3f} {d[1]:6.3f} {d[2]:6.3f} "
+              f"{set_t[0]:7.3f}")
         medians.append(new_t[0])
     worst = max(medians)
-    print(f"target <= 0.5 ms per frame median: {'met' if worst <= 0.5 else 'MISSED'} (worst pin set {worst:.3f} ms)")
+    print(f"target <= 0.1 ms per frame median: {'met' if worst <= 0.1 else 'MISSED'} (worst pin set {worst:.3f} ms)")
 
 
 if __name__ == "__main__":

@@ -4,11 +4,13 @@
 
 The paths compute the same functions of the same model (checked: max abs difference printed): the autoencoders
 alone (``project_raw``; torch eager computes this one), and the operator the daemon runs (``project``: the
-autoencoders plus the trust region's gate; onnxruntime runs the exported graph of it). Figures are µs per frame,
-median and p99 over N timed calls, for one frame per call and for a batch of 256 per call (divided by 256). The floor
-is a bare chain of numpy matmuls with the fused shapes of the model (both regions block-diagonal, no bias, no
-activation, no gather): what any numpy implementation of these layers must at least pay. Targets: one frame, both
-regions, <= 10 µs; the autoencoders alone <= 1.5x the floor.
+autoencoders plus the trust region's gate; onnxruntime runs the exported graph of it), and the completion: a frame
+with a set channel (a studio slider held over a live face) and a lone channel with nothing said (the guess takes it
+as set). Figures are µs per frame, median and p99 over N timed calls, for one frame per call and for a batch of 256
+per call (divided by 256). The floor is a bare chain of numpy matmuls with the fused shapes of the model (both
+regions block-diagonal, no bias, no activation, no gather): what any numpy implementation of these layers must at
+least pay. Targets: the daemon's call (project_with_distance) on one estimated frame <= 20 µs, a completed frame
+<= 100 µs; the autoencoders alone <= 1.5x the floor.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np  # noqa: E402
 
 from onmodel.paths import bundled_takes  # noqa: E402
 from onmodel.projector.manifold import Manifold  # noqa: E402
+from onmodel.schema import INDEX  # noqa: E402
 from onmodel.takes import read_take  # noqa: E402
 
 BATCH = 256
@@ -150,6 +153,11 @@ def main() -> None:
           + (f", onnxruntime {np.abs(ort_project(xb) - reference).max():.1e}" if ort_project else ""))
 
     single_calls, batch_calls = args.calls, max(200, args.calls // 20)
+    jaw = np.zeros(52, bool)
+    jaw[INDEX["jawOpen"]] = True
+    lone1 = np.zeros(52, np.float32)
+    lone1[INDEX["jawForward"]] = 0.5
+    loneb = np.tile(lone1, (BATCH, 1))
     rows: list[tuple[str, tuple[float, float], tuple[float, float]]] = [
         ("floor: bare matmuls, fused shapes", timed(lambda: chain(f1, fused), single_calls, 1),
          timed(lambda: chain(fb, fused), batch_calls, BATCH)),
@@ -161,6 +169,11 @@ def main() -> None:
          timed(lambda: model.project(xb), batch_calls, BATCH)),
         ("numpy project_with_distance", timed(lambda: model.project_with_distance(x1), single_calls, 1),
          timed(lambda: model.project_with_distance(xb), batch_calls, BATCH)),
+        ("project_with_distance, set jawOpen",
+         timed(lambda: model.project_with_distance(x1, set_channels=jaw), single_calls, 1),
+         timed(lambda: model.project_with_distance(xb, set_channels=jaw), batch_calls, BATCH)),
+        ("project_with_distance, lone channel", timed(lambda: model.project_with_distance(lone1), single_calls, 1),
+         timed(lambda: model.project_with_distance(loneb), batch_calls, BATCH)),
         ("torch eager (P, same weights)", timed(lambda: torch_project(x1), single_calls // 4, 1),
          timed(lambda: torch_project(xb), batch_calls, BATCH)),
     ]
@@ -176,13 +189,17 @@ def main() -> None:
         print(f"{name:34s} {m1:15.2f} {p1:8.2f} {m1 / floor1:8.2f}   {mb:17.3f} {pb:8.3f} {mb / floorb:8.2f}")
     raw1, rawb = rows[2][1][0], rows[2][2][0]
     numpy1, numpyb = rows[3][1][0], rows[3][2][0]
-    torch1, torchb = rows[5][1][0], rows[5][2][0]
+    daemon1, set1, lone = rows[4][1][0], rows[5][1][0], rows[6][1][0]
+    torch1, torchb = rows[7][1][0], rows[7][2][0]
     print(f"\ntorch eager / numpy P: {torch1 / raw1:.1f}x (1 frame), {torchb / rawb:.1f}x (batch of {BATCH})")
     if ort_project:
-        print(f"onnxruntime / numpy project: {rows[6][1][0] / numpy1:.1f}x (1 frame), {rows[6][2][0] / numpyb:.1f}x "
+        print(f"onnxruntime / numpy project: {rows[8][1][0] / numpy1:.1f}x (1 frame), {rows[8][2][0] / numpyb:.1f}x "
               f"(batch of {BATCH})")
     print(f"the operator costs {numpy1 / raw1:.2f}x the autoencoders alone (1 frame)")
-    print(f"target one frame <= 10 µs: {'met' if numpy1 <= 10 else 'MISSED'} ({numpy1:.2f} µs); "
+    print(f"a completed frame costs {set1 / daemon1:.2f}x (set channel) and {lone / daemon1:.2f}x (lone channel) the "
+          "daemon's call on an estimated frame")
+    print(f"target the daemon's call on one frame <= 20 µs: {'met' if daemon1 <= 20 else 'MISSED'} ({daemon1:.2f} µs); "
+          f"a completed frame <= 100 µs: {'met' if max(set1, lone) <= 100 else 'MISSED'} ({max(set1, lone):.2f} µs); "
           f"P <= 1.5x the fused floor: {'met' if raw1 <= 1.5 * floor1 else 'MISSED'} ({raw1 / floor1:.2f}x); "
           f"P x the per-region bare chains: {raw1 / rows[1][1][0]:.2f}")
 

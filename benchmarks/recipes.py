@@ -4,8 +4,10 @@
 
 Each recipe is the default TrainConfig with a few fields changed (one fit per region, seed 0), trained on the bundled
 corpus into DIR/NAME (an existing bundle there is reused: the training is deterministic) and measured on its held-out
-blocks twice: the autoencoders alone (P) and under the default operator (the trust region, recalibrated for those
-weights). The PCA baseline comes last. Slow: a few minutes of training per recipe on 2 cores.
+blocks twice: the autoencoders alone (P, set channels ignored) and under the default operator (the trust region,
+recalibrated for those weights, with the completion around set channels). The PCA and kNN-5 baselines come last.
+The columns in brackets after the denoising errors are the margin below the better of PCA and kNN. Slow: a few
+minutes of training per recipe on 2 cores.
 """
 
 from __future__ import annotations
@@ -45,19 +47,24 @@ RECIPES: dict[str, dict] = {
     "mixed, no L1, wide outer layers": {"corruption": {"clean": 0.1, "gaussian": 0.3, "mask": 0.4, "conflict": 0.2},
                                         "noise_std": 0.2},
     "Gaussian-heavy, sigma 0.25, paper widths": {"noise_std": 0.25, "grid": PAPER_WIDTHS},
-    "default (Gaussian-heavy, sigma 0.3, wide outer layers)": {},
+    "Gaussian-heavy, sigma 0.3, wide outer layers, no neutral block": {"neutral_share": 0.0},
+    "Gaussian-heavy, sigma 0.3, wide outer layers, neutral block 0.02": {"neutral_share": 0.02},
+    "default (Gaussian-heavy, sigma 0.3, wide outer layers, neutral block)": {},
 }
 COLUMNS = (("natural_move", "natural move", "{:.3f}"), ("idempotence", "idempotence", "{:.3f}"),
            ("gaussian", "Gaussian", "{:.3f}"), ("conflicting", "conflicting", "{:.3f}"),
-           ("random_natural", "random natural", "{:.0%}"), ("intent_kept", "intent kept", "{:.2f}"),
-           ("intent_losing_half", "losing half", "{:.0%}"), ("intent_natural", "completed natural", "{:.0%}"),
+           ("random_natural", "random natural", "{:.0%}"), ("random_natural_band", "random natural (band)", "{:.0%}"),
+           ("intent_kept", "intent kept", "{:.2f}"), ("intent_losing_half", "losing half", "{:.0%}"),
+           ("completion", "completion ratio", "{:.2f}"), ("intent_natural_band", "completed natural (band)", "{:.0%}"),
            ("tongue_frames", "corpus tongue", "{:.2f}"))
-CASES = (("both blinks", "blinks"), ("wink", "wink L/R"), ("jawOpen 0.4", "jaw 0.4"), ("jawOpen 1.0", "jaw 1.0"),
-         ("brow down", "brow down"), ("tongue out", "tongue 1.0"), ("astronaut smile", "astronaut smile"))
+CASES = (("both blinks", "blinks"), ("wink", "wink L/R"), ("wink, intent unknown", "wink L/R, unknown"),
+         ("jawOpen 0.4", "jaw 0.4"), ("jawOpen 1.0", "jaw 1.0"), ("jawForward 0.5", "jawForward 0.5 / jawOpen"),
+         ("brow down", "brow down"), ("tongue out", "tongue 1.0"), ("smile with squints", "smile + squints"),
+         ("astronaut smile", "astronaut smile"))
 
 
 def probe(manifold: Manifold) -> ev.Probe:
-    """The eval's probes (seed 0) on ``manifold``'s held-out blocks."""
+    """The eval's probes (seed 0) on ``manifold``'s held-out blocks, judged by its natural band."""
     config = ev.EvalConfig()
     h = ev.held_out(manifold.manifest, bundled_takes())
     proj = np.concatenate([manifold.region_indices(r) for r in manifold.regions])
@@ -68,25 +75,26 @@ def probe(manifold: Manifold) -> ev.Probe:
     threshold = float(np.percentile(ev.own_nearest_distance(h, proj, config.exclude_frames), config.percentile))
     every = np.concatenate([h.train, h.frames])
     return ev.Probe(h.frames, corrupted, faces, proj, threshold, intent_levels(every, proj, config.active),
-                    every[every[:, INDEX["tongueOut"]] > config.tongue_level])
+                    every[every[:, INDEX["tongueOut"]] > config.tongue_level], every,
+                    [manifold.region_indices(r) for r in manifold.regions], ev.band_judge(manifold))
 
 
 def default_operator(manifold: Manifold) -> Manifold:
     """``manifold``'s weights and calibrated band under the default operator's settings (TrustConfig)."""
     t = TrainConfig().trust
     section = dict(manifold.manifest["projection"])
-    section.update(gate=t.gate, far_passes=t.far_passes, full=t.full,
+    section.update(gate=t.gate, far_passes=t.far_passes, full=t.full, complete_passes=t.complete_passes,
                    far={r: t.far_factor * b for r, b in section["natural_band"].items()})
+    section.pop("partial", None)
     if t.sparse is not None:
-        section["partial"] = {"sparse": list(t.sparse), "active": list(t.active), "gate": t.partial_gate,
-                              "band": t.partial_band}
+        section["partial"] = {"sparse": list(t.sparse), "active": list(t.active)}
     return manifold.with_projection(section)
 
 
-def line(name: str, row: dict, pca: dict) -> str:
+def line(name: str, row: dict, pca: dict, knn: dict) -> str:
     cells = [f.format(row[k]) for k, _, f in COLUMNS]
     for case in ("gaussian", "conflicting"):
-        cells[[k for k, _, _ in COLUMNS].index(case)] += f" ({1 - row[case] / pca[case]:.0%})"
+        cells[[k for k, _, _ in COLUMNS].index(case)] += f" ({1 - row[case] / min(pca[case], knn[case]):.0%})"
     cells += ["/".join(f"{v:.2f}" for v in row["extremes"][c].values()) for c, _ in CASES]
     return f"| {name} | " + " | ".join(cells) + " |"
 
@@ -97,7 +105,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None, help="recipe names (substrings) to run")
     args = parser.parse_args()
     takes = read_takes(bundled_takes())
-    rows, pca_row = [], None
+    rows, pca_row, knn_row = [], None, None
     for i, (name, changes) in enumerate(RECIPES.items()):
         if args.only and not any(o in name for o in args.only):
             continue
@@ -109,18 +117,20 @@ def main() -> None:
         manifold = Manifold.load(folder)
         p = probe(manifold)
         if pca_row is None:
-            pca = ev.PCABaseline(manifold, ev.held_out(manifold.manifest, bundled_takes()).train,
-                                 manifold.manifest["training"])
+            train_frames = ev.held_out(manifold.manifest, bundled_takes()).train
+            pca = ev.PCABaseline(manifold, train_frames, manifold.manifest["training"])
             pca_row = ev.operator_row(pca.project, p)
-        rows.append((f"{name}: P alone", ev.operator_row(manifold.with_projection(None).project, p)))
-        rows.append((f"{name}: operator", ev.operator_row(default_operator(manifold).project, p)))
+            knn_row = ev.operator_row(ev.KNNBaseline(manifold, train_frames, ev.EvalConfig().neighbours).project, p)
+        rows.append((f"{name}: P alone", ev.operator_row(lambda x, set_channels=None, m=manifold: m.project_raw(x), p)))
+        rows.append((f"{name}: operator", ev.operator_row(ev.manifold_operator(default_operator(manifold)), p)))
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
-    assert pca_row is not None
+    assert pca_row is not None and knn_row is not None
     header = [h for _, h, _ in COLUMNS] + [h for _, h in CASES]
     print("\n| recipe | " + " | ".join(header) + " |\n" + "|---" * (len(header) + 1) + "|")
     for name, row in rows:
-        print(line(name, row, pca_row))
-    print(line("PCA baseline", pca_row, pca_row))
+        print(line(name, row, pca_row, knn_row))
+    print(line("PCA baseline", pca_row, pca_row, knn_row))
+    print(line("kNN-5 baseline", knn_row, pca_row, knn_row))
 
 
 if __name__ == "__main__":

@@ -300,24 +300,23 @@ def _check_projection(p: Any, regions: list[str], fail: Any) -> None:
     full = p.get("full", 2.0)
     if isinstance(full, bool) or not isinstance(full, int | float) or not 1.0 < full <= 2.0:
         raise fail(f"projection.full {full!r} must be a number in (1, 2]")
+    complete = p.get("complete_passes", 3)
+    if isinstance(complete, bool) or not isinstance(complete, int) or not 1 <= complete <= 8:
+        raise fail(f"projection.complete_passes {complete!r} must be an integer in 1..8")
     if "partial" in p:
         _check_partial(p["partial"], fail)
 
 
 def _check_partial(q: Any, fail: Any) -> None:
-    """``projection.partial``: a gate and two increasing pairs, ``sparse`` (channel counts) and ``active``
-    (weights in [0, 1])."""
-    if not isinstance(q, dict) or q.get("gate") not in GATES:
-        raise fail(f"projection.partial must be an object whose gate is one of {list(GATES)}")
+    """``projection.partial``: two increasing pairs, ``sparse`` (channel counts) and ``active`` (weights in [0, 1])."""
+    if not isinstance(q, dict):
+        raise fail("projection.partial must be an object with 'sparse' and 'active'")
     for key, top in (("sparse", float("inf")), ("active", 1.0)):
         pair = q.get(key)
         if (not isinstance(pair, list) or len(pair) != 2
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair)
                 or not 0.0 <= pair[0] < pair[1] <= top):
             raise fail(f"projection.partial.{key} {pair!r} must be two increasing numbers in [0, {top:g}]")
-    band = q.get("band", 1.0)
-    if isinstance(band, bool) or not isinstance(band, int | float) or not 0.0 < band < float("inf"):
-        raise fail(f"projection.partial.band {band!r} must be a positive number")
 
 
 def _int(value: Any, fail: Any, who: str) -> int:

@@ -35,14 +35,14 @@ def recorded_config(manifest: dict[str, Any]) -> TrainConfig:
                         far_factor=calibration.get("far_factor", default.far_factor),
                         far_passes=projection.get("far_passes", default.far_passes),
                         full=projection.get("full", default.full),
-                        partial_band=partial.get("band", default.partial_band) if partial else default.partial_band,
+                        complete_passes=projection.get("complete_passes", default.complete_passes),
                         sparse=tuple(partial["sparse"]) if partial else None,
-                        active=tuple(partial["active"]) if partial else default.active,
-                        partial_gate=partial["gate"] if partial else default.partial_gate)
+                        active=tuple(partial["active"]) if partial else default.active)
     split = SplitConfig(**{k: t["split"][k] for k in ("block_frames", "holdout_every", "guard_frames")})
     keys = ("epochs", "samples", "clusters", "batch_size", "learning_rate", "noise_std", "dropout", "dropout_at",
             "lambda_l1", "seed")
-    return TrainConfig(**{k: t[k] for k in keys if k in t}, corruption=dict(t.get("corruption", {"gaussian": 1.0})),
+    return TrainConfig(**{k: t[k] for k in keys if k in t}, neutral_share=t.get("neutral_share", 0.0),
+                       corruption=dict(t.get("corruption", {"gaussian": 1.0})),
                        restarts=1, grid={r: (tuple(w),) for r, w in t["chosen"].items()}, split=split, trust=trust)
 
 

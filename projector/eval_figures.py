@@ -110,9 +110,9 @@ def intent(report: Report, out: Path) -> str:
     """Bars: the share of a lone channel's value each operator keeps, channel by channel."""
     s = _samples(report)
     rows = {"model": report.intent["channels"]}
-    variants = {"autoencoders alone": s.manifold.with_projection(None).project, "PCA": s.pca.project}
     from onmodel.projector.intent import intent as lone
 
+    variants = {"autoencoders alone": lambda x, set_channels=None: s.manifold.project_raw(x), "PCA": s.pca.project}
     levels = np.array([c["level"] for c in report.intent["channels"].values()], np.float32)
     for label, project in variants.items():
         rows[label] = lone(project, lambda y: np.ones(len(y), bool), levels, s.channels)["channels"]

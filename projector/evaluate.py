@@ -11,8 +11,9 @@ The measures (the paper's figures in brackets):
    farther than the 95th percentile of natural frames' own nearest-neighbour distance (paper Table 1: random 8 %
    natural, projected 87 %);
 4. sparsity: mean number of channels above 0.05, raw vs projected (paper Table 3);
-5. intent: each channel alone at its corpus level, and named extreme faces (:mod:`onmodel.projector.intent`): does
-   the projection keep what a device drives?
+5. intent and completion: each channel alone at its corpus level, set as a device sets it, and named extreme
+   faces (:mod:`onmodel.projector.intent`): does the projection keep what a device drives, and does the rest of the
+   face follow as the corpus's faces do (the completion ratio, next to PCA and kNN-5)?
 6. operators: the same rows for the autoencoders alone and for the trust region's variants, on the same weights;
 7. optionally (``--cross-take``), a model retrained on one take and evaluated on the other, both ways;
 
@@ -41,7 +42,7 @@ import numpy as np
 from onmodel.errors import BundleError, ConfigError
 from onmodel.projector.balance import balance
 from onmodel.projector.bundle import GATES
-from onmodel.projector.intent import extremes, intent, intent_levels
+from onmodel.projector.intent import Project, completion, extremes, intent, intent_levels
 from onmodel.projector.manifold import Manifold
 from onmodel.projector.split import Block, split_frames
 from onmodel.schema import INDEX, N_CHANNELS
@@ -64,6 +65,7 @@ class EvalConfig:
     conflict_value: tuple[float, float] = (0.5, 1.0)
     active: float = 0.05  # a channel counts as active above this weight
     random_faces: int = 2000
+    neighbours: int = 5  # the kNN baseline averages this many nearest training frames per region
     percentile: float = 95.0
     # Own nearest-neighbour distances of natural frames skip their temporal neighbours (1 s at 30 fps), which are
     # near-duplicates and would make every natural frame look infinitely typical.
@@ -93,6 +95,9 @@ class Probe:
     threshold: float                     # nearest-neighbour distance of a natural face (random-faces measure)
     levels: np.ndarray                   # intent level of each projected channel
     tongue: np.ndarray                   # corpus frames with the tongue out (t, 52)
+    reference: np.ndarray                # the real frames completions are measured against (f, 52)
+    regions: list[np.ndarray]            # channel indices of each projected region
+    band_natural: Callable[[np.ndarray], np.ndarray]  # (n, 52) -> (n,) bool: within the model's natural band
 
     def natural(self, x: np.ndarray) -> np.ndarray:
         """(n,) bool: the nearest held-out natural frame of each face (n, 52) is within the threshold."""
@@ -123,6 +128,7 @@ class Report:
     sparsity: dict[str, dict[str, float]]
     config: EvalConfig
     idempotence: float = 0.0  # mean move of P(P(x)) from P(x) on held-out frames
+    completion: dict[str, dict[str, float]] = field(default_factory=dict)  # per method: ratio, natural, kept
     intent: dict[str, Any] = field(default_factory=dict)
     extremes: dict[str, dict[str, float]] = field(default_factory=dict)
     tongue: dict[str, float] = field(default_factory=dict)
@@ -139,13 +145,20 @@ class Report:
         d = self.denoising[case]
         return (d["pca"] - d["manifold"]) / d["pca"]
 
+    def margin_best(self, case: str) -> float:
+        """How much lower the manifold's error is than the better of PCA and kNN, as a fraction of that one's."""
+        d = self.denoising[case]
+        best = min(d["pca"], d["knn"])
+        return (best - d["manifold"]) / best
+
     def summary(self) -> str:
         lines = [f"model {self.version} on {self.frames} held-out frames"]
         lines.append(f"natural: mean move {self.natural['manifold']:.3f} (PCA {self.natural['pca']:.3f}); "
                      f"idempotence {self.idempotence:.3f}")
         for case, d in self.denoising.items():
-            lines.append(f"{case}: raw {d['raw']:.3f}  PCA {d['pca']:.3f}  manifold {d['manifold']:.3f}  "
-                         f"(manifold {100 * self.margin(case):.1f} % below PCA)")
+            lines.append(f"{case}: raw {d['raw']:.3f}  PCA {d['pca']:.3f}  kNN {d['knn']:.3f}  manifold "
+                         f"{d['manifold']:.3f}  (manifold {100 * self.margin(case):.1f} % below PCA, "
+                         f"{100 * self.margin_best(case):.1f} % below the better of PCA and kNN)")
         r = self.random
         lines.append(f"random faces: mean move {r['move_manifold']:.3f}; natural share raw "
                      f"{100 * r['natural_raw']:.1f} %, PCA {100 * r['natural_pca']:.1f} %, "
@@ -156,6 +169,9 @@ class Report:
         i = self.intent
         lines.append(f"intent: mean share kept {i['mean_kept']:.2f}, {100 * i['losing_half']:.0f} % of channels lose "
                      f"more than half, {100 * i['natural']:.0f} % of completed faces natural")
+        lines.append("completion of lone channels (ratio, lower is better; completed natural by the band): "
+                     + "; ".join(f"{k} {v['ratio']:.2f} ({100 * v['natural_band']:.0f} %)"
+                                 for k, v in self.completion.items()))
         lines.append("extremes: " + "; ".join(f"{case} " + " ".join(f"{v:.2f}" for v in out.values())
                                              for case, out in self.extremes.items())
                      + f"; corpus tongue frames {self.tongue['output']:.2f}")
@@ -163,7 +179,8 @@ class Report:
             lines.append(f"cross-take {row['train']} -> {row['test']}: natural move {row['natural_move']:.3f} "
                          f"(PCA {row['natural_move_pca']:.3f}), gaussian {row['gaussian']:.3f} (PCA "
                          f"{row['gaussian_pca']:.3f}), conflicting {row['conflicting']:.3f} (PCA "
-                         f"{row['conflicting_pca']:.3f}), intent kept {row['intent_kept']:.2f}")
+                         f"{row['conflicting_pca']:.3f}), intent kept {row['intent_kept']:.2f}, completion "
+                         f"{row['completion']:.2f} (PCA {row['completion_pca']:.2f}, kNN {row['completion_knn']:.2f})")
         if self.bookmarks is not None:
             b, a = (self.bookmarks.to_json()[k] for k in ("before", "after"))
             lines.append(f"bookmarks ({len(self.bookmarks.names)}): mean distance {b['mean']:.3f} under the baseline "
@@ -176,6 +193,7 @@ class Report:
         del d["samples"]
         d["bookmarks"] = None if self.bookmarks is None else self.bookmarks.to_json()
         d["margins"] = {case: self.margin(case) for case in self.denoising}
+        d["margins_best"] = {case: self.margin_best(case) for case in self.denoising}
         return d
 
 
@@ -239,12 +257,38 @@ class PCABaseline:
             xb = balance(train[:, idx], int(training["samples"]), int(training["clusters"]), int(training["seed"])).x
             self.parts.append((idx, PCA(n_components=manifold.latent_dim(region)).fit(xb)))
 
-    def project(self, x: np.ndarray) -> np.ndarray:
-        """(n, 52) -> (n, 52): each region through its principal subspace, clipped to [0, 1]; gaze unchanged."""
+    def project(self, x: np.ndarray, set_channels: np.ndarray | None = None) -> np.ndarray:
+        """(n, 52) -> (n, 52): each region through its principal subspace, clipped to [0, 1]; gaze unchanged. PCA
+        knows nothing of set channels (``set_channels`` is ignored)."""
         y = x.copy()
         for idx, pca in self.parts:
             y[:, idx] = np.clip(pca.inverse_transform(pca.transform(x[:, idx])), 0.0, 1.0)
         return y
+
+
+class KNNBaseline:
+    """Per region, the mean of the ``k`` nearest training frames: the plainest "nearest natural face"."""
+
+    def __init__(self, manifold: Manifold, train: np.ndarray, k: int) -> None:
+        from scipy.spatial import cKDTree
+
+        self.k = k
+        self.parts = [(idx, train[:, idx], cKDTree(train[:, idx]))
+                      for idx in (manifold.region_indices(r) for r in manifold.regions)]
+
+    def project(self, x: np.ndarray, set_channels: np.ndarray | None = None) -> np.ndarray:
+        """(n, 52) -> (n, 52): each region replaced by the mean of its k nearest training frames; gaze unchanged.
+        ``set_channels`` is ignored."""
+        y = x.copy()
+        for idx, frames, tree in self.parts:
+            near = tree.query(x[:, idx], k=self.k)[1]
+            y[:, idx] = frames[near].mean(axis=1)
+        return y
+
+
+def manifold_operator(manifold: Manifold) -> Project:
+    """``manifold``'s projection as an evaluated operator: faces and their set channels."""
+    return lambda x, set_channels=None: manifold.project(x, set_channels=set_channels)
 
 
 # --- the measures ----------------------------------------------------------------------------------------------------
@@ -300,32 +344,49 @@ def measure_bookmarks(manifold: Manifold, db: str | Path | None, baseline: str |
     return result, path.resolve()
 
 
-def operator_row(project: Callable[[np.ndarray], np.ndarray], probe: Probe) -> dict[str, Any]:
-    """Every measure of one projection operator (n, 52) -> (n, 52) on ``probe``: natural move, idempotence,
-    denoising errors, random faces' natural share, intent, extremes and the corpus tongue frames."""
-    once = project(probe.clean)
-    tongue = project(probe.tongue)[:, INDEX["tongueOut"]] if len(probe.tongue) else np.zeros(0)
+def operator_row(project: Project, probe: Probe) -> dict[str, Any]:
+    """Every measure of one projection operator ((n, 52), set channels or None) -> (n, 52) on ``probe``: natural
+    move, idempotence, denoising errors, random faces' natural share, intent, completion, extremes and the corpus
+    tongue frames. Natural, corrupted and random faces are estimated ones (nothing set)."""
+    once = project(probe.clean, None)
+    tongue = project(probe.tongue, None)[:, INDEX["tongueOut"]] if len(probe.tongue) else np.zeros(0)
     kept = intent(project, probe.natural, probe.levels, probe.channels)
-    return {"natural_move": mean_l2(once, probe.clean), "idempotence": mean_l2(project(once), once),
-            **{case: mean_l2(project(x), probe.clean) for case, x in probe.corrupted.items()},
-            "random_natural": float(probe.natural(project(probe.faces)).mean()),
+    banded = intent(project, probe.band_natural, probe.levels, probe.channels)
+    return {"natural_move": mean_l2(once, probe.clean), "idempotence": mean_l2(project(once, None), once),
+            **{case: mean_l2(project(x, None), probe.clean) for case, x in probe.corrupted.items()},
+            "random_natural": float(probe.natural(project(probe.faces, None)).mean()),
+            "random_natural_band": float(probe.band_natural(project(probe.faces, None)).mean()),
             "intent_kept": kept["mean_kept"], "intent_losing_half": kept["losing_half"],
-            "intent_natural": kept["natural"], "extremes": extremes(project),
+            "intent_natural": kept["natural"], "intent_natural_band": banded["natural"],
+            "completion": completion(project, probe.levels, probe.channels, probe.regions, probe.reference),
+            "extremes": extremes(project),
             "tongue_frames": float(tongue.mean()) if len(tongue) else float("nan")}
 
 
-def operator_variants(manifold: Manifold) -> dict[str, Manifold]:
-    """The operators measured side by side on the same weights: the model as it is, the autoencoders alone and,
-    for a trust region, the other gate and a single pass for far faces."""
-    variants = {"model (as committed)": manifold}
+def band_judge(manifold: Manifold) -> Callable[[np.ndarray], np.ndarray]:
+    """(n, 52) -> (n,) bool: within ``manifold``'s natural band in every region (all False without a band)."""
+    return lambda y: manifold.is_natural(manifold.distance(y))
+
+
+def operator_variants(manifold: Manifold) -> dict[str, Project]:
+    """The operators measured side by side on the same weights: the model as it is, the autoencoders alone (set
+    channels ignored) and, for a trust region, the other gate, a single pass for far faces and fewer or more
+    completion passes."""
+    variants = {"model (as committed)": manifold_operator(manifold)}
     section = manifold.manifest.get("projection")
     if section:
-        variants["autoencoders alone (P)"] = manifold.with_projection(None)
+        variants["autoencoders alone (P)"] = lambda x, set_channels=None: manifold.project_raw(x)
         for gate in GATES:
             if gate != section["gate"]:
-                variants[f"{gate} gate"] = manifold.with_projection({**section, "gate": gate})
+                variants[f"{gate} gate"] = manifold_operator(manifold.with_projection({**section, "gate": gate}))
         if section["far_passes"] > 1:
-            variants["one pass for far faces"] = manifold.with_projection({**section, "far_passes": 1})
+            variants["one pass for far faces"] = manifold_operator(manifold.with_projection({**section,
+                                                                                           "far_passes": 1}))
+        passes = manifold.trust.complete_passes if manifold.trust is not None else 0
+        for n in (1, 2 * passes):
+            if n != passes:
+                variants[f"{n} completion pass{'es' if n > 1 else ''}"] = manifold_operator(
+                    manifold.with_projection({**section, "complete_passes": n}))
     return variants
 
 
@@ -349,18 +410,24 @@ def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfi
     faces = rng.uniform(0.0, 1.0, (config.random_faces, N_CHANNELS)).astype(np.float32)
     threshold = float(np.percentile(own_nearest_distance(h, proj, config.exclude_frames), config.percentile))
     every = np.concatenate([h.train, clean])
+    knn = KNNBaseline(manifold, h.train, config.neighbours)
     probe = Probe(clean, corrupted, faces, proj, threshold,
                   intent_levels(every, proj, config.active, config.intent_percentile),
-                  every[every[:, INDEX["tongueOut"]] > config.tongue_level])
+                  every[every[:, INDEX["tongueOut"]] > config.tongue_level], every,
+                  [manifold.region_indices(r) for r in manifold.regions], band_judge(manifold))
 
-    rows = {name: operator_row(m.project, probe) for name, m in operator_variants(manifold).items()}
+    rows = {name: operator_row(op, probe) for name, op in operator_variants(manifold).items()}
     rows["PCA baseline"] = operator_row(pca.project, probe)
-    mine, base = rows["model (as committed)"], rows["PCA baseline"]
+    rows[f"kNN-{config.neighbours} baseline"] = operator_row(knn.project, probe)
+    mine, base, near = rows["model (as committed)"], rows["PCA baseline"], rows[f"kNN-{config.neighbours} baseline"]
     natural = {"manifold": mine["natural_move"], "pca": base["natural_move"]}
     natural.update({f"manifold_{r}": float(d) for r, d in zip(manifold.regions, manifold.distance(clean).mean(0),
                                                                strict=True)})
-    denoising = {case: {"raw": mean_l2(x, clean), "pca": base[case], "manifold": mine[case]}
+    denoising = {case: {"raw": mean_l2(x, clean), "pca": base[case], "knn": near[case], "manifold": mine[case]}
                  for case, x in corrupted.items()}
+    completed = {name: {"ratio": row["completion"], "natural_band": row["intent_natural_band"],
+                        "kept": row["intent_kept"]}
+                 for name, row in (("manifold", mine), ("pca", base), ("knn", near))}
     projected = manifold.project(faces)
     random = {"move_manifold": mean_l2(projected, faces), "move_pca": mean_l2(pca.project(faces), faces),
               "nn_threshold": threshold, "natural_raw": float(probe.natural(faces).mean()),
@@ -369,15 +436,14 @@ def evaluate(model: str | Path | None, corpus: Sequence[Path], config: EvalConfi
                        "manifold": active_count(manifold.project(x), proj, config.active),
                        "pca": active_count(pca.project(x), proj, config.active)}
                 for name, x in (("natural", clean), ("gaussian", corrupted["gaussian"]), ("random", faces))}
-    lone = intent(manifold.project, probe.natural, probe.levels, proj)
+    lone = intent(manifold_operator(manifold), probe.natural, probe.levels, proj)
     if manifold.trust is not None:  # the same completions judged by the model's own natural band
-        lone["natural_band"] = intent(manifold.project, lambda y: manifold.is_natural(manifold.distance(y)),
-                                      probe.levels, proj)["natural"]
+        lone["natural_band"] = mine["intent_natural_band"]
     tongue_out = manifold.project(probe.tongue)[:, INDEX["tongueOut"]] if len(probe.tongue) else np.zeros(0)
     return Report(model=str(manifold.path), version=manifold.version, frames=len(clean),
                   latent={r: manifold.latent_dim(r) for r in manifold.regions}, natural=natural,
                   denoising=denoising, random=random, sparsity=sparsity, config=config,
-                  idempotence=mine["idempotence"], intent=lone, extremes=mine["extremes"],
+                  idempotence=mine["idempotence"], completion=completed, intent=lone, extremes=mine["extremes"],
                   tongue={"frames": len(probe.tongue), "level": config.tongue_level,
                           "input": float(probe.tongue[:, INDEX["tongueOut"]].mean()) if len(probe.tongue) else 0.0,
                           "output": float(tongue_out.mean()) if len(tongue_out) else float("nan")},
@@ -403,12 +469,20 @@ def cross_take_rows(manifold: Manifold, corpus: Sequence[Path], config: EvalConf
         pca = PCABaseline(m, train, training)
         cases = {"gaussian": gaussian_noise(test, proj, config.noise_std, rng),
                  "conflicting": conflicting(test, proj, config, rng)}
+        knn = KNNBaseline(m, train, config.neighbours)
         levels = intent_levels(np.concatenate([train, test]), proj, config.active, config.intent_percentile)
+        regions = [m.region_indices(r) for r in m.regions]
+        mine = manifold_operator(m)
         row = {"frames": len(test), "natural_move": mean_l2(m.project(test), test),
                "natural_move_pca": mean_l2(pca.project(test), test),
-               "intent_kept": intent(m.project, lambda y: np.ones(len(y), bool), levels, proj)["mean_kept"]}
+               "intent_kept": intent(mine, lambda y: np.ones(len(y), bool), levels, proj)["mean_kept"],
+               "completed_natural": intent(mine, band_judge(m), levels, proj)["natural"]}
+        # Completion against the other take's frames: faces the model never saw.
+        for key, op in (("completion", mine), ("completion_pca", pca.project), ("completion_knn", knn.project)):
+            row[key] = completion(op, levels, proj, regions, test)
         for case, x in cases.items():
             row[case], row[f"{case}_pca"] = mean_l2(m.project(x), test), mean_l2(pca.project(x), test)
+            row[f"{case}_knn"] = mean_l2(knn.project(x), test)
         return row
 
     return cross_take(takes, recorded_config(manifold.manifest), measure)
@@ -459,15 +533,15 @@ def markdown(report: Report, figures: Sequence[str]) -> str:
         "",
         "## 2. Denoising (mean L2 to the clean frame)",
         "",
-        "| corruption | raw | PCA | manifold | manifold vs PCA |",
-        "|---|---|---|---|---|",
+        "| corruption | raw | PCA | kNN | manifold | manifold vs PCA | vs the better of PCA and kNN |",
+        "|---|---|---|---|---|---|---|",
     ]
     names = {"gaussian": f"Gaussian sigma {c.noise_std}, clipped to [0, 1]",
              "conflicting": f"{c.conflict_count[0]}-{c.conflict_count[1]} inactive channels set to "
                             f"{c.conflict_value[0]}-{c.conflict_value[1]}"}
     for case, d in report.denoising.items():
-        lines.append(f"| {names[case]} | {d['raw']:.3f} | {d['pca']:.3f} | {d['manifold']:.3f} | "
-                     f"{100 * report.margin(case):.1f} % lower |")
+        lines.append(f"| {names[case]} | {d['raw']:.3f} | {d['pca']:.3f} | {d['knn']:.3f} | {d['manifold']:.3f} | "
+                     f"{100 * report.margin(case):.1f} % lower | {100 * report.margin_best(case):.1f} % lower |")
     lines += [
         "",
         f"## 3. Random faces ({c.random_faces} uniform in [0, 1]^52)",
@@ -519,7 +593,10 @@ def intent_markdown(report: Report) -> list[str]:
     worst = sorted(((n, v) for n, v in i["channels"].items() if v["kept"] < 0.99), key=lambda kv: kv[1]["kept"])
     lines += ["", ("Channels keeping the least: " + ", ".join(f"{n} {v['level']:.2f} -> {v['output']:.2f}"
                                                          for n, v in worst[:8]) + "." if worst
-                   else "Every channel keeps at least 99 % of its value."), "",
+                   else "Every channel keeps at least 99 % of its value."), ""]
+    lines += completion_markdown(report)
+    lines += ["", "Extreme faces, each with the channels its device sets (a gamepad's wink drives both eyes, one at 0; "
+              "the smiles are a camera's full faces, nothing set; the unknown wink is left to the guess):", "",
               "| extreme face | output |", "|---|---|"]
     lines += [f"| {case} | " + ", ".join(f"{ch} {v:.2f}" for ch, v in out.items()) + " |"
               for case, out in report.extremes.items()]
@@ -529,9 +606,24 @@ def intent_markdown(report: Report) -> list[str]:
     return lines
 
 
+def completion_markdown(report: Report) -> list[str]:
+    """The completion row: ratio, completed faces natural by the band and intent kept, next to PCA and kNN."""
+    names = {"manifold": "manifold", "pca": "PCA", "knn": f"kNN-{report.config.neighbours}"}
+    lines = ["The completion ratio: per lone channel, the distance in its region from the completed face to the "
+             "nearest corpus frame whose channel is within 0.1 of the asked value, summed over channels and divided "
+             "by the same sum for the raw input (1: nothing completed; 0: a real face).", "",
+             "| method | completion ratio | completed natural (model's band) | set value kept |", "|---|---|---|---|"]
+    lines += [f"| {names[k]} | {v['ratio']:.2f} | {100 * v['natural_band']:.0f} % | {v['kept']:.2f} |"
+              for k, v in report.completion.items()]
+    return lines
+
+
 OPERATOR_COLUMNS = (("natural_move", "natural move", "{:.3f}"), ("idempotence", "idempotence", "{:.3f}"),
                     ("gaussian", "Gaussian error", "{:.3f}"), ("conflicting", "conflicting error", "{:.3f}"),
-                    ("random_natural", "random → natural", "{:.1%}"), ("intent_kept", "intent kept", "{:.2f}"),
+                    ("random_natural", "random → natural", "{:.1%}"),
+                    ("random_natural_band", "random → natural (band)", "{:.1%}"),
+                    ("intent_kept", "intent kept", "{:.2f}"), ("completion", "completion ratio", "{:.2f}"),
+                    ("intent_natural_band", "completed natural (band)", "{:.0%}"),
                     ("intent_losing_half", "losing half", "{:.0%}"), ("intent_natural", "completed natural",
                                                                      "{:.0%}"),
                     ("tongue_frames", "corpus tongue", "{:.2f}"))
@@ -569,11 +661,15 @@ def cross_take_markdown(report: Report) -> list[str]:
     lines = ["", "## 7. Cross-take", "",
              "The model's recipe (its widths, one restart) retrained on one take and measured on every frame of the "
              "other; PCA fitted on the training take.", "",
-             "| train → test | frames | natural move (PCA) | Gaussian (PCA) | conflicting (PCA) | intent kept |",
-             "|---|---|---|---|---|---|"]
+             "| train → test | frames | natural move (PCA) | Gaussian (PCA / kNN) | conflicting (PCA / kNN) | "
+             "intent kept | completion (PCA / kNN) | completed natural |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in report.cross_take:
         lines.append(f"| {r['train']} → {r['test']} | {r['frames']} | {r['natural_move']:.3f} "
-                     f"({r['natural_move_pca']:.3f}) | {r['gaussian']:.3f} ({r['gaussian_pca']:.3f}) | "
-                     f"{r['conflicting']:.3f} ({r['conflicting_pca']:.3f}) | {r['intent_kept']:.2f} |")
+                     f"({r['natural_move_pca']:.3f}) | {r['gaussian']:.3f} ({r['gaussian_pca']:.3f} / "
+                     f"{r['gaussian_knn']:.3f}) | {r['conflicting']:.3f} ({r['conflicting_pca']:.3f} / "
+                     f"{r['conflicting_knn']:.3f}) | {r['intent_kept']:.2f} | {r['completion']:.2f} "
+                     f"({r['completion_pca']:.2f} / {r['completion_knn']:.2f}) | "
+                     f"{100 * r['completed_natural']:.0f} % |")
     return lines
 

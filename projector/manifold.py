@@ -17,34 +17,33 @@ matrices too:
 So a frame is: clip (2 ufuncs), per layer one ``np.dot`` (+ one in-place ReLU), one ``tanh``, one ``np.dot`` — all
 into preallocated buffers. Batches run the same code on 2-D buffers.
 
-The operator. ``P`` alone would pull every face onto the decoder's surface, damping what the user moved. A bundle
-whose manifest has a ``projection`` section (written by training; see :class:`TrustRegion`) uses a trust region
-instead: per region, with ``d = ‖x_R − T(x)_R‖``, the output is ``x + g(d)·(T(x) − x)``, where the target ``T`` is
-``P`` for most faces and ``P`` applied ``far_passes`` times for faces beyond the ``far`` distance (a random face
-needs more than one pass to reach the data; the target slides from one to the other over a quarter of ``far``, so
-the output stays continuous), and the gate ``g`` is 0 inside the natural band calibrated on held-out
-natural frames, so natural faces pass through untouched:
+Set and estimated channels. A person *sets* a channel (a held studio slider, a gamepad axis, a MIDI fader, a pin);
+a model *estimates* it (the webcam, a captured take). ``set_channels`` says which is which, per channel and face.
+
+Estimated faces: the trust region. ``P`` alone would pull every face onto the decoder's surface. A bundle whose
+manifest has a ``projection`` section (written by training; see :class:`TrustRegion`) uses a trust region instead:
+per region, with ``d = ‖x_R − T(x)_R‖``, the output is ``x + g(d)·(T(x) − x)``, where the target ``T`` is ``P`` for
+most faces and ``P`` applied ``far_passes`` times for faces beyond the ``far`` distance (a random face needs more than
+one pass to reach the data; the target slides from one to the other over a quarter of ``far``, so the output stays
+continuous), and the gate ``g`` is 0 inside the natural band calibrated on held-out natural frames, so natural faces
+pass through untouched:
 
 * ``soft``: ``g = max(0, 1 − band/d)``: the output is the point nearest ``x`` within ``band`` of the target;
-* ``ramp``: ``g = clip(d/band − 1, 0, 1)``: full correction from twice the band on.
+* ``ramp``: ``g = clip((d/band − 1)/(full − 1), 0, 1)``: full correction from ``full`` bands on.
 
 Either way a corrected face lies (to first order) within the band, so a second pass leaves it where it is.
 
-Partial faces. A gamepad, a fader or a slider drives a few channels and leaves the rest at 0; the distance cannot
-tell such a face from a noisy one (both are far from the data), but the number of active channels can: every natural
-frame of the corpus has several active channels in each region, a noisy or conflicting face more still. With a
-``partial`` section, a region with few active channels (a soft count, so the output stays continuous in the input)
-is a partial face: its gate turns into ``partial.gate`` (soft: the completion adds what the manifold says goes with
-the driven channels, at most the distance beyond the band) and no channel comes out below its input — what the user
-moved is kept, the correlated muscles are added. Between ``sparse[0]`` and ``sparse[1]`` active channels the two
-treatments blend linearly.
+Set channels: the completion. A region holding a set (or pinned) channel is completed around it: ``complete_passes``
+times, apply ``P`` and write the set values back. The set channels hold exactly; the rest of the region settles on
+the autoencoder's natural face that agrees with them (its masking corruption taught it what goes with a few
+channels: a lone ``jawForward`` opens the jaw). Regions without a set channel are estimated faces.
 
-Bundles without a ``projection`` section project with ``P`` alone.
+Unknown intent. Without ``set_channels``, a region with one to ``partial.sparse[0]`` active channels (every natural
+frame of the corpus has more) is taken for a device's partial face whose active channels are set; from
+``sparse[1]`` on, or with none active, it is an estimated face. Soft counts and soft activity (``partial.active``)
+blend the two, so the output stays continuous in the input.
 
-Pinned channels. Given pins ``{name: value}``, the pinned values are written into the input, the operator runs, the
-pins are written back, and that repeats ``PIN_PASSES`` times: alternating between the manifold and the faces that
-keep the pins, the rest of the pinned region settles on a natural face that agrees with them. Regions without pins
-are corrected as usual. A few passes cost tens of microseconds.
+Bundles without a ``projection`` section project with ``P`` alone (and complete set channels the same way).
 """
 
 from __future__ import annotations
@@ -67,8 +66,8 @@ from onmodel.schema import INDEX, N_CHANNELS, index_of
 log = logging.getLogger(__name__)
 
 MODES = ("project", "off", "blend")
-#: Passes of (correct, write the pins back) in pinned mode.
-PIN_PASSES = 3
+#: Passes of (P, write the set and pinned channels back) that complete a face, unless the manifest says otherwise.
+COMPLETE_PASSES = 3
 #: Beyond ``far`` the target slides from one pass to ``far_passes`` over this fraction of ``far``.
 FAR_BLEND = 0.25
 
@@ -86,14 +85,13 @@ class TrustRegion:
     band: np.ndarray       # (n_regions,) float32: a face within this distance of its target is natural
     far: np.ndarray        # (n_regions,) float32: beyond this distance the target is P applied far_passes times
     far_passes: int
-    # Partial faces (see the module docstring): a channel counts as active from ``active[0]`` (0) to ``active[1]``
-    # (1), linearly; a region with at most ``sparse[0]`` active channels is all partial, with ``sparse[1]`` or more
-    # not at all; a partial region is gated by ``sparse_gate`` and keeps its channels at least at their input.
+    # When nobody says which channels are set (see the module docstring): a channel counts as active from
+    # ``active[0]`` (0) to ``active[1]`` (1), linearly; a region with at most ``sparse[0]`` active channels is a
+    # device's partial face whose active channels are taken as set, with ``sparse[1]`` or more an estimated face.
     sparse: tuple[float, float] | None = None
     active: tuple[float, float] = (0.02, 0.08)
-    sparse_gate: str = "soft"
     full: float = 2.0  # the ramp gate reaches full correction at this many bands (1 < full <= 2 keeps idempotence)
-    partial_band: float = 1.0  # a partial face's band, in natural bands: the larger, the less is added to it
+    complete_passes: int = COMPLETE_PASSES  # passes of (P, write the set channels back) that complete a face
 
     @property
     def band_list(self) -> list[float]:
@@ -116,12 +114,12 @@ class TrustRegion:
         trust = cls(gate=str(section["gate"]),
                     band=np.array([section["natural_band"][r] for r in regions], _F32),
                     far=np.array([section["far"][r] for r in regions], _F32),
-                    far_passes=int(section["far_passes"]), full=float(section.get("full", 2.0)))
+                    far_passes=int(section["far_passes"]), full=float(section.get("full", 2.0)),
+                    complete_passes=int(section.get("complete_passes", COMPLETE_PASSES)))
         if not partial:
             return trust
         return dataclasses.replace(trust, sparse=(float(partial["sparse"][0]), float(partial["sparse"][1])),
-                                   active=(float(partial["active"][0]), float(partial["active"][1])),
-                                   sparse_gate=str(partial["gate"]), partial_band=float(partial.get("band", 1.0)))
+                                   active=(float(partial["active"][0]), float(partial["active"][1])))
 
 
 @dataclass(frozen=True)
@@ -172,8 +170,8 @@ class _Workspace:
         self.run = _runner(tuple(steps), self.x, self.buf, manifold._out)
         # The trust region's buffers: per channel and per region.
         r = len(manifold.regions)
-        self.xc, self.move, self.sq, self.spread, self.floor = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(5))
-        self.gate, self.gate2, self.partial = (np.empty(lead + (r,), _F32) for _ in range(3))
+        self.xc, self.move, self.sq, self.spread = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(4))
+        self.gate = np.empty(lead + (r,), _F32)
         self.far = np.empty(lead + (r,), bool)  # beyond the far distance
 
 
@@ -198,8 +196,6 @@ class Manifold:
         }
         self.regions: tuple[str, ...] = tuple(self._regions)
         self.trust = TrustRegion.from_manifest(manifest.get("projection"), self.regions)
-        # Faces whose set channels are known are never guessed partial: the held channels do what the guess did.
-        self._estimated_trust = None if self.trust is None else dataclasses.replace(self.trust, sparse=None)
         self._build_fused()
         self._local = threading.local()
 
@@ -326,6 +322,12 @@ class Manifold:
                 d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
         if mode == "project" and not pins:
+            if self.trust is not None and x.ndim == 1:
+                done = self._operate_frame(ws, x, self.trust)
+                if done is not None:
+                    corrected, d_in, moved = done
+                    # A natural frame passes through untouched (every gate 0): its distance is the input's.
+                    return corrected, d_in, (self.distance(corrected) if moved else d_in.copy())
             corrected, d_in = self._operate(ws, x, with_distance=True)
         else:
             corrected = self._correct(x, mode, alpha, pins)
@@ -412,25 +414,34 @@ class Manifold:
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
 
-    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False, *,
-                 trust: TrustRegion | None | str = "default") -> Any:
-        """The operator on clip(x) (module docstring): the corrected face, and with ``with_distance`` also the
-        per-region distance ‖x − P(x)‖. Written into the workspace's buffers: a frame costs a few µs more than P.
-        ``trust`` overrides the bundle's trust region."""
-        if isinstance(trust, str):
-            trust = self.trust
+    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False) -> Any:
+        """The operator on clip(x) with nothing known about which channels are set (module docstring): the corrected
+        face, and with ``with_distance`` also the per-region distance ‖x − P(x)‖."""
+        trust = self.trust
         if trust is not None and x.ndim == 1:
-            y = self._operate_frame(ws, x, trust, with_distance)
-            if y is not None:
-                return y
+            done = self._operate_frame(ws, x, trust)
+            if done is not None:
+                return done[:2] if with_distance else done[0]
+        y, d_in = self._estimate(ws, x)
+        if trust is not None and trust.sparse is not None:
+            xc = ws.xc.copy()
+            held, weight = self._guess_held(xc, trust)
+            if weight.any():
+                y = self._blend_completion(ws, xc, y, held, weight)
+        return (y, d_in) if with_distance else y
+
+    def _estimate(self, ws: _Workspace, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the estimated face's correction, ‖x − P(x)‖ per region): the trust region of the module docstring, or
+        ``P`` alone without one. Leaves clip(x) in ``ws.xc``."""
+        trust = self.trust
         p = ws.run(x)
-        if trust is None:
-            return (p, self._distance(ws, p)) if with_distance else p
         m, mt = self._membership, self._membership_t
         xc, move = ws.xc, ws.move
         np.copyto(xc, ws.x)
         np.subtract(p, xc, out=move)
         d_in = np.sqrt(np.dot(np.multiply(move, move, out=ws.sq), m))
+        if trust is None:
+            return p, d_in
         d = d_in
         if trust.far_passes > 1 and np.greater(d_in, trust.far, out=ws.far).any():
             target = p
@@ -441,51 +452,67 @@ class Manifold:
             move += np.dot(share, mt) * (target - p)
             d = np.sqrt(np.dot(np.multiply(move, move, out=ws.sq), m))
         gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
-        partial = None
-        if trust.sparse is not None:
-            lo, hi = trust.active
-            few, many = trust.sparse
-            partial = np.dot(np.interp(xc, (lo, hi), (0.0, 1.0)).astype(_F32, copy=False), m, out=ws.partial)
-            np.multiply(np.subtract(many, partial, out=partial), 1.0 / (many - few), out=partial)
-            np.fmin(np.fmax(partial, 0.0, out=partial), 1.0, out=partial)
-            if partial.any():  # blend in the partial face's gate
-                other = _gate(trust.sparse_gate, d, trust.partial_band * trust.band, trust.full, ws.gate2)
-                np.subtract(other, gate, out=other)
-                np.add(gate, np.multiply(other, partial, out=other), out=gate)
-            else:
-                partial = None
-        y = np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread))
-        if partial is not None:  # a partial face keeps what the device drives
-            np.fmax(y, np.multiply(np.dot(partial, mt, out=ws.floor), xc, out=ws.floor), out=y)
-        return (y, d_in) if with_distance else y
+        return np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread)), d_in
 
-    def _operate_frame(self, ws: _Workspace, x: np.ndarray, trust: TrustRegion, with_distance: bool) -> Any:
-        """:meth:`_operate` for one frame with the per-region arithmetic on Python floats (a frame has 2 regions:
-        numpy's per-call overhead would be most of the cost); None for a face beyond the far distance, which takes
-        the general path."""
+    def _operate_frame(self, ws: _Workspace, x: np.ndarray, trust: TrustRegion
+                       ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """:meth:`_operate` for one estimated frame with the per-region arithmetic on Python floats (a frame has 2
+        regions: numpy's per-call overhead would be most of the cost): (corrected, distance ‖x − P(x)‖ per region,
+        whether any gate moved it); None for a face beyond the far distance or with a partial region, which take the
+        general path."""
         p = ws.run(x)
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
         d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
         d = np.sqrt(d2, out=d2)
-        if trust.far_passes > 1 and any(a > b for a, b in zip(d.tolist(), trust.far_list, strict=True)):
+        dl = d.tolist()
+        if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
             return None
-        count = (np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()
-                 if trust.sparse is not None else None)
-        gate, partial = ws.gate, ws.partial
-        for j, dj in enumerate(d.tolist()):
-            g = _gate_of(trust.gate, dj, trust.band_list[j], trust.full)
-            share = 0.0
-            if count is not None:
-                few, many = trust.sparse  # type: ignore[misc]
-                share = min(max((many - count[j]) / (many - few), 0.0), 1.0)
-                if share > 0.0:
-                    other = _gate_of(trust.sparse_gate, dj, trust.partial_band * trust.band_list[j], trust.full)
-                    g += share * (other - g)
-            gate[j], partial[j] = g, share
-        y = np.add(xc, np.multiply(np.dot(gate, self._membership_t, out=ws.spread), move, out=ws.spread))
-        if count is not None and partial.any():  # a partial face keeps what the device drives
-            np.fmax(y, np.multiply(np.dot(partial, self._membership_t, out=ws.floor), xc, out=ws.floor), out=y)
-        return (y, d) if with_distance else y
+        if trust.sparse is not None:
+            many = trust.sparse[1]
+            if any(c < many for c in np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()):
+                return None
+        gate = ws.gate
+        moved = False
+        for j, dj in enumerate(dl):
+            gate[j] = g = _gate_of(trust.gate, dj, trust.band_list[j], trust.full)
+            moved = moved or g > 0.0
+        if not moved:
+            return xc.copy(), d, False
+        return np.add(xc, np.multiply(np.dot(gate, self._membership_t, out=ws.spread), move, out=ws.spread)), d, True
+
+    def _guess_held(self, xc: np.ndarray, trust: TrustRegion) -> tuple[np.ndarray, np.ndarray]:
+        """What is taken as set when nobody says: (per channel, how much it holds (…, 52) in [0, 1]; per region,
+        how much of a partial face it is (…, n_regions)). A region with a few active channels (at least one) is a
+        device's partial face whose active channels are set; soft counts and soft activity keep the output
+        continuous."""
+        lo, hi = trust.active
+        few, many = trust.sparse  # type: ignore[misc]
+        active = np.interp(xc, (lo, hi), (0.0, 1.0)).astype(_F32)
+        count = np.dot(active, self._membership)
+        # A region with nothing active is no device's partial face: it is estimated (a neutral region stays).
+        share = (np.clip((many - count) / (many - few), 0.0, 1.0) * np.fmin(count, 1.0)).astype(_F32)
+        return active * np.dot(share, self._membership_t), share
+
+    def _complete(self, ws: _Workspace, xc: np.ndarray, held: np.ndarray, passes: int) -> np.ndarray:
+        """Complete ``xc`` around its held channels (weights in [0, 1]): ``passes`` times apply ``P`` and write the
+        held share of the input back, so the rest of each region settles on the autoencoder's natural face that
+        agrees with the held values. Fully held channels come out exactly as they went in."""
+        y = xc
+        for _ in range(passes):
+            p = ws.run(y)
+            y = np.add(p, np.multiply(held, np.subtract(xc, p)))
+        np.copyto(y, xc, where=held >= 1.0)
+        return y
+
+    def _blend_completion(self, ws: _Workspace, xc: np.ndarray, estimated: np.ndarray, held: np.ndarray,
+                          weight: np.ndarray) -> np.ndarray:
+        """``estimated`` with each region moved ``weight`` (…, n_regions) of the way to the completion around
+        ``held``."""
+        passes = COMPLETE_PASSES if self.trust is None else self.trust.complete_passes
+        completed = self._complete(ws, xc, held, passes)
+        y = np.add(estimated, np.multiply(np.dot(weight, self._membership_t), np.subtract(completed, estimated)))
+        np.copyto(y, xc, where=held >= 1.0)
+        return y.astype(_F32, copy=False)
 
     def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None,
                  set_mask: np.ndarray | None = None) -> np.ndarray:
@@ -500,40 +527,31 @@ class Manifold:
         if mode == "off":
             return xc
         ws = self._workspace(xc)
+        pinned = np.zeros(xc.shape, _F32)
+        pinned[..., pin_index] = 1.0
         if set_mask is not None:
-            held = np.broadcast_to(set_mask, xc.shape).copy()
-            held[..., pin_index] = True
-            projected = self._hold(ws, xc, held, self._estimated_trust)
+            held = np.fmax(np.broadcast_to(set_mask, xc.shape).astype(_F32), pinned)
+            weight = (np.dot(held, self._membership) > 0.0).astype(_F32)
+            if weight.all():
+                projected = self._complete(ws, xc, held, COMPLETE_PASSES if self.trust is None
+                                           else self.trust.complete_passes)
+            else:
+                projected = self._blend_completion(ws, xc, self._estimate(ws, xc)[0], held, weight)
+        elif pin_index.size:
+            estimated = self._estimate(ws, xc)[0]
+            if self.trust is not None and self.trust.sparse is not None:
+                held, weight = self._guess_held(xc, self.trust)
+                held = np.fmax(held, pinned)
+            else:
+                held, weight = pinned, np.zeros(xc.shape[:-1] + (len(self.regions),), _F32)
+            weight = np.fmax(weight, (np.dot(pinned, self._membership) > 0.0).astype(_F32))
+            projected = self._blend_completion(ws, xc, estimated, held, weight)
         else:
             projected = self._operate(ws, xc)
-            if pin_index.size:
-                held = np.zeros(xc.shape, bool)
-                held[..., pin_index] = True
-                projected = self._hold(ws, xc, held, self.trust, projected)
         if mode == "project":
             return projected
         out = ((1.0 - alpha) * xc + alpha * projected).astype(_F32)
         out[..., pin_index] = pin_values
-        return out
-
-    def _hold(self, ws: _Workspace, xc: np.ndarray, held: np.ndarray, trust: TrustRegion | None,
-              first: np.ndarray | None = None) -> np.ndarray:
-        """The face whose ``held`` channels keep ``xc``'s values and whose other channels settle on a natural face
-        that agrees: alternate between the operator under ``trust`` and writing the held values back. Regions
-        without held channels take one pass (``first``, when already computed)."""
-        if first is None:
-            first = self._operate(ws, xc, trust=trust)
-        if not held.any():
-            return first
-        y = first.copy()
-        for _ in range(PIN_PASSES - 1):
-            np.copyto(y, xc, where=held)
-            y = self._operate(ws, y, trust=trust)
-        # Only the regions with a held channel (per face) take the alternated result.
-        touched = np.dot(held.astype(_F32), self._membership) > 0.0
-        in_touched = np.dot(touched.astype(_F32), self._membership_t) > 0.0
-        out = np.where(in_touched, y, first).astype(_F32, copy=False)
-        np.copyto(out, xc, where=held)
         return out
 
 

@@ -79,6 +79,9 @@ class TrainConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     grid: Mapping[str, tuple[Widths, ...]] = field(default_factory=lambda: dict(DEFAULT_GRID))
     extra_share: float = 0.1  # share of the balanced set given to extra (bookmarked) faces, when there are any
+    # The neutral face (all channels 0) added to every region's balanced set, as this share of its samples: no corpus
+    # frame is that still, yet an idle gamepad, a neutral slider board and a reset send it, and it must read natural.
+    neutral_share: float = 0.05
     trust: TrustConfig = field(default_factory=lambda: TrustConfig())
 
 
@@ -91,13 +94,12 @@ class TrustConfig:
     far_factor: float = 4.0  # "far" from the manifold: beyond this many bands
     far_passes: int = 2  # passes of P that make the target of a far face
     full: float = 2.0  # the ramp gate corrects fully from this many bands on
-    # Partial faces: regions with at most sparse[0] active channels (soft count, active from 0.02 to 0.08) are a
-    # device's partial face, gated by partial_gate and never lowered; from sparse[1] on, faces as any other. None:
-    # no partial faces.
+    # When nobody says which channels are set: regions with one to sparse[0] active channels (soft count, active from
+    # 0.02 to 0.08) are a device's partial face whose active channels are taken as set; from sparse[1] on, estimated
+    # faces. None: every face is estimated unless told.
     sparse: tuple[float, float] | None = (2.0, 4.0)
     active: tuple[float, float] = (0.02, 0.08)
-    partial_gate: str = "soft"
-    partial_band: float = 2.0  # a partial face's band, in natural bands: how little is added to what a device drives
+    complete_passes: int = 3  # passes of (P, write the set channels back) that complete a face around them
 
 
 # --- the model -------------------------------------------------------------------------------------------------------
@@ -170,6 +172,9 @@ def corrupt(x: torch.Tensor, config: TrainConfig, gen: torch.Generator) -> torch
     value = CONFLICT_VALUE[0] + (CONFLICT_VALUE[1] - CONFLICT_VALUE[0]) * torch.rand(x.shape, generator=gen)
     pick = (kind == CORRUPTIONS.index("conflict"))[:, None] & on
     y[pick] = value[pick]
+    # The neutral face (every channel 0: only TrainConfig.neutral_share adds it) stays clean: it teaches P(0) = 0,
+    # while a noisy near-zero face going to 0 would teach the autoencoder to erase what a device drives.
+    y[x.amax(dim=1) <= 0.0] = 0.0
     return y
 
 
@@ -283,6 +288,7 @@ class TrainResult:
             "split": {**asdict(c.split), "train_frames": self.train_frames, "validation_frames": self.val_frames},
             "holdout": [b.to_json() for b in self.holdout],
             "extra_frames": self.extra_frames, "extra_share": c.extra_share if self.extra_frames else 0.0,
+            "neutral_share": c.neutral_share,
             **({"bookmarks_db": self.extra_source} if self.extra_source else {}),
             "restarts": c.restarts,
             "width_grid": {r.name: [list(w) for w in c.grid[r.name]] for r in self.regions},
@@ -360,7 +366,8 @@ def train_one_region(name: str, channels: tuple[str, ...], x_train: np.ndarray, 
     balanced = balance(x_train[:, idx], config.samples, config.clusters, config.seed,
                        extra=None if extra is None else extra[:, idx], extra_share=config.extra_share)
     balance_seconds = time.perf_counter() - start
-    xb = torch.from_numpy(balanced.x)
+    neutral = np.zeros((round(config.neutral_share * config.samples), len(idx)), np.float32)
+    xb = torch.from_numpy(np.concatenate([balanced.x, neutral]))
     val_clean = torch.from_numpy(np.ascontiguousarray(x_val[:, idx]))
     val_noisy = corrupt(val_clean, config, torch.Generator().manual_seed(config.seed + 1))
     fits = []
@@ -394,9 +401,8 @@ def projection_section(result: TrainResult) -> dict:
     from onmodel.projector.manifold import Manifold
 
     t = result.config.trust
-    for gate in (t.gate, t.partial_gate):
-        if gate not in GATES:
-            raise ConfigError(f"trust region gate must be one of {', '.join(GATES)}, got {gate!r}")
+    if t.gate not in GATES:
+        raise ConfigError(f"trust region gate must be one of {', '.join(GATES)}, got {t.gate!r}")
     if result.held_out is None or not len(result.held_out):
         raise ConfigError("calibrating the trust region needs held-out frames")
     specs = region_specs(result)
@@ -405,9 +411,8 @@ def projection_section(result: TrainResult) -> dict:
     band = {r: float(np.percentile(d[:, j], t.band_percentile)) for j, r in enumerate(bare.regions)}
     return {"operator": "trust_region", "gate": t.gate, "natural_band": band,
             "far": {r: t.far_factor * v for r, v in band.items()}, "far_passes": t.far_passes, "full": t.full,
-            **({"partial": {"sparse": list(t.sparse), "active": list(t.active), "gate": t.partial_gate,
-                            "band": t.partial_band}}
-               if t.sparse is not None else {}),
+            "complete_passes": t.complete_passes,
+            **({"partial": {"sparse": list(t.sparse), "active": list(t.active)}} if t.sparse is not None else {}),
             "calibration": {"band_percentile": t.band_percentile, "far_factor": t.far_factor,
                             "held_out_frames": len(result.held_out)}}
 
@@ -415,12 +420,13 @@ def projection_section(result: TrainResult) -> dict:
 #: Why the default recipe and operator, recorded in the manifest of a model trained with the defaults (the
 #: comparison behind it: `onmodel eval`'s operator rows and docs/manifold.md).
 DEFAULT_DECISION = (
-    "Autoencoders on mixed corruption (clean, Gaussian sigma 0.3, masking, conflicts; no L1) with wide outer layers, "
-    "under a trust region: natural faces (within the band) pass untouched, the ramp gate corrects fully from twice "
-    "the band, far faces take two passes, and partial faces (few active channels, what a slider or gamepad sends) get "
-    "a soft gate at twice the band and keep the channels they drive. The paper's recipe alone erased lone channels; "
-    "a soft gate everywhere left a band of noise in; distance alone cannot tell a lone channel from noise, the count "
-    "of active channels can.")
+    "Autoencoders on mixed corruption (clean, Gaussian sigma 0.3, masking, conflicts; no L1) with wide outer layers "
+    "and a clean neutral block (5 %), under a trust region for estimated faces: natural faces (within the band) pass "
+    "untouched, the ramp gate corrects fully from twice the band, far faces take two passes. Regions holding set "
+    "channels (or, when nobody says, a partial face's few active channels) are completed by three passes of the "
+    "autoencoder with the set values written back: they hold exactly and the rest of the region becomes the natural "
+    "face that agrees (completion ratio 0.23 against PCA 0.75 and kNN 0.67). A latent fit completed less; without the "
+    "neutral block the all-zero face read unnatural; a corrupted neutral block weakened the completion.")
 
 
 def save_model(result: TrainResult, out_dir: str | Path) -> Path:

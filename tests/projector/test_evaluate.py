@@ -28,11 +28,13 @@ def report():
     return evaluate(None, bundled_takes(), EvalConfig(random_faces=500))
 
 
-def test_default_model_beats_pca_at_denoising(report):
+def test_default_model_beats_pca_and_knn_at_denoising(report):
     for case in ("gaussian", "conflicting"):
         d = report.denoising[case]
-        assert d["manifold"] < d["pca"] < d["raw"], case
-        assert report.margin(case) > 0.05, case  # at least 5 % lower error than PCA of the same latent size
+        assert d["manifold"] < min(d["pca"], d["knn"]) < d["raw"], case
+        assert report.margin(case) > 0.2, case  # at least 20 % lower error than PCA of the same latent size
+    assert report.margin_best("conflicting") >= 0.2
+    assert report.margin_best("gaussian") >= 0.05  # the target of 15 % is not met (docs/manifold.md)
 
 
 def test_default_model_leaves_natural_faces_and_is_idempotent(report):
@@ -46,20 +48,30 @@ def test_default_model_leaves_natural_faces_and_is_idempotent(report):
 def test_default_model_keeps_what_a_device_drives(report):
     """A lone channel, a blink, a wink, the jaw, the tongue: kept; the webcam's smile survives."""
     i = report.intent
-    assert i["mean_kept"] >= 0.8 and i["losing_half"] == 0.0 and i["natural"] >= 0.8
+    assert i["mean_kept"] >= 0.95 and i["losing_half"] == 0.0 and i["natural"] >= 0.8
     assert len(i["channels"]) == 44
     e = report.extremes
     assert min(e["both blinks"].values()) >= 0.9
-    assert e["wink"]["eyeBlinkLeft"] >= 0.85 and e["wink"]["eyeBlinkRight"] <= 0.3
+    assert e["wink"]["eyeBlinkLeft"] >= 0.85 and e["wink"]["eyeBlinkRight"] <= 0.3  # both eyes set, one at 0
     assert e["jawOpen 0.4"]["jawOpen"] >= 0.35 and e["tongue out"]["tongueOut"] >= 0.8
-    assert min(e["astronaut smile"].values()) >= 0.8
+    assert min(e["astronaut smile"].values()) >= 0.8 and min(e["smile with squints"].values()) >= 0.85
     assert report.tongue["frames"] > 50 and report.tongue["output"] > 0.8
     # What the operator adds: the autoencoders alone lose much of it.
     assert report.operators["autoencoders alone (P)"]["intent_kept"] < i["mean_kept"] - 0.1
 
 
+def test_default_model_completes_what_a_device_drives(report):
+    """A lone channel's region becomes a face the corpus has: far nearer one than PCA or kNN get, and natural."""
+    c = report.completion
+    assert c["manifold"]["ratio"] <= 0.35 and c["manifold"]["ratio"] < 0.6 * min(c["pca"]["ratio"], c["knn"]["ratio"])
+    assert c["manifold"]["natural_band"] >= 0.9 and c["manifold"]["kept"] >= 0.95
+    assert report.extremes["jawForward 0.5"]["jawOpen"] >= 0.2  # the corpus opens the jaw with it
+    assert report.operators["autoencoders alone (P)"]["completion"] > c["manifold"]["ratio"]
+
+
 def test_operator_rows_compare_variants_on_the_same_weights(report):
-    assert set(report.operators) >= {"model (as committed)", "autoencoders alone (P)", "PCA baseline"}
+    assert set(report.operators) >= {"model (as committed)", "autoencoders alone (P)", "PCA baseline",
+                                     "kNN-5 baseline", "1 completion pass"}
     mine = report.operators["model (as committed)"]
     assert mine["gaussian"] == pytest.approx(report.denoising["gaussian"]["manifold"])
     assert report.projection is not None and report.projection["decision"]
@@ -124,6 +136,9 @@ def test_report_has_all_four_sections_and_figures(report, tmp_path):
         assert f"]({png})" in text
     metrics = json.loads((tmp_path / "eval" / METRICS_FILE).read_text())
     assert metrics["margins"]["gaussian"] == pytest.approx(report.margin("gaussian"))
+    assert metrics["margins_best"]["conflicting"] == pytest.approx(report.margin_best("conflicting"))
+    assert metrics["completion"]["manifold"]["ratio"] == pytest.approx(report.completion["manifold"]["ratio"])
+    assert "| kNN-5 | " in text and "completion ratio" in text
     assert metrics["intent"]["mean_kept"] == pytest.approx(report.intent["mean_kept"])
     assert set(metrics["extremes"]) == set(report.extremes) and metrics["idempotence"] == report.idempotence
 

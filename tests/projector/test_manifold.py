@@ -12,7 +12,7 @@ from onmodel.errors import BundleError
 from onmodel.paths import bundled_takes
 from onmodel.projector import manifold as manifold_module
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR, RegionSpec, load_bundle
-from onmodel.projector.manifold import FAR_BLEND, PIN_PASSES, Manifold
+from onmodel.projector.manifold import COMPLETE_PASSES, FAR_BLEND, Manifold
 from onmodel.schema import DEFAULT_REGIONS, INDEX, N_CHANNELS
 from onmodel.takes import read_takes
 from tests.projector.projector_helpers import write_bundle
@@ -154,18 +154,28 @@ def test_pins_are_kept_exactly_and_leave_other_regions_alone(model, faces):
     np.testing.assert_array_equal(y[:, top], model.project(faces)[:, top])
 
 
-def test_pinned_mode_alternates_the_operator_with_the_pins(model, faces):
-    """Pinned mode is PIN_PASSES rounds of (write the pins, project) on the pinned region, then the pins again."""
+def write_back(model: Manifold, x: np.ndarray, held: np.ndarray, passes: int = COMPLETE_PASSES) -> np.ndarray:
+    """The completion spelled out: ``passes`` rounds of (P, write the held channels of the clipped input back)."""
+    x = np.clip(x, 0, 1)
+    y = x.copy()
+    for _ in range(passes):
+        y = model.project_raw(y)
+        y[..., held] = x[..., held]
+    return y
+
+
+def test_pinned_mode_completes_the_pinned_region_around_the_pins(model, faces):
+    """Pinned mode is COMPLETE_PASSES rounds of (P, write the pins back) on the pinned region."""
     pins = {"jawOpen": 0.9, "mouthFunnel": 0.1}
     bottom = model.region_indices("bottom")
-    y = faces.copy()
-    for _ in range(PIN_PASSES):
-        for name, value in pins.items():
-            y[:, INDEX[name]] = value
-        y = model.project(y)
+    x = faces.copy()
+    held = np.zeros(N_CHANNELS, bool)
     for name, value in pins.items():
-        y[:, INDEX[name]] = value
-    np.testing.assert_allclose(model.project(faces, pins=pins)[:, bottom], y[:, bottom], atol=1e-6)
+        x[:, INDEX[name]] = value
+        held[INDEX[name]] = True
+    expected = write_back(model, x, held)
+    np.testing.assert_allclose(model.project(faces, pins=pins)[:, bottom], expected[:, bottom], atol=1e-6)
+    np.testing.assert_allclose(model.project(x, set_channels=held)[:, bottom], expected[:, bottom], atol=1e-6)
 
 
 def _with_trust(model: Manifold, faces: np.ndarray, gate: str, far_passes: int = 1, band_q: float = 50,
@@ -227,12 +237,12 @@ def test_trust_region_far_faces_take_more_passes(model, faces):
     np.testing.assert_allclose(two.project(faces[far]), expected, atol=1e-5)
 
 
-@pytest.mark.parametrize(("gate", "partial_gate"), [("ramp", "soft"), ("soft", "ramp")])
-def test_trust_region_frames_equal_batch_rows(model, faces, gate, partial_gate):
+@pytest.mark.parametrize("gate", ["ramp", "soft"])
+def test_trust_region_frames_equal_batch_rows(model, faces, gate):
     """A frame takes its own (float) path through the operator: it must give its batch row in every regime."""
     trusted = _with_trust(model, faces, gate, 2, band_q=20, far_q=70)
     section = dict(trusted.manifest["projection"], full=1.5,
-                   partial={"sparse": [2, 4], "active": [0.02, 0.08], "gate": partial_gate, "band": 2.0})
+                   partial={"sparse": [2, 4], "active": [0.02, 0.08]})
     trusted = trusted.with_projection(section)
     x = faces.copy()
     x[:20] *= np.random.default_rng(3).uniform(0, 1, (20, N_CHANNELS)) < 0.08  # partial faces
@@ -453,3 +463,85 @@ def test_set_channels_hold_and_estimated_faces_are_denoised(model, faces):
         model.project(faces, set_channels=np.zeros(N_CHANNELS))
     with pytest.raises(ValueError, match="broadcast"):
         model.project(faces, set_channels=np.zeros(51, bool))
+
+
+def test_set_channels_complete_their_region_and_estimated_regions_are_denoised(model, faces):
+    """A region holding a set channel is the write-back completion around it (the set values exact); a region
+    without one gets the estimated face's trust region, exactly as when no channel is set at all."""
+    trusted = _with_trust(model, faces, "ramp", 2, band_q=20, far_q=70)
+    held = np.zeros(N_CHANNELS, bool)
+    held[[INDEX["jawOpen"], INDEX["mouthSmileLeft"]]] = True
+    bottom, top = trusted.region_indices("bottom"), trusted.region_indices("top")
+    y = trusted.project(faces, set_channels=held)
+    np.testing.assert_allclose(y[:, bottom], write_back(trusted, faces, held)[:, bottom], atol=1e-6)
+    np.testing.assert_array_equal(y[:, held], np.clip(faces, 0, 1)[:, held])
+    estimated = trusted.project(faces, set_channels=np.zeros(N_CHANNELS, bool))
+    np.testing.assert_allclose(y[:, top], estimated[:, top], atol=1e-6)
+    np.testing.assert_allclose(estimated, trusted.project(faces), atol=1e-6)  # full faces: nothing is guessed
+
+
+def test_unknown_intent_takes_a_partial_face_s_active_channels_as_set(model, faces):
+    """Without set_channels, a region with one to ``sparse[0]`` active channels completes around them; from
+    ``sparse[1]`` on, or with none, it is an estimated face; in between the output moves continuously."""
+    trusted = _with_trust(model, faces, "ramp", 2, band_q=20, far_q=70)
+    trusted = trusted.with_projection(dict(trusted.manifest["projection"],
+                                           partial={"sparse": [2, 4], "active": [0.02, 0.08]}))
+    lone = np.zeros(N_CHANNELS, np.float32)
+    lone[INDEX["jawForward"]] = 0.5
+    held = lone > 0.08
+    y = trusted.project(lone)
+    bottom = trusted.region_indices("bottom")
+    np.testing.assert_allclose(y[bottom], write_back(trusted, lone, held)[bottom], atol=1e-6)
+    assert y[INDEX["jawForward"]] == np.float32(0.5)
+    np.testing.assert_allclose(y, trusted.project(lone, set_channels=held), atol=1e-6)
+    # A walk from the lone channel to a full face crosses the blend without a jump: steps ten times finer, moves
+    # about ten times smaller (every channel passes the activity ramp at once here, so the blend is steep).
+    full = np.clip(faces[0] + 0.1, 0, 1)
+    steps = []
+    for n in (1001, 10001):
+        t = np.linspace(0, 1, n, dtype=np.float32)[:, None]
+        out = trusted.project((1 - t) * lone + t * full)
+        steps.append(np.linalg.norm(np.diff(out, axis=0), axis=1).max())
+    assert steps[1] < 0.2 * steps[0]
+    np.testing.assert_allclose(out[-1], trusted.project(full, set_channels=np.zeros(N_CHANNELS, bool)), atol=1e-6)
+
+
+@needs_default
+def test_default_model_neutral_face_is_natural_and_stays(default_model):
+    """An idle gamepad, a neutral slider board, a reset: the all-zero face reads natural and passes untouched."""
+    neutral = np.zeros(N_CHANNELS, np.float32)
+    assert default_model.is_natural(default_model.distance(neutral))
+    y, d_in, d_out = default_model.project_with_distance(neutral)
+    np.testing.assert_array_equal(y, neutral)
+    np.testing.assert_array_equal(d_in, d_out)
+
+
+@needs_default
+def test_default_model_a_slider_set_over_live_frames_holds(default_model, held_out):
+    """A studio slider held while a capture drives the face: the set channel shows the thumb's value and the rest
+    of its region follows it towards a natural face; the other region is denoised as an estimated face."""
+    frames = held_out[::8]
+    held = np.zeros(N_CHANNELS, bool)
+    for channel, value in (("jawOpen", 0.62), ("mouthSmileLeft", 0.86)):
+        x = frames.copy()
+        x[:, INDEX[channel]] = value
+        held[:] = False
+        held[INDEX[channel]] = True
+        y, _, d_out = default_model.project_with_distance(x, set_channels=held)
+        assert np.all(y[:, INDEX[channel]] == np.float32(value))
+        j = default_model.regions.index("bottom")
+        assert d_out[:, j].mean() < default_model.distance(x)[:, j].mean()
+        top = default_model.region_indices("top")
+        np.testing.assert_allclose(y[:, top], default_model.project(x)[:, top], atol=1e-6)
+
+
+@needs_default
+def test_default_model_completes_a_lone_jaw_forward_as_the_corpus_does(default_model):
+    x = np.zeros(N_CHANNELS, np.float32)
+    x[INDEX["jawForward"]] = 0.5
+    for y in (default_model.project(x), default_model.project(x, set_channels=x > 0)):
+        assert y[INDEX["jawForward"]] == np.float32(0.5) and y[INDEX["jawOpen"]] >= 0.2
+        # Nearer the manifold than the lone channel by far (0.5 is above the corpus's usual jawForward: at the edge
+        # of the natural band rather than inside it).
+        j = default_model.regions.index("bottom")
+        assert default_model.distance(y)[j] < 0.6 * default_model.distance(x)[j]

@@ -7,8 +7,8 @@ import pytest
 
 from onmodel.projector.bundle import RegionSpec
 from onmodel.projector.manifold import Manifold
-from onmodel.projector.onnx_export import OPSET, build_graph, export_onnx
-from onmodel.schema import DEFAULT_REGIONS
+from onmodel.projector.onnx_export import OPSET, OPTIONAL_INPUTS, build_graph, export_onnx
+from onmodel.schema import DEFAULT_REGIONS, INDEX
 from tests.projector.projector_helpers import write_bundle
 
 onnx = pytest.importorskip("onnx")
@@ -50,8 +50,7 @@ def _trusted(model: Manifold, gate: str, passes: int, partial: bool) -> Manifold
     far = dict(zip(model.regions, np.percentile(d, 70, axis=0).tolist(), strict=True))
     section = {"operator": "trust_region", "gate": gate, "natural_band": band, "far": far, "far_passes": passes}
     if partial:
-        section["partial"] = {"sparse": [2, 4], "active": [0.02, 0.08], "band": 1.5,
-                              "gate": "soft" if gate == "ramp" else "ramp"}
+        section["partial"] = {"sparse": [2, 4], "active": [0.02, 0.08]}
         section["full"] = 1.5
     return model.with_projection(section)
 
@@ -69,12 +68,57 @@ def test_onnx_computes_the_trust_region(tmp_path, bundle_dir, gate, passes, part
     assert np.abs(distance - d_expected).max() < 1e-5
 
 
+@pytest.mark.parametrize("trusted", [False, True])
+def test_onnx_takes_pins_set_channels_and_blend(tmp_path, bundle_dir, trusted):
+    """Every optional input against Manifold.project_with_distance with the same arguments."""
+    model = Manifold.load(bundle_dir)
+    if trusted:
+        model = _trusted(model, "ramp", 2, partial=True)
+    session = _session(export_onnx(model, tmp_path / "s.onnx"))
+    n = 120
+    x = _faces(n, seed=5)
+    x[40:80] *= np.random.default_rng(2).uniform(0, 1, (40, 52)) < 0.06  # partial faces
+    rng = np.random.default_rng(8)
+    per_face = rng.uniform(0, 1, (n, 52)) < 0.1
+    one_mask = np.zeros(52, bool)
+    one_mask[[INDEX["jawOpen"], INDEX["eyeBlinkLeft"], INDEX["eyeBlinkRight"]]] = True
+    pins = {"mouthSmileLeft": 0.7, "browInnerUp": 0.2, "eyeLookUpLeft": 0.9}
+    pin_mask = np.zeros((1, 52), np.float32)
+    pin_values = np.zeros((1, 52), np.float32)
+    for name, value in pins.items():
+        pin_mask[0, INDEX[name]], pin_values[0, INDEX[name]] = 1.0, value
+    cases = [  # (onnx feeds, Manifold keyword arguments)
+        ({}, {}),
+        ({"set_channels": per_face.astype(np.float32), "set_known": np.ones((n, 1), np.float32)},
+         {"set_channels": per_face}),
+        ({"set_channels": one_mask[None].astype(np.float32), "set_known": np.ones((1, 1), np.float32)},
+         {"set_channels": one_mask}),
+        ({"pin_mask": pin_mask, "pin_values": pin_values}, {"pins": pins}),
+        ({"pin_mask": pin_mask, "pin_values": pin_values, "set_channels": per_face.astype(np.float32),
+          "set_known": np.ones((n, 1), np.float32)}, {"pins": pins, "set_channels": per_face}),
+        ({"alpha": np.array([0.3], np.float32), "pin_mask": pin_mask, "pin_values": pin_values},
+         {"mode": "blend", "alpha": 0.3, "pins": pins}),
+        ({"alpha": np.array([0.0], np.float32)}, {"mode": "off"}),
+    ]
+    for feeds, kwargs in cases:
+        corrected, distance = session.run(["corrected", "distance"], {"weights": x, **feeds})
+        expected, d_expected, _ = model.project_with_distance(x, **kwargs)
+        assert np.abs(corrected - expected).max() < 1e-5, kwargs
+        assert np.abs(distance - d_expected).max() < 1e-5, kwargs
+        for name, value in kwargs.get("pins", {}).items():
+            assert np.all(corrected[:, INDEX[name]] == np.float32(value))
+        if "set_channels" in kwargs:  # set channels hold exactly (where no pin overrides them)
+            held = np.broadcast_to(kwargs["set_channels"], x.shape) & (pin_mask == 0 if "pins" in kwargs else True)
+            assert np.all(corrected[held] == np.clip(np.nan_to_num(x, nan=0.0), 0, 1)[held])
+
+
 def test_graph_interface_and_metadata(bundle_dir):
     model = Manifold.load(bundle_dir)
     proto = build_graph(model)
     onnx.checker.check_model(proto, full_check=True)
     graph = proto.graph
-    assert [i.name for i in graph.input] == ["weights"]
+    assert [i.name for i in graph.input] == ["weights", *OPTIONAL_INPUTS]
+    assert {i.name for i in graph.initializer} >= set(OPTIONAL_INPUTS)  # their defaults
     assert [o.name for o in graph.output] == ["corrected", "distance"]
     dims = [d.dim_param or d.dim_value for d in graph.input[0].type.tensor_type.shape.dim]
     assert dims == ["N", 52]
@@ -82,7 +126,8 @@ def test_graph_interface_and_metadata(bundle_dir):
     props = {p.key: p.value for p in proto.metadata_props}
     assert props["onmodel.model_version"] == model.version and props["onmodel.regions"] == "top,bottom"
     assert {n.op_type for n in graph.node} <= {"IsNaN", "Where", "Clip", "Gather", "Gemm", "Relu", "Sigmoid", "Sub",
-                                              "Mul", "ReduceSum", "Sqrt", "Concat"}
+                                              "Mul", "Add", "Max", "Min", "Div", "ReduceSum", "Sqrt", "Concat",
+                                              "Greater", "GreaterOrEqual", "Cast"}
 
 
 def test_unwritable_path_is_a_clear_error(tmp_path, bundle_dir):
