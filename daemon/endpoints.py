@@ -11,7 +11,7 @@ face stream on the network is never the default, and never an accident.
 from __future__ import annotations
 
 import logging
-import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +19,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+from onmodel import keys
 from onmodel.daemon.config import (
     DEFAULT_CONTROL_PORT,
     DEFAULT_INPUT_PORT,
@@ -27,7 +28,7 @@ from onmodel.daemon.config import (
 )
 from onmodel.errors import ConfigError, SecurityError
 from onmodel.net import is_local
-from onmodel.paths import local_endpoint
+from onmodel.paths import local_endpoint, trusted_keys_dir
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,29 @@ def resolved(config: EndpointsConfig, role: str) -> list[str]:
     return list(getattr(config, role)) or default_endpoints(role, config.tcp)
 
 
+class TrustedClients:
+    """The ZAP check of client keys: the certificates in the clients directory, and the daemon's own key (whoever
+    holds its secret is this host: ``onmodel stage`` and ``onmodel ctl`` on the stage host use it). Counts each
+    refusal (``curve_refused`` in stats) and logs it at most once a second."""
+
+    def __init__(self, allowed: set[bytes], where: Path) -> None:
+        self._allowed, self._where = allowed, where
+        self.refused = 0
+        self._last_log = 0.0
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        """Called on the authenticator's thread with the client's Z85 public key."""
+        if key in self._allowed:
+            return True
+        self.refused += 1
+        if time.monotonic() - self._last_log >= 1.0:
+            self._last_log = time.monotonic()
+            log.warning("refused a client whose CURVE key %s is not trusted (%d refused so far; trusted keys are in "
+                        "%s: `onmodel keys trust CLIENT.key`)", key.decode("ascii", "replace"), self.refused,
+                        self._where)
+        return False
+
+
 @dataclass
 class Curve:
     """The server's CURVE keys and the authenticator thread that checks client keys."""
@@ -52,6 +76,7 @@ class Curve:
     public: bytes
     secret: bytes
     auth: ThreadAuthenticator
+    clients: TrustedClients
 
     def apply(self, sock: zmq.Socket) -> None:
         sock.curve_secretkey = self.secret
@@ -74,61 +99,31 @@ def check_binds(config: EndpointsConfig) -> bool:
         raise SecurityError(
             f"refusing to bind {', '.join(remote)}: not a loopback address. The face stream would be readable and "
             "writable by anyone on the network. Bind 127.0.0.1 or ipc://, or pass --allow-remote together with "
-            "CURVE keys (--curve-secret-key SERVER.key_secret --curve-clients DIR).")
-    if not (config.curve_secret_key and config.curve_clients_dir):
+            "a CURVE key (--curve-key NAME, made with `onmodel keys new NAME`).")
+    if not config.curve_secret_key:
         raise SecurityError(
             f"refusing plaintext remote bind of {', '.join(remote)}: --allow-remote needs CURVE keys "
-            "(--curve-secret-key SERVER.key_secret and --curve-clients DIR of allowed client .key files; "
-            "make them with zmq.auth.create_certificates).")
+            "(--curve-key NAME: this host's key, made with `onmodel keys new NAME`; clients are let in when their "
+            "public keys are trusted with `onmodel keys trust FILE`, or are in --curve-clients DIR).")
     return True
 
 
 def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
-    """Load the server keys and start a ZAP authenticator allowing the client keys in ``curve_clients_dir``."""
-    assert config.curve_secret_key and config.curve_clients_dir
-    secret_file, clients = Path(config.curve_secret_key), Path(config.curve_clients_dir)
+    """Load the server keys (a key name or a certificate file) and start a ZAP authenticator allowing the client
+    keys in ``curve_clients_dir`` (default: the keys this host trusts, :func:`onmodel.paths.trusted_keys_dir`)."""
+    assert config.curve_secret_key
+    secret_file = keys.secret_file(config.curve_secret_key)
+    clients = Path(config.curve_clients_dir) if config.curve_clients_dir else trusted_keys_dir()
     if not clients.is_dir():
-        raise ConfigError(f"{clients}: CURVE clients directory does not exist")
-    try:
-        public, secret = zmq.auth.load_certificate(secret_file)
-    except (OSError, ValueError) as err:
-        raise ConfigError(f"{secret_file}: cannot load CURVE certificate: {err}") from err
+        raise ConfigError(f"{clients}: CURVE clients directory does not exist (no client is trusted yet: "
+                          "`onmodel keys trust CLIENT.key` for each)")
+    public, secret = keys.load_certificate(secret_file)
     if not secret:
         raise ConfigError(f"{secret_file}: holds no secret key (use the .key_secret file)")
+    allowed = set(zmq.auth.load_certificates(clients)) | {public}
+    trusted = TrustedClients(allowed, clients)
     auth = ThreadAuthenticator(ctx)
     auth.start()
-    auth.configure_curve(domain="*", location=str(clients))
-    log.info("CURVE on: clients allowed from %s", clients)
-    return Curve(public=public, secret=secret, auth=auth)
-
-
-def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:
-    """Bind every endpoint; ConfigError naming the one that failed (in use, bad path...). Returns the bound names."""
-    bound = []
-    # TCP first: a port in use fails loudly, before an ipc bind could unlink a live daemon's socket file.
-    for ep in sorted(endpoints, key=lambda e: not e.startswith("tcp://")):
-        if ep.startswith("ipc://"):
-            path = Path(ep[len("ipc://"):])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if _ipc_in_use(path):
-                raise ConfigError(f"cannot bind {ep}: another process is listening there (a daemon already running?)")
-        try:
-            sock.bind(ep)
-        except zmq.ZMQError as err:
-            raise ConfigError(f"cannot bind {ep}: {err.strerror}") from err
-        bound.append(sock.getsockopt_string(zmq.LAST_ENDPOINT))
-    return bound
-
-
-def _ipc_in_use(path: Path) -> bool:
-    """True when a process accepts connections on the Unix socket at ``path`` (ZeroMQ would silently steal it)."""
-    if not path.exists():
-        return False
-    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    try:
-        probe.connect(str(path))
-    except OSError:
-        return False  # a stale file left by a process that died: safe to rebind
-    finally:
-        probe.close()
-    return True
+    auth.configure_curve_callback(domain="*", credentials_provider=trusted)
+    log.info("CURVE on: %d client keys allowed from %s", len(allowed) - 1, clients)
+    return Curve(public=public, secret=secret, auth=auth, clients=trusted)

@@ -3,7 +3,8 @@
 Everything that is not particular to a device lives here, so a driver holds only its device hooks:
 
 * each :class:`~onmodel.drivers.base.DriverFrame` updates the host's copy of the driver's channels, and the host
-  publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, the host's own
+  publishes that whole state as an :class:`onmodel.wire.RawFrame` (mask = the driver's channels, set mask = those
+  channels when the driver's ``intent`` is "set", none when "estimated", absent when it does not say; the host's own
   sequence numbers, and the last pose the driver gave, if any) through a ZeroMQ PUB that *connects* (the daemon
   binds; ZeroMQ reconnects by itself, the host logs when the daemon comes and goes);
 * ``max_rate_hz`` coalesces bursts: at most one frame per interval, always the latest state, never a stale one;
@@ -22,16 +23,15 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import zmq
-import zmq.auth
 from zmq.utils.monitor import recv_monitor_message
 
 from onmodel import rpc
 from onmodel.drivers.base import Driver, DriverFrame
-from onmodel.errors import ConfigError, DeviceError, RequestError, RequestTimeout, SecurityError
+from onmodel.errors import DeviceError, RequestError, RequestTimeout, SecurityError
+from onmodel.keys import ClientKeys
 from onmodel.net import JsonRequester, is_local
 from onmodel.pose import Pose
 from onmodel.schema import INDEX, N_CHANNELS, mask_of
@@ -47,37 +47,6 @@ _HANDSHAKE_FAILED = (zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_
 SEND_HWM = 64
 
 
-@dataclass(frozen=True)
-class CurveKeys:
-    """CURVE keys for a daemon on another host: its public key, and this driver's own key pair (which the daemon's
-    ``--curve-clients`` directory must hold the public half of). Files as ``zmq.auth.create_certificates`` makes."""
-
-    server_public: bytes
-    public: bytes
-    secret: bytes = field(repr=False)
-
-    @classmethod
-    def load(cls, server_key: str | Path, client_key: str | Path) -> CurveKeys:
-        """ConfigError naming the file when one cannot be read or the client file lacks its secret key."""
-        server_public, _ = _certificate(server_key)
-        public, secret = _certificate(client_key)
-        if not secret:
-            raise ConfigError(f"{client_key}: holds no secret key (give this driver's .key_secret file)")
-        return cls(server_public=server_public, public=public, secret=secret)
-
-    def apply(self, sock: zmq.Socket) -> None:
-        sock.curve_serverkey = self.server_public
-        sock.curve_publickey = self.public
-        sock.curve_secretkey = self.secret
-
-
-def _certificate(path: str | Path) -> tuple[bytes, bytes | None]:
-    try:
-        return zmq.auth.load_certificate(path)
-    except (OSError, ValueError) as err:
-        raise ConfigError(f"{path}: cannot load CURVE certificate: {err}") from err
-
-
 @dataclass
 class HostConfig:
     """How the host publishes. ``max_rate_hz`` None or 0 means no limit."""
@@ -89,13 +58,25 @@ class HostConfig:
     retry_initial_s: float = 0.25
     retry_max_s: float = 5.0
     control_timeout_s: float = 2.0
+    #: Between attempts to reach an absent daemon. Kept short (and each TCP attempt bounded by
+    #: ``connect_timeout_ms``) so frames flow again within about half a second of a cut network link returning.
     reconnect_ivl_ms: int = 100
-    reconnect_ivl_max_ms: int = 2000
-    curve: CurveKeys | None = None
+    reconnect_ivl_max_ms: int = 250
+    connect_timeout_ms: int = 250
+    #: ZMTP heartbeats: a connection whose peer stays silent past the timeout (a cut link; TCP alone would retry for
+    #: minutes) is closed with the frames queued on it, which would be stale, and made again.
+    heartbeat_ivl_ms: int = 250
+    heartbeat_timeout_ms: int = 1000
+    curve: ClientKeys | None = None
+    #: Seconds added to every capture time, as a host whose clock runs that far ahead would stamp them: lets a test
+    #: (or a person checking a stage) see that the daemon's per-source clock estimate takes it out again.
+    clock_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_rate_hz is not None and (not math.isfinite(self.max_rate_hz) or self.max_rate_hz < 0):
             raise ValueError(f"max rate must be a non-negative number of Hz, got {self.max_rate_hz}")
+        if not math.isfinite(self.clock_offset_s) or abs(self.clock_offset_s) > 86400:
+            raise ValueError(f"clock offset must be a number of seconds within a day, got {self.clock_offset_s}")
         if not 0 < self.retry_initial_s <= self.retry_max_s:
             raise ValueError("retry delays must satisfy 0 < initial <= max")
         RawFrame(source=self.source_id, seq=0, weights=np.zeros(N_CHANNELS))  # the wire's rule for source ids
@@ -138,7 +119,7 @@ class ControlForwarder:
     """
 
     def __init__(self, ctx: zmq.Context, endpoint: str, timeout_s: float, stats: HostStats,
-                 curve: CurveKeys | None = None) -> None:
+                 curve: ClientKeys | None = None) -> None:
         self._ctx, self._endpoint, self._timeout_ms = ctx, endpoint, int(timeout_s * 1000)
         self._curve = curve
         self._stats = stats
@@ -182,6 +163,7 @@ class Host:
         self._weights = np.zeros(N_CHANNELS, np.float32)
         self._pose: Pose | None = None  # the last pose the driver gave: published with every frame, like weights
         self._seq = 0
+        self._clock_offset_ns = round(config.clock_offset_s * 1e9)
         self._mask_for: tuple[tuple[str, ...], int] = ((), 0)
         self._index_cache: dict[tuple[str, ...], np.ndarray] = {}
 
@@ -195,6 +177,9 @@ class Host:
         pub.setsockopt(zmq.IMMEDIATE, 1)  # no queueing for a daemon that is not there: those frames would be stale
         pub.setsockopt(zmq.RECONNECT_IVL, self.config.reconnect_ivl_ms)
         pub.setsockopt(zmq.RECONNECT_IVL_MAX, self.config.reconnect_ivl_max_ms)
+        pub.setsockopt(zmq.CONNECT_TIMEOUT, self.config.connect_timeout_ms)
+        pub.setsockopt(zmq.HEARTBEAT_IVL, self.config.heartbeat_ivl_ms)
+        pub.setsockopt(zmq.HEARTBEAT_TIMEOUT, self.config.heartbeat_timeout_ms)
         pub.setsockopt(zmq.LINGER, 500)  # let the last frames out on a clean exit, but never hang on one
         if self.config.curve is not None:
             self.config.curve.apply(pub)
@@ -312,10 +297,16 @@ class Host:
             self._mask_for = (channels, mask_of(channels))
         return self._mask_for[1]
 
+    def _set_mask(self, mask: int) -> int | None:
+        intent = self.driver.intent
+        return None if intent is None else mask if intent == "set" else 0
+
     def encode(self, frame: DriverFrame) -> bytes:
         """The wire bytes of the current state, stamped with ``frame``'s capture time; advances the sequence."""
-        data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=self._mask(),
-                        t_capture_ns=frame.t_capture_ns, pose=self._pose).to_bytes()
+        mask = self._mask()
+        data = RawFrame(source=self.config.source_id, seq=self._seq, weights=self._weights, mask=mask,
+                        t_capture_ns=frame.t_capture_ns + self._clock_offset_ns, pose=self._pose,
+                        set_mask=self._set_mask(mask)).to_bytes()
         self._seq += 1
         return data
 

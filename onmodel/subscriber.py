@@ -1,7 +1,9 @@
 """The corrected-frame subscriber: a SUB socket on the daemon's output stream.
 
 ``next()`` returns every frame in order (a recorder, a test counting frames); ``latest()`` drains what is queued and
-returns only the newest (a viewer: frames queued behind a slow render are skipped, never shown late). Malformed
+returns only the newest (a viewer: frames queued behind a slow render are skipped, never shown late). Both return
+None when no frame came within their timeout: a quiet stream (no daemon yet, no driver) is a normal state for a
+subscriber, unlike a request with no reply, which the request/reply clients raise ``RequestTimeout`` for. Malformed
 messages are counted, logged and dropped. Light on purpose: pyzmq and the wire protocol only.
 """
 
@@ -15,6 +17,7 @@ from typing import Protocol
 import zmq
 
 from onmodel.errors import ConfigError, ProtocolError
+from onmodel.keys import ClientKeys
 from onmodel.wire import MAX_MESSAGE_BYTES, CorrectedFrame
 
 log = logging.getLogger(__name__)
@@ -40,11 +43,12 @@ class SubscriberCounts:
 class FrameSubscriber:
     """SUB on ``endpoint`` (anything it accepts: ``ipc://``, ``tcp://``), subscribed to every frame.
 
-    ``counts`` may be shared with a caller's own statistics (the viewer's); ``hwm`` bounds the queue.
+    ``counts`` may be shared with a caller's own statistics (the viewer's); ``hwm`` bounds the queue; ``curve``
+    holds the keys for a daemon on another host (its output is CURVE there).
     """
 
     def __init__(self, endpoint: str, context: zmq.Context | None = None, hwm: int = 1000,
-                 counts: Counts | None = None) -> None:
+                 counts: Counts | None = None, curve: ClientKeys | None = None) -> None:
         self.endpoint = endpoint
         self.counts: Counts = counts if counts is not None else SubscriberCounts()
         self._sock = (context or zmq.Context.instance()).socket(zmq.SUB)
@@ -52,6 +56,8 @@ class FrameSubscriber:
         self._sock.setsockopt(zmq.RCVHWM, hwm)
         self._sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)  # anything bigger is not ours: the peer is cut
         self._sock.setsockopt(zmq.SUBSCRIBE, b"")
+        if curve is not None:
+            curve.apply(self._sock)
         try:
             self._sock.connect(endpoint)
         except zmq.ZMQError as err:
@@ -63,7 +69,8 @@ class FrameSubscriber:
         return self.counts.malformed
 
     def next(self, timeout_s: float | None = None) -> CorrectedFrame | None:
-        """The next well-formed frame within ``timeout_s`` (None: wait forever); None when none came."""
+        """The next well-formed frame within ``timeout_s`` (None: wait forever); None when none came in time
+        (never raises for a timeout)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             if deadline is not None and not self._sock.poll(max(0, int((deadline - time.monotonic()) * 1000))):

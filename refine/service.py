@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 
 from onmodel import rpc
-from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, UnknownBookmark
+from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, StorageError, UnknownBookmark
 from onmodel.errors import RequestError
 from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
+from onmodel.net import bind_all
 from onmodel.projector.distances import ManifoldLike, distances
 from onmodel.refine.embedding import EmbedConfig, Embedding, embed
 from onmodel.refine.previews import previews
@@ -57,7 +58,8 @@ THUMB_RANGE = (16, 512)
 MAX_LATENT = 1e6
 
 #: Error codes of the protocol: the core's, and the service's own.
-ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists")
+ERROR_CODES = rpc.COMMON_ERROR_CODES + ("bad_face", "unknown_embedding", "unknown_bookmark", "bookmark_exists",
+                                        "storage_full", "storage_read_only", "storage_damaged", "storage_failed")
 
 
 @dataclass
@@ -158,6 +160,8 @@ def _bookmark_errors() -> Iterator[None]:
         raise RequestError("bookmark_exists", str(err), "name") from None
     except BookmarkError as err:
         raise RequestError("bad_argument", str(err), "name") from None
+    except StorageError as err:  # the database, not the request: said as it is, the service keeps serving
+        raise RequestError(err.code, str(err)) from None
 
 
 class RefineService:
@@ -229,7 +233,8 @@ class RefineService:
 
     def _new_session(self, x0: np.ndarray, config: EmbedConfig, original: np.ndarray, parent: str | None,
                      use_bookmarks: bool) -> Session:
-        marks = self.store.frames() if use_bookmarks else None
+        with _bookmark_errors():
+            marks = self.store.frames() if use_bookmarks else None
         emb = embed(x0, self.manifold, config, bookmarks=marks)
         sid = f"e{next(self._ids)}"
         session = Session(id=sid, embedding=emb, config=config, original=original, parent=parent,
@@ -341,7 +346,8 @@ class RefineService:
         return {"bookmark": self._bookmark_json(b)}
 
     def op_bookmark_list(self, req: dict[str, Any]) -> dict[str, Any]:
-        return {"bookmarks": [self._bookmark_json(b) for b in self.store.list()]}
+        with _bookmark_errors():
+            return {"bookmarks": [self._bookmark_json(b) for b in self.store.list()]}
 
     def op_bookmark_rename(self, req: dict[str, Any]) -> dict[str, Any]:
         ref, name = _bookmark_ref(req), _str(req, "name")
@@ -382,18 +388,17 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
     stop = stop or threading.Event()
     ctx = zmq.Context()
 
-    def bind(sock: zmq.Socket, where: str) -> zmq.Socket:
+    def configured(sock: zmq.Socket) -> zmq.Socket:
         sock.setsockopt(zmq.LINGER, 0)
         # far past the request limit, so a request up to 64 MiB still gets its too_large reply; the peer of a larger
         # part is dropped by ZeroMQ (unanswered), and the memory guard bounds what many parts can hold
         sock.setsockopt(zmq.MAXMSGSIZE, MAX_PART_BYTES)
-        sock.bind(where)
         return sock
 
-    sock = ctx.socket(zmq.REP)
+    sock = configured(ctx.socket(zmq.REP))
+    bound = ""
     try:
-        bind(sock, endpoint)
-        bound = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        bound = bind_all(sock, [endpoint])[0]  # ConfigError where another service answers: never take its socket
         log.info("refinement service on %s (model %s)", bound, service.manifold.version)
         if ready is not None:
             ready(bound)
@@ -403,7 +408,8 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
                 sock.close(linger=0)
                 time.sleep(0.05)
                 release_freed_memory()
-                sock = bind(ctx.socket(zmq.REP), bound)
+                sock = configured(ctx.socket(zmq.REP))
+                sock.bind(bound)  # our own path, just closed
                 service.socket_resets += 1
                 guard.rebase()
             if not sock.poll(min(poll_ms, 50)):
@@ -422,6 +428,8 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
         sock.close()
         ctx.term()
         service.close()
+        if bound.startswith("ipc://"):  # bound by us (a refused bind leaves ``bound`` empty)
+            Path(bound[len("ipc://"):]).unlink(missing_ok=True)  # ZeroMQ leaves the socket file behind
 
 
 def open_service(model: str | Path | None = None, db: str | Path | None = None,
