@@ -264,7 +264,7 @@ class Manifold:
         active channels count as set.
         """
         if set_channels is not None:
-            return self._correct(_as_faces(x), mode, alpha, pins, _check_set(set_channels, x))
+            return self._correct(_as_faces(x), mode, alpha, pins, _check_set(set_channels, x))[0]
         if mode == "project" and not pins:
             if self.trust is None and type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case, bare P
                 try:
@@ -272,8 +272,8 @@ class Manifold:
                 except AttributeError:  # first frame of this thread
                     pass
             x = _as_faces(x)
-            return self._operate(self._workspace(x), x)
-        return self._correct(_as_faces(x), mode, alpha, pins)
+            return self._operate(self._workspace(x), x)[0]
+        return self._correct(_as_faces(x), mode, alpha, pins)[0]
 
     def project_raw(self, x: Any) -> np.ndarray:
         """``P(x)``, the autoencoders alone (no trust region): what the distance to the manifold measures against."""
@@ -307,10 +307,7 @@ class Manifold:
         :meth:`project`."""
         x = _as_faces(x)
         ws = self._workspace(x)
-        if set_channels is not None:
-            corrected = self._correct(x, mode, alpha, pins, _check_set(set_channels, x))
-            return corrected, self._distance(ws, self._forward(ws, x)), self.distance(corrected)
-        if mode == "project" and not pins and self.trust is None:
+        if mode == "project" and not pins and self.trust is None and set_channels is None:
             # Both distances in one go: the two moves, squared, summed per region by one matmul, square-rooted.
             y = ws.run(x)
             np.subtract(ws.x, y, out=ws.move_in)
@@ -321,19 +318,15 @@ class Manifold:
             if x.ndim == 2:
                 d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
-        if mode == "project" and not pins:
-            if self.trust is not None and x.ndim == 1:
-                done = self._operate_frame(ws, x, self.trust)
-                if done is not None:
-                    corrected, d_in, moved = done
-                    # A natural frame passes through untouched (every gate 0): its distance is the input's.
-                    return corrected, d_in, (self.distance(corrected) if moved else d_in.copy())
-            corrected, d_in = self._operate(ws, x, with_distance=True)
-        else:
-            corrected = self._correct(x, mode, alpha, pins)
-            d_in = self._distance(ws, self._forward(ws, x))
-            if mode == "off" and not pins:
-                return corrected, d_in, d_in.copy()
+        if mode == "project" and not pins and set_channels is None:
+            corrected, d_in, moved = self._operate(ws, x)
+            # A natural frame passes through untouched (every gate 0): its distance is the input's.
+            return corrected, d_in, (self.distance(corrected) if moved else d_in.copy())
+        mask = None if set_channels is None else _check_set(set_channels, x)
+        corrected, d_known = self._correct(x, mode, alpha, pins, mask)
+        d_in = d_known if d_known is not None else self.distance(x)
+        if mode == "off" and not pins:
+            return corrected, d_in, d_in.copy()
         return corrected, d_in, self.distance(corrected)
 
     # --- internals -------------------------------------------------------------------------------------------------
@@ -414,27 +407,28 @@ class Manifold:
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
 
-    def _operate(self, ws: _Workspace, x: np.ndarray, with_distance: bool = False) -> Any:
-        """The operator on clip(x) with nothing known about which channels are set (module docstring): the corrected
-        face, and with ``with_distance`` also the per-region distance ‖x − P(x)‖."""
+    def _operate(self, ws: _Workspace, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The operator on clip(x) with nothing known about which channels are set (module docstring): (the
+        corrected face, the per-region distance ‖x − P(x)‖, whether it moved at all — False only for a frame every
+        gate left untouched)."""
         trust = self.trust
+        p = ws.run(x)
         if trust is not None and x.ndim == 1:
-            done = self._operate_frame(ws, x, trust)
+            done = self._gate_frame(ws, p, trust)
             if done is not None:
-                return done[:2] if with_distance else done[0]
-        y, d_in = self._estimate(ws, x)
+                return done
+        y, d_in = self._estimate(ws, p)
         if trust is not None and trust.sparse is not None:
             xc = ws.xc.copy()
             held, weight = self._guess_held(xc, trust)
             if weight.any():
-                y = self._blend_completion(ws, xc, y, held, weight)
-        return (y, d_in) if with_distance else y
+                y = self._blend_completion(ws, xc, y, held, weight, p)
+        return y, d_in, True
 
-    def _estimate(self, ws: _Workspace, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(the estimated face's correction, ‖x − P(x)‖ per region): the trust region of the module docstring, or
-        ``P`` alone without one. Leaves clip(x) in ``ws.xc``."""
+    def _estimate(self, ws: _Workspace, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the estimated face's correction, ‖x − P(x)‖ per region) given ``p = ws.run(x)`` just run: the trust
+        region of the module docstring, or ``P`` alone without one. Leaves clip(x) in ``ws.xc``."""
         trust = self.trust
-        p = ws.run(x)
         m, mt = self._membership, self._membership_t
         xc, move = ws.xc, ws.move
         np.copyto(xc, ws.x)
@@ -454,20 +448,19 @@ class Manifold:
         gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
         return np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread)), d_in
 
-    def _operate_frame(self, ws: _Workspace, x: np.ndarray, trust: TrustRegion
-                       ) -> tuple[np.ndarray, np.ndarray, bool] | None:
-        """:meth:`_operate` for one estimated frame with the per-region arithmetic on Python floats (a frame has 2
-        regions: numpy's per-call overhead would be most of the cost): (corrected, distance ‖x − P(x)‖ per region,
-        whether any gate moved it); None for a face beyond the far distance or with a partial region, which take the
-        general path."""
-        p = ws.run(x)
+    def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True
+                    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """:meth:`_operate` for one estimated frame, given ``p = ws.run(x)`` just run, with the per-region
+        arithmetic on Python floats (a frame has 2 regions: numpy's per-call overhead would be most of the cost);
+        None for a face beyond the far distance or (with ``partial``, the unknown-intent guess) with a partial
+        region, which take the general path."""
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
         d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
         d = np.sqrt(d2, out=d2)
         dl = d.tolist()
         if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
             return None
-        if trust.sparse is not None:
+        if partial and trust.sparse is not None:
             many = trust.sparse[1]
             if any(c < many for c in np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()):
                 return None
@@ -493,30 +486,33 @@ class Manifold:
         share = (np.clip((many - count) / (many - few), 0.0, 1.0) * np.fmin(count, 1.0)).astype(_F32)
         return active * np.dot(share, self._membership_t), share
 
-    def _complete(self, ws: _Workspace, xc: np.ndarray, held: np.ndarray, passes: int) -> np.ndarray:
-        """Complete ``xc`` around its held channels (weights in [0, 1]): ``passes`` times apply ``P`` and write the
-        held share of the input back, so the rest of each region settles on the autoencoder's natural face that
-        agrees with the held values. Fully held channels come out exactly as they went in."""
-        y = xc
-        for _ in range(passes):
+    def _complete(self, ws: _Workspace, xc: np.ndarray, held: np.ndarray, first: np.ndarray) -> np.ndarray:
+        """Complete ``xc`` around its held channels (weights in [0, 1]), given ``first = P(xc)``: the passes of
+        the module docstring, each applying ``P`` and writing the held share of the input back, so the rest of each
+        region settles on the autoencoder's natural face that agrees with the held values. Fully held channels come
+        out exactly as they went in."""
+        passes = COMPLETE_PASSES if self.trust is None else self.trust.complete_passes
+        back = np.subtract(xc, first)
+        y = np.add(first, np.multiply(held, back, out=back), out=back)
+        for _ in range(passes - 1):
             p = ws.run(y)
-            y = np.add(p, np.multiply(held, np.subtract(xc, p)))
+            y = np.add(p, np.multiply(held, np.subtract(xc, p, out=y), out=y), out=y)
         np.copyto(y, xc, where=held >= 1.0)
         return y
 
     def _blend_completion(self, ws: _Workspace, xc: np.ndarray, estimated: np.ndarray, held: np.ndarray,
-                          weight: np.ndarray) -> np.ndarray:
+                          weight: np.ndarray, first: np.ndarray) -> np.ndarray:
         """``estimated`` with each region moved ``weight`` (…, n_regions) of the way to the completion around
-        ``held``."""
-        passes = COMPLETE_PASSES if self.trust is None else self.trust.complete_passes
-        completed = self._complete(ws, xc, held, passes)
+        ``held`` (``first = P(xc)``)."""
+        completed = self._complete(ws, xc, held, first)
         y = np.add(estimated, np.multiply(np.dot(weight, self._membership_t), np.subtract(completed, estimated)))
         np.copyto(y, xc, where=held >= 1.0)
         return y.astype(_F32, copy=False)
 
     def _correct(self, x: np.ndarray, mode: str, alpha: float, pins: Mapping[str, float] | None,
-                 set_mask: np.ndarray | None = None) -> np.ndarray:
-        """The corrected face for any mode, pins and set channels (the general path of :meth:`project`)."""
+                 set_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """The corrected face for any mode, pins and set channels (the general path of :meth:`project`), and the
+        input's per-region distance when the pins left it as it came (None otherwise, and in "off" mode)."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
         if mode == "blend":
@@ -525,34 +521,34 @@ class Manifold:
         xc = _clip(x).astype(_F32)
         xc[..., pin_index] = pin_values
         if mode == "off":
-            return xc
+            return xc, None
         ws = self._workspace(xc)
         pinned = np.zeros(xc.shape, _F32)
         pinned[..., pin_index] = 1.0
-        if set_mask is not None:
-            held = np.fmax(np.broadcast_to(set_mask, xc.shape).astype(_F32), pinned)
-            weight = (np.dot(held, self._membership) > 0.0).astype(_F32)
-            if weight.all():
-                projected = self._complete(ws, xc, held, COMPLETE_PASSES if self.trust is None
-                                           else self.trust.complete_passes)
-            else:
-                projected = self._blend_completion(ws, xc, self._estimate(ws, xc)[0], held, weight)
-        elif pin_index.size:
-            estimated = self._estimate(ws, xc)[0]
-            if self.trust is not None and self.trust.sparse is not None:
-                held, weight = self._guess_held(xc, self.trust)
-                held = np.fmax(held, pinned)
+        if set_mask is None and not pin_index.size:
+            projected, d_in, _ = self._operate(ws, xc)
+        else:
+            p = ws.run(xc)
+            trust = self.trust
+            frame = self._gate_frame(ws, p, trust, partial=False) if trust is not None and xc.ndim == 1 else None
+            estimated, d_in = frame[:2] if frame is not None else self._estimate(ws, p)
+            if set_mask is not None:
+                held = np.broadcast_to(set_mask, xc.shape).astype(_F32)
+                weight = (np.dot(held, self._membership) > 0.0).astype(_F32)
+            elif trust is not None and trust.sparse is not None:
+                held, weight = self._guess_held(xc, trust)
             else:
                 held, weight = pinned, np.zeros(xc.shape[:-1] + (len(self.regions),), _F32)
-            weight = np.fmax(weight, (np.dot(pinned, self._membership) > 0.0).astype(_F32))
-            projected = self._blend_completion(ws, xc, estimated, held, weight)
-        else:
-            projected = self._operate(ws, xc)
+            if pin_index.size:
+                np.fmax(held, pinned, out=held)
+                np.fmax(weight, (np.dot(pinned, self._membership) > 0.0).astype(_F32), out=weight)
+            projected = self._blend_completion(ws, xc, estimated, held, weight, p)
+        d_known = None if pin_index.size else d_in
         if mode == "project":
-            return projected
+            return projected, d_known
         out = ((1.0 - alpha) * xc + alpha * projected).astype(_F32)
         out[..., pin_index] = pin_values
-        return out
+        return out, d_known
 
 
 _ZEROS52 = np.zeros(N_CHANNELS, _F32)

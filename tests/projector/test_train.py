@@ -170,7 +170,7 @@ def test_missing_grid_is_a_config_error(takes):
 
 # The settings a model records, each the TrainConfig field of the same name (derived figures are compared apart).
 RECORDED_SETTINGS = ("seed", "epochs", "samples", "clusters", "batch_size", "learning_rate", "corruption",
-                     "noise_std", "dropout", "dropout_at", "lambda_l1")
+                     "noise_std", "dropout", "dropout_at", "lambda_l1", "neutral_share")
 
 # How far a retrained model's figures may sit from the committed model's. Training is seeded but floating-point
 # rounding differs between processors (SIMD widths, fused multiply-add), and 150 epochs of Adam amplify it: the weights
