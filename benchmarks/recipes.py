@@ -6,8 +6,9 @@ Each recipe is the default TrainConfig with a few fields changed (one fit per re
 corpus into DIR/NAME (an existing bundle there is reused: the training is deterministic) and measured on its held-out
 blocks twice: the autoencoders alone (P, set channels ignored) and under the default operator (the trust region,
 recalibrated for those weights, with the completion around set channels). The PCA and kNN-5 baselines come last.
-The columns in brackets after the denoising errors are the margin below the better of PCA and kNN. Slow: a few
-minutes of training per recipe on 2 cores.
+The columns in brackets after the denoising errors are the margin below the better of PCA and kNN; the baselines'
+rows are measured once, on the first recipe's probes (its natural band judges them). Slow: a few minutes of
+training per recipe on 2 cores.
 """
 
 from __future__ import annotations
