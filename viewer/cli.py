@@ -155,16 +155,23 @@ def _rig_info(args: argparse.Namespace) -> int:
 
 def _rig_export(args: argparse.Namespace) -> int:
     require("viewer", "onmodel rig export", ("pygltflib", "scipy"))
+    import numpy as np
+
     from onmodel.viewer.gltf_export import export_glb
+    from onmodel.viewer.paint import style_groups
     from onmodel.viewer.rig import Rig, identity_preset
 
     if args.identity < 0:
         raise ConfigError(f"--identity must be >= 0, got {args.identity}")
     rig = Rig.load(args.bundle)
-    size = export_glb(rig, args.output, identity_preset(args.identity, len(rig.identity_names)))
-    print(f"wrote {args.output} ({size / 1e6:.1f} MB): {rig.n_vertices} vertices, "
-          f"{len(set(rig.map_channels.tolist()))} ARKit morph targets and "
-          f"{len(rig.identity_names)} identity targets")
+    glb = export_glb(rig, args.output, identity_preset(args.identity, len(rig.identity_names)))
+    drawn = len(np.unique(np.concatenate(list(style_groups(rig).values()))))
+    missing = f" (no {', '.join(glb.missing_channels)}: the rig has no shape for it)" if glb.missing_channels else ""
+    print(f"wrote {args.output} ({glb.size / 1e6:.1f} MB): {glb.vertices:,} vertices ({drawn:,} of the rig's "
+          f"{rig.n_vertices:,}, {glb.vertices - drawn:,} of them twice, on a seam between two materials; the other "
+          f"{rig.n_vertices - drawn:,} are see-through helpers, left out), {len(glb.channels)} ARKit morph "
+          f"targets{missing} and {len(glb.identities)} identity targets (weights of -3..3; set the shape keys' range "
+          "in Blender, whose sliders default to 0..1)")
     return 0
 
 

@@ -15,8 +15,12 @@ Layout (built with pygltflib):
   a primitive is an accessor without data, which glTF defines as zeros;
 * materials: metallic-roughness with the group's colour, and the viewer's Blinn-Phong ``specular``/``shininess`` in
   ``material.extras`` for renderers that light like the viewer (the studio's ``face.js``);
-* ``scene.extras.onmodel``: the channel names, identity presets (coefficients of the identity targets, relative to
-  the exported base, for faces 0..N as ``onmodel view --identity`` numbers them) and the camera frame.
+* ``scene.extras.onmodel``: the channel names, the ARKit channels the rig has no shape for (``missingChannels``:
+  ICT-FaceKit models no tongue shape, so its file has 51 channel targets, without ``tongueOut``), identity presets
+  (coefficients of the identity targets, relative to the exported base, for faces 0..N as ``onmodel view
+  --identity`` numbers them), the range identity weights take (``identityWeightRange``: the identity targets are
+  the rig's unit components, and faces differ visibly at ±2–3, outside the 0..1 that importers such as Blender give a
+  shape key's slider by default) and the camera frame.
 
 Identities travel as morph targets rather than one file per face: the model is linear (base + identity + expression),
 so one file serves every face, and side-by-side views of different faces share one download.
@@ -43,6 +47,9 @@ POSITION_TOLERANCE_CM = 1e-3
 NORMAL_TOLERANCE = 5e-3
 #: Identity presets written into the file: faces 0 .. N−1.
 N_IDENTITY_PRESETS = 10
+#: The weights identity targets take: unit identity components, combined at ±2–3 to make other faces
+#: (:func:`onmodel.viewer.rig.identity_preset`); written into the file for importers that default to 0..1.
+IDENTITY_WEIGHT_RANGE = (-3.0, 3.0)
 #: glTF is in metres; the rig is in centimetres.
 METRES_PER_UNIT = 0.01
 #: The normal of a vertex whose triangles have no area (degenerate, or collapsed by a shape): glTF wants unit normals,
@@ -200,7 +207,9 @@ def build_glb(rig: Rig, identity: np.ndarray | None = None) -> bytes:
     gltf.scenes.append(pygltflib.Scene(nodes=[0], extras={"onmodel": {
         "source": rig.source,
         "channels": [t.name for t in targets[: len(targets) - len(rig.identity_names)]],
+        "missingChannels": rig.unmapped(),
         "identities": list(rig.identity_names),
+        "identityWeightRange": list(IDENTITY_WEIGHT_RANGE),
         "identityPresets": identity_presets(rig, identity),
         # The viewer's camera: centre and height (brows to chin with margins) in the node's units, 24° field.
         "frame": {"centre": [float(x) for x in centre], "height": height, "yfovDeg": 24.0},
@@ -224,10 +233,29 @@ def identity_presets(rig: Rig, identity: np.ndarray | None) -> list[list[float]]
     return presets
 
 
-def export_glb(rig: Rig, output: str | Path, identity: np.ndarray | None = None) -> int:
-    """Write the GLB of ``rig`` to ``output`` (see :func:`build_glb`); returns its size in bytes."""
+@dataclass(frozen=True)
+class GlbSummary:
+    """What a GLB holds, read from its bytes: size, vertices written (summed over primitives), morph targets."""
+
+    size: int
+    vertices: int
+    channels: tuple[str, ...]
+    missing_channels: tuple[str, ...]
+    identities: tuple[str, ...]
+
+    @classmethod
+    def of(cls, data: bytes) -> GlbSummary:
+        gltf = pygltflib.GLTF2.load_from_bytes(data)
+        info = gltf.scenes[gltf.scene or 0].extras["onmodel"]
+        vertices = sum(gltf.accessors[p.attributes.POSITION].count for m in gltf.meshes for p in m.primitives)
+        return cls(size=len(data), vertices=vertices, channels=tuple(info["channels"]),
+                   missing_channels=tuple(info["missingChannels"]), identities=tuple(info["identities"]))
+
+
+def export_glb(rig: Rig, output: str | Path, identity: np.ndarray | None = None) -> GlbSummary:
+    """Write the GLB of ``rig`` to ``output`` (see :func:`build_glb`); returns what the written file holds."""
     data = build_glb(rig, identity)
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_bytes(data)
-    return len(data)
+    return GlbSummary.of(data)

@@ -29,6 +29,7 @@ def glb(tmp_path_factory: pytest.TempPathFactory) -> Path:
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert f"wrote {out}" in done.stdout
+    out.with_suffix(".txt").write_text(done.stdout)  # what the command said, for the report's test
     return out
 
 
@@ -77,6 +78,25 @@ def test_morph_targets_are_the_rigs_arkit_channels_then_its_identities(glb: Path
     info = gltf.scenes[gltf.scene].extras["onmodel"]
     assert info["channels"] == mapped
     assert len(info["identityPresets"]) >= 2 and info["identityPresets"][0] == [0.0] * len(rig.identity_names)
+
+
+def test_the_report_is_true_of_the_file_and_says_what_it_lacks(glb: Path, rig: Rig) -> None:
+    import pygltflib
+
+    said = glb.with_suffix(".txt").read_text()
+    gltf = pygltflib.GLTF2.load(str(glb))
+    written = sum(gltf.accessors[p.attributes.POSITION].count for p in gltf.meshes[0].primitives)
+    drawn = len(np.unique(np.concatenate(list(style_groups(rig).values()))))
+    assert drawn < rig.n_vertices  # the see-through helpers are left out
+    assert (f": {written:,} vertices ({drawn:,} of the rig's {rig.n_vertices:,}, {written - drawn:,} of them twice, "
+            f"on a seam between two materials; the other {rig.n_vertices - drawn:,} are see-through helpers") in said
+    info = gltf.scenes[gltf.scene].extras["onmodel"]
+    assert info["missingChannels"] == [n for n in ARKIT_NAMES if n not in gltf.meshes[0].extras["targetNames"]]
+    assert info["missingChannels"] == ["tongueOut"] and "51 ARKit morph targets (no tongueOut" in said
+    low, high = info["identityWeightRange"]
+    assert low < -1 and high > 1  # wider than an importer's default 0..1, and every preset lies inside it
+    assert all(low <= w <= high for preset in info["identityPresets"] for w in preset)
+    assert any(abs(w) > 1 for preset in info["identityPresets"] for w in preset)
 
 
 def test_jaw_open_target_matches_the_rig_evaluated_at_weight_one(glb: Path, rig: Rig) -> None:
