@@ -160,6 +160,13 @@ SPEC: dict[str, tuple[dict[str, Check], dict[str, Check]]] = {
     "bookmark.list": ({}, {}),
     "bookmark.rename": ({"bookmark": _bookmark_ref, "name": lambda v, k: _text(v, k, BOOKMARK_NAME_MAX)}, {}),
     "bookmark.delete": ({"bookmark": _bookmark_ref}, {}),
+    # the take timeline (timeline.py)
+    "take.open": ({"take": lambda v, k: _text(v, k, TAKE_PATH_MAX)}, {}),
+    "take.frames": ({"start": _integer}, {"count": _integer}),
+    "take.pin": ({"first": _integer, "pins": _values}, {"last": _integer}),
+    "take.unpin": ({"fix": _integer}, {}),
+    "take.export": ({}, {}),
+    "take.record": ({"on": _bool}, {}),
 }
 
 

@@ -24,6 +24,7 @@ from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
 from onmodel.takes import Take, read_take, take_csv
+from onmodel.viewer.studio import timeline
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
 from onmodel.wire import CorrectedFrame, Mode
@@ -41,7 +42,7 @@ PREVIEW_MUSCLES = 5
 #: Requests that wait on the refinement service or the disk: answered from a task of their own, so slider messages
 #: that come after them are not held up (each answer carries its id).
 BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
-                        "bookmark.list", "bookmark.rename", "bookmark.delete"})
+                        "bookmark.list", "bookmark.rename", "bookmark.delete"}) | timeline.BACKGROUND
 _MODE_NAMES = {Mode.OFF: "off", Mode.PROJECT: "project", Mode.BLEND: "blend", Mode.PINNED: "pinned"}
 
 
@@ -122,6 +123,8 @@ class Studio:
             "bookmark.list": self._bookmark_list, "bookmark.rename": self._bookmark_rename,
             "bookmark.delete": self._bookmark_delete,
         }
+        self.timeline = timeline.Timeline(daemon)
+        self.handlers.update(self.timeline.handlers)
 
     # --- the page's messages
     async def handle(self, page: Page, text: str) -> None:

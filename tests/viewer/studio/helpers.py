@@ -20,7 +20,7 @@ class Studio:
         self.db = folder / "bookmarks.sqlite"
         self.cmd = ["--port", "0", "--db", str(self.db),
                     *[a for role, ep in self.endpoints.items() for a in (f"--{role}", ep)], *extra]
-        self.env = dict(os.environ, **ENV, XDG_RUNTIME_DIR=str(folder))
+        self.env = dict(os.environ, **ENV, XDG_RUNTIME_DIR=str(folder), XDG_DATA_HOME=str(folder))
         self.proc: subprocess.Popen[str] | None = None
         self.output: list[str] = []
         self.url = self.base = self.token = ""

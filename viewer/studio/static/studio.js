@@ -4,6 +4,7 @@ import { Connection } from "./connection.js";
 import { createFace, loadFace } from "./face.js";
 import { RefineMap, showPreviews } from "./refine.js";
 import { Sliders } from "./sliders.js";
+import { Timeline } from "./timeline.js";
 
 const $ = (id) => document.getElementById(id);
 const UNDO_DEPTH = 100;
@@ -51,6 +52,7 @@ function wireMessages() {
     sliders.build(m.groups);
     $("train-command").textContent = m.train_command;
     $("takes").replaceChildren(...(m.takes || []).map((t) => Object.assign(document.createElement("option"), { value: t })));
+    timeline.setChoices(m.takes || [], m.channels);
     applyState(m.state);
     applyStatus(m);
     if (m.embedding && m.embedding.map) showEmbedding(m.embedding);
@@ -433,6 +435,13 @@ const conn = new Connection(wsUrl, {
       "restarted, open the new URL it printed (the token changes every run).");
   },
 });
+// the take timeline: its faces share the studio's download; a refined face can fix frames, a frame can be refined
+const timeline = new Timeline($("timeline-pane"), conn, {
+  makeFace: (canvas) => (faces ? faces.main.clone(canvas) : null),
+  refinedFace: () => state.refineWeights,
+  toStudio: (weights) => setFace(weights),
+});
+window.studio.timeline = timeline;
 wireMessages();
 loadFaces();
 requestAnimationFrame(draw);
