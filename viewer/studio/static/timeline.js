@@ -70,7 +70,7 @@ export class Timeline {
             el("label", {}, "frame ", el("input", { type: "number", id: "tl-frame", min: 0, value: 0 })),
             el("span", { id: "tl-timecode", className: "dim" })),
           el("div", { className: "row", id: "tl-worst" }),
-          el("form", { className: "row", id: "tl-pin-form" },
+          el("form", { className: "row", id: "tl-pin-form", noValidate: true },  // the server says what is wrong
             el("label", {}, "pin ", el("select", { id: "tl-pin-name" })),
             el("label", {}, "at ", el("input", { type: "number", id: "tl-pin-value", min: 0, max: 1, step: 0.01,
               value: 0 })),
@@ -93,7 +93,7 @@ export class Timeline {
     $("tl-take").setAttribute("list", "tl-takes");
     $("tl-record").addEventListener("click", () => this.record());
     $("tl-scrub").addEventListener("input", () => this.seek(Number($("tl-scrub").value)));
-    $("tl-frame").addEventListener("change", () => this.seek(Number($("tl-frame").value)));
+    $("tl-frame").addEventListener("change", () => this.goTo(Number($("tl-frame").value)));
     $("tl-prev").addEventListener("click", () => this.seek(this.frame - 1));
     $("tl-next").addEventListener("click", () => this.seek(this.frame + 1));
     $("tl-play").addEventListener("click", () => (this.playing ? this.pause() : this.play()));
@@ -198,6 +198,14 @@ export class Timeline {
     if (!this.playing) { this.$("tl-first").value = this.$("tl-last").value = String(this.frame); }
     this.want(this.frame);
     this.display();
+  }
+
+  /** A typed frame: shown, or the server's words for why it cannot be (past the end, say). */
+  goTo(frame) {
+    if (!this.take) return;
+    if (Number.isInteger(frame) && frame >= 0 && frame < this.take.frames) { this.seek(frame); return; }
+    this.conn.request("take.frames", { start: Math.trunc(frame) || 0 }).then(() => this.seek(frame))
+      .catch((err) => { this.fail(err); this.$("tl-frame").value = String(this.frame); });
   }
 
   want(frame) {
@@ -318,6 +326,7 @@ export class Timeline {
   async pin(pins) {
     if (!this.take) return;
     const first = Number(this.$("tl-first").value), last = Number(this.$("tl-last").value);
+    this.say("pinning…");
     try {
       this.show(await this.conn.request("take.pin", { first, last, pins }), true);
       this.say(`pinned ${Object.keys(pins).length > 4 ? "a whole face" : Object.keys(pins).join(", ")} over ` +
