@@ -11,11 +11,12 @@ face stream on the network is never the default, and never an accident.
 from __future__ import annotations
 
 import logging
-import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import zmq
+import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
 from onmodel import keys
@@ -45,6 +46,29 @@ def resolved(config: EndpointsConfig, role: str) -> list[str]:
     return list(getattr(config, role)) or default_endpoints(role, config.tcp)
 
 
+class TrustedClients:
+    """The ZAP check of client keys: the certificates in the clients directory, and the daemon's own key (whoever
+    holds its secret is this host: ``onmodel stage`` and ``onmodel ctl`` on the stage host use it). Counts each
+    refusal (``curve_refused`` in stats) and logs it at most once a second."""
+
+    def __init__(self, allowed: set[bytes], where: Path) -> None:
+        self._allowed, self._where = allowed, where
+        self.refused = 0
+        self._last_log = 0.0
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        """Called on the authenticator's thread with the client's Z85 public key."""
+        if key in self._allowed:
+            return True
+        self.refused += 1
+        if time.monotonic() - self._last_log >= 1.0:
+            self._last_log = time.monotonic()
+            log.warning("refused a client whose CURVE key %s is not trusted (%d refused so far; trusted keys are in "
+                        "%s: `onmodel keys trust CLIENT.key`)", key.decode("ascii", "replace"), self.refused,
+                        self._where)
+        return False
+
+
 @dataclass
 class Curve:
     """The server's CURVE keys and the authenticator thread that checks client keys."""
@@ -52,6 +76,7 @@ class Curve:
     public: bytes
     secret: bytes
     auth: ThreadAuthenticator
+    clients: TrustedClients
 
     def apply(self, sock: zmq.Socket) -> None:
         sock.curve_secretkey = self.secret
@@ -95,40 +120,10 @@ def start_curve(ctx: zmq.Context, config: EndpointsConfig) -> Curve:
     public, secret = keys.load_certificate(secret_file)
     if not secret:
         raise ConfigError(f"{secret_file}: holds no secret key (use the .key_secret file)")
+    allowed = set(zmq.auth.load_certificates(clients)) | {public}
+    trusted = TrustedClients(allowed, clients)
     auth = ThreadAuthenticator(ctx)
     auth.start()
-    auth.configure_curve(domain="*", location=str(clients))
-    log.info("CURVE on: clients allowed from %s", clients)
-    return Curve(public=public, secret=secret, auth=auth)
-
-
-def bind_all(sock: zmq.Socket, endpoints: list[str]) -> list[str]:
-    """Bind every endpoint; ConfigError naming the one that failed (in use, bad path...). Returns the bound names."""
-    bound = []
-    # TCP first: a port in use fails loudly, before an ipc bind could unlink a live daemon's socket file.
-    for ep in sorted(endpoints, key=lambda e: not e.startswith("tcp://")):
-        if ep.startswith("ipc://"):
-            path = Path(ep[len("ipc://"):])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if _ipc_in_use(path):
-                raise ConfigError(f"cannot bind {ep}: another process is listening there (a daemon already running?)")
-        try:
-            sock.bind(ep)
-        except zmq.ZMQError as err:
-            raise ConfigError(f"cannot bind {ep}: {err.strerror}") from err
-        bound.append(sock.getsockopt_string(zmq.LAST_ENDPOINT))
-    return bound
-
-
-def _ipc_in_use(path: Path) -> bool:
-    """True when a process accepts connections on the Unix socket at ``path`` (ZeroMQ would silently steal it)."""
-    if not path.exists():
-        return False
-    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    try:
-        probe.connect(str(path))
-    except OSError:
-        return False  # a stale file left by a process that died: safe to rebind
-    finally:
-        probe.close()
-    return True
+    auth.configure_curve_callback(domain="*", credentials_provider=trusted)
+    log.info("CURVE on: %d client keys allowed from %s", len(allowed) - 1, clients)
+    return Curve(public=public, secret=secret, auth=auth, clients=trusted)

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
+from zmq.utils.monitor import recv_monitor_message
 
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig
 from onmodel.daemon.service import DaemonService
@@ -120,12 +121,12 @@ def test_replay_driver_to_subscriber_and_vmc(bundle: Path) -> None:
             assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + 40))
         corrected = {tuple(np.round(f.corrected, 5)) for f in frames}
         for face in osc.faces[-30:]:
-            assert list(face) == list(ARKIT_NAMES)  # every shape, by its perfect-sync name, in one bundle
+            assert list(face) == list(ARKIT_NAMES)  # every shape, by its name, in the bundles before Apply
         # the catcher may have joined mid-stream, so its first face can lack the shapes sent before it listened
         matched = [face for face in osc.faces if set(face) >= set(ARKIT_NAMES)
                    and tuple(np.round(np.array([face[n] for n in ARKIT_NAMES], np.float32), 5)) in corrected]
         assert len(matched) >= 35  # the VMC values are the corrected frames' values
-        assert len(osc.compact[-1]) == 52 + 2 + 2
+        assert not osc.compact  # /onmodel/face is off by default: a VMC receiver does not expect it
         assert stats["sources"]["take"]["frames_in"] >= 40 and stats["osc_errors"] == 0
     finally:
         osc.close()
@@ -638,9 +639,13 @@ def _stats_if_reachable(d: Daemon) -> dict | None:
 @pytest.mark.parametrize(("role", "socket_type"), [("input", "PUB"), ("control", "REQ")])
 def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role: str, socket_type: str) -> None:
     """Raw ZMTP: parts each under the 64 KiB limit, the last one never sent. libzmq holds them all before the daemon
-    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back."""
-    with Daemon(bundle) as d:
+    sees any; this used to grow the daemon by 600 MiB in 3 s on either socket, counted nowhere, never given back.
+    The streaming peer's connection alone is dropped: a subscriber connected all along keeps its connection."""
+    with Daemon(bundle) as d, zmq.Context() as ctx, ctx.socket(zmq.SUB) as bystander:
         assert d.proc is not None
+        events = bystander.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        bystander.connect(d.output)
+        assert events.poll(10_000) and recv_monitor_message(events)["event"] == zmq.EVENT_CONNECTED
         start = rss_bytes(d.proc.pid)
         peak, sent = start, 0
         part = frame(b"x" * 60_000, FLAG_MORE) * 16
@@ -648,7 +653,11 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
             while sent < 600 << 20 and peer.send(part):
                 sent += len(part)
                 peak = max(peak, rss_bytes(d.proc.pid))
-        wait_for(lambda: (s := _stats_if_reachable(d)) and s["socket_resets"] >= 1)  # counted, and answering
+        wait_for(lambda: (s := _stats_if_reachable(d)) and s["peers_dropped"] >= 1)  # counted, and answering
+        assert d.ctl("stats")["socket_resets"] == 0
+        assert not events.poll(0), "the bystander's connection was dropped too"
+        bystander.disable_monitor()
+        events.close(linger=0)
         time.sleep(0.5)
         after = rss_bytes(d.proc.pid)
         # the budget (64 MiB) plus what one check interval lets through
@@ -660,3 +669,33 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
                 assert len(_frames(sub, 3)) == 3
             finally:
                 pub.stop()
+
+
+def test_the_set_mask_travels_from_the_sources_through_the_merge_into_the_corrected_frame(bundle: Path) -> None:
+    """A studio slider set over a camera's estimated face: the corrected frame says jawOpen was held as set; a source
+    that says nothing of intent (a version-2 frame) alone leaves it unknown."""
+    jaw = mask_of(["jawOpen"])
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.connect(d.input)
+        try:
+            wait_for(lambda: _sent_and_seen(pub, sub, RawFrame("cam", 1, np.full(52, 0.2, np.float32)), None))
+            for seq in range(2, 200):
+                pub.send(RawFrame("cam", seq, np.full(52, 0.2, np.float32), set_mask=0).to_bytes())
+                pub.send(RawFrame("studio", seq, np.full(52, 0.62, np.float32), mask=jaw, set_mask=jaw).to_bytes())
+                frame = sub.next(timeout_s=1.0)
+                if frame is not None and frame.set_mask == jaw:
+                    break
+            else:
+                raise AssertionError("no corrected frame carried the studio's set jawOpen")
+            assert frame.raw[INDEX["jawOpen"]] == pytest.approx(0.62)
+            assert set(d.ctl("stats")["drops"]) <= {"superseded"}
+        finally:
+            pub.close()
+
+
+def _sent_and_seen(pub: zmq.Socket, sub: FrameSubscriber, frame: RawFrame, set_mask: int | None) -> bool:
+    """Send ``frame``; True once a corrected frame with ``set_mask`` comes back."""
+    pub.send(frame.to_bytes())
+    got = sub.next(timeout_s=0.2)
+    return got is not None and got.set_mask == set_mask and got.raw[0] == pytest.approx(frame.weights[0])
