@@ -117,9 +117,9 @@ class TakeSession:
 
     def worst(self, k: int = WORST_FRAMES) -> list[dict[str, Any]]:
         """The ``k`` frames furthest off the manifold before correction (distance over the band, largest region),
-        half a second apart at least, so one bad moment is one entry."""
+        a second apart at least, so one bad moment is one entry."""
         score = (self.before / self.band).max(axis=1)
-        gap = max(1, round(self.fps / 2))
+        gap = max(1, round(self.fps))
         picked: list[int] = []
         for i in np.argsort(-score, kind="stable").tolist():
             if all(abs(i - j) >= gap for j in picked):

@@ -50,7 +50,7 @@ def test_worst_frames_are_the_furthest_off_and_apart(session: TakeSession) -> No
     assert worst[0]["frame"] == int(np.argmax(score))
     assert [w["score"] for w in worst] == sorted((w["score"] for w in worst), reverse=True)
     frames = [w["frame"] for w in worst]
-    assert min(abs(a - b) for a in frames for b in frames if a != b) >= session.fps / 2
+    assert min(abs(a - b) for a in frames for b in frames if a != b) >= round(session.fps)
 
 
 def test_frames_on_demand_and_out_of_range_in_words(session: TakeSession) -> None:
