@@ -53,7 +53,7 @@ def main() -> int:
     manifold = Manifold.load()
     rng = np.random.default_rng(0)
     fixes = []
-    for k in range(args.fixes):
+    for _ in range(args.fixes):
         first = int(rng.integers(0, args.frames - 200))
         names = rng.choice(ARKIT_NAMES, size=3, replace=False)
         fixes.append(Fix(first, first + int(rng.integers(1, 200)), {str(n): 0.3 for n in names}))
