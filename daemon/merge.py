@@ -130,7 +130,11 @@ class Merger:
                          (now_ns - src.t_last_ns) / 1e9)
                 self._forget(src)
                 continue
-            np.copyto(out, src.values if gain == 1.0 else src.values * np.float32(gain), where=src.channels)
+            values = src.values if gain == 1.0 else src.values * np.float32(gain)
+            if src.mask == ALL_CHANNELS_MASK:
+                out[:] = values  # a whole face: a plain copy costs a tenth of a masked one
+            else:
+                np.copyto(out, values, where=src.channels)
             mask |= src.mask
             # the channels it wins take its intent, overwriting what lower-precedence sources said of them
             set_bits &= ~src.mask

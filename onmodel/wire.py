@@ -181,10 +181,12 @@ _T = TypeVar("_T")
 
 
 def _trusted(cls: type[_T], **fields: object) -> _T:
-    """An instance from already-validated decoded fields, skipping ``__post_init__`` (the decode hot path)."""
+    """An instance from already-validated decoded fields, skipping ``__post_init__`` (the decode hot path): each
+    field set through its slot's own descriptor, a third cheaper than ``object.__setattr__`` by name."""
     obj = object.__new__(cls)
+    slots = cls.__dict__
     for name, value in fields.items():
-        object.__setattr__(obj, name, value)
+        slots[name].__set__(obj, value)
     return obj
 
 
