@@ -153,6 +153,7 @@ def main() -> None:
           + (f", onnxruntime {np.abs(ort_project(xb) - reference).max():.1e}" if ort_project else ""))
 
     single_calls, batch_calls = args.calls, max(200, args.calls // 20)
+    estimated = np.zeros(52, bool)  # a webcam's frame: every channel estimated
     jaw = np.zeros(52, bool)
     jaw[INDEX["jawOpen"]] = True
     lone1 = np.zeros(52, np.float32)
@@ -169,6 +170,9 @@ def main() -> None:
          timed(lambda: model.project(xb), batch_calls, BATCH)),
         ("numpy project_with_distance", timed(lambda: model.project_with_distance(x1), single_calls, 1),
          timed(lambda: model.project_with_distance(xb), batch_calls, BATCH)),
+        ("project_with_distance, all estimated",
+         timed(lambda: model.project_with_distance(x1, set_channels=estimated), single_calls, 1),
+         timed(lambda: model.project_with_distance(xb, set_channels=estimated), batch_calls, BATCH)),
         ("project_with_distance, set jawOpen",
          timed(lambda: model.project_with_distance(x1, set_channels=jaw), single_calls, 1),
          timed(lambda: model.project_with_distance(xb, set_channels=jaw), batch_calls, BATCH)),
@@ -189,16 +193,17 @@ def main() -> None:
         print(f"{name:34s} {m1:15.2f} {p1:8.2f} {m1 / floor1:8.2f}   {mb:17.3f} {pb:8.3f} {mb / floorb:8.2f}")
     raw1, rawb = rows[2][1][0], rows[2][2][0]
     numpy1, numpyb = rows[3][1][0], rows[3][2][0]
-    daemon1, set1, lone = rows[4][1][0], rows[5][1][0], rows[6][1][0]
-    torch1, torchb = rows[7][1][0], rows[7][2][0]
+    daemon1, set1, lone = rows[4][1][0], rows[6][1][0], rows[7][1][0]
+    torch1, torchb = rows[8][1][0], rows[8][2][0]
     print(f"\ntorch eager / numpy P: {torch1 / raw1:.1f}x (1 frame), {torchb / rawb:.1f}x (batch of {BATCH})")
     if ort_project:
-        print(f"onnxruntime / numpy project: {rows[8][1][0] / numpy1:.1f}x (1 frame), {rows[8][2][0] / numpyb:.1f}x "
+        print(f"onnxruntime / numpy project: {rows[9][1][0] / numpy1:.1f}x (1 frame), {rows[9][2][0] / numpyb:.1f}x "
               f"(batch of {BATCH})")
     print(f"the operator costs {numpy1 / raw1:.2f}x the autoencoders alone (1 frame)")
     print(f"a completed frame costs {set1 / daemon1:.2f}x (set channel) and {lone / daemon1:.2f}x (lone channel) the "
           "daemon's call on an estimated frame")
-    print(f"target the daemon's call on one frame <= 20 µs: {'met' if daemon1 <= 20 else 'MISSED'} ({daemon1:.2f} µs); "
+    frame = max(daemon1, rows[5][1][0])  # unknown intent or all estimated: the daemon's call either way
+    print(f"target the daemon's call on one frame <= 20 µs: {'met' if frame <= 20 else 'MISSED'} ({frame:.2f} µs); "
           f"a completed frame <= 100 µs: {'met' if max(set1, lone) <= 100 else 'MISSED'} ({max(set1, lone):.2f} µs); "
           f"P <= 1.5x the fused floor: {'met' if raw1 <= 1.5 * floor1 else 'MISSED'} ({raw1 / floor1:.2f}x); "
           f"P x the per-region bare chains: {raw1 / rows[1][1][0]:.2f}")

@@ -264,7 +264,11 @@ class Manifold:
         active channels count as set.
         """
         if set_channels is not None:
-            return self._correct(_as_faces(x), mode, alpha, pins, _check_set(set_channels, x))[0]
+            x = _as_faces(x)
+            mask = _check_set(set_channels, x)
+            if mode == "project" and not pins and not mask.any():  # a model's face: estimated, nothing guessed
+                return self._operate(self._workspace(x), x, guess=False)[0]
+            return self._correct(x, mode, alpha, pins, mask)[0]
         if mode == "project" and not pins:
             if self.trust is None and type(x) is np.ndarray and x.shape == _FRAME:  # the daemon's case, bare P
                 try:
@@ -318,11 +322,11 @@ class Manifold:
             if x.ndim == 2:
                 d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
-        if mode == "project" and not pins and set_channels is None:
-            corrected, d_in, moved = self._operate(ws, x)
+        mask = None if set_channels is None else _check_set(set_channels, x)
+        if mode == "project" and not pins and (mask is None or not mask.any()):
+            corrected, d_in, moved = self._operate(ws, x, guess=mask is None)
             # A natural frame passes through untouched (every gate 0): its distance is the input's.
             return corrected, d_in, (self.distance(corrected) if moved else d_in.copy())
-        mask = None if set_channels is None else _check_set(set_channels, x)
         corrected, d_known = self._correct(x, mode, alpha, pins, mask)
         d_in = d_known if d_known is not None else self.distance(x)
         if mode == "off" and not pins:
@@ -407,18 +411,19 @@ class Manifold:
         np.multiply(d, d, out=d)
         return np.sqrt(np.dot(d, self._membership))
 
-    def _operate(self, ws: _Workspace, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        """The operator on clip(x) with nothing known about which channels are set (module docstring): (the
-        corrected face, the per-region distance ‖x − P(x)‖, whether it moved at all — False only for a frame every
-        gate left untouched)."""
+    def _operate(self, ws: _Workspace, x: np.ndarray, guess: bool = True) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The operator on clip(x) with no channel known to be set (module docstring): (the corrected face, the
+        per-region distance ‖x − P(x)‖, whether it moved at all — False only for a frame every gate left
+        untouched). ``guess``: nobody said, so a partial face's active channels count as set; without it every
+        region is an estimated face."""
         trust = self.trust
         p = ws.run(x)
         if trust is not None and x.ndim == 1:
-            done = self._gate_frame(ws, p, trust)
+            done = self._gate_frame(ws, p, trust, partial=guess)
             if done is not None:
                 return done
         y, d_in = self._estimate(ws, p)
-        if trust is not None and trust.sparse is not None:
+        if guess and trust is not None and trust.sparse is not None:
             xc = ws.xc.copy()
             held, weight = self._guess_held(xc, trust)
             if weight.any():
@@ -630,6 +635,8 @@ def _check_set(set_channels: Any, x: Any) -> np.ndarray:
     if mask.dtype != bool:
         raise ValueError(f"set_channels must be a bool array, got dtype {mask.dtype}")
     shape = np.shape(x)
+    if mask.shape == _FRAME or mask.shape == shape:  # the daemon's case, checked cheaply
+        return mask
     try:
         np.broadcast_shapes(mask.shape, shape)
     except ValueError:

@@ -545,3 +545,25 @@ def test_default_model_completes_a_lone_jaw_forward_as_the_corpus_does(default_m
         # of the natural band rather than inside it).
         j = default_model.regions.index("bottom")
         assert default_model.distance(y)[j] < 0.6 * default_model.distance(x)[j]
+
+
+def test_a_face_with_every_channel_estimated_guesses_nothing(model, faces):
+    """An all-False mask (a webcam's frame) is the estimated face's correction even where the face is sparse:
+    nothing is taken as set, unlike unknown intent."""
+    trusted = _with_trust(model, faces, "ramp", 2, band_q=20, far_q=70)
+    trusted = trusted.with_projection(dict(trusted.manifest["projection"],
+                                           partial={"sparse": [2, 4], "active": [0.02, 0.08]}))
+    x = faces.copy()
+    x[:20] *= np.random.default_rng(4).uniform(0, 1, (20, N_CHANNELS)) < 0.08  # sparse faces
+    none = np.zeros(N_CHANNELS, bool)
+    batch = trusted.project(x, set_channels=none)
+    guessed = trusted.project(x)
+    assert not np.allclose(batch[:20], guessed[:20], atol=1e-3)  # the guess completes; estimation does not
+    np.testing.assert_allclose(batch[20:], guessed[20:], atol=1e-6)  # full faces: the same either way
+    per_row = np.zeros(x.shape, bool)
+    np.testing.assert_allclose(trusted.project(x, set_channels=per_row), batch, atol=1e-6)
+    for i in (0, 5, 30):
+        y, d_in, d_out = trusted.project_with_distance(x[i], set_channels=none)
+        np.testing.assert_allclose(y, batch[i], atol=1e-6)
+        np.testing.assert_allclose(d_in, trusted.distance(x[i]), atol=1e-6)
+        np.testing.assert_allclose(d_out, trusted.distance(y), atol=1e-5)
