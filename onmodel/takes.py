@@ -20,6 +20,7 @@ import itertools
 import logging
 import math
 import re
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ import numpy as np
 
 from onmodel.errors import InputFormatError
 from onmodel.files import open_regular
+from onmodel.memory import release_freed_memory
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES, N_CHANNELS
 
@@ -47,6 +49,11 @@ _FORMAT_NAMES: dict[str, tuple[str, ...]] = {
 }
 #: Takes larger than this are refused before reading (over 3 hours of Live Link Face at 60 fps).
 MAX_TAKE_BYTES = 512 << 20
+#: Rows parsed at a time: each chunk's text becomes numbers and is let go before the next is read.
+_CHUNK_ROWS = 2048
+#: One parse at a time in a process: parsing holds the GIL throughout, so two at once take as long as one after the
+#: other, hold twice the memory, and starve every other thread meanwhile (the studio's frames, for one).
+_PARSE_LOCK = threading.Lock()
 #: No row of a take is near this long (a Live Link Face row is about 700 characters); a longer line is refused
 #: before the CSV parser splits it into millions of cells.
 MAX_LINE_CHARS = 1 << 16
@@ -104,50 +111,73 @@ def resolve_take(take: str | Path) -> Path:
     return found
 
 
-def read_take(path: str | Path) -> Take:
+def read_take(path: str | Path, max_bytes: int = MAX_TAKE_BYTES) -> Take:
     """Read one take, sniffing its format from the header. ``path`` is a CSV file or the name of a bundled take
-    (:func:`resolve_take`). InputFormatError on anything malformed."""
+    (:func:`resolve_take`). InputFormatError on anything malformed, and for a file over ``max_bytes`` before a byte
+    is read.
+
+    The parse streams: rows are turned into numbers a chunk at a time, so what it holds is the take's arrays and
+    verbatim columns (about twice the file's size for a Live Link Face take) rather than the file as Python lists of
+    strings. One take is parsed at a time in a process (see :data:`_PARSE_LOCK`); what the parse freed is handed back
+    to the system when it ends.
+    """
     path = resolve_take(path)
     if not path.exists():
         raise InputFormatError("no such file", path=path)
-    fd = open_regular(path, lambda problem: InputFormatError(problem, path=path), MAX_TAKE_BYTES)
-    try:
-        with open(fd, newline="", encoding="utf-8-sig") as fh:
-            rows = list(_numbered_rows(fh, path))
-    except UnicodeDecodeError as err:
-        raise InputFormatError(f"not UTF-8 text (byte {err.start})", path=path) from err
-    except OSError as err:
-        raise InputFormatError(f"cannot read: {err.strerror}", path=path) from err
-    if not rows:
+    fd = open_regular(path, lambda problem: InputFormatError(problem, path=path), max_bytes)
+    with _PARSE_LOCK:
+        try:
+            with open(fd, newline="", encoding="utf-8-sig") as fh:
+                return _parse(_numbered_rows(fh, path), path)
+        except UnicodeDecodeError as err:
+            raise InputFormatError(f"not UTF-8 text (byte {err.start})", path=path) from err
+        except OSError as err:
+            raise InputFormatError(f"cannot read: {err.strerror}", path=path) from err
+        finally:
+            release_freed_memory()
+
+
+def _parse(rows: Iterator[tuple[int, list[str]]], path: Path) -> Take:
+    """The take in ``rows`` (line number, cells), its header first, parsed :data:`_CHUNK_ROWS` rows at a time."""
+    first = next(rows, None)
+    if first is None:
         raise InputFormatError("empty file: expected a header row of blendshape names", path=path, line=1)
-    header_line, header_cells = rows[0]
+    header_line, header_cells = first
     header = tuple(h.strip() for h in header_cells)
     fmt = _sniff(header, path, header_line)
-    data = rows[1:]
-    if not data:
-        raise InputFormatError("no frames after the header", path=path, line=header_line + 1)
-    for line, row in data:
-        if len(row) != len(header):
-            raise InputFormatError(f"row has {len(row)} fields, header has {len(header)}", path=path, line=line)
-
     columns = {name: i for i, name in enumerate(header)}
     names = _FORMAT_NAMES[fmt]
-    cells = [[row[columns[n]] for n in names] for _, row in data]
-    values = _parse_numbers(cells, names, data, path)
+    weight_at = [columns[n] for n in names]
+    angle_at = ([columns[c] for c in LIVELINK_ANGLE_COLUMNS]
+                if fmt == "livelink" and all(c in columns for c in LIVELINK_ANGLE_COLUMNS) else None)
+    time_col = _find_time_column(header, fmt)
+    timecodes: list[str] | None = [] if time_col is not None else None
+    time_at = columns[time_col] if time_col is not None else -1
+    extra: dict[str, list[str]] = {h: [] for h in header if h not in set(names) and h != time_col}
+    extra_at = [(extra[h], columns[h]) for h in extra]
+    value_chunks: list[np.ndarray] = []
+    angle_chunks: list[np.ndarray] = []
+    while chunk := list(itertools.islice(rows, _CHUNK_ROWS)):
+        for line, row in chunk:
+            if len(row) != len(header):
+                raise InputFormatError(f"row has {len(row)} fields, header has {len(header)}", path=path, line=line)
+        value_chunks.append(_parse_numbers([[row[i] for i in weight_at] for _, row in chunk], names, chunk, path))
+        if angle_at is not None:
+            angle_chunks.append(_parse_numbers([[row[i] for i in angle_at] for _, row in chunk],
+                                               LIVELINK_ANGLE_COLUMNS, chunk, path))
+        if timecodes is not None:
+            timecodes.extend(row[time_at] for _, row in chunk)
+        for kept, i in extra_at:
+            kept.extend(row[i] for _, row in chunk)
+    if not value_chunks:
+        raise InputFormatError("no frames after the header", path=path, line=header_line + 1)
+    values = np.concatenate(value_chunks)
+    del value_chunks
     n_clipped = int(np.count_nonzero((values < 0.0) | (values > 1.0)))
     if n_clipped:
         log.info("%s: clipped %d of %d values to [0, 1]", path, n_clipped, values.size)
     np.clip(values, 0.0, 1.0, out=values)
-
-    angles = None
-    if fmt == "livelink" and all(c in columns for c in LIVELINK_ANGLE_COLUMNS):
-        angles = _parse_numbers([[row[columns[c]] for c in LIVELINK_ANGLE_COLUMNS] for _, row in data],
-                                LIVELINK_ANGLE_COLUMNS, data, path)
-
-    time_col = _find_time_column(header, fmt)
-    timecodes = [row[columns[time_col]] for _, row in data] if time_col is not None else None
-    weight_cols = set(names)
-    extra = {h: [row[i] for _, row in data] for i, h in enumerate(header) if h not in weight_cols and h != time_col}
+    angles = np.concatenate(angle_chunks) if angle_at is not None else None
     return Take(weights=values.astype(np.float32), format=fmt, path=path, timecodes=timecodes, extra_columns=extra,
                 fps=_fps(timecodes) if timecodes else None, header=header,
                 source_values=values, angles=angles)

@@ -1,4 +1,4 @@
-"""Small model bundles built from known weights, shared by the projector tests."""
+"""Small model bundles built from known weights, and long takes, shared by the projector (and studio) tests."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from onmodel.paths import bundled_takes
 from onmodel.projector.bundle import RegionSpec, save_bundle
 from onmodel.schema import DEFAULT_REGIONS
 
@@ -34,3 +35,16 @@ def write_bundle(path: Path, specs: list[RegionSpec] | None = None, seed: int = 
     return save_bundle(path, specs, random_weights(specs, seed), DEFAULT_REGIONS["gaze"],
                        corpus=[{"file": "synthetic", "sha256": "0" * 64, "frames": 0}],
                        training={"seed": seed, "note": "random weights for tests"}, metrics={})
+
+
+def long_take(path: Path, target_bytes: int) -> Path:
+    """A Live Link Face take of about ``target_bytes``: the bundled ROM take's rows over and over."""
+    header, *body = bundled_takes()[0].read_text().splitlines(keepends=True)
+    with path.open("w") as fh:
+        fh.write(header)
+        size = len(header)
+        while size < target_bytes:
+            for line in body:
+                fh.write(line)
+                size += len(line)
+    return path

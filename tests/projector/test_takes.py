@@ -12,6 +12,7 @@ from onmodel.errors import InputFormatError
 from onmodel.paths import bundled_takes
 from onmodel.schema import ARKIT_NAMES, INDEX, LIVELINK_ANGLE_COLUMNS, LIVELINK_HEADER_ORDER, LIVELINK_NAMES
 from onmodel.takes import Take, read_take, read_takes, take_csv, write_take
+from tests.projector.projector_helpers import long_take
 
 
 def _livelink_text(rows: np.ndarray, timecodes: list[str] | None = None) -> str:
@@ -297,3 +298,59 @@ def test_a_bundled_take_opens_by_name_from_python_as_from_the_cli(tmp_path, monk
         np.testing.assert_array_equal(take.weights, by_path.weights)
     with pytest.raises(InputFormatError, match=r"nosuch: no such file, nor a bundled take of that name \(bundled: "):
         read_take("nosuch")
+
+
+# -- reading large takes: streamed, bounded, one at a time --------------------------------------------------------
+def test_a_long_take_is_read_in_about_its_own_size_and_the_memory_comes_back(tmp_path: Path) -> None:
+    """A take's read used to hold the file as Python lists of strings: 7.5 times a 20 MB file at its peak here
+    (16 times in the studio), and the memory did not all come back."""
+    import subprocess
+    import sys
+
+    path = long_take(tmp_path / "long.csv", 20_000_000)
+    size_mib = path.stat().st_size / (1 << 20)
+    code = ("import gc, sys\nfrom onmodel.memory import rss_bytes\nfrom onmodel.takes import read_take\n"
+            "before = rss_bytes()\ntake = read_take(sys.argv[1])\nprint(take.n_frames)\ndel take\ngc.collect()\n"
+            "after = rss_bytes()\n"
+            "peak = next(int(ln.split()[1]) for ln in open('/proc/self/status') if ln.startswith('VmHWM')) * 1024\n"
+            "print((peak - before) / 2**20, (after - before) / 2**20)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
+    frames, figures = out.stdout.splitlines()
+    grew, kept = (float(x) for x in figures.split())
+    assert int(frames) > 20_000, out.stderr
+    assert grew < 4 * size_mib, f"reading {size_mib:.0f} MiB grew the process by {grew:.0f} MiB"
+    assert kept < 0.75 * size_mib, f"{kept:.0f} MiB of the read was not given back"
+
+
+def test_rows_past_the_first_chunk_keep_their_line_numbers_and_values(tmp_path: Path) -> None:
+    rows = np.random.default_rng(3).uniform(0, 1, (5000, 52))
+    path = _write(tmp_path, _livelink_text(rows, [f"{k}" for k in range(5000)]))
+    take = read_take(path)
+    np.testing.assert_allclose(take.weights, rows, atol=1e-9)
+    assert take.timecodes == [f"{k}" for k in range(5000)] and take.extra_columns["BlendShapeCount"] == ["61"] * 5000
+    assert take.angles is not None and take.angles.shape == (5000, 9)
+    lines = path.read_text().splitlines()
+    lines[4601] = lines[4601].replace(lines[4601].split(",")[5], "x", 1)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError) as info:
+        read_take(path)
+    assert info.value.line == 4602 and "not a number: 'x'" in str(info.value)
+    lines[4601] = lines[1]
+    lines[4900] += ",1"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match="row has 64 fields, header has 63") as info:
+        read_take(path)
+    assert info.value.line == 4901
+
+
+def test_a_take_over_the_callers_limit_is_refused_unread(tmp_path: Path) -> None:
+    from onmodel.takes import MAX_TAKE_BYTES
+
+    path = _write(tmp_path, _livelink_text(np.zeros((10, 52))))
+    with pytest.raises(InputFormatError, match=f"{path.stat().st_size} bytes, more than the 1000 allowed"):
+        read_take(path, max_bytes=1000)
+    huge = tmp_path / "huge.csv"
+    with huge.open("wb") as fh:
+        fh.truncate(MAX_TAKE_BYTES + 1)  # sparse: nothing is written
+    with pytest.raises(InputFormatError, match=f"more than the {MAX_TAKE_BYTES} allowed"):
+        read_take(huge)

@@ -38,6 +38,9 @@ STATUS_INTERVAL_S = 1.0
 #: The neighbourhood the Refine button embeds: faces sampled, map cells a side.
 EMBED_SIZE, EMBED_GRID = 30, 48
 PREVIEW_MUSCLES = 5
+#: The largest take a page may open (about 50 minutes of Live Link Face at 60 fps; longer ones are for
+#: ``onmodel project``): refused before it is read.
+MAX_TAKE_BYTES = 128 << 20
 #: Requests that wait on the refinement service or the disk: answered from a task of their own, so slider messages
 #: that come after them are not held up (each answer carries its id).
 BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
@@ -115,6 +118,9 @@ class Studio:
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
         self._background: set[asyncio.Task[None]] = set()
+        #: Takes are read one at a time, whichever page asks: a read holds the GIL (every page's frames wait on it)
+        #: and about twice the take's size in memory, so reads side by side only add up.
+        self._take_loads = asyncio.Lock()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -244,13 +250,16 @@ class Studio:
 
     async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
         path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
-        take = await asyncio.to_thread(read_take, path)
+        async with self._take_loads:
+            take = await asyncio.to_thread(read_take, path, MAX_TAKE_BYTES)
         n = len(take.weights)
         if not -n <= row < n:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
+        face = np.clip(take.weights[row], 0, 1)
+        del take  # only the row is kept: the rest goes back before the face is sent
         self.refined = False
-        await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
+        await self.set_face(face, r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state()}
 
     # --- refinement

@@ -193,3 +193,51 @@ def test_refinement_embeds_decodes_and_previews_through_the_service(studio: Stud
             again = await p.request("reembed")
             assert again["type"] == "reply" and again["parent"] == e["embedding"]
     run(check())
+
+
+def test_takes_are_loaded_one_at_a_time_and_their_memory_comes_back(studio: Studio, tmp_path: Path) -> None:
+    """Three long takes at once used to peak at 16 times their size each in the studio (2.5 GiB for three 50 MiB
+    takes), stall every page's frames, and keep the memory."""
+    import threading
+    import urllib.request
+
+    from onmodel.memory import rss_bytes
+    from tests.projector.projector_helpers import long_take
+
+    path = long_take(tmp_path / "long.csv", 20_000_000)
+    size_mib = path.stat().st_size / (1 << 20)
+    assert studio.proc is not None
+    pid = studio.proc.pid
+    peak, done = [0], threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            peak[0] = max(peak[0], rss_bytes(pid))
+            done.wait(0.005)
+
+    async def check() -> None:
+        async with page(studio) as p:
+            # the face is built in the background once the studio starts: let that finish first
+            await asyncio.to_thread(urllib.request.urlopen, f"{studio.base}/face.glb?token={studio.token}", timeout=300)
+            await p.request("ping", t=0)
+            before = rss_bytes(pid)
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
+            try:
+                ids = [await p.send("load_take", path=str(path), row=-1 - k) for k in range(3)]
+                got: dict[int, dict[str, Any]] = {}
+                await p.until(lambda m: m.get("id") in ids and m["type"] in ("reply", "error")
+                              and len(got.setdefault(m["id"], m) and got) == 3, timeout_s=180)
+                answers = [got[i] for i in ids]
+            finally:
+                done.set()
+                sampler.join()
+            assert [a["type"] for a in answers] == ["reply"] * 3, answers
+            assert len({a["frames"] for a in answers}) == 1 and answers[0]["frames"] > 20_000
+            grew = (peak[0] - before) / (1 << 20)
+            assert grew < 5 * size_mib, f"three loads of {size_mib:.0f} MiB grew the studio by {grew:.0f} MiB"
+            await p.request("ping", t=1)
+            kept = (rss_bytes(pid) - before) / (1 << 20)
+            assert kept < size_mib, f"{kept:.0f} MiB of the loads stayed with the studio"
+    run(check())
+
