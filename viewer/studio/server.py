@@ -23,10 +23,11 @@ from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
-from onmodel.takes import Take, read_take, take_csv
+from onmodel.takes import Take, take_csv
 from onmodel.viewer.studio import timeline
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
+from onmodel.viewer.studio.take_reads import TakeReads
 from onmodel.wire import CorrectedFrame, Mode
 
 log = logging.getLogger(__name__)
@@ -39,9 +40,6 @@ STATUS_INTERVAL_S = 1.0
 #: The neighbourhood the Refine button embeds: faces sampled, map cells a side.
 EMBED_SIZE, EMBED_GRID = 30, 48
 PREVIEW_MUSCLES = 5
-#: The largest take a page may open (about 50 minutes of Live Link Face at 60 fps; longer ones are for
-#: ``onmodel project``): refused before it is read.
-MAX_TAKE_BYTES = 128 << 20
 #: Requests that wait on the refinement service or the disk: answered from a task of their own, so slider messages
 #: that come after them are not held up (each answer carries its id).
 BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
@@ -119,9 +117,7 @@ class Studio:
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
         self._background: set[asyncio.Task[None]] = set()
-        #: Takes are read one at a time, whichever page asks: a read holds the GIL (every page's frames wait on it)
-        #: and about twice the take's size in memory, so reads side by side only add up.
-        self._take_loads = asyncio.Lock()
+        self.take_reads = TakeReads()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -132,7 +128,7 @@ class Studio:
             "bookmark.list": self._bookmark_list, "bookmark.rename": self._bookmark_rename,
             "bookmark.delete": self._bookmark_delete,
         }
-        self.timeline = timeline.Timeline(daemon)
+        self.timeline = timeline.Timeline(daemon, reads=self.take_reads)
         self.handlers.update(self.timeline.handlers)
 
     # --- the page's messages
@@ -253,8 +249,7 @@ class Studio:
 
     async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
         path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
-        async with self._take_loads:
-            take = await asyncio.to_thread(read_take, path, MAX_TAKE_BYTES)
+        take = await self.take_reads.read(path)
         n = len(take.weights)
         if not -n <= row < n:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "

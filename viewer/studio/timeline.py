@@ -27,9 +27,10 @@ from onmodel.pins import Pin, pin_spec
 from onmodel.projector.bundle import DEFAULT_MODEL_DIR
 from onmodel.projector.cleanup import project_take
 from onmodel.projector.manifold import Manifold
-from onmodel.takes import Take, read_take, take_csv
+from onmodel.takes import Take, take_csv
 from onmodel.viewer.studio.links import DaemonLink
 from onmodel.viewer.studio.protocol import MessageError, Request
+from onmodel.viewer.studio.take_reads import TakeReads
 
 #: Points of the distance curve a page is sent, at most (a plot is a few hundred to a couple of thousand pixels).
 CURVE_POINTS = 1500
@@ -171,8 +172,9 @@ def _answering(handler: Handler) -> Handler:
 class Timeline:
     """The timeline's message handlers (``take.*``); each page's open take, forgotten with the page."""
 
-    def __init__(self, daemon: DaemonLink, recordings: Path | None = None) -> None:
+    def __init__(self, daemon: DaemonLink, recordings: Path | None = None, reads: TakeReads | None = None) -> None:
         self.daemon = daemon
+        self.reads = reads or TakeReads()
         self.recordings = recordings or data_dir() / "takes"
         self.sessions: weakref.WeakKeyDictionary[Any, TakeSession] = weakref.WeakKeyDictionary()
         self._locks: weakref.WeakKeyDictionary[Any, asyncio.Lock] = weakref.WeakKeyDictionary()
@@ -212,7 +214,7 @@ class Timeline:
 
     async def open(self, page: Any, path: Path, label: str) -> dict[str, Any]:
         manifold = await self._model()
-        take = await asyncio.to_thread(read_take, path)
+        take = await self.reads.read(path)
         async with self._lock(page):
             session = await asyncio.to_thread(TakeSession, take, label, manifold)
             self.sessions[page] = session
