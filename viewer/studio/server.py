@@ -23,10 +23,11 @@ from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
-from onmodel.takes import Take, read_take, take_csv
+from onmodel.takes import Take, take_csv
 from onmodel.viewer.studio import timeline
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
+from onmodel.viewer.studio.take_reads import TakeReads
 from onmodel.wire import CorrectedFrame, Mode
 
 log = logging.getLogger(__name__)
@@ -116,6 +117,7 @@ class Studio:
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
         self._background: set[asyncio.Task[None]] = set()
+        self.take_reads = TakeReads()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -126,7 +128,7 @@ class Studio:
             "bookmark.list": self._bookmark_list, "bookmark.rename": self._bookmark_rename,
             "bookmark.delete": self._bookmark_delete,
         }
-        self.timeline = timeline.Timeline(daemon)
+        self.timeline = timeline.Timeline(daemon, reads=self.take_reads)
         self.handlers.update(self.timeline.handlers)
 
     # --- the page's messages
@@ -247,13 +249,15 @@ class Studio:
 
     async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
         path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
-        take = await asyncio.to_thread(read_take, path)
+        take = await self.take_reads.read(path)
         n = len(take.weights)
         if not -n <= row < n:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
+        face = np.clip(take.weights[row], 0, 1)
+        del take  # only the row is kept: the rest goes back before the face is sent
         self.refined = False
-        await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
+        await self.set_face(face, r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state()}
 
     # --- refinement
