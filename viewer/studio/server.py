@@ -23,9 +23,11 @@ from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
-from onmodel.takes import Take, read_take, take_csv
+from onmodel.takes import Take, take_csv
+from onmodel.viewer.studio import timeline
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
+from onmodel.viewer.studio.take_reads import TakeReads
 from onmodel.wire import CorrectedFrame, Mode
 
 log = logging.getLogger(__name__)
@@ -41,7 +43,7 @@ PREVIEW_MUSCLES = 5
 #: Requests that wait on the refinement service or the disk: answered from a task of their own, so slider messages
 #: that come after them are not held up (each answer carries its id).
 BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
-                        "bookmark.list", "bookmark.rename", "bookmark.delete"})
+                        "bookmark.list", "bookmark.rename", "bookmark.delete"}) | timeline.BACKGROUND
 _MODE_NAMES = {Mode.OFF: "off", Mode.PROJECT: "project", Mode.BLEND: "blend", Mode.PINNED: "pinned"}
 
 
@@ -115,6 +117,7 @@ class Studio:
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
         self._background: set[asyncio.Task[None]] = set()
+        self.take_reads = TakeReads()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -125,6 +128,8 @@ class Studio:
             "bookmark.list": self._bookmark_list, "bookmark.rename": self._bookmark_rename,
             "bookmark.delete": self._bookmark_delete,
         }
+        self.timeline = timeline.Timeline(daemon, reads=self.take_reads)
+        self.handlers.update(self.timeline.handlers)
 
     # --- the page's messages
     async def handle(self, page: Page, text: str) -> None:
@@ -244,13 +249,15 @@ class Studio:
 
     async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
         path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
-        take = await asyncio.to_thread(read_take, path)
+        take = await self.take_reads.read(path)
         n = len(take.weights)
         if not -n <= row < n:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
+        face = np.clip(take.weights[row], 0, 1)
+        del take  # only the row is kept: the rest goes back before the face is sent
         self.refined = False
-        await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
+        await self.set_face(face, r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state()}
 
     # --- refinement
