@@ -38,6 +38,7 @@ from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
+from onmodel.logs import RateLimitedLog
 from onmodel.memory import MemoryGuard, release_freed_memory
 from onmodel.paths import TCP_ONLY_WITH_FLAG
 from onmodel.peers import PeerConnections
@@ -69,23 +70,6 @@ MEMORY_CHECK_S = 0.01
 DROP_SETTLE_S = 0.05
 #: How long memory must stay over budget, with no peer to name, before every socket is reset.
 RESET_AFTER_NS = 500_000_000
-
-
-class RateLimitedLog:
-    """Logs a warning per reason at most once per ``interval_s``, with the count of those it held back."""
-
-    def __init__(self, interval_s: float = 1.0) -> None:
-        self._interval_ns = int(interval_s * 1e9)
-        self._last: dict[str, int] = {}
-        self._held: dict[str, int] = {}
-
-    def warn(self, reason: str, message: str, now_ns: int) -> None:
-        if now_ns - self._last.get(reason, -self._interval_ns) >= self._interval_ns:
-            held = self._held.pop(reason, 0)
-            log.warning("dropped input (%s): %s%s", reason, message, f" (+{held} more like it)" if held else "")
-            self._last[reason] = now_ns
-        else:
-            self._held[reason] = self._held.get(reason, 0) + 1
 
 
 #: A reload that has not finished by then is abandoned (the old model keeps serving) and its request answered.
@@ -147,7 +131,7 @@ class DaemonService:
         self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
-        self._drop_log = RateLimitedLog()
+        self._drop_log = RateLimitedLog(log, "dropped input")
         self._loading: Reload | None = None
         self._reply_pending = False
         self._stream = config.stream

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 
 #: The logger every onmodel module logs under (``logging.getLogger(__name__)`` inside the package).
 LOGGER = "onmodel"
@@ -30,3 +31,25 @@ def configure(verbose: int = 0, quiet: int = 0, default: int = logging.WARNING) 
     """Log to stderr, the ``onmodel`` logger at :func:`level`; safe to call again (a driver's own flags)."""
     logging.basicConfig(level=logging.WARNING, format=_FORMAT, stream=sys.stderr)
     logging.getLogger(LOGGER).setLevel(level(verbose, quiet, default))
+
+
+class RateLimitedLog:
+    """Logs a warning per reason at most once per ``interval_s``, with the count of those it held back: what a peer
+    can provoke at will (malformed input, a page that does not read) must not flood the log."""
+
+    def __init__(self, logger: logging.Logger, what: str, interval_s: float = 1.0) -> None:
+        self._logger, self._what = logger, what
+        self._interval_ns = int(interval_s * 1e9)
+        self._last: dict[str, int] = {}
+        self._held: dict[str, int] = {}
+
+    def warn(self, reason: str, message: str, now_ns: int | None = None) -> None:
+        """Log ``what (reason): message``, unless ``reason`` was logged less than ``interval_s`` ago."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        if now_ns - self._last.get(reason, -self._interval_ns) >= self._interval_ns:
+            held = self._held.pop(reason, 0)
+            self._logger.warning("%s (%s): %s%s", self._what, reason, message,
+                                 f" (+{held} more like it)" if held else "")
+            self._last[reason] = now_ns
+        else:
+            self._held[reason] = self._held.get(reason, 0) + 1

@@ -6,8 +6,8 @@ import logging
 
 import pytest
 
-from onmodel.daemon.service import RateLimitedLog
 from onmodel.daemon.stats import DaemonStats, LatencyWindow, NaturalShare, RateMeter
+from onmodel.logs import RateLimitedLog
 
 S = 10**9
 
@@ -33,7 +33,7 @@ def test_latency_window_keeps_the_last_n() -> None:
 
 
 def test_rate_limited_log_holds_back_repeats(caplog: pytest.LogCaptureFixture) -> None:
-    log = RateLimitedLog(interval_s=1.0)
+    log = RateLimitedLog(logging.getLogger("onmodel.daemon.service"), "dropped input", interval_s=1.0)
     with caplog.at_level(logging.WARNING, logger="onmodel.daemon.service"):
         for i in range(100):
             log.warn("bad_magic", "bad magic", i * S // 100)  # 100 in one second

@@ -63,7 +63,7 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
                     page.send(error_message("bad_json", "binary messages are not part of the protocol; send JSON "
                                                         "text"))
         finally:
-            studio.pages.discard(page)
+            studio.leave(page)
             page.wake.set()
             pump.cancel()
             with contextlib.suppress(asyncio.CancelledError, ConnectionError):

@@ -43,7 +43,15 @@ class Requests:
     async def __call__(self, op: str, fields: dict[str, Any], timeout_s: float | None = None) -> dict[str, Any]:
         """The reply's fields; RequestTimeout or RequestError as the core's clients raise them."""
         async with self._lock:
-            reply = await asyncio.to_thread(self._req.request, rpc.request(op, **fields), timeout_s)
+            exchange = asyncio.ensure_future(asyncio.to_thread(self._req.request, rpc.request(op, **fields),
+                                                               timeout_s))
+            try:
+                reply = await asyncio.shield(exchange)
+            except asyncio.CancelledError:  # the socket is free for the next request only once this exchange ended
+                await asyncio.wait([exchange])
+                if not exchange.cancelled():
+                    exchange.exception()  # its answer is unread, its failure too: neither is logged as lost
+                raise
         return rpc.check_reply(reply)
 
     def close(self) -> None:

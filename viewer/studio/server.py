@@ -26,6 +26,7 @@ from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, ma
 from onmodel.takes import Take, read_take, take_csv
 from onmodel.viewer.studio.links import DaemonLink, RefineLink
 from onmodel.viewer.studio.protocol import MessageError, Request, error_message, parse, slider_groups
+from onmodel.viewer.studio.work import MAX_IN_FLIGHT, PageWork
 from onmodel.wire import CorrectedFrame, Mode
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,11 @@ class Threshold:
     source: str
 
 
+def _superseded(op: str, request_id: int | None) -> dict[str, Any]:
+    """The answer to a request a newer one of the same kind replaced before it was answered."""
+    return {"type": "reply", "op": op, "superseded": True, **({"id": request_id} if request_id else {})}
+
+
 def _round(values: np.ndarray | list[float], digits: int = 4) -> list[float | None]:
     return [round(float(v), digits) if math.isfinite(float(v)) else None for v in values]
 
@@ -65,6 +71,7 @@ class Page:
         self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=256)
         self.frame: str | None = None
         self.wake = asyncio.Event()
+        self.work = PageWork()
 
     def send(self, message: dict[str, Any]) -> None:
         try:
@@ -111,7 +118,6 @@ class Studio:
         self._last_input = 0
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
-        self._background: set[asyncio.Task[None]] = set()
         self._decode_pending: tuple[Page, Request] | None = None
         self._decode_task: asyncio.Task[None] | None = None
         self.handlers: dict[str, Callable[[Page, Request], Awaitable[dict[str, Any] | None]]] = {
@@ -132,11 +138,20 @@ class Studio:
             page.send(err.reply())
             return
         if request.type in BACKGROUND:  # slow requests run beside the sliders, which must never wait on them
-            task = asyncio.create_task(self.answer(page, request, self.handlers[request.type]))
-            self._background.add(task)
-            task.add_done_callback(self._background.discard)
+            handler = self.handlers[request.type]
+            if not page.work.start(request.type, request.id, lambda: self.answer(page, request, handler),
+                                   lambda old_id: page.send(_superseded(request.type, old_id))):
+                page.send(error_message("busy", f"{MAX_IN_FLIGHT} slow requests of this page are unanswered yet: "
+                                                "wait for their answers", None, request.id, request.type))
         else:
             await self.answer(page, request, self.handlers[request.type])
+
+    def leave(self, page: Page) -> None:
+        """``page`` has gone: nothing it asked for runs on (its decode waiting included)."""
+        self.pages.discard(page)
+        page.work.cancel()
+        if self._decode_pending is not None and self._decode_pending[0] is page:
+            self._decode_pending = None
 
     async def answer(self, page: Page, r: Request,
                      handler: Callable[[Page, Request], Awaitable[dict[str, Any] | None]]) -> None:
@@ -281,8 +296,7 @@ class Studio:
         self._embedding_id(r)
         if self._decode_pending is not None:
             old_page, old = self._decode_pending
-            old_page.send({"type": "reply", "op": "decode", "superseded": True,
-                           **({"id": old.id} if old.id else {})})
+            old_page.send(_superseded("decode", old.id))
         self._decode_pending = (page, r)
         if self._decode_task is None or self._decode_task.done():
             self._decode_task = asyncio.create_task(self._decode_worker())

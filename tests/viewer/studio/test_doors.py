@@ -4,16 +4,27 @@ limit), never a traceback in the log."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
+from tests.daemon.daemon_helpers import wait_for
 from tests.viewer.studio.helpers import Studio
 from tests.viewer.studio.test_server import page, run
+from tests.zmtp_raw import rss_bytes
 
 aiohttp = pytest.importorskip("aiohttp")
 
 from onmodel.viewer.studio.protocol import MAX_MESSAGE_BYTES, MAX_WEBSOCKET_BYTES  # noqa: E402
+from onmodel.viewer.studio.work import MAX_IN_FLIGHT  # noqa: E402
 
 pytestmark = pytest.mark.slow
+
+#: Generous for a loaded machine: the other page waits for at most the embedding in flight when the flood ended (a
+#: second or two); the flood's queue used to take minutes.
+ANSWER_WITHIN_S = 45.0
+#: Resident memory the studio may keep after a flood has gone (allocator slack), where it used to keep 50 MB.
+MEMORY_BACK_BYTES = 15 << 20
 
 
 def _tracebacks(studio: Studio) -> list[str]:
@@ -44,4 +55,61 @@ def test_a_message_over_the_limit_is_refused_and_past_the_websocket_limit_the_co
             assert closed.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
             assert p.ws.close_code == aiohttp.WSCloseCode.MESSAGE_TOO_BIG
     run(check())
+    assert not _tracebacks(studio)
+
+
+def _rss(studio: Studio) -> int:
+    assert studio.proc is not None
+    return rss_bytes(studio.proc.pid)
+
+
+async def _flood_and_leave(studio: Studio, messages: list[str]) -> None:
+    """A page that sends ``messages`` as fast as it can, reads nothing, and closes."""
+    async with aiohttp.ClientSession() as http, \
+            http.ws_connect(f"{studio.base}/ws?token={studio.token}", headers={"Origin": studio.base}) as ws:
+        for text in messages:
+            await ws.send_str(text)
+
+
+def test_a_page_flooding_slow_requests_and_leaving_holds_up_no_other_page(studio: Studio) -> None:
+    """300 ``refine`` requests used to queue 300 embeddings (minutes of the one refinement service) that outlived
+    the page; now a page has a few in flight, a newer refine replaces an older one, and the rest go with the page."""
+    async def check() -> None:
+        flood = [json.dumps({"type": "refine", "id": i + 1}) for i in range(300)]
+        await _flood_and_leave(studio, flood)
+        async with page(studio) as other:
+            msg_id = await other.send("bookmark.list")
+            answer = await other.until(lambda m: m.get("id") == msg_id, timeout_s=ANSWER_WITHIN_S)
+            assert answer["type"] == "reply" and isinstance(answer["bookmarks"], list)
+    run(check())
+    assert not _tracebacks(studio)
+
+
+def test_a_flood_of_requests_is_refused_past_the_bound_and_its_memory_comes_back(studio: Studio) -> None:
+    """20,000 ``bookmark.list`` from one page: past its bound answered ``busy`` at once, not queued; once the page has
+    gone the studio's resident memory is back near where it was (it used to keep 50 MB)."""
+    async def flood(n: int) -> None:
+        await _flood_and_leave(studio, [json.dumps({"type": "bookmark.list", "id": i + 1}) for i in range(n)])
+
+    async def busy_answer() -> dict:
+        async with page(studio) as p:
+            for _ in range(MAX_IN_FLIGHT + 4):
+                await p.send("bookmark.list")
+            return await p.until(lambda m: m["type"] == "error" and m["code"] == "busy")
+
+    async def warm_up() -> None:  # what a first page costs (the face it loads, the first answers) is not the flood's
+        async with aiohttp.ClientSession() as http, \
+                http.get(f"{studio.base}/face.glb?token={studio.token}") as face:
+            assert face.status == 200 and len(await face.read()) > 1000
+        await flood(1000)
+
+    run(warm_up())
+    before = _rss(studio)
+    run(flood(20_000))
+    assert "busy" in json.dumps(run(busy_answer()))
+    try:
+        wait_for(lambda: _rss(studio) - before < MEMORY_BACK_BYTES, timeout_s=60)
+    except AssertionError:
+        raise AssertionError(f"resident memory {before >> 20} MiB before the flood, {_rss(studio) >> 20} MiB a "
+                             "minute after") from None
     assert not _tracebacks(studio)
