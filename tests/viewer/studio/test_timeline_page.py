@@ -16,7 +16,7 @@ from onmodel.schema import INDEX
 from onmodel.takes import read_take
 from tests.viewer.browser_helpers import canvas_pixels, chromium
 from tests.viewer.studio.helpers import Studio
-from tests.viewer.studio.test_page import open_page, wait
+from tests.viewer.studio.test_page import move_slider, open_page, wait
 from tests.viewer.studio.test_timeline import onmodel_cli
 
 pytestmark = pytest.mark.slow
@@ -123,3 +123,22 @@ def test_a_bad_take_and_a_bad_frame_are_said_in_words(page: Any, tmp_path: Path)
                "document.querySelector('#tl-message').textContent.includes('999999')")
     assert page.inner_text("#tl-message") == past_the_end
     assert page.evaluate("window.studio.timeline.take.fixes.length") == 0
+
+
+def test_the_record_button_records_the_live_stream_and_opens_the_take(page: Any, studio: Studio) -> None:
+    page.click("#tl-record")
+    wait(page, "document.querySelector('#tl-message').textContent.startsWith('recording')")
+    assert page.inner_text("#tl-record") == "■ stop recording"
+    for k in range(1, 6):  # the sliders drive the daemon: its corrected stream is what is recorded
+        move_slider(page, "jawOpen", 0.15 * k)
+        wait(page, f"window.studio.state.frame && Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - "
+                   f"{0.15 * k}) < 1e-3")
+    page.click("#tl-record")
+    wait(page, "document.querySelector('#tl-message').textContent.startsWith('recorded')", timeout=60_000)
+    shown_frame(page, 0)
+    path = Path(page.evaluate("window.studio.timeline.take.path"))
+    assert path.parent == studio.folder / "onmodel" / "takes" and page.inner_text("#tl-record") == "● record"
+    take = read_take(path)
+    assert take.n_frames == page.evaluate("window.studio.timeline.take.frames") >= 5
+    assert take.timecodes is not None and take.timecodes == sorted(take.timecodes)
+    assert take.weights[:, INDEX["jawOpen"]].max() == pytest.approx(0.75, abs=0.05)  # what the sliders did
