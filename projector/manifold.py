@@ -418,13 +418,19 @@ class Manifold:
         region is an estimated face."""
         trust = self.trust
         p = ws.run(x)
+        frame = None
         if trust is not None and x.ndim == 1:
             done = self._gate_frame(ws, p, trust, partial=guess)
             if done is not None:
                 return done
-        y, d_in = self._estimate(ws, p)
-        if guess and trust is not None and trust.sparse is not None:
+            frame = self._gate_frame(ws, p, trust, partial=False) if guess else None  # a partial frame's estimate
+        if frame is not None:
+            y, d_in = frame[0], frame[1]
+            xc = ws.x.copy()
+        else:
+            y, d_in = self._estimate(ws, p)
             xc = ws.xc.copy()
+        if guess and trust is not None and trust.sparse is not None:
             held, weight = self._guess_held(xc, trust)
             if weight.any():
                 y = self._blend_completion(ws, xc, y, held, weight, p)
