@@ -22,7 +22,6 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -31,34 +30,19 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the stage tests' hosts and recorders
 
 from tests.stage.netns import unavailable  # noqa: E402
-from tests.stage.rig import (
+from tests.stage.rig import (  # noqa: E402
     FPS,
     HERE,
     PERFORMERS,
     PY,
     Rig,
     engine_frames,
-    make_take,
     matched_rows,
-    start_stage,  # noqa: E402
+    source_counts,
+    start_stage,
+    takes,
     wait_until,
 )
-
-
-def _takes(rig: Rig, name: str, frames: int) -> dict[str, tuple[Path, np.ndarray]]:
-    out = {}
-    for i, p in enumerate(PERFORMERS):
-        path = rig.hosts.workdir / f"{name}-{p}.csv"
-        out[p] = (path, make_take(path, i, frames))
-    return out
-
-
-def _source(rig: Rig, p: str, source: str, before: dict[str, Any]) -> dict[str, Any]:
-    """``source``'s counts: its entry while tracked, else what its daemon forgot since ``before``."""
-    s = rig.stats(p)
-    if source in s["sources"]:
-        return dict(s["sources"][source])
-    return {k: v - before["forgotten_sources"].get(k, 0) for k, v in s["forgotten_sources"].items()}
 
 
 def _play(rig: Rig, name: str, frames: int, extra: dict[str, list[str]] | None = None,
@@ -66,16 +50,16 @@ def _play(rig: Rig, name: str, frames: int, extra: dict[str, list[str]] | None =
                                        Any]:
     """Every performer plays a take of ``frames`` rows; ``during(rig)`` runs meanwhile. The engine's record, the
     takes, each source's counts, and what ``during`` returned."""
-    takes = _takes(rig, name, frames)
+    plays = takes(rig, name, frames)
     before = {p: rig.stats(p) for p in PERFORMERS}
     probe, out = rig.probe(name, idle_s=2.5)
-    drivers = [rig.driver(p, takes[p][0], f"{p}-{name}", *(extra or {}).get(p, [])) for p in PERFORMERS]
+    drivers = [rig.driver(p, plays[p][0], f"{p}-{name}", *(extra or {}).get(p, [])) for p in PERFORMERS]
     result = during(rig) if during is not None else None
     for proc in drivers:
         proc.wait(300)
     probe.wait(300)
-    counts = {p: _source(rig, p, f"{p}-{name}", before[p]) for p in PERFORMERS}
-    return json.loads(out.read_text()), takes, counts, result
+    counts = {p: source_counts(rig.stats(p), f"{p}-{name}", before[p]) for p in PERFORMERS}
+    return json.loads(out.read_text()), plays, counts, result
 
 
 def _reached(record: dict[str, Any], takes: dict[str, tuple[Path, np.ndarray]], p: str) -> list[list[Any]]:
@@ -116,16 +100,8 @@ def stranger(rig: Rig) -> str:
 
 
 def cut(rig: Rig, frames: int) -> str:
-    def pull(rig: Rig) -> tuple[int, int]:
-        wait_until(lambda: rig.stats("alice")["sources"].get("alice-cut", {}).get("frames_in", 0) >= 2 * FPS, 60,
-                   "alice's frames")
-        rig.hosts.cable("alice", connected=False)
-        t_cut = time.time_ns()
-        time.sleep(5.0)  # the outage
-        rig.hosts.cable("alice", connected=True)
-        return t_cut, time.time_ns()
-
-    record, takes, counts, (_, t_back) = _play(rig, "cut", frames, during=pull)
+    record, takes, counts, (_, t_back) = _play(rig, "cut", frames,
+                                               during=lambda rig: rig.pull_cable("alice", "alice-cut", 5.0))
     others = {p: counts[p]["frames_in"] - counts[p]["superseded"] - len(_reached(record, takes, p))
               + counts[p]["lost"] for p in ("bob", "carol")}
     back = [f[0] for f in _reached(record, takes, "alice") if f[0] > t_back]

@@ -119,6 +119,17 @@ class Rig:
         assert proc.poll() is None, self.hosts.log(f"{name}.log")
         return proc, out
 
+    def pull_cable(self, performer: str, source: str, seconds: float) -> tuple[int, int]:
+        """Once ``source`` has sent two seconds of frames, ``performer``'s cable out for ``seconds``, then back.
+        (when it was pulled, when it was back), ``time.time_ns()``."""
+        wait_until(lambda: self.stats(performer)["sources"].get(source, {}).get("frames_in", 0) >= 2 * FPS, 60,
+                   f"{source}'s frames")
+        self.hosts.cable(performer, connected=False)
+        t_cut = time.time_ns()
+        time.sleep(seconds)  # the outage itself
+        self.hosts.cable(performer, connected=True)
+        return t_cut, time.time_ns()
+
     def capture(self, host: str, name: str) -> tuple[subprocess.Popen[str], Path]:
         out = self.hosts.workdir / f"{name}.json"
         proc = self.hosts.start(host, [PY, str(HERE / "capture.py"), "eth0", str(out)], log=f"{name}.log")
@@ -169,6 +180,24 @@ def start_stage(workdir: Path, loopback: bool = False) -> Rig:
     except BaseException:
         hosts.close()
         raise
+
+
+def takes(rig: Rig, name: str, frames: int) -> dict[str, tuple[Path, np.ndarray]]:
+    """A take of ``frames`` rows per performer for the run ``name``: (its file, its rows as read back)."""
+    out = {}
+    for i, performer in enumerate(PERFORMERS):
+        path = rig.hosts.workdir / f"{name}-{performer}.csv"
+        out[performer] = (path, make_take(path, i, frames))
+    return out
+
+
+def source_counts(stats: dict[str, Any], source: str, before: dict[str, Any]) -> dict[str, Any]:
+    """``source``'s counts in a daemon's ``stats``: its entry while tracked, else what the daemon forgot since
+    ``before`` (a source that went quiet eases out and is forgotten; its counts move to ``forgotten_sources``)."""
+    if source in stats["sources"]:
+        return dict(stats["sources"][source])
+    after, earlier = stats["forgotten_sources"], before["forgotten_sources"]
+    return {k: after[k] - earlier.get(k, 0) for k in after}
 
 
 def engine_frames(record: dict[str, Any], performer: str) -> list[list[Any]]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import json
 import signal
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,9 +28,10 @@ from tests.stage.rig import (
     STALE_S,
     Rig,
     engine_frames,
-    make_take,
     matched_rows,
+    source_counts,
     start_stage,
+    takes,
     wait_until,
 )
 
@@ -48,14 +48,6 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         rig.hosts.close()
 
 
-def _takes(rig: Rig, name: str, frames: int) -> dict[str, tuple[Path, np.ndarray]]:
-    out = {}
-    for i, performer in enumerate(PERFORMERS):
-        path = rig.hosts.workdir / f"{name}-{performer}.csv"
-        out[performer] = (path, make_take(path, i, frames))
-    return out
-
-
 def _finish(rig: Rig, drivers: list[Any], probe: Any, probe_out: Path) -> dict[str, Any]:
     for proc in drivers:
         assert proc.wait(120) == 0
@@ -69,15 +61,11 @@ def _stop(proc: Any) -> None:
 
 
 def _counts(rig: Rig, performer: str, source: str, before: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The daemon's stats and ``source``'s counts: its entry while tracked, else what was forgotten since ``before``
-    (a source that went quiet eases out and is forgotten; its counts move to ``forgotten_sources``)."""
+    """The daemon's stats and ``source``'s counts (:func:`source_counts`): this source, and no other."""
     s = rig.stats(performer)
-    if source in s["sources"]:
-        return s, s["sources"][source]
-    after, earlier = s["forgotten_sources"], before["forgotten_sources"]
-    delta = {k: after[k] - earlier.get(k, 0) for k in after}
-    assert delta["sources"] == 1 and not s["sources"], (s["sources"], delta)  # this source, and no other
-    return s, delta
+    counts = source_counts(s, source, before)
+    assert source in s["sources"] or (counts["sources"] == 1 and not s["sources"]), (s["sources"], counts)
+    return s, counts
 
 
 def _every_frame_reached(frames: list[list[Any]], take: np.ndarray, src: dict[str, Any]) -> list[int]:
@@ -93,12 +81,12 @@ def _every_frame_reached(frames: list[list[Any]], take: np.ndarray, src: dict[st
 
 def test_three_performers_reach_the_engine_encrypted_each_as_its_own_face(rig: Rig) -> None:
     n = 240
-    takes = _takes(rig, "three", n)
+    plays = takes(rig, "three", n)
     before = {p: rig.stats(p) for p in PERFORMERS}
     cap_alice, cap_alice_out = rig.capture("alice", "cap-alice")
     cap_engine, cap_engine_out = rig.capture("engine", "cap-engine")  # before the engine connects: its greetings
     probe, probe_out = rig.probe("three")
-    drivers = [rig.driver(p, takes[p][0], f"{p}-cam") for p in PERFORMERS]
+    drivers = [rig.driver(p, plays[p][0], f"{p}-cam") for p in PERFORMERS]
     stranger = rig.hosts.start("stranger", [
         PY, str(Path(__file__).with_name("stranger.py")),
         "--input", rig.endpoint("alice", "input"), "--output", rig.endpoint("alice", "output"),
@@ -114,7 +102,7 @@ def test_three_performers_reach_the_engine_encrypted_each_as_its_own_face(rig: R
         stats[p] = s
         frames = engine_frames(record, p)
         assert {f[2] for f in frames} == {p}
-        rows = _every_frame_reached(frames, takes[p][1], src)
+        rows = _every_frame_reached(frames, plays[p][1], src)
         corrected = {np.asarray(f[8], np.float32).tobytes() for f in frames}
         # the neutral face (every performer's at the end, eased out) is nobody's: the same model gives the same one
         others = {np.asarray(f[8], np.float32).tobytes() for q in PERFORMERS if q != p
@@ -137,7 +125,7 @@ def test_three_performers_reach_the_engine_encrypted_each_as_its_own_face(rig: R
     assert set(stats["alice"]["drops"]) <= {"superseded"}, stats["alice"]["drops"]  # nothing of it decoded
 
     # the cables: every ZeroMQ stream is CURVE, and no face crosses one in plaintext
-    secrets_ = [MAGIC, b"alice-cam", b"eyeBlinkLeft", b"jawOpen", takes["alice"][1][5].tobytes()[:16]]
+    secrets_ = [MAGIC, b"alice-cam", b"eyeBlinkLeft", b"jawOpen", plays["alice"][1][5].tobytes()[:16]]
     for cap in (cap_alice_out, cap_engine_out):
         seen = json.loads(cap.read_text())
         flows = {k: base64.b64decode(v) for k, v in seen["tcp"].items()}
@@ -166,10 +154,10 @@ def _mechanisms(data: bytes) -> list[bytes]:
 
 def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: Rig) -> None:
     n = int(FPS * 8)
-    takes = _takes(rig, "skew", n)
+    plays = takes(rig, "skew", n)
     before = {p: rig.stats(p) for p in PERFORMERS}
     probe, probe_out = rig.probe("skew")
-    drivers = [rig.driver(p, takes[p][0], f"{p}-skew", *(["--clock-offset", "10"] if p == "bob" else []))
+    drivers = [rig.driver(p, plays[p][0], f"{p}-skew", *(["--clock-offset", "10"] if p == "bob" else []))
                for p in PERFORMERS]
     live: dict[str, dict[str, Any]] = {}  # each daemon's stats mid-take, once its estimate has 2 s of frames
 
@@ -186,7 +174,7 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
     for p in PERFORMERS:
         s, src = _counts(rig, p, f"{p}-skew", before[p])
         assert s["bad_timestamps"] == 0, s
-        _every_frame_reached(engine_frames(record, p), takes[p][1], src)  # nothing wrongly dropped
+        _every_frame_reached(engine_frames(record, p), plays[p][1], src)  # nothing wrongly dropped
         offset = live[p]["sources"][f"{p}-skew"]["clock_offset_ms"]
         if p == "bob":
             # the latency figures' error is exactly how far the estimate is from the true 10 s: under 1 ms
@@ -194,7 +182,7 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
         else:
             assert offset == 0.0
         for f in engine_frames(record, p):
-            if matched_rows([f], takes[p][1])[0] >= 0:
+            if matched_rows([f], plays[p][1])[0] >= 0:
                 t_recv, t_capture, t_in = f[0], f[3], f[4]
                 assert t_capture <= t_in <= t_recv  # stamps on one clock: captured before received, never after
                 assert t_recv - t_capture < 5 * 10**9  # not ten seconds off
@@ -202,24 +190,18 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
 
 def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_second(rig: Rig) -> None:
     n = int(FPS * 11)
-    takes = _takes(rig, "cut", n)
+    plays = takes(rig, "cut", n)
     before = {p: rig.stats(p) for p in PERFORMERS}
     probe, probe_out = rig.probe("cut", idle_s=2.5)
-    drivers = [rig.driver(p, takes[p][0], f"{p}-cut") for p in PERFORMERS]
-    wait_until(lambda: rig.stats("alice")["sources"].get("alice-cut", {}).get("frames_in", 0) >= 2 * FPS, 60,
-               "alice's frames")
-    rig.hosts.cable("alice", connected=False)
-    t_cut = time.time_ns()
-    time.sleep(5.0)  # the outage itself: five seconds without a cable
-    rig.hosts.cable("alice", connected=True)
-    t_back = time.time_ns()
+    drivers = [rig.driver(p, plays[p][0], f"{p}-cut") for p in PERFORMERS]
+    t_cut, t_back = rig.pull_cable("alice", "alice-cut", 5.0)
     record = _finish(rig, drivers, probe, probe_out)
 
     for p in ("bob", "carol"):  # the others: not a frame lost
         _, src = _counts(rig, p, f"{p}-cut", before[p])
-        _every_frame_reached(engine_frames(record, p), takes[p][1], src)
+        _every_frame_reached(engine_frames(record, p), plays[p][1], src)
     frames = engine_frames(record, "alice")
-    rows = matched_rows(frames, takes["alice"][1])
+    rows = matched_rows(frames, plays["alice"][1])
     live_before = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] < t_cut + 10**9]
     back = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] > t_back]
     assert live_before and back, "alice never came back"
