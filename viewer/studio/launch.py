@@ -168,6 +168,7 @@ def _listen(host: str, port: int) -> socket.socket:
 async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None:
     from onmodel.viewer.studio.access import Access, host_names, new_token
     from onmodel.viewer.studio.app import build_app
+    from onmodel.viewer.studio.http_server import runner_options
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
     from onmodel.viewer.studio.server import Studio
 
@@ -182,7 +183,7 @@ async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None
         port = int(sock.getsockname()[1])
         access = Access(new_token(), port, host_names(args.host, port), check_host=not args.allow_remote)
         face = asyncio.ensure_future(asyncio.to_thread(face_glb, args.rig))
-        runner = web.AppRunner(build_app(studio, access, face), access_log=None)
+        runner = web.AppRunner(build_app(studio, access, face), access_log=None, **runner_options())
         await runner.setup()
         await web.SockSite(runner, sock).start()
         token = access.token

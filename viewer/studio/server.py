@@ -21,6 +21,7 @@ from aiohttp import web
 
 from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
+from onmodel.logs import RateLimitedLog
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
 from onmodel.takes import Take, take_csv
@@ -32,6 +33,8 @@ from onmodel.viewer.studio.work import MAX_IN_FLIGHT, PageWork
 from onmodel.wire import CorrectedFrame, Mode
 
 log = logging.getLogger(__name__)
+#: Pages that do not read their answers, logged once a second at most (a page can provoke it at will).
+_unread = RateLimitedLog(log, "studio")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 #: While the user holds sliders the studio re-sends them this often, well inside the daemon's stale timeout
@@ -79,7 +82,7 @@ class Page:
         try:
             self.outbox.put_nowait(json.dumps(message, allow_nan=False))
         except asyncio.QueueFull:  # a page that reads nothing loses answers, never the server's memory
-            log.warning("a page is not reading its answers: dropping one")
+            _unread.warn("unread", "a page is not reading its answers: dropping one")
         self.wake.set()
 
     def offer_frame(self, text: str) -> None:

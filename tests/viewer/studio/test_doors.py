@@ -1,10 +1,13 @@
 """The studio's doors against abuse, on a real ``onmodel studio``: messages the JSON parser chokes on, messages past
-the size limits. Each answer is an ``error`` with the connection kept (or a clean 1009 close past the WebSocket
-limit), never a traceback in the log."""
+the size limits, pages flooding slow requests and leaving, malformed HTTP, headers that never finish. Each gets an
+answer (an ``error`` with the connection kept, ``busy``, a clean 1009 close, a 400, a timeout), never a traceback or
+a flood of lines in the log, and no other page waits on it."""
 
 from __future__ import annotations
 
 import json
+import socket
+import time
 
 import pytest
 
@@ -15,6 +18,7 @@ from tests.zmtp_raw import rss_bytes
 
 aiohttp = pytest.importorskip("aiohttp")
 
+from onmodel.viewer.studio.http_server import HEADER_TIMEOUT_S  # noqa: E402
 from onmodel.viewer.studio.protocol import MAX_MESSAGE_BYTES, MAX_WEBSOCKET_BYTES  # noqa: E402
 from onmodel.viewer.studio.work import MAX_IN_FLIGHT  # noqa: E402
 
@@ -104,7 +108,7 @@ def test_a_flood_of_requests_is_refused_past_the_bound_and_its_memory_comes_back
         await flood(1000)
 
     run(warm_up())
-    before = _rss(studio)
+    before, logged = _rss(studio), len(studio.output)
     run(flood(20_000))
     assert "busy" in json.dumps(run(busy_answer()))
     try:
@@ -112,4 +116,70 @@ def test_a_flood_of_requests_is_refused_past_the_bound_and_its_memory_comes_back
     except AssertionError:
         raise AssertionError(f"resident memory {before >> 20} MiB before the flood, {_rss(studio) >> 20} MiB a "
                              "minute after") from None
+    unread = [line for line in studio.output[logged:] if "not reading its answers" in line]
+    assert 1 <= len(unread) <= 60, f"{len(unread)} warnings for one page that does not read"  # one a second at most
     assert not _tracebacks(studio)
+
+
+MALFORMED_HTTP = [
+    b"BLAH\r\n\r\n",
+    b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX: \x00\x01\r\n\r\n",
+    b"GET /" + b"a" * 10_000 + b" HTTP/1.1\r\n\r\n",
+    b"GET / HTTP/9.9\r\n\r\n",
+    b"GET / HTTP/1.1\r\nContent-Length: -5\r\n\r\n",
+    b"POST /ws HTTP/1.1\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n",
+    b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"X-A: b\r\n" * 200 + b"\r\n",
+]
+
+
+def _connect(studio: Studio) -> socket.socket:
+    host, port = studio.base.removeprefix("http://").rsplit(":", 1)
+    return socket.create_connection((host, int(port)), timeout=30)
+
+
+def test_malformed_http_requests_get_400_and_no_traceback(studio: Studio) -> None:
+    """Requests aiohttp cannot parse used to log a traceback each (800 KiB for 1,000 of them, no token needed)."""
+    logged = len(studio.output)
+    for _ in range(20):
+        for request in MALFORMED_HTTP:
+            with _connect(studio) as s:
+                s.sendall(request)
+                assert s.recv(64).startswith(b"HTTP/1.0 400")
+    time.sleep(1.0)  # the log lines of the last ones are written
+    new = studio.output[logged:]
+    assert not [line for line in new if "Traceback" in line], "".join(new[:40])
+    assert len(new) <= 40, "".join(new[:40])  # a line per kind of error per second, not one per request
+
+
+def test_request_headers_that_never_finish_time_out(studio: Studio) -> None:
+    """Clients trickling their headers a byte at a time were kept for good; they are closed after the header timeout
+    while a normal request is still answered."""
+    slow = [_connect(studio) for _ in range(30)]
+    try:
+        for s in slow:
+            s.sendall(b"GET / HTTP/1.1\r\n")
+        deadline = time.monotonic() + HEADER_TIMEOUT_S + 60
+        open_ = list(slow)
+        while open_ and time.monotonic() < deadline:
+            for s in list(open_):
+                try:
+                    s.sendall(b"X")
+                except OSError:
+                    open_.remove(s)
+                    continue
+                s.settimeout(0.01)
+                try:
+                    if s.recv(1024) == b"":
+                        open_.remove(s)
+                except TimeoutError:
+                    pass
+                except OSError:
+                    open_.remove(s)
+            time.sleep(0.5)
+        assert not open_, f"{len(open_)} of {len(slow)} slow clients still connected"
+        with _connect(studio) as s:
+            s.sendall(f"GET /static/nothing HTTP/1.1\r\nHost: {studio.base.removeprefix('http://')}\r\n\r\n".encode())
+            assert s.recv(64).startswith(b"HTTP/1.1 ")
+    finally:
+        for s in slow:
+            s.close()
