@@ -5,7 +5,8 @@ Three real processes each way, on ipc sockets:
 * floor:  publisher -> forwarder (SUB recv, PUB send, no work) -> this process (SUB)
 * daemon: publisher -> ``onmodel daemon`` (bundled model, VMC output on) -> this process (SUB)
 
-at 60 Hz, 1 kHz and flat out. Latency is receive time minus the publisher's capture time (one clock: one machine).
+at 60 Hz, 1 kHz and flat out. The publisher is an estimated source (version-3 frames, no channel set), as the webcam
+and replay drivers are. Latency is receive time minus the publisher's capture time (one clock: one machine).
 Then throughput with several sources publishing flat out at once, from the daemon's own stats.
 
     python benchmarks/daemon_latency.py [--quick]
@@ -34,6 +35,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+#: The publisher's set mask: an estimated source, as the webcam and the replay drivers are (none of its channels set).
+SET_MASK = 0
+
+
 def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_000) -> None:
     """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``,
     queueing up to ``hwm`` of them (the floor must never drop one; a real driver host queues 64)."""
@@ -49,7 +54,8 @@ def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_
     period = 1.0 / rate if rate > 0 else 0.0
     next_t = time.perf_counter()
     for seq in range(count):
-        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns()).to_bytes())
+        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns(),
+                          set_mask=SET_MASK).to_bytes())
         if period:
             next_t += period
             while (delay := next_t - time.perf_counter()) > 0:
@@ -213,7 +219,7 @@ def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
 
     c = DaemonConfig()
     x = np.random.default_rng(0).random(52).astype(np.float32)
-    data = RawFrame("bench", 1, x).to_bytes()
+    data = RawFrame("bench", 1, x, set_mask=SET_MASK).to_bytes()
     merger, flt = Merger(c.merge), FrameFilter(Manifold.load(model), c.filter, c.smoothing)
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
@@ -223,7 +229,7 @@ def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
     steps = {
         "decode": lambda: RawFrame.from_bytes(data),
         "merge": lambda: (merger.update("bench", x, (1 << 52) - 1, 1, now), merger.merged(now)),
-        "project": lambda: flt(x, 1.0),
+        "project": lambda: flt(x, 1.0, SET_MASK),
         "encode": lambda: encode_corrected("face", 1, out.raw, out.corrected, out.distance_raw,
                                           out.distance_corrected, out.mode, out.alpha, 1, now, now, now),
         "osc (encode + 2 sendto)": lambda: osc.send(out.corrected, out.distance_raw, out.distance_corrected),
