@@ -163,6 +163,7 @@ class BookmarkStore:
             except OSError as err:
                 raise InputFormatError(f"cannot create the bookmark database's folder: {err.strerror}",
                                        path=self.path) from err
+        existed = self.path.exists()
         try:
             self._db = self._connect()
             self._check_ours()  # before anything is written: another application's file is left as it was
@@ -171,6 +172,8 @@ class BookmarkStore:
                 self._db.execute("PRAGMA synchronous=FULL")
             self._check_whole()
         except sqlite3.DatabaseError as err:
+            if not existed:  # e.g. a folder on a read-only filesystem
+                raise InputFormatError(f"cannot create a bookmark database there: {err}", path=self.path) from err
             raise InputFormatError(f"not a bookmark database: {err}", path=self.path) from err
 
     def _connect(self) -> sqlite3.Connection:

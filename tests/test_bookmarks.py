@@ -235,6 +235,8 @@ def test_a_read_only_filesystem_serves_reads_and_refuses_changes() -> None:
             with pytest.raises(StorageError, match="bookmarks can be listed, not changed") as info:
                 store.add(_face(9), "new")
             assert info.value.code == "storage_read_only"
+        with pytest.raises(InputFormatError, match="cannot create a bookmark database there"):
+            BookmarkStore(fs / "new.sqlite")
         listed = subprocess.run([sys.executable, "-m", "onmodel.cli", "refine", "bookmark", "list", "--db", str(path)],
                                 capture_output=True, text=True, timeout=120)
         assert listed.returncode == 0 and all(n in listed.stdout for n in names), listed.stderr

@@ -141,7 +141,8 @@ def test_malformed_rigs_are_one_clear_error_in_rig_export(tmp_path: Path, capsys
 
 
 @pytest.mark.slow
-def test_studio_with_a_fifo_rig_answers_face_glb_and_stops_on_sigterm(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT])
+def test_studio_with_a_fifo_rig_answers_face_glb_and_stops_on_a_signal(tmp_path: Path, stop: signal.Signals) -> None:
     """It used to block a thread on the FIFO: /face.glb never answered, and SIGTERM or SIGINT could not stop it."""
     from tests.viewer.studio.helpers import Studio
 
@@ -153,7 +154,7 @@ def test_studio_with_a_fifo_rig_answers_face_glb_and_stops_on_sigterm(tmp_path: 
             urllib.request.urlopen(f"{studio.base}/face.glb?token={studio.token}", timeout=60)
         assert info.value.code == 500 and "not a regular file" in info.value.read().decode()
         assert studio.proc is not None
-        studio.proc.send_signal(signal.SIGTERM)
+        studio.proc.send_signal(stop)
         assert studio.proc.wait(timeout=60) == 0, "".join(studio.output)
     finally:
         studio.stop()
