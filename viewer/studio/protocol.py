@@ -52,8 +52,11 @@ class MessageError(ValueError):
         self.code, self.field, self.id = code, field, id
         super().__init__(message)
 
-    def reply(self, op: str | None = None) -> dict[str, Any]:
-        return error_message(self.code, str(self), field=self.field, id=self.id, op=op)
+    def reply(self, op: str | None = None, request_id: int | None = None) -> dict[str, Any]:
+        """The ``error`` message; ``request_id`` (the request's id) when the error was raised without one, so the
+        page can always match the error to what it asked."""
+        return error_message(self.code, str(self), field=self.field,
+                             id=self.id if self.id is not None else request_id, op=op)
 
 
 def error_message(code: str, message: str, field: str | None = None, id: int | None = None,

@@ -170,7 +170,7 @@ class Studio:
         try:
             reply = await handler(page, r)
         except MessageError as err:
-            page.send(err.reply(r.type))
+            page.send(err.reply(r.type, r.id))  # a handler's refusal rarely knows the id: the request does
             return
         except RequestTimeout as err:
             code, message, field = "service_down", str(err), None

@@ -158,17 +158,6 @@ class TakeSession:
         return take_csv(self.take, self.corrected)
 
 
-def _answering(handler: Handler) -> Handler:
-    """``handler`` whose refusals carry the request's id, so the page matches the error to what it asked."""
-    async def answer(page: Any, r: Request) -> dict[str, Any] | None:
-        try:
-            return await handler(page, r)
-        except MessageError as err:
-            err.id = r.id if err.id is None else err.id
-            raise
-    return answer
-
-
 class Timeline:
     """The timeline's message handlers (``take.*``); each page's open take, forgotten with the page."""
 
@@ -180,10 +169,10 @@ class Timeline:
         self._locks: weakref.WeakKeyDictionary[Any, asyncio.Lock] = weakref.WeakKeyDictionary()
         self._models: dict[str, Manifold] = {}
         self.recording: Path | None = None
-        self.handlers: dict[str, Handler] = {name: _answering(handler) for name, handler in {
+        self.handlers: dict[str, Handler] = {
             "take.open": self._open, "take.frames": self._frames, "take.pin": self._pin, "take.unpin": self._unpin,
             "take.export": self._export, "take.record": self._record,
-        }.items()}
+        }
 
     def resolve(self, name: str) -> Path:
         """A bundled take or a recording by name (``alex_rom_3``, with or without ``.csv``), else a path."""
