@@ -177,12 +177,15 @@ class DaemonService:
         self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
+        monitors = []
         for role, sock in self._sockets.items():
-            self._peers.watch(sock)
+            monitors.append(self._peers.watch(sock))
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
         self._poller.register(self._sockets["control"], zmq.POLLIN)
+        for monitor in monitors:  # a new connection wakes the loop: one from a refused process is dropped at once
+            self._poller.register(monitor, zmq.POLLIN)
 
     def _watch_memory(self) -> None:
         """Past the memory budget, drop the connection of the peer streaming into ZeroMQ (the others keep theirs);

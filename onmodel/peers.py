@@ -37,8 +37,8 @@ STREAMING_BYTES = 256 * 1024
 #: A process whose ipc connection was dropped has its new ones dropped on arrival for this long, doubled at each
 #: further drop up to :data:`BAN_MAX_S` (libzmq peers reconnect within 100 ms: without it an offender is back at once,
 #: and the CPU its stream costs the machine is what the other peers pay). Forgotten after a calm :data:`BAN_MAX_S`.
-BAN_FIRST_S = 0.5
-BAN_MAX_S = 30.0
+BAN_FIRST_S = 2.0
+BAN_MAX_S = 60.0
 _EVENTS = zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_CLOSED
 
 
@@ -81,9 +81,11 @@ class PeerConnections:
         #: Connections dropped on arrival because their process was dropped a moment before.
         self.refused = 0
 
-    def watch(self, sock: zmq.Socket) -> None:
-        """Learn ``sock``'s connections from now on (call before peers can connect: right after bind)."""
-        self._monitors[sock] = sock.get_monitor_socket(_EVENTS)
+    def watch(self, sock: zmq.Socket) -> zmq.Socket:
+        """Learn ``sock``'s connections from now on (call before peers can connect: before bind). Returns the monitor
+        socket: a poller that waits on it wakes for each new connection, so a refused process is dropped at once."""
+        self._monitors[sock] = monitor = sock.get_monitor_socket(_EVENTS)
+        return monitor
 
     def forget(self) -> None:
         """Stop watching every socket, before they close (a monitor socket left open hangs ``Context.term``)."""
@@ -98,13 +100,14 @@ class PeerConnections:
         return len(self._connections)
 
     def sample(self, now_ns: int | None = None) -> None:
-        """Take in the monitors' news and, at most every :data:`SAMPLE_INTERVAL_NS`, one receive-queue sample a
-        connection (a few microseconds for a handful of peers)."""
+        """Take in the monitors' news (refusing the connections of processes dropped a moment ago) and, at most every
+        :data:`SAMPLE_INTERVAL_NS`, one receive-queue sample a connection (a few microseconds for a handful of
+        peers)."""
+        self._read_events()
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
         if now_ns < self._next_sample_ns:
             return
         self._next_sample_ns = now_ns + SAMPLE_INTERVAL_NS
-        self._read_events()
         for fd in list(self._connections):
             self._sample_one(fd)
 
