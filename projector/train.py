@@ -91,8 +91,8 @@ class TrustConfig:
 
     gate: str = "ramp"  # bundle.GATES
     band_percentile: float = 90.0  # the natural band: this percentile of held-out frames' distances, per region
-    far_factor: float = 4.0  # "far" from the manifold: beyond this many bands
-    far_passes: int = 2  # passes of P that make the target of a far face
+    far_factor: float = 3.0  # "far" from the manifold: beyond this many bands
+    far_passes: int = 3  # passes of P that make the target of a far face (random faces: 73 % natural, 68 % with 2)
     full: float = 2.0  # the ramp gate corrects fully from this many bands on
     # When nobody says which channels are set: regions with one to sparse[0] active channels (soft count, active from
     # 0.02 to 0.08) are a device's partial face whose active channels are taken as set; from sparse[1] on, estimated
@@ -422,11 +422,12 @@ def projection_section(result: TrainResult) -> dict:
 DEFAULT_DECISION = (
     "Autoencoders on mixed corruption (clean, Gaussian sigma 0.3, masking, conflicts; no L1) with wide outer layers "
     "and a clean neutral block (5 %), under a trust region for estimated faces: natural faces (within the band) pass "
-    "untouched, the ramp gate corrects fully from twice the band, far faces take two passes. Regions holding set "
-    "channels (or, when nobody says, a partial face's few active channels) are completed by three passes of the "
-    "autoencoder with the set values written back: they hold exactly and the rest of the region becomes the natural "
-    "face that agrees (completion ratio 0.23 against PCA 0.75 and kNN 0.67). A latent fit completed less; without the "
-    "neutral block the all-zero face read unnatural; a corrupted neutral block weakened the completion.")
+    "untouched, the ramp gate corrects fully from twice the band, faces beyond three bands take three passes. "
+    "Regions holding set channels (or, when nobody says, a partial face's few active channels) are completed by "
+    "three passes of the autoencoder with the set values written back: they hold exactly and the rest of the region "
+    "becomes the natural face that agrees (completion ratio 0.23 against PCA 0.75 and kNN 0.67). A latent fit "
+    "completed less; without the neutral block the all-zero face read unnatural; a corrupted neutral block weakened "
+    "the completion.")
 
 
 def save_model(result: TrainResult, out_dir: str | Path) -> Path:

@@ -10,7 +10,16 @@ import torch
 from onmodel.errors import ConfigError
 from onmodel.projector.bundle import load_bundle
 from onmodel.projector.manifold import Manifold
-from onmodel.projector.train import CORRUPTIONS, CURVE_FILE, RegionDAE, corrupt, objective, save_model, train
+from onmodel.projector.train import (
+    CORRUPTIONS,
+    CURVE_FILE,
+    RegionDAE,
+    TrustConfig,
+    corrupt,
+    objective,
+    save_model,
+    train,
+)
 from onmodel.schema import DEFAULT_REGIONS, INDEX
 from tests.projector.training_helpers import sliced_takes, small_config
 
@@ -158,7 +167,7 @@ def test_the_trust_region_is_calibrated_on_the_held_out_frames(model_dir, result
     d = manifold.distance(result.held_out)
     for j, region in enumerate(manifold.regions):
         assert section["natural_band"][region] == pytest.approx(float(np.percentile(d[:, j], 90)), rel=1e-5)
-        assert section["far"][region] == pytest.approx(4 * section["natural_band"][region])
+        assert section["far"][region] == pytest.approx(TrustConfig().far_factor * section["natural_band"][region])
     assert manifold.is_natural(d).mean() >= 0.8  # 90 % per region, both regions at once
     assert "decision" not in section  # only a model trained with the defaults records the default's reasons
 
