@@ -68,6 +68,8 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--stale-timeout", type=float, metavar="S", help="a source silent this long is stale")
     g.add_argument("--stale-policy", choices=("hold", "ease"), help="stale channels hold or ease to neutral")
     g.add_argument("--ease", type=float, metavar="S", help="seconds to ease a stale source to neutral")
+    g.add_argument("--ease-in", type=float, metavar="S", help="seconds a source that was eased out ramps back in "
+                   "over when it returns (a cut cable; default 0: at once)")
     g.add_argument("--priority", action="append", metavar="SOURCE=N", help="per-source priority (higher wins)")
     g.add_argument("--max-sources", type=int, help="cap on tracked sources")
     g = p.add_argument_group("output")
@@ -184,6 +186,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     m.stale_policy = args.stale_policy or m.stale_policy
     if args.ease is not None:
         m.ease_s = args.ease
+    if args.ease_in is not None:
+        m.ease_in_s = args.ease_in
     m.priorities.update(_pairs(args.priority, "--priority", int))
     if args.max_sources is not None:
         m.max_sources = args.max_sources

@@ -12,6 +12,7 @@ A config file mirrors the dataclasses section by section (see ``docs/protocol.md
     [merge]
     stale_timeout_s = 0.5
     stale_policy = "ease"              # or "hold"
+    ease_in_s = 0.0                    # a source back after being eased out ramps in over this long
     priorities = { webcam = 0, gamepad = 10 }
 
     [filter]
@@ -121,6 +122,9 @@ class MergeConfig:
     #: ``hold`` keeps a stale source's last values; ``ease`` ramps them to neutral (0) over ``ease_s``.
     stale_policy: StalePolicy = "ease"
     ease_s: float = 0.5
+    #: A source that comes back after it was eased out and forgotten (a cut cable, a restarted driver) ramps in from
+    #: neutral over this long instead of appearing at once (0: at once). Sources never seen before appear at once.
+    ease_in_s: float = 0.0
     #: Higher wins a channel two live sources both drive; sources not listed have priority 0. By default the studio's
     #: sliders (source ``studio``) win the channels a person holds there over any device.
     priorities: dict[str, int] = field(default_factory=lambda: {"studio": 10})
@@ -253,6 +257,8 @@ class DaemonConfig:
             raise ConfigError(f"merge.stale_timeout_s must be a finite number > 0, got {m.stale_timeout_s!r}")
         if not (_number(m.ease_s) and m.ease_s >= 0):
             raise ConfigError(f"merge.ease_s must be a finite number >= 0, got {m.ease_s!r}")
+        if not (_number(m.ease_in_s) and m.ease_in_s >= 0):
+            raise ConfigError(f"merge.ease_in_s must be a finite number >= 0, got {m.ease_in_s!r}")
         if m.stale_policy not in get_args(StalePolicy):
             raise ConfigError(f"merge.stale_policy must be one of {get_args(StalePolicy)}, got {m.stale_policy!r}")
         _check_int("merge.max_sources", m.max_sources, 1, 1 << 16)

@@ -3,7 +3,9 @@
 Each source drives the channels in its mask. Per channel the winner is, in order: a live source over a stale one,
 then the higher priority, then the source heard from most recently (latest wins). A source silent past
 ``stale_timeout_s`` is stale: its channels ``hold`` their last values, or ``ease`` linearly back to neutral (0) over
-``ease_s`` and the source is then forgotten. Channels nobody drives are neutral.
+``ease_s`` and the source is then forgotten. Channels nobody drives are neutral. With ``ease_in_s``, a forgotten
+source that comes back (the last ``max_sources`` forgotten names are remembered) ramps in from neutral over that
+long, so an engine sees its face return smoothly rather than jump.
 
 Intent travels with the channels: a channel of the merged face is *set* (a person set it; the manifold holds it) when
 the source that wins it says so in its frames' set mask, *estimated* otherwise. A source that never says (an older
@@ -54,6 +56,8 @@ class Source:
     lost: int = 0
     #: Frames received but replaced by a newer one from the same source before they were used (latest wins).
     superseded: int = 0
+    #: When it came back after being forgotten, while it ramps in (``ease_in_s``); None otherwise.
+    returned_ns: int | None = None
     #: The pose of its newest frame (None: the source sends none).
     pose: Pose | None = None
     #: The channels of its newest frame that a person sets (None: the source does not say).
@@ -76,6 +80,8 @@ class Merger:
         self.forgotten = {"sources": 0, "frames_in": 0, "lost": 0, "superseded": 0}
         self._timeout_ns = int(config.stale_timeout_s * 1e9)
         self._ease_ns = int(config.ease_s * 1e9)
+        self._ease_in_ns = int(config.ease_in_s * 1e9)
+        self._gone: dict[str, None] = {}  # names recently forgotten, oldest first (ease-in on their return)
 
     def __len__(self) -> int:
         return len(self._sources)
@@ -97,6 +103,9 @@ class Merger:
                          priority=int(self.config.priorities.get(name, 0)), t_last_ns=now_ns,
                          last_seq=seq - received)
             self._sources[name] = src
+            if name in self._gone:
+                del self._gone[name]
+                src.returned_ns = now_ns
             log.info("source %r appeared, driving %d channels", name, int(src.channels.sum()))
         elif self._is_stale(src, now_ns):
             log.info("source %r is back", name)
@@ -125,7 +134,7 @@ class Merger:
                         key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns))
         for src in ranked:  # lowest precedence first: later sources overwrite
             gain = self._gain(src, now_ns)
-            if gain <= 0.0:
+            if gain <= 0.0 and self._is_stale(src, now_ns):  # (a returning source starts its ramp at 0)
                 log.info("source %r stale for %.1f s: eased to neutral, forgotten", src.name,
                          (now_ns - src.t_last_ns) / 1e9)
                 self._forget(src)
@@ -172,6 +181,14 @@ class Merger:
         return now_ns - src.t_last_ns > self._timeout_ns
 
     def _gain(self, src: Source, now_ns: int) -> float:
+        if src.returned_ns is not None:
+            ramp = (now_ns - src.returned_ns) / self._ease_in_ns
+            if ramp < 1.0:
+                return min(ramp, self._ease_out(src, now_ns))
+            src.returned_ns = None
+        return self._ease_out(src, now_ns)
+
+    def _ease_out(self, src: Source, now_ns: int) -> float:
         silent = now_ns - src.t_last_ns - self._timeout_ns
         if silent <= 0 or self.config.stale_policy == "hold":
             return 1.0
@@ -190,6 +207,10 @@ class Merger:
 
     def _forget(self, src: Source) -> None:
         del self._sources[src.name]
+        if self._ease_in_ns:
+            self._gone[src.name] = None
+            if len(self._gone) > self.config.max_sources:
+                del self._gone[next(iter(self._gone))]
         f = self.forgotten
         f["sources"] += 1
         f["frames_in"] += src.rate.total

@@ -33,6 +33,8 @@ FPS = 60.0
 #: The daemons' stale timeout and ease (the defaults, stated here because the link-cut test reasons with them).
 STALE_S = 0.5
 EASE_S = 0.5
+#: How long a performer back after an outage ramps in from neutral.
+EASE_IN_S = 0.25
 
 
 def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, log: Callable[[], str] = str) -> Any:
@@ -161,7 +163,8 @@ def stage_file(hosts: Hosts, loopback: bool = False) -> Path:
         f'bind = "{hosts.address(STAGE)}"\nkey = "stage"\nengine = "{hosts.address("engine")}"\n'
     path.write_text(f"{where}"
                     f"port_base = {PORT_BASE}\nvmc_port_base = {VMC_BASE}\nlivelink_port = {LIVELINK_PORT}\n"
-                    f'daemon_args = ["--stale-timeout", "{STALE_S}", "--ease", "{EASE_S}"]\n{performers}')
+                    f'daemon_args = ["--stale-timeout", "{STALE_S}", "--ease", "{EASE_S}",'
+                    f' "--ease-in", "{EASE_IN_S}"]\n{performers}')
     return path
 
 

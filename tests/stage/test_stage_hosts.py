@@ -21,6 +21,7 @@ import pytest
 from onmodel.wire import MAGIC
 from tests.stage.netns import unavailable
 from tests.stage.rig import (
+    EASE_IN_S,
     EASE_S,
     FPS,
     PERFORMERS,
@@ -188,7 +189,7 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
                 assert t_recv - t_capture < 5 * 10**9  # not ten seconds off
 
 
-def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_second(rig: Rig) -> None:
+def test_a_pulled_cable_eases_that_performer_only_and_it_ramps_back_within_a_second(rig: Rig) -> None:
     n = int(FPS * 11)
     plays = takes(rig, "cut", n)
     before = {p: rig.stats(p) for p in PERFORMERS}
@@ -203,10 +204,12 @@ def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_sec
     frames = engine_frames(record, "alice")
     rows = matched_rows(frames, plays["alice"][1])
     live_before = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] < t_cut + 10**9]
-    back = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] > t_back]
+    back = [f for f in frames if f[0] > t_back and f[6]]  # its source again (a mask), ramping in from neutral
     assert live_before and back, "alice never came back"
     reconnect_s = (back[0][0] - t_back) / 1e9
     assert reconnect_s <= 1.0, reconnect_s
+    ramp = np.array([f[7] for f in back[:int(EASE_IN_S * FPS)]])
+    assert ramp[0].max() <= 0.35 and np.abs(np.diff(ramp, axis=0)).max() <= 0.35, ramp.max(axis=1)  # no jump
     # during the outage the face holds for the stale timeout, then eases to neutral at the output rate, smoothly
     last_live = max(f[0] for f in live_before)
     outage = [f for f in frames if last_live < f[0] < back[0][0]]
