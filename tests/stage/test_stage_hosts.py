@@ -219,7 +219,9 @@ def test_a_pulled_cable_eases_that_performer_only_and_it_ramps_back_within_a_sec
     assert gaps[0] <= STALE_S + 0.35 and (gaps[1:] <= 0.25).all(), gaps
     raw = np.array([f[7] for f in outage])
     steps = np.abs(np.diff(raw, axis=0)).max(axis=1)
-    assert steps.max() <= 1.0 / (EASE_S * FPS) * 1.5 + 1e-3, steps.max()  # a ramp, no jump
+    # a ramp, no jump: each step as large as the time between the daemon's frames allows (a late tick steps further)
+    allowed = raw.max() * np.diff([f[5] for f in outage]) / 1e9 / EASE_S * 1.5 + 5e-3
+    assert (steps <= allowed).all(), (steps, allowed)
     assert not raw[-1].any() and outage[-1][6] == 0  # ends neutral: nothing drives the face
     seen = [r for r in rows if r >= 0]
     assert seen == sorted(seen) and n - len(seen) >= 4 * FPS  # the outage's frames are gone, not replayed late
