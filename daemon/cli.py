@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from onmodel import rpc
@@ -235,7 +236,8 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     pre.add_argument("preset", metavar="next|prev|NAME", help="next or prev step through the daemon's list (as a "
                      "gamepad's Y/X do); a name applies that preset (`onmodel ctl get` lists them)")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
-    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
+    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one); a "
+                   "relative path is taken from where `ctl` runs, not from the daemon's directory")
     raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"op\": \"mode:toggle\"}'")
     raw.add_argument("request")
     p.set_defaults(func=_ctl)
@@ -257,8 +259,9 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
         return rpc.request("set_smoothing", **{k: v for k, v in fields.items() if v is not None})
     if cmd == "preset":
         return rpc.request(f"preset:{args.preset}")
-    if cmd == "reload":
-        return rpc.request("reload", **({"model": args.model} if args.model else {}))
+    if cmd == "reload":  # the daemon runs elsewhere: a relative path means the caller's directory
+        return rpc.request("reload", **({"model": str(Path(args.model).expanduser().absolute())} if args.model
+                                        else {}))
     try:
         request = json.loads(args.request)
     except json.JSONDecodeError as err:

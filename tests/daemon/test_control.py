@@ -178,3 +178,17 @@ def test_numbers_of_every_kind_are_checked(handler: ControlHandler, cmd: str, fi
        | st.integers(1, 100_000).map(lambda n: b"[" * n) | st.integers(1, 100_000).map(lambda n: b'{"a":' * n))
 def test_any_bytes_get_a_json_reply_from_the_control_channel(handler: ControlHandler, data: bytes) -> None:
     _check_reply(handler.handle_bytes(data))
+
+
+def test_ctl_reload_sends_a_relative_model_directory_as_the_callers_absolute_path(tmp_path: Path,
+                                                                                   monkeypatch: pytest.MonkeyPatch
+                                                                                   ) -> None:
+    """The daemon runs in a directory of its own: `ctl reload my-model` must mean the caller's my-model."""
+    from onmodel.cli import build_parser
+    from onmodel.daemon.cli import ctl_request
+
+    monkeypatch.chdir(tmp_path)
+    parser = build_parser()
+    assert ctl_request(parser.parse_args(["ctl", "reload", "my-model"])) == \
+        {"op": "reload", "model": str(tmp_path / "my-model")}
+    assert ctl_request(parser.parse_args(["ctl", "reload"])) == {"op": "reload"}

@@ -5,16 +5,20 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 
 from aiohttp import WSMsgType, web
 
 from onmodel.errors import RequestError, RequestTimeout
-from onmodel.viewer.studio.access import Access, make_middleware
+from onmodel.viewer.studio.access import Access, make_middleware, valid, websocket_verdict
 from onmodel.viewer.studio.protocol import MessageError, error_message
 from onmodel.viewer.studio.server import STATIC_DIR, Page, Studio
 
 log = logging.getLogger(__name__)
+
+#: How long a page has, once its WebSocket is open, to send the ``auth`` message with the token.
+AUTH_TIMEOUT_S = 10.0
 
 
 def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> web.Application:
@@ -42,12 +46,14 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
                             headers={"Content-Disposition": 'attachment; filename="bookmarks.csv"'})
 
     async def websocket(request: web.Request) -> web.StreamResponse:
-        origin = request.headers.get("Origin")
-        if origin is not None and origin not in access.origins():
-            log.warning("refused a WebSocket from origin %r", origin)
-            return web.Response(status=403, text=f"403: WebSocket from a foreign origin {origin!r}")
+        refused, proven = websocket_verdict(request, access)
+        if refused is not None:
+            log.warning("refused a WebSocket (origin %r): %s", request.headers.get("Origin"), refused)
+            return web.Response(status=403, text=refused)
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=256 * 1024)
         await ws.prepare(request)
+        if not proven and not await authenticated(ws):
+            return ws
         page = Page(ws)
         studio.pages.add(page)
         pump = asyncio.create_task(page.pump())
@@ -69,6 +75,29 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
             with contextlib.suppress(asyncio.CancelledError, ConnectionError):
                 await pump
         return ws
+
+    async def authenticated(ws: web.WebSocketResponse) -> bool:
+        """Whether the page's first message is ``{"type": "auth", "token": …}`` with the token; if not, it is told
+        why and the socket closed."""
+        try:
+            msg = await ws.receive(timeout=AUTH_TIMEOUT_S)
+        except TimeoutError:
+            msg = None
+        try:
+            first = json.loads(msg.data) if msg is not None and msg.type == WSMsgType.TEXT else None
+        except ValueError:
+            first = None
+        if isinstance(first, dict) and first.get("type") == "auth" and isinstance(first.get("token"), str) \
+                and valid(first["token"], access):
+            return True
+        why = ("the first message must be {\"type\": \"auth\", \"token\": …} with the token of the URL "
+               "`onmodel studio` printed")
+        if isinstance(first, dict) and first.get("type") == "auth":
+            why = "wrong token: open the URL this run of `onmodel studio` printed (the token changes every run)"
+        with contextlib.suppress(ConnectionError):
+            await ws.send_json(error_message("unauthorized", why))
+            await ws.close(code=4403, message=b"unauthorized")
+        return False
 
     app.router.add_get("/", index)
     app.router.add_get("/face.glb", face_glb)

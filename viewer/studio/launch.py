@@ -25,24 +25,6 @@ from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
 
-#: Per-region distance used when the model's manifest has no calibrated natural threshold.
-FALLBACK_THRESHOLD = 0.5
-
-
-def natural_threshold(state: dict[str, Any]) -> Any:
-    """Per region, the distance up to which a face counts as natural, with where the figure comes from: the band the
-    daemon reports for the model it runs (``get``'s ``natural_band``), else :data:`FALLBACK_THRESHOLD`."""
-    from onmodel.viewer.studio.server import Threshold
-
-    regions = [str(r) for r in state.get("regions") or []]
-    band = state.get("natural_band")
-    if isinstance(band, dict) and regions and all(isinstance(band.get(r), int | float) for r in regions):
-        return Threshold({r: float(band[r]) for r in regions},
-                         f"the calibrated natural band of model {state.get('model')}")
-    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
-                     f"fallback {FALLBACK_THRESHOLD:g} (model {state.get('model')} has no calibrated natural band)")
-
-
 def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tuple[str, subprocess.Popen[bytes]]]]:
     """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
     the children started, to stop at the end."""
@@ -169,7 +151,7 @@ async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None
     from onmodel.viewer.studio.access import Access, host_names, new_token
     from onmodel.viewer.studio.app import build_app
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
-    from onmodel.viewer.studio.server import Studio
+    from onmodel.viewer.studio.server import Studio, natural_threshold
 
     daemon = DaemonLink(args.control, args.input, args.output)
     refine = RefineLink(args.refine)

@@ -42,6 +42,8 @@ PREVIEW_MUSCLES = 5
 #: that come after them are not held up (each answer carries its id).
 BACKGROUND = frozenset({"refine", "reembed", "previews", "compare_start", "load_take", "bookmark.add",
                         "bookmark.list", "bookmark.rename", "bookmark.delete"})
+#: Per-region distance used when the model's manifest has no calibrated natural threshold.
+FALLBACK_THRESHOLD = 0.5
 _MODE_NAMES = {Mode.OFF: "off", Mode.PROJECT: "project", Mode.BLEND: "blend", Mode.PINNED: "pinned"}
 
 
@@ -53,18 +55,40 @@ class Threshold:
     source: str
 
 
+def natural_threshold(state: dict[str, Any]) -> Threshold:
+    """Per region, the distance up to which a face counts as natural, with where the figure comes from: the band the
+    daemon reports for the model it runs (``get``'s ``natural_band``), else :data:`FALLBACK_THRESHOLD`."""
+    regions = [str(r) for r in state.get("regions") or []]
+    band = state.get("natural_band")
+    if isinstance(band, dict) and regions and all(isinstance(band.get(r), int | float) for r in regions):
+        return Threshold({r: float(band[r]) for r in regions},
+                         f"the calibrated natural band of model {state.get('model')}")
+    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
+                     f"fallback {FALLBACK_THRESHOLD:g} (model {state.get('model')} has no calibrated natural band)")
+
+
+def frame_for(text: str, page: Page) -> str:
+    """A frame's JSON text with ``input``, the id of the page's newest input it (or an earlier frame) carried: a
+    field spliced onto the shared text rather than the frame encoded again per page."""
+    return f'{text[:-1]}, "input": {page.acked_input}}}'
+
+
 def _round(values: np.ndarray | list[float], digits: int = 4) -> list[float | None]:
     return [round(float(v), digits) if math.isfinite(float(v)) else None for v in values]
 
 
 class Page:
-    """One connected page: its socket, the newest frame it has not been sent yet, and its queue of answers."""
+    """One connected page: its socket, the newest frame it has not been sent yet, its queue of answers, and its own
+    count of inputs (each page numbers its messages itself, so each is acknowledged on its own)."""
 
     def __init__(self, ws: web.WebSocketResponse) -> None:
         self.ws = ws
         self.outbox: asyncio.Queue[str] = asyncio.Queue(maxsize=256)
         self.frame: str | None = None
         self.wake = asyncio.Event()
+        #: The id of this page's newest input the studio published, and of the newest a corrected frame carried.
+        self.last_input = 0
+        self.acked_input = 0
 
     def send(self, message: dict[str, Any]) -> None:
         try:
@@ -104,11 +128,9 @@ class Studio:
         self.embedding: dict[str, Any] | None = None
         #: Whether the sliders hold a face decoded from the embedding (then a bookmark keeps it with its source).
         self.refined = False
-        #: Capture time of each recent studio frame -> the page input it carried; the corrected frame that carries
-        #: it repeats that capture time, which is how a page learns its input is in.
-        self._inputs: dict[int, int] = {}
-        self.acked_input = 0
-        self._last_input = 0
+        #: Capture time of each recent studio frame -> the newest input of each page it carried; the corrected frame
+        #: that carries it repeats that capture time, which is how a page learns its input is in.
+        self._inputs: dict[int, dict[Page, int]] = {}
         self.status: dict[str, Any] = {"daemon": {"up": False}, "refine": {"up": False}}
         self.bookmarks_db = bookmarks_db
         self._background: set[asyncio.Task[None]] = set()
@@ -176,25 +198,26 @@ class Studio:
         self.mask |= mask_of(r.fields["values"])
         if set(r.fields["values"]) & set(self.pins):
             await self._apply_filter()
-        self._publish(r.id)
+        self._publish(page, r.id)
 
     async def _face(self, page: Page, r: Request) -> None:
         self.refined = False
-        await self.set_face(np.asarray(r.fields["face"], np.float32), r.id)
+        await self.set_face(np.asarray(r.fields["face"], np.float32), page, r.id)
 
-    async def set_face(self, face: np.ndarray, input_id: int | None = None) -> None:
-        """Drive every channel with ``face`` (a random face, a take's frame, a bookmark, a decoded point)."""
+    async def set_face(self, face: np.ndarray, page: Page | None = None, input_id: int | None = None) -> None:
+        """Drive every channel with ``face`` (a random face, a take's frame, a bookmark, a decoded point); the frame
+        acknowledges ``page``'s input ``input_id`` when given."""
         self.values[:] = face
         self.mask = ALL_CHANNELS_MASK
         if self.pins:
             self.pins = {name: float(face[INDEX[name]]) for name in self.pins}
             await self._apply_filter()
-        self._publish(input_id)
+        self._publish(page, input_id)
 
     async def _release(self, page: Page, r: Request) -> dict[str, Any]:
         self.refined = False
         self.values[:] = 0
-        self._publish(r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
+        self._publish(page, r.id)  # one last frame of zeros: the face is neutral now, not once the source goes stale
         self.mask = 0
         had_pins, self.pins = bool(self.pins), {}
         if had_pins:
@@ -209,7 +232,7 @@ class Studio:
                 self.values[i] = self.frame.raw[i]
             self.pins[name] = float(self.values[i])
             self.mask |= 1 << i
-            self._publish(r.id)
+            self._publish(page, r.id)
         else:
             self.pins.pop(name, None)
         await self._apply_filter()
@@ -244,7 +267,7 @@ class Studio:
             raise MessageError("bad_field", f"{path}: row {row} is out of range (the take has {n} frames, rows "
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
         self.refined = False
-        await self.set_face(np.clip(take.weights[row], 0, 1), r.id)
+        await self.set_face(np.clip(take.weights[row], 0, 1), page, r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state()}
 
     # --- refinement
@@ -296,7 +319,7 @@ class Studio:
     async def _decode_one(self, page: Page, r: Request) -> dict[str, Any]:
         reply = await self.refine.request("decode", embedding=self._embedding_id(r), point=r.fields["point"])
         weights = np.clip(np.asarray(reply["weights"], np.float32), 0, 1)
-        await self.set_face(weights, r.id)
+        await self.set_face(weights, page, r.id)
         self.refined = True
         return {k: reply.get(k) for k in ("point", "weights", "distance", "regions", "inside")}
 
@@ -351,13 +374,13 @@ class Studio:
         return take_csv(take).encode()
 
     # --- what goes to the daemon and back
-    def _publish(self, input_id: int | None) -> None:
-        if input_id:
-            self._last_input = input_id
+    def _publish(self, page: Page | None, input_id: int | None) -> None:
+        if page is not None and input_id:
+            page.last_input = input_id
         if not self.mask:
             return
         t = self.daemon.publish(self.values, self.mask)
-        self._inputs[t] = self._last_input
+        self._inputs[t] = {p: p.last_input for p in self.pages if p.last_input}
         if len(self._inputs) > 256:
             self._inputs.pop(next(iter(self._inputs)))
 
@@ -371,9 +394,10 @@ class Studio:
             page.send(message)
 
     def frame_message(self, frame: CorrectedFrame) -> str:
-        acked = self._inputs.pop(frame.t_capture_ns, None)
-        if acked is not None:
-            self.acked_input = max(self.acked_input, acked)
+        """The frame as JSON text without ``input``, which :meth:`frame_for` adds per page; marks the inputs the
+        frame carried as acknowledged."""
+        for page, acked in self._inputs.pop(frame.t_capture_ns, {}).items():
+            page.acked_input = max(page.acked_input, acked)
         n = frame.n_regions
         regions = self.status["daemon"].get("regions") or list(self.threshold.values)
         return json.dumps({
@@ -381,7 +405,7 @@ class Studio:
             "alpha": round(float(frame.alpha), 4), "raw": _round(frame.raw), "corrected": _round(frame.corrected),
             "distance_raw": dict(zip(regions, _round(frame.distance_raw[:n]), strict=False)),
             "distance_corrected": dict(zip(regions, _round(frame.distance_corrected[:n]), strict=False)),
-            "mask": list(names_in_mask(frame.mask)), "input": self.acked_input,
+            "mask": list(names_in_mask(frame.mask)),
             "latency_ms": round((frame.t_out_ns - frame.t_capture_ns) / 1e6, 3) if frame.t_capture_ns else None,
         }, allow_nan=False)
 
@@ -391,36 +415,40 @@ class Studio:
             self.frame = frame
             text = self.frame_message(frame)
             for page in list(self.pages):
-                page.offer_frame(text)
+                page.offer_frame(frame_for(text, page))
 
     async def keepalive_loop(self) -> None:
         while True:
             await asyncio.sleep(KEEPALIVE_S)
-            self._publish(None)
+            self._publish(None, None)
 
     async def status_loop(self) -> None:
         """Poll the daemon (mode, live sources) and the refinement service; tell the pages when anything changed."""
         while True:
-            status = {"daemon": await self._daemon_status(), "refine": await self._refine_status()}
+            got, daemon = await self._daemon_status()
+            status = {"daemon": daemon, "refine": await self._refine_status()}
             if status != self.status:
                 came_back = status["refine"]["up"] and not self.status["refine"]["up"]
+                if got is not None and daemon.get("model") != self.status["daemon"].get("model"):
+                    self.threshold = natural_threshold(got)  # a reload (or another daemon): its model's band
                 self.status = status
-                self.broadcast({"type": "status", **status})
+                self.broadcast({"type": "status", **status, "threshold": self.threshold_message()})
                 if came_back:
                     await self.broadcast_bookmarks()
             await asyncio.sleep(STATUS_INTERVAL_S)
 
-    async def _daemon_status(self) -> dict[str, Any]:
+    async def _daemon_status(self) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+        """The daemon's ``get`` reply (None when it does not answer) and what the pages are told of it."""
         try:
             got = await self.daemon.request("get")
             stats = await self.daemon.request("stats")
         except (RequestTimeout, RequestError) as err:
-            return {"up": False, "error": str(err)}
+            return None, {"up": False, "error": str(err)}
         sources = [{"name": name, "rate_hz": s.get("rate_hz"), "stale": s.get("stale"), "channels": s.get("channels")}
                    for name, s in sorted((stats.get("sources") or {}).items())]
-        return {"up": True, "mode": got.get("mode"), "alpha": got.get("alpha"), "pins": got.get("pins"),
-                "preset": got.get("preset"), "presets": got.get("presets"), "regions": got.get("regions"),
-                "model": got.get("model"), "sources": sources}
+        return got, {"up": True, "mode": got.get("mode"), "alpha": got.get("alpha"), "pins": got.get("pins"),
+                     "preset": got.get("preset"), "presets": got.get("presets"), "regions": got.get("regions"),
+                     "model": got.get("model"), "sources": sources}
 
     async def _refine_status(self) -> dict[str, Any]:
         try:
@@ -432,13 +460,23 @@ class Studio:
 
     def hello(self) -> dict[str, Any]:
         return {"type": "hello", "channels": list(ARKIT_NAMES), "groups": slider_groups(),
-                "threshold": {"values": self.threshold.values, "source": self.threshold.source},
+                "threshold": self.threshold_message(),
                 "train_command": self.train_command(), "takes": [str(p) for p in bundled_takes()],
                 **self.status, "state": self.state(),
                 "embedding": self.embedding}
 
+    def threshold_message(self) -> dict[str, Any]:
+        return {"values": self.threshold.values, "source": self.threshold.source}
+
     def train_command(self) -> str:
+        """Train a model with the bookmarks and load it into this daemon: works pasted in any directory (the
+        database's path is absolute, ``ctl reload`` sends the caller's ``my-model`` as an absolute path, and a
+        daemon off the default endpoint is named)."""
         import shlex
 
-        db = f" {shlex.quote(self.bookmarks_db)}" if self.bookmarks_db else ""
-        return f"onmodel train -o my-model --with-bookmarks{db} && onmodel ctl reload my-model"
+        from onmodel.paths import default_control_endpoint
+
+        db = f" {shlex.quote(str(Path(self.bookmarks_db).absolute()))}" if self.bookmarks_db else ""
+        control = self.daemon.endpoints["control"]
+        where = "" if control == default_control_endpoint() else f" --control {shlex.quote(control)}"
+        return f"onmodel train -o my-model --with-bookmarks{db} && onmodel ctl{where} reload my-model"

@@ -1,5 +1,6 @@
-"""Who may talk to the studio server: the token on every request and its strict cookie, the WebSocket's Origin check,
-the Host check, the content policy, and the loopback rule for binds."""
+"""Who may talk to the studio server: the token on every request for data (never a cookie), the WebSocket's Origin
+check and its token in the first message or a header, the Host check, the content policy, and the loopback rule for
+binds."""
 
 from __future__ import annotations
 
@@ -20,40 +21,57 @@ def run(coro: Any) -> Any:
     return asyncio.run(coro)
 
 
-def test_every_request_needs_the_token_which_then_lives_in_a_strict_cookie(studio: Studio) -> None:
+def test_data_needs_the_token_the_pages_own_files_do_not_and_no_cookie_is_ever_set(studio: Studio) -> None:
     async def check() -> None:
         async with aiohttp.ClientSession() as http:
-            for path in ("/", "/static/studio.js", "/bookmarks.csv", "/ws", "/?token=wrong"):
+            for path in ("/bookmarks.csv", "/face.glb", "/?token=wrong", "/static/studio.js?token=wrong"):
                 async with http.get(studio.base + path) as r:
                     assert r.status == 403, path
                     assert "token" in await r.text()
-            async with http.get(f"{studio.base}/static/studio.js",
-                                headers={"Authorization": f"token {studio.token}"}) as r:
-                assert r.status == 200
-        jar = aiohttp.CookieJar(unsafe=True)  # the studio is at an IP address: let the jar keep its cookie
-        async with aiohttp.ClientSession(cookie_jar=jar) as http:
+            for path in ("/", "/static/studio.js"):  # the page and its code: nothing secret, the Host check only
+                async with http.get(studio.base + path) as r:
+                    assert r.status == 200, path
+                    assert "Set-Cookie" not in r.headers
+            async with http.get(f"{studio.base}/bookmarks.csv", headers={"Authorization": f"token {studio.token}"}
+                                ) as r:
+                assert r.status != 403
             async with http.get(studio.url) as r:
                 assert r.status == 200 and "onmodel studio" in await r.text()
-                cookie = r.headers["Set-Cookie"]
-                assert "HttpOnly" in cookie and "SameSite=Strict" in cookie and studio.token in cookie
+                assert "Set-Cookie" not in r.headers  # cookies ignore ports: every local server would get it
                 assert r.headers["Referrer-Policy"] == "no-referrer"
                 assert "default-src 'self'" in r.headers["Content-Security-Policy"]
-            async with http.get(studio.base + "/static/studio.js") as r:  # the cookie alone is enough now
-                assert r.status == 200 and "import" in await r.text()
-            async with http.ws_connect(studio.base + "/ws", headers={"Origin": studio.base}) as ws:
-                assert json.loads((await ws.receive(timeout=10)).data)["type"] == "hello"
     run(check())
 
 
-def test_websocket_without_the_token_or_from_a_foreign_origin_is_refused(studio: Studio) -> None:
+def test_a_websocket_proves_the_token_in_its_first_message_or_without_origin_in_a_header(studio: Studio) -> None:
+    auth = {"Authorization": f"token {studio.token}"}
+
+    async def first(ws: Any) -> dict[str, Any]:
+        return json.loads((await ws.receive(timeout=20)).data)
+
     async def check() -> None:
         async with aiohttp.ClientSession() as http:
-            with pytest.raises(aiohttp.WSServerHandshakeError) as err:
-                await http.ws_connect(studio.base + "/ws", headers={"Origin": studio.base})
-            assert err.value.status == 403
+            for url, headers in ((studio.base + "/ws", {}), (f"{studio.base}/ws?token={studio.token}", {})):
+                with pytest.raises(aiohttp.WSServerHandshakeError) as err:  # no Origin: no browser, needs the header
+                    await http.ws_connect(url, headers=headers)
+                assert err.value.status == 403, url
+            async with http.ws_connect(studio.base + "/ws", headers=auth) as ws:
+                assert (await first(ws))["type"] == "hello"
+            own = {"Origin": studio.base}
+            async with http.ws_connect(studio.base + "/ws", headers=own) as ws:
+                await ws.send_str(json.dumps({"type": "auth", "token": studio.token}))
+                assert (await first(ws))["type"] == "hello"
+            for message in ({"type": "auth", "token": "wrong"}, {"type": "ping"}):
+                async with http.ws_connect(studio.base + "/ws", headers=own) as ws:
+                    await ws.send_str(json.dumps(message))
+                    refused = await first(ws)
+                    assert refused["type"] == "error" and refused["code"] == "unauthorized", refused
+                    assert "token" in refused["message"]
+                    closed = await ws.receive(timeout=20)
+                    assert closed.type == aiohttp.WSMsgType.CLOSE and closed.data == 4403
             for origin in ("http://evil.example", "http://127.0.0.1:1", "null"):
                 with pytest.raises(aiohttp.WSServerHandshakeError) as err:
-                    await http.ws_connect(f"{studio.base}/ws?token={studio.token}", headers={"Origin": origin})
+                    await http.ws_connect(f"{studio.base}/ws?token={studio.token}", headers={"Origin": origin, **auth})
                 assert err.value.status == 403, origin
             async with http.get(f"{studio.base}/?token={studio.token}", headers={"Host": "evil.example"}) as r:
                 assert r.status == 403  # DNS rebinding: a name that is not ours

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from onmodel.viewer.studio.launch import FALLBACK_THRESHOLD, natural_threshold
+from onmodel.viewer.studio.server import FALLBACK_THRESHOLD, natural_threshold
 from tests.viewer.studio.helpers import ENV
 
 URL = re.compile(r"^http://127\.0\.0\.1:\d+/\?token=[\w-]{20,}$")

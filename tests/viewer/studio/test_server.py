@@ -191,3 +191,19 @@ def test_refinement_embeds_decodes_and_previews_through_the_service(studio: Stud
             again = await p.request("reembed")
             assert again["type"] == "reply" and again["parent"] == e["embedding"]
     run(check())
+
+
+def test_each_page_sees_only_its_own_inputs_acknowledged(studio: Studio) -> None:
+    """Pages number their messages themselves: one page's ids say nothing of another's."""
+    async def check() -> None:
+        async with page(studio) as busy, page(studio) as quiet:
+            busy.next_id = 900
+            big = await busy.send("set", values={"jawOpen": 0.3})
+            assert (await busy.frame_after(big))["input"] == big
+            frame = await quiet.until(lambda m: m["type"] == "frame")
+            assert frame["input"] < big  # quiet's own newest input, not busy's
+            mine = await quiet.send("set", values={"browInnerUp": 0.2})
+            got = await quiet.frame_after(mine)
+            assert got["input"] == mine and got["raw"][INDEX["browInnerUp"]] == pytest.approx(0.2, abs=1e-4)
+            assert (await busy.until(lambda m: m["type"] == "frame"))["input"] == big
+    run(check())

@@ -1,14 +1,19 @@
-// The page's WebSocket to the studio server (docs/studio.md): requests with ids, messages by type, and reconnecting
-// by itself with a growing delay when the server goes away.
+// The page's WebSocket to the studio server (docs/studio.md): the token in the first message (never a cookie or the
+// URL), requests with ids, messages by type, and reconnecting by itself with a growing delay when the server goes
+// away; not when it refused the token (a new run has a new one: reconnecting cannot help).
+const REFUSED = 4403;  // the server's close code for a wrong or missing token
+
 export class Connection {
-  constructor(url, { onOpen, onClose } = {}) {
+  constructor(url, token, { onOpen, onClose, onRefused } = {}) {
     this.url = url;
+    this.token = token;
     this.handlers = new Map();
     this.pending = new Map();
     this.nextId = 1;
     this.delay = 250;
     this.onOpen = onOpen || (() => {});
     this.onClose = onClose || (() => {});
+    this.onRefused = onRefused || (() => {});
     this.ws = null;
     this.connect();
   }
@@ -16,11 +21,16 @@ export class Connection {
   connect() {
     const ws = new WebSocket(this.url);
     this.ws = ws;
-    ws.onopen = () => { this.delay = 250; this.onOpen(); };
+    ws.onopen = () => {
+      ws.send(JSON.stringify({ type: "auth", token: this.token }));
+      this.delay = 250;
+      this.onOpen();
+    };
     ws.onmessage = (event) => this.dispatch(event.data);
-    ws.onclose = () => {
+    ws.onclose = (event) => {
       for (const { reject } of this.pending.values()) reject(new Error("the connection to the studio closed"));
       this.pending.clear();
+      if (event.code === REFUSED) { this.onRefused(event.reason); return; }
       this.onClose(this.delay);
       setTimeout(() => this.connect(), this.delay);
       this.delay = Math.min(5000, this.delay * 2);

@@ -26,11 +26,17 @@ export const ARKIT_NAMES = Object.freeze([
   "noseSneerRight", "tongueOut",
 ]);
 
-// viewer/render.py's BACKGROUND (sRGB) and viewer/shading.py's lights: direction towards the light in the face's
-// frame (the camera looks along -z at the face), linear intensity; ambient and wrap.
+// viewer/render.py's BACKGROUND (sRGB) and viewer/shading.py's key, fill and bounce lights, with more contrast
+// between key and fill and a rim light from behind that parts the head from the background (on a screen the page's
+// face is seen small and alone, where the viewer's flatter light reads as flat): direction towards the light in the
+// face's frame (the camera looks along -z at the face), linear intensity; ambient and wrap.
 const BACKGROUND = [0.32, 0.35, 0.40];
-const LIGHTS = [[[-0.45, 0.5, 1.0], 0.95], [[0.7, 0.1, 0.8], 0.45], [[0.0, -0.7, 0.7], 0.15]];
-const AMBIENT = 0.16;
+const LIGHTS = [[[-0.45, 0.5, 1.0], 1.05], [[0.7, 0.1, 0.8], 0.32], [[0.0, -0.7, 0.7], 0.15], [[0.3, 0.7, -0.65], 0.4]];
+const AMBIENT = 0.13;
+// The viewer's frame (brows to chin with margins) opened up by this much and lowered by this share of its height:
+// the crown clear of the top edge, the neck in the picture.
+const FRAME_ZOOM_OUT = 1.3;
+const FRAME_DROP = 0.09;
 const WRAP = 0.3;
 const FPS_WINDOW_MS = 1000;
 
@@ -123,11 +129,12 @@ function vertexLit(phong) {
 /**
  * Download and parse a face GLB once; any number of faces can share the result (createFace's `asset`).
  * @param {string} glbUrl
+ * @param {{headers?: object}} options headers of the request (the studio's token)
  * @returns {Promise<{gltf: object, info: object, template: THREE.Object3D}>} `info` is the file's
  *   scene.extras.onmodel: {channels, identities, identityPresets, frame: {centre, height, yfovDeg}}.
  */
-export async function loadFace(glbUrl) {
-  const gltf = await new GLTFLoader().loadAsync(glbUrl);
+export async function loadFace(glbUrl, { headers = {} } = {}) {
+  const gltf = await new GLTFLoader().setRequestHeader(headers).loadAsync(glbUrl);
   const info = gltf.parser.json.scenes?.[gltf.parser.json.scene ?? 0]?.extras?.onmodel;
   if (!info) throw new Error(`${glbUrl}: not a face from 'onmodel rig export' (no scene.extras.onmodel)`);
   const materials = new Map();
@@ -199,7 +206,8 @@ class Face {
     // The file's node scales the rig's units (cm) to the scene's metres.
     const scale = new THREE.Vector3().setFromMatrixScale(this.meshes[0].matrixWorld).x;
     const target = new THREE.Vector3(...centre).multiplyScalar(scale);
-    const distance = (height * scale) / 2 / Math.tan(THREE.MathUtils.degToRad(yfovDeg) / 2);
+    target.y -= FRAME_DROP * height * scale;
+    const distance = (FRAME_ZOOM_OUT * height * scale) / 2 / Math.tan(THREE.MathUtils.degToRad(yfovDeg) / 2);
     this.camera = new THREE.PerspectiveCamera(yfovDeg, 1, distance / 20, distance * 10);
     this.camera.position.copy(target).add(new THREE.Vector3(0, 0, distance));
     this.scene.add(this.camera);

@@ -3,6 +3,20 @@
 const VIRIDIS = [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142], [31, 158, 137],
   [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37]];
 const KIND_COLOURS = { X0: "#ffffff", S1: "#ffa657", S2: "#56d4dd", S3: "#ff7ee2" };
+// Where the samples are too few to trust the map (every point there decodes to about their mean) it is drawn grey
+// and hatched: not darker, which in viridis would read as "near the manifold".
+const LOW_CONFIDENCE = 0.5;
+const UNCERTAIN_GREY = [96, 100, 108];
+const GREY_SHARE = 0.7;
+
+function hatchPattern(ctx) {
+  const tile = new OffscreenCanvas(8, 8), t = tile.getContext("2d");
+  t.strokeStyle = "rgba(235,238,242,0.45)";
+  t.lineWidth = 1.2;
+  t.beginPath(); t.moveTo(-2, 10); t.lineTo(10, -2); t.moveTo(6, 10); t.lineTo(10, 6); t.moveTo(-2, 2); t.lineTo(2, -2);
+  t.stroke();
+  return ctx.createPattern(tile, "repeat");
+}
 
 export function colour(t) {
   const x = Math.max(0, Math.min(1, t)) * (VIRIDIS.length - 1);
@@ -51,20 +65,37 @@ export class RefineMap {
     this.previews = [];
     const { distance, confidence, min, max } = embedding.map;
     const n = distance.length;
-    const img = new ImageData(n, n);
+    const img = new ImageData(n, n), low = new ImageData(n, n);
     for (let i = 0; i < n; i++) {
       for (let j = 0; j < n; j++) {
-        const [r, g, b] = colour((distance[i][j] - min) / (max - min || 1));
-        const dim = confidence[i][j] < 0.5 ? 0.45 : 1;  // beyond the samples every point decodes to their mean
+        let rgb = colour((distance[i][j] - min) / (max - min || 1));
         const k = 4 * ((n - 1 - i) * n + j);  // row i is at v, which grows upwards
-        img.data.set([r * dim, g * dim, b * dim, 255], k);
+        if (confidence[i][j] < LOW_CONFIDENCE) {
+          rgb = rgb.map((c, q) => c + GREY_SHARE * (UNCERTAIN_GREY[q] - c));
+          low.data[k + 3] = 255;
+        }
+        img.data.set([...rgb, 255], k);
       }
     }
     const small = new OffscreenCanvas(n, n);
     small.getContext("2d").putImageData(img, 0, 0);
     this.image = small;
+    this.hatch = this.hatchOver(low);
     this.drawScale(min, max);
     this.draw();
+  }
+
+  // The hatching over the low-confidence cells, at the map's size (cells kept sharp: a blurred edge would say less).
+  hatchOver(low) {
+    const n = low.width, cells = new OffscreenCanvas(n, n);
+    cells.getContext("2d").putImageData(low, 0, 0);
+    const out = new OffscreenCanvas(this.canvas.width, this.canvas.height), ctx = out.getContext("2d");
+    ctx.imageSmoothingEnabled = false;
+    ctx.drawImage(cells, 0, 0, out.width, out.height);
+    ctx.globalCompositeOperation = "source-in";
+    ctx.fillStyle = hatchPattern(ctx);
+    ctx.fillRect(0, 0, out.width, out.height);
+    return out;
   }
 
   drawScale(min, max) {
@@ -79,8 +110,15 @@ export class RefineMap {
     ctx.fillStyle = "#8a94a3";
     ctx.font = "11px system-ui, sans-serif";
     ctx.textBaseline = "top";
-    ctx.textAlign = "left"; ctx.fillText(`${min.toFixed(2)} near the manifold`, 0, 16);
-    ctx.textAlign = "right"; ctx.fillText(`far ${max.toFixed(2)}`, W, 16);
+    ctx.textAlign = "left"; ctx.fillText(`${min.toFixed(2)} near the manifold`, 0, 15);
+    ctx.textAlign = "right"; ctx.fillText(`far ${max.toFixed(2)}`, W, 15);
+    const [r, g, b] = UNCERTAIN_GREY;
+    ctx.fillStyle = `rgb(${r},${g},${b})`;
+    ctx.fillRect(0, 30, 18, 11);
+    ctx.fillStyle = hatchPattern(ctx);
+    ctx.fillRect(0, 30, 18, 11);
+    ctx.fillStyle = "#8a94a3"; ctx.textAlign = "left";
+    ctx.fillText("grey, hatched: too few samples to tell", 24, 30);
   }
 
   setCurrent(point) { this.current = point; this.draw(); }
@@ -98,6 +136,7 @@ export class RefineMap {
     }
     ctx.imageSmoothingEnabled = true;
     ctx.drawImage(this.image, 0, 0, W, H);
+    ctx.drawImage(this.hatch, 0, 0);
     for (const s of this.embedding.samples) {
       const [x, y] = this.toPixel(s.point);
       ctx.strokeStyle = ctx.fillStyle = KIND_COLOURS[s.kind] || "#fff";
@@ -128,20 +167,46 @@ export class RefineMap {
 }
 
 // The five previews: faces drawn by one shared renderer ({face, canvas}) and copied into small canvases, each with its
-// ranked muscles and signed amounts.
+// ranked muscles and signed amounts. A face is drawn only once its card is in view (scrolled to), one an animation
+// frame: a preview nobody looks at costs nothing.
+let observer = null;
+const toDraw = new Map();  // card canvas -> weights, waiting for the renderer
+let drawing = 0;
+
+function drawWaiting(renderer) {
+  drawing = 0;
+  const next = toDraw.entries().next();
+  if (next.done) return;
+  const [canvas, weights] = next.value;
+  toDraw.delete(canvas);
+  renderer.face.setWeights(weights);
+  renderer.face.render();
+  canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, canvas.width, canvas.height);
+  if (toDraw.size) drawing = requestAnimationFrame(() => drawWaiting(renderer));
+}
+
 export function showPreviews(root, previews, renderer, onPick) {
+  observer?.disconnect();
+  toDraw.clear();
   root.replaceChildren();
+  const weightsOf = new Map();
+  if (renderer) {  // without a face (WebGL refused) the muscles still say what the direction does
+    observer = new IntersectionObserver((entries) => {
+      for (const e of entries) {
+        if (!e.isIntersecting) continue;
+        observer.unobserve(e.target);
+        toDraw.set(e.target, weightsOf.get(e.target));
+      }
+      if (toDraw.size && !drawing) drawing = requestAnimationFrame(() => drawWaiting(renderer));
+    });
+  }
   previews.forEach((p, k) => {
     const card = document.createElement("div");
     card.className = "preview";
     card.title = "go there";
     const canvas = document.createElement("canvas");
-    canvas.width = canvas.height = 96;
-    if (renderer) {  // without a face (WebGL refused) the muscles still say what the direction does
-      renderer.face.setWeights(Float32Array.from(p.weights));
-      renderer.face.render();
-      canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, 96, 96);
-    }
+    canvas.width = canvas.height = 112;
+    if (renderer) { weightsOf.set(canvas, Float32Array.from(p.weights)); observer.observe(canvas); }
     const text = document.createElement("div");
     const head = document.createElement("div");
     head.innerHTML = `<span class="n">${k + 1}</span> ${Math.round(p.angle)}° · distance ${p.distance.toFixed(2)}`;

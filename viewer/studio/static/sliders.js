@@ -1,13 +1,46 @@
-// The 52 sliders, grouped by region and searchable. Each shows what the user set (the thumb) and what the manifold
-// made of it (the red bar behind the track, and the number), with a pin toggle.
+// The 52 sliders, grouped by region and searchable. Each row shows what the user set (the thumb, and the number
+// box, which takes typed values) apart from what the manifold made of it (the red bar behind the track, and the
+// number after the box), with a pin toggle and a reset. A channel the user does not hold has a dimmed thumb at 0 and
+// an empty box: the thumbs never move with another source, so what the user set stays readable.
+
+// A left/right pair moves together under the mirror lock; jaw and mouth sideways, and gaze, are directions (the
+// jaw to the left is not the jaw to the right), so they have no twin.
+const NOT_MIRRORED = /^(jawLeft|jawRight|mouthLeft|mouthRight|eyeLook)/;
+
+/** The other side of an ARKit channel (mouthSmileLeft -> mouthSmileRight), or null. */
+export function twin(name) {
+  if (NOT_MIRRORED.test(name)) return null;
+  if (name.endsWith("Left")) return `${name.slice(0, -4)}Right`;
+  if (name.endsWith("Right")) return `${name.slice(0, -5)}Left`;
+  return null;
+}
+
+/** A typed value as a weight in [0, 1], or an Error saying what is wrong with it. */
+export function typedWeight(text, name) {
+  const value = Number(String(text).trim().replace(",", "."));
+  if (String(text).trim() === "" || !Number.isFinite(value)) return new Error(`${name}: “${text}” is not a number`);
+  if (value < 0 || value > 1) return new Error(`${name}: ${value} is outside 0 … 1`);
+  return value;
+}
+
+const EDIT_KEYS = new Set(["ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown", "PageUp", "PageDown", "Home", "End"]);
+
 export class Sliders {
-  constructor(root, search, { onInput, onPin, onChange }) {
+  /**
+   * @param {HTMLElement} root where the groups go
+   * @param {HTMLInputElement} search the filter box
+   * @param {HTMLElement} empty shown, saying so, when the filter matches nothing
+   * @param {{onInput: (values: object) => void, onPin: (name: string, pinned: boolean) => void,
+   *          onReset: (name: string) => void, onEdit: () => void, onTypo: (error: Error) => void,
+   *          mirrored: () => boolean}} handlers onEdit: an edit begins (undo remembers the face before it)
+   */
+  constructor(root, search, empty, handlers) {
     this.root = root;
+    this.empty = empty;
     this.rows = new Map();
-    this.onInput = onInput;
-    this.onPin = onPin;
-    this.onChange = onChange;
+    this.on = handlers;
     this.dragging = null;
+    this.keyEditing = null;
     search.addEventListener("input", () => this.filter(search.value));
   }
 
@@ -28,56 +61,106 @@ export class Sliders {
 
   row(name) {
     const el = document.createElement("div");
-    el.className = "slider";
+    el.className = "slider unset";
     el.dataset.name = name;
     const label = document.createElement("span");
     label.className = "name";
     label.textContent = name;
     label.title = name;
-    const pin = document.createElement("button");
-    pin.className = "pin";
-    pin.textContent = "◆";
-    pin.title = `pin ${name}: keep it exactly`;
+    const pin = button("pin", "◆", `pin ${name}: keep it exactly`);
     pin.setAttribute("aria-pressed", "false");
     const track = document.createElement("div");
     track.className = "track";
     const bar = document.createElement("div");
     bar.className = "bar";
-    const input = document.createElement("input");
-    input.type = "range"; input.min = "0"; input.max = "1"; input.step = "0.01"; input.value = "0";
+    const input = Object.assign(document.createElement("input"),
+      { type: "range", min: "0", max: "1", step: "0.01", value: "0" });
     input.setAttribute("aria-label", name);
+    track.append(bar, input);
+    const typed = Object.assign(document.createElement("input"),
+      { className: "set", type: "text", inputMode: "decimal", placeholder: "–", title: `set ${name} (type a value)` });
+    typed.setAttribute("aria-label", `${name} set value`);
     const value = document.createElement("span");
     value.className = "value";
     value.textContent = "0.00";
-    track.append(bar, input);
-    el.append(label, pin, track, value);
-    input.addEventListener("pointerdown", () => { this.dragging = name; this.onChange(); });
+    value.title = "corrected: what the manifold made of it";
+    const reset = button("reset", "↺", `release ${name}: back to the devices' value`);
+    el.append(label, pin, track, typed, value, reset);
+
+    input.addEventListener("pointerdown", () => { this.dragging = name; this.keyEditing = null; this.on.onEdit(); });
     input.addEventListener("pointerup", () => { this.dragging = null; });
-    input.addEventListener("input", () => this.onInput(name, Number(input.value)));
-    pin.addEventListener("click", () => this.onPin(name, pin.getAttribute("aria-pressed") !== "true"));
-    this.rows.set(name, { el, input, bar, value, pin, shown: -1, thumb: 0, held: false, pinned: false });
+    input.addEventListener("keydown", (e) => {  // arrow-key edits are edits: undo goes back to before the first
+      if (EDIT_KEYS.has(e.key) && this.keyEditing !== name) { this.keyEditing = name; this.on.onEdit(); }
+    });
+    input.addEventListener("blur", () => { this.keyEditing = null; });
+    input.addEventListener("input", () => this.set(name, Number(input.value)));
+    typed.addEventListener("keydown", (e) => {
+      if (e.key === "Enter") { e.preventDefault(); this.type(name, typed); }
+      if (e.key === "Escape") { typed.value = typed.dataset.shown ?? ""; typed.blur(); }
+    });
+    typed.addEventListener("change", () => this.type(name, typed));
+    pin.addEventListener("click", () => this.on.onPin(name, pin.getAttribute("aria-pressed") !== "true"));
+    reset.addEventListener("click", () => this.on.onReset(name));
+    this.rows.set(name, { el, input, typed, bar, value, pin, shown: -1, thumb: 0, held: false, pinned: false });
     return el;
+  }
+
+  // A value for `name` (and its twin under the mirror lock), from the thumb or the box.
+  set(name, value) {
+    const values = { [name]: value };
+    const other = this.on.mirrored() ? twin(name) : null;
+    if (other && this.rows.has(other)) {
+      values[other] = value;
+      this.rows.get(other).input.value = String(value);
+    }
+    this.on.onInput(values);
+  }
+
+  type(name, box) {
+    if (box.value.trim() === (box.dataset.shown ?? "")) return;  // nothing typed (a blur, or the same value)
+    const weight = typedWeight(box.value, name);
+    if (weight instanceof Error) {
+      box.setAttribute("aria-invalid", "true");
+      this.on.onTypo(weight);
+      return;
+    }
+    box.removeAttribute("aria-invalid");
+    this.on.onEdit();
+    this.rows.get(name).input.value = String(weight);
+    this.set(name, weight);
   }
 
   filter(text) {
     const words = text.toLowerCase().split(/\s+/).filter(Boolean);
+    let shown = 0;
     for (const [name, row] of this.rows) {
       const group = row.el.parentElement.dataset.group;
       row.el.hidden = words.length > 0 && !words.every((w) => name.toLowerCase().includes(w) || group.includes(w));
+      if (!row.el.hidden) shown++;
     }
     for (const box of this.root.children) {
       box.hidden = [...box.querySelectorAll(".slider")].every((r) => r.hidden);
     }
+    this.empty.hidden = shown > 0;
+    this.empty.textContent = shown ? "" : `no channel matches “${text.trim()}” (try smile, jaw, brow, Left)`;
   }
 
-  // thumbs: the user's value per channel (the daemon's raw face where the user holds nothing); corrected: the bars.
-  update(channels, thumbs, corrected, driven, pins) {
+  // set: the user's value per channel (those in `driven` count); corrected: the bars and the numbers after the box.
+  update(channels, set, corrected, driven, pins) {
     channels.forEach((name, i) => {
       const row = this.rows.get(name);
       if (!row) return;
-      if (name !== this.dragging && Math.abs(row.thumb - thumbs[i]) > 1e-4) {
-        row.input.value = String(thumbs[i]);
-        row.thumb = thumbs[i];
+      const held = driven.has(name), pinned = name in pins;
+      const thumb = held ? set[i] : 0;
+      if (name !== this.dragging && Math.abs(row.thumb - thumb) > 1e-4) {
+        row.input.value = String(thumb);
+        row.thumb = thumb;
+      }
+      const text = held ? Number(set[i]).toFixed(2) : "";
+      if (row.typed.dataset.shown !== text && document.activeElement !== row.typed) {
+        row.typed.value = text;
+        row.typed.dataset.shown = text;
+        row.typed.removeAttribute("aria-invalid");
       }
       const c = corrected[i] ?? 0;
       if (Math.abs(row.shown - c) > 1e-4) {
@@ -86,8 +169,8 @@ export class Sliders {
         row.shown = c;
         row.el.dataset.corrected = String(c);
       }
-      const held = driven.has(name), pinned = name in pins;
-      if (held !== row.held) { row.el.classList.toggle("driven", held); row.held = held; }
+      if (held !== row.held) { row.el.classList.toggle("driven", held); row.el.classList.toggle("unset", !held); }
+      row.held = held;
       if (pinned !== row.pinned) {
         row.pin.classList.toggle("on", pinned);
         row.pin.setAttribute("aria-pressed", String(pinned));
@@ -95,4 +178,10 @@ export class Sliders {
       }
     });
   }
+}
+
+function button(className, text, title) {
+  const b = Object.assign(document.createElement("button"), { className, textContent: text, title, type: "button" });
+  b.setAttribute("aria-label", title);
+  return b;
 }

@@ -2,11 +2,16 @@
 // (docs/studio.md). What the page shows comes from the daemon's corrected stream; the sliders are one more source.
 import { Connection } from "./connection.js";
 import { createFace, loadFace } from "./face.js";
+import { clear, say, sayAt, toast } from "./messages.js";
 import { RefineMap, showPreviews } from "./refine.js";
 import { Sliders } from "./sliders.js";
 
 const $ = (id) => document.getElementById(id);
 const UNDO_DEPTH = 100;
+const CONFIRM_MS = 3000;  // a delete button asks again for this long
+// The token lives in this tab's session storage: another server on 127.0.0.1 (another origin) cannot read it, and
+// no request but this page's own carries it.
+const TOKEN_KEY = "onmodel-studio-token";
 
 const state = {
   channels: [], index: new Map(), groups: [], threshold: { values: {}, source: "" },
@@ -14,32 +19,32 @@ const state = {
   driven: new Set(), pins: {}, mode: "project", alpha: 0.5,
   frame: null, compare: false, sideBySide: false,
   embedding: null, refineShowing: "current", refineWeights: null, startWeights: null,
-  undo: [], dirty: true, connected: false,
+  undo: [], dirty: true, connected: false, bookmarkNames: new Set(),
 };
 // Latency marks for the benchmark and the tests: input id -> time sent; resolved once the answer is drawn.
 const metrics = { slider: [], sliderArrived: [], decode: [], refine: [], echo: [], draw: [], frames: 0 };
 const waiting = { slider: new Map(), decode: new Map(), drawn: [] };
 window.studio = { state, metrics };
 
-// --- errors in words
-function showError(text, sticky = false) {
-  const box = $("errors");
-  const el = document.createElement("div");
-  el.textContent = text;
-  box.prepend(el);
-  while (box.children.length > 3) box.lastChild.remove();
-  if (!sticky) setTimeout(() => el.remove(), 8000);
-  return el;
-}
+// --- errors in words: next to what caused them (messages.js), or in a toast when nothing on the page did
+function showError(text, sticky = false) { return toast($("errors"), text, { sticky }); }
 let downBanner = null;
 function setBanner(text) {
   if (downBanner) { downBanner.remove(); downBanner = null; }
   if (text) downBanner = showError(text, true);
 }
+// Where the server's unsolicited errors (answers to messages sent without waiting) are said: by the message's type.
+const ERROR_PLACES = { set: "slider-msg", face: "slider-msg", decode: "refine-msg" };
 
 // --- the connection
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
-if (new URLSearchParams(location.search).has("token")) history.replaceState(null, "", location.pathname);
+const urlToken = new URLSearchParams(location.search).get("token");
+if (urlToken) {
+  sessionStorage.setItem(TOKEN_KEY, urlToken);
+  history.replaceState(null, "", location.pathname);
+}
+const token = sessionStorage.getItem(TOKEN_KEY);
+const authorized = { Authorization: `token ${token}` };
 function pill(id, up, text) { const el = $(id); el.textContent = text; el.classList.toggle("down", !up); }
 
 function wireMessages() {
@@ -61,7 +66,11 @@ function wireMessages() {
   conn.on("bookmarks", (m) => showBookmarks(m.bookmarks));
   conn.on("frame", (m) => onFrame(m));
   conn.on("reply", () => {});
-  conn.on("error", (m) => showError(`${m.op ? m.op + ": " : ""}${m.message}`));
+  conn.on("error", (m) => {
+    const place = ERROR_PLACES[m.op];
+    if (place) say($(place), m.message);
+    else showError(`${m.op ? m.op + ": " : ""}${m.message}`);
+  });
 }
 
 function applyState(s) {
@@ -79,6 +88,13 @@ function applyState(s) {
 function applyStatus(m) {
   const d = m.daemon || {}, r = m.refine || {};
   pill("daemon-status", d.up, d.up ? `daemon ${d.mode}${d.mode === "blend" ? " " + d.alpha : ""}` : "daemon down");
+  $("model").textContent = d.model ? `model ${d.model}` : "";
+  $("model").title = state.threshold.source;
+  if (m.threshold && JSON.stringify(m.threshold) !== JSON.stringify(state.threshold)) {
+    state.threshold = m.threshold;  // a reloaded model: its own natural band
+    buildDistances();
+    state.dirty = true;
+  }
   pill("refine-status", r.up, r.up ? "refine ready" : "refine down");
   const problems = [];
   if (!d.up) problems.push(`The daemon is not answering (${d.error || "no reply"}); the page reconnects when it is back.`);
@@ -102,7 +118,7 @@ let faces = null;
 let previewRenderer = null;
 async function loadFaces() {
   try {
-    const asset = await loadFace("/face.glb");
+    const asset = await loadFace("/face.glb", { headers: authorized });
     const main = await createFace($("face"), { asset });
     faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }),
       refine: main.clone($("refine-face")), preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
@@ -146,11 +162,6 @@ function onFrame(m) {
   state.dirty = true;
 }
 
-function thumbs() {
-  const raw = state.frame ? state.frame.raw : new Array(52).fill(0);
-  return state.channels.map((n, i) => (state.driven.has(n) ? state.values[i] : raw[i] ?? 0));
-}
-
 function draw() {
   const start = performance.now();
   if (state.dirty && state.channels.length) {
@@ -158,7 +169,7 @@ function draw() {
     const f = state.frame;
     const corrected = f ? f.corrected : Array.from(state.values);
     const raw = f ? f.raw : Array.from(state.values);
-    sliders.update(state.channels, thumbs(), corrected, state.driven, state.pins);
+    sliders.update(state.channels, state.values, corrected, state.driven, state.pins);
     drawFace(faces?.main, state.compare ? raw : corrected);
     $("face-caption").textContent = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
     if (state.sideBySide) drawFace(faces?.raw, raw);
@@ -208,24 +219,54 @@ function updateDistances(f) {
   }
 }
 
-// --- the sliders
+// --- the sliders, and undo: every edit (slider, typed value, arrow key, face, pin, mode) remembers what came before
 function remember() {
-  state.undo.push({ values: Float32Array.from(state.values), driven: new Set(state.driven) });
+  state.undo.push({ values: Float32Array.from(state.values), driven: new Set(state.driven), pins: { ...state.pins },
+    mode: state.mode, alpha: state.alpha });
   if (state.undo.length > UNDO_DEPTH) state.undo.shift();
 }
 
-const sliders = new Sliders($("sliders"), $("search"), {
-  onChange: remember,
-  onInput: (name, value) => {
-    state.values[state.index.get(name)] = value;
-    state.driven.add(name);
-    if (name in state.pins) state.pins[name] = value;
-    const id = conn.send("set", { values: { [name]: value } });
+const sliders = new Sliders($("sliders"), $("search"), $("no-match"), {
+  onEdit: remember,
+  onInput: (values) => {
+    for (const [name, value] of Object.entries(values)) {
+      state.values[state.index.get(name)] = value;
+      state.driven.add(name);
+      if (name in state.pins) state.pins[name] = value;
+    }
+    const id = conn.send("set", { values });
+    state.lastInput = id;  // the frames' `input` acknowledges it once the daemon's answer carries it
     waiting.slider.set(id, performance.now());
+    clear($("slider-msg"));
     state.dirty = true;
   },
-  onPin: (name, pinned) => conn.request("pin", { name, pinned }).then((r) => applyState(r)).catch(() => {}),
+  onPin: (name, pinned) => {
+    remember();
+    conn.request("pin", { name, pinned }).then(applyState).catch(sayAt($("slider-msg"), `pin ${name}: `));
+  },
+  onReset: (name) => resetChannel(name),
+  onTypo: (err) => say($("slider-msg"), err.message),
+  mirrored: () => $("mirror").checked,
 });
+
+// Hold exactly `driven` at `values` (the others back to the devices); no channel held releases all.
+function holdExactly(values, driven) {
+  const held = Object.fromEntries([...driven].map((n) => [n, values[state.index.get(n)]]));
+  if (driven.size) { conn.send("set", { values: held, replace: true }); return Promise.resolve(); }
+  return conn.request("release").then(applyState);
+}
+
+async function resetChannel(name) {
+  remember();
+  const slot = sayAt($("slider-msg"), `reset ${name}: `);
+  try {
+    if (name in state.pins) applyState(await conn.request("pin", { name, pinned: false }));
+    state.driven.delete(name);
+    state.values[state.index.get(name)] = 0;
+    state.dirty = true;
+    await holdExactly(state.values, state.driven);
+  } catch (err) { slot(err); }
+}
 
 function setFace(weights) {
   remember();
@@ -235,15 +276,25 @@ function setFace(weights) {
   return conn.send("face", { face: Array.from(weights, (v) => Math.round(v * 1e4) / 1e4) });
 }
 
-function undo() {
+async function undo() {
   const last = state.undo.pop();
-  if (!last) { showError("nothing to undo"); return; }
+  if (!last) { say($("slider-msg"), "nothing to undo", "ok"); return; }
+  const pinsBefore = state.pins;
   state.values = last.values;
   state.driven = last.driven;
   state.dirty = true;
-  const values = Object.fromEntries([...last.driven].map((n) => [n, last.values[state.index.get(n)]]));
-  if (last.driven.size) conn.send("set", { values, replace: true });
-  else conn.request("release").then(applyState).catch(() => {});
+  try {
+    await holdExactly(last.values, last.driven);
+    for (const name of Object.keys(pinsBefore)) {
+      if (!(name in last.pins)) applyState(await conn.request("pin", { name, pinned: false }));
+    }
+    for (const name of Object.keys(last.pins)) {
+      if (!(name in state.pins)) applyState(await conn.request("pin", { name, pinned: true }));
+    }
+    if (last.mode !== state.mode || last.alpha !== state.alpha) {
+      applyState(await conn.request("mode", { mode: last.mode, alpha: last.alpha }));
+    }
+  } catch (err) { say($("slider-msg"), `undo: ${err.message}`); }
 }
 
 // --- controls
@@ -255,10 +306,13 @@ $("alpha").addEventListener("input", () => {
   setMode("blend");
 });
 function setMode(mode) {
-  conn.request("mode", { mode, alpha: Number($("alpha").value) }).then(applyState).catch(() => {});
+  remember();
+  conn.request("mode", { mode, alpha: Number($("alpha").value) }).then(applyState).catch(sayAt($("mode-msg")));
 }
 $("preset").addEventListener("change", () => {
-  if ($("preset").value) conn.request("preset", { name: $("preset").value }).then(applyState).catch(() => {});
+  if (!$("preset").value) return;
+  remember();
+  conn.request("preset", { name: $("preset").value }).then(applyState).catch(sayAt($("mode-msg")));
 });
 $("compare").addEventListener("click", () => toggleCompare());
 function toggleCompare() { state.compare = !state.compare; state.dirty = true; }
@@ -270,7 +324,7 @@ $("side-by-side").addEventListener("change", () => {
 });
 $("reset").addEventListener("click", () => {
   remember();
-  conn.request("release").then(applyState).catch(() => {});
+  conn.request("release").then(applyState).catch(sayAt($("slider-msg")));
 });
 $("random").addEventListener("click", () => {
   // uniform over every expression channel, as the paper's random faces; gaze left centred
@@ -279,9 +333,13 @@ $("random").addEventListener("click", () => {
 $("undo").addEventListener("click", undo);
 $("take-form").addEventListener("submit", (e) => {
   e.preventDefault();
+  const path = $("take-path").value.trim(), row = Number($("take-row").value);
+  if (!path) { say($("take-msg"), "give a take: a CSV path on the server's machine, or pick a bundled one"); return; }
   remember();
-  conn.request("load_take", { path: $("take-path").value, row: Number($("take-row").value) })
-    .then(applyState).catch(() => {});
+  conn.request("load_take", { path, row }).then((r) => {
+    applyState(r);
+    say($("take-msg"), `row ${r.row} of ${r.frames} frames from ${r.path}`, "ok");
+  }).catch(sayAt($("take-msg")));
 });
 
 // --- refinement
@@ -302,7 +360,7 @@ function refine() {
     showEmbedding(r);
     waiting.drawn.push(["refine", t0]);
     loadPreviews();
-  }).catch(() => { $("refine-info").textContent = ""; });
+  }).catch((err) => { $("refine-info").textContent = ""; say($("refine-msg"), `Refine: ${err.message}`); });
 }
 
 function showEmbedding(e) {
@@ -334,7 +392,7 @@ function decode(point) {
     $("refine-caption").textContent = `refined face · d ${r.distance.toFixed(2)}${r.inside ? "" : " (outside the map)"}`;
     state.dirty = true;
     waiting.drawn.push(["decode", t0]);
-  }).catch(() => {});
+  }).catch(sayAt($("refine-msg")));
 }
 
 function loadPreviews(point) {
@@ -342,14 +400,14 @@ function loadPreviews(point) {
   conn.request("previews", point ? { point } : {}).then((r) => {
     map.setPreviews(r.previews);
     showPreviews($("previews"), r.previews, previewRenderer, (p) => { decode(p.point); loadPreviews(p.point); });
-  }).catch(() => {});
+  }).catch(sayAt($("refine-msg"), "previews: "));
 }
 
 $("refine").addEventListener("click", refine);
 $("rerefine").addEventListener("click", () => {
   $("refine-info").textContent = "fitting the neighbourhood…";
   conn.request("reembed", map.current ? { point: map.current } : {}).then((r) => { showEmbedding(r); loadPreviews(); })
-    .catch(() => {});
+    .catch((err) => { $("refine-info").textContent = ""; say($("refine-msg"), `re-refine: ${err.message}`); });
 });
 $("compare-start").addEventListener("click", () => {
   const show = state.refineShowing === "current" ? "original" : "current";
@@ -358,48 +416,87 @@ $("compare-start").addEventListener("click", () => {
     drawFace(faces?.refine, r.weights);
     $("refine-caption").textContent = r.showing === "original" ? "the face refinement started from" : "refined face";
     $("compare-start").textContent = r.showing === "original" ? "back to the refined face" : "compare with start";
-  }).catch(() => {});
+  }).catch(sayAt($("refine-msg")));
 });
 
-// --- bookmarks
+// --- bookmarks: errors in the line under the form (or beside the name being renamed); delete asks twice
 function showBookmarks(marks) {
-  const list = $("bookmarks");
-  list.replaceChildren(...marks.slice().reverse().map((m) => {
-    const li = document.createElement("li");
-    li.dataset.id = m.id;
-    const name = document.createElement("span");
-    name.className = "bname";
-    name.textContent = m.name;
-    name.title = "load this face";
-    name.addEventListener("click", () => setFace(m.weights));
-    const when = document.createElement("time");
-    when.textContent = m.created.replace("T", " ").slice(0, 16);
-    const rename = document.createElement("button");
-    rename.textContent = "rename";
-    rename.addEventListener("click", () => {
-      const input = Object.assign(document.createElement("input"), { value: m.name, size: 16 });
-      name.replaceWith(input);
-      input.focus();
-      input.addEventListener("keydown", (e) => {
-        if (e.key === "Enter") conn.request("bookmark.rename", { bookmark: m.id, name: input.value }).catch(() => {});
-        if (e.key === "Escape") input.replaceWith(name);
-      });
+  state.bookmarkNames = new Set(marks.map((m) => m.name));
+  $("bookmarks").replaceChildren(...marks.slice().reverse().map(bookmarkItem));
+  $("no-bookmarks").hidden = marks.length > 0;
+}
+
+function bookmarkItem(m) {
+  const li = document.createElement("li");
+  li.dataset.id = m.id;
+  const name = Object.assign(document.createElement("span"), { className: "bname", textContent: m.name,
+    title: "load this face" });
+  name.addEventListener("click", () => setFace(m.weights));
+  const when = Object.assign(document.createElement("time"), { textContent: m.created.replace("T", " ").slice(0, 16) });
+  const rename = Object.assign(document.createElement("button"), { type: "button", textContent: "rename" });
+  const del = Object.assign(document.createElement("button"), { type: "button", textContent: "delete",
+    className: "delete" });
+  const msg = Object.assign(document.createElement("span"), { className: "msg" });
+  rename.addEventListener("click", () => {
+    const input = Object.assign(document.createElement("input"), { value: m.name, size: 16 });
+    input.setAttribute("aria-label", `new name for ${m.name}`);
+    name.replaceWith(input);
+    input.focus();
+    input.addEventListener("keydown", (e) => {
+      if (e.key === "Enter") {
+        conn.request("bookmark.rename", { bookmark: m.id, name: input.value })
+          .then((r) => say($("bookmark-msg"), `renamed “${m.name}” to “${r.bookmark.name}”`, "ok"))
+          .catch(sayAt(msg));  // the field stays open beside the reason
+      }
+      if (e.key === "Escape") { input.replaceWith(name); clear(msg); }
     });
-    const del = document.createElement("button");
-    del.textContent = "delete";
-    del.addEventListener("click", () => conn.request("bookmark.delete", { bookmark: m.id }).catch(() => {}));
-    li.append(name, when, rename, del);
-    return li;
-  }));
+  });
+  del.addEventListener("click", () => {
+    if (!del.classList.contains("confirm")) {
+      del.classList.add("confirm");
+      del.textContent = "delete? again";
+      setTimeout(() => { del.classList.remove("confirm"); del.textContent = "delete"; }, CONFIRM_MS);
+      return;
+    }
+    conn.request("bookmark.delete", { bookmark: m.id })
+      .then(() => say($("bookmark-msg"), `deleted “${m.name}”`, "ok")).catch(sayAt(msg));
+  });
+  li.append(name, when, rename, del, msg);
+  return li;
+}
+
+// A name no bookmark has, nor one on its way: B pressed twice within a second makes two bookmarks.
+const pendingNames = new Set();
+function freeName(base) {
+  let name = base;
+  for (let k = 2; state.bookmarkNames.has(name) || pendingNames.has(name); k++) name = `${base} (${k})`;
+  return name;
 }
 
 function bookmark() {
   const input = $("bookmark-name");
-  const name = input.value.trim() || `face ${new Date().toISOString().slice(0, 19).replace("T", " ")}`;
-  conn.request("bookmark.add", { name }).then((r) => { input.value = ""; showError(`bookmarked “${r.bookmark.name}”`); })
-    .catch(() => {});
+  const typed = input.value.trim();
+  const name = typed || freeName(`face ${new Date().toISOString().slice(0, 19).replace("T", " ")}`);
+  pendingNames.add(name);
+  conn.request("bookmark.add", { name }).then((r) => {
+    if (input.value.trim() === typed) input.value = "";
+    say($("bookmark-msg"), `bookmarked “${r.bookmark.name}”`, "ok");
+  }).catch(sayAt($("bookmark-msg"))).finally(() => pendingNames.delete(name));
 }
 $("bookmark-form").addEventListener("submit", (e) => { e.preventDefault(); bookmark(); });
+
+// The CSV is fetched with the token in a header (a plain link would need it in the URL), then saved from memory.
+$("export").addEventListener("click", async () => {
+  try {
+    const response = await fetch("/bookmarks.csv", { headers: authorized });
+    if (!response.ok) throw new Error(await response.text());
+    const link = Object.assign(document.createElement("a"), { href: URL.createObjectURL(await response.blob()),
+      download: "bookmarks.csv" });
+    link.click();
+    setTimeout(() => URL.revokeObjectURL(link.href), 0);
+    say($("bookmark-msg"), "bookmarks.csv saved", "ok");
+  } catch (err) { say($("bookmark-msg"), `export: ${err.message}`); }
+});
 
 // --- keyboard: space compare, P projection on/off, R refine, B bookmark, Z undo
 document.addEventListener("keydown", (e) => {
@@ -424,8 +521,14 @@ window.studio.echo = async () => {
   await conn.request("ping", { t: t0 });
   metrics.echo.push(performance.now() - t0);
 };
-const conn = new Connection(wsUrl, {
+const conn = new Connection(wsUrl, token, {
   onOpen: () => { state.connected = true; pill("connection", true, "connected"); setBanner(null); },
+  onRefused: () => {
+    state.connected = false;
+    pill("connection", false, "refused");
+    setBanner("The studio server refused this page's token: open the URL this run of `onmodel studio` printed " +
+      "(the token changes every run).");
+  },
   onClose: (delay) => {
     state.connected = false;
     pill("connection", false, "disconnected");
@@ -434,5 +537,8 @@ const conn = new Connection(wsUrl, {
   },
 });
 wireMessages();
+if (!token) {
+  setBanner("This page needs the studio's token: open the URL `onmodel studio` printed (http://127.0.0.1:PORT/?token=…).");
+}
 loadFaces();
 requestAnimationFrame(draw);
