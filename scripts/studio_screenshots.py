@@ -1,5 +1,6 @@
-"""Screenshots of the real studio page for the README: docs/images/studio.png (the sliders and the face) and
-docs/images/studio_refine.png (the refinement pane), in headless Debian chromium against a real daemon and
+"""Screenshots of the real studio page for the README and docs/studio.md, at the two screen sizes it is laid out for:
+docs/images/studio_1280x800.png and docs/images/studio_1920x1080.png (a take's frame side by side raw and corrected,
+a pinned slider, a refinement with a drag, a bookmark), in headless Debian chromium against a real daemon and
 refinement service that ``onmodel studio`` starts on private endpoints.
 
     python scripts/studio_screenshots.py [--out docs/images]
@@ -14,6 +15,7 @@ import signal
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -24,6 +26,38 @@ from onmodel.viewer.studio.launch import start_child  # noqa: E402
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 #: A frame of the first bundled take with a clear expression (a smile with the jaw a little open).
 TAKE_ROW = 1630
+SIZES = ((1280, 800), (1920, 1080))
+
+
+def shoot(browser: Any, url: str, size: tuple[int, int], out: Path) -> None:
+    page = browser.new_context(viewport={"width": size[0], "height": size[1]}).new_page()
+    page.goto(url)
+    page.wait_for_function("() => window.studio && window.studio.state.connected && "
+                           "window.studio.state.channels.length === 52 && window.studio.faces", timeout=120_000)
+    page.fill("#take-path", str(bundled_takes()[0]))
+    page.fill("#take-row", str(TAKE_ROW))
+    page.click("#take-form button[type=submit]")
+    page.wait_for_function("() => window.studio.state.frame && window.studio.state.driven.size === 52")
+    page.check("#side-by-side")
+    page.click("#refine")
+    page.wait_for_function("() => window.studio.metrics.refine.length > 0", timeout=60_000)
+    page.wait_for_function("() => document.querySelectorAll('#previews .preview').length === 5")
+    box = page.locator("#map").bounding_box()
+    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+    page.mouse.down()
+    for k in range(1, 12):
+        x, y = 0.5 + 0.012 * k, 0.5 - 0.01 * k
+        page.mouse.move(box["x"] + box["width"] * x, box["y"] + box["height"] * y)
+    page.mouse.up()
+    page.wait_for_function("() => window.studio.metrics.decode.length > 0")
+    page.click(".slider[data-name=jawOpen] .pin")
+    page.wait_for_function("() => window.studio.state.frame.mode === 'pinned'")
+    page.fill("#bookmark-name", f"softer smile {size[0]}")
+    page.click("#bookmark-form button[type=submit]")
+    page.wait_for_function("() => document.querySelectorAll('#bookmarks li').length > 0")
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(out / f"studio_{size[0]}x{size[1]}.png"))
+    page.context.close()
 
 
 def main() -> int:
@@ -44,44 +78,14 @@ def main() -> int:
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
-            page = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
-            page.goto(url)
-            page.wait_for_function("() => window.studio && window.studio.state.connected && "
-                                   "window.studio.state.channels.length === 52", timeout=60_000)
-            page.fill("#take-path", str(bundled_takes()[0]))
-            page.fill("#take-row", str(TAKE_ROW))
-            page.click("#take-form button[type=submit]")
-            page.wait_for_function("() => window.studio.state.frame && window.studio.state.driven.size === 52")
-            page.click(".slider[data-name=jawOpen] .pin")
-            page.wait_for_function("() => window.studio.state.frame.mode === 'pinned'")
-            page.check("#side-by-side")
-            page.fill("#search", "")
-            page.wait_for_timeout(800)
-            page.screenshot(path=str(args.out / "studio.png"))
-
-            page.click(".slider[data-name=jawOpen] .pin")
-            page.click("#refine")
-            page.wait_for_function("() => window.studio.metrics.refine.length > 0", timeout=60_000)
-            page.wait_for_function("() => document.querySelectorAll('#previews .preview').length === 5")
-            box = page.locator("#map").bounding_box()
-            page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
-            page.mouse.down()
-            for k in range(1, 12):
-                x, y = 0.5 + 0.012 * k, 0.5 - 0.01 * k
-                page.mouse.move(box["x"] + box["width"] * x, box["y"] + box["height"] * y)
-            page.mouse.up()
-            page.wait_for_function("() => window.studio.metrics.decode.length > 0")
-            page.fill("#bookmark-name", "softer smile")
-            page.click("#bookmark-form button[type=submit]")
-            page.wait_for_function("() => document.querySelectorAll('#bookmarks li').length > 0")
-            page.wait_for_timeout(1500)
-            page.locator("#refine-pane").screenshot(path=str(args.out / "studio_refine.png"))
+            for size in SIZES:
+                shoot(browser, url, size, args.out)
             browser.close()
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
         shutil.rmtree(folder, ignore_errors=True)
-    print(f"wrote {args.out / 'studio.png'} and {args.out / 'studio_refine.png'}")
+    print("wrote " + " and ".join(str(args.out / f"studio_{w}x{h}.png") for w, h in SIZES))
     return 0
 
 

@@ -9,7 +9,8 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
@@ -32,8 +33,8 @@ def browser() -> Iterator[Any]:
         yield b
 
 
-def open_page(browser: Any, studio: Studio) -> Any:
-    page = browser.new_context(viewport={"width": 1500, "height": 950}).new_page()
+def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 950)) -> Any:
+    page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
     page.set_default_timeout(TIMEOUT_MS)
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
@@ -66,6 +67,17 @@ def pixels(page: Any, selector: str) -> np.ndarray:
     return canvas_pixels(page, selector).astype(np.int16)
 
 
+def pixels_once(page: Any, selector: str, shown: Callable[[np.ndarray], bool], timeout_s: float = 30.0
+                ) -> np.ndarray:
+    """What the browser shows of an element once ``shown`` holds for it (the faces are drawn in a worker and reach
+    the screen a frame or more after the page gave their weights), or what it shows at the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        seen = pixels(page, selector)
+        if shown(seen) or time.monotonic() > deadline:
+            return seen
+
+
 def move_slider(page: Any, name: str, value: float) -> None:
     page.eval_on_selector(f".slider[data-name={name}] input", """(el, v) => {
         el.dispatchEvent(new PointerEvent("pointerdown")); el.value = String(v);
@@ -96,15 +108,18 @@ def settle(page: Any, name: str) -> None:
     }}""")
 
 
+def differs(before: np.ndarray, share: float = 0.005) -> Callable[[np.ndarray], bool]:
+    return lambda now: now.shape == before.shape and (np.abs(now - before).sum(axis=2) > 30).mean() > share
+
+
 def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -> None:
-    before = pixels(page, "#face")
+    before = pixels_once(page, "#face", lambda p: p.std() > 10)
     assert before.std() > 10 and len(np.unique(before.reshape(-1, 3), axis=0)) > 20  # a face, not a blank canvas
     move_slider(page, "jawOpen", 0.9)
     move_slider(page, "mouthSmileLeft", 0.9)
     move_slider(page, "mouthSmileRight", 0.9)
     wait(page, f"window.studio.state.frame.raw[{INDEX['mouthSmileRight']}] > 0.89")
-    page.wait_for_timeout(200)
-    after = pixels(page, "#face")
+    after = pixels_once(page, "#face", differs(before))
     changed = np.abs(after - before).sum(axis=2) > 30
     assert changed.mean() > 0.005, changed.mean()
 
@@ -187,12 +202,13 @@ def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser
         page.keyboard.press("r")
         wait(page, "window.studio.metrics.refine.length > 0", timeout=60_000)
         drawn = pixels(page, "#map")
-        assert np.abs(drawn - blank_map).sum(axis=2).mean() > 20  # the distance map is there
+        h, w = min(drawn.shape[0], blank_map.shape[0]), min(drawn.shape[1], blank_map.shape[1])  # subpixel layout
+        assert np.abs(drawn[:h, :w] - blank_map[:h, :w]).sum(axis=2).mean() > 20  # the distance map is there
         wait(page, "document.querySelectorAll('#previews .preview').length === 5")
         labels = page.eval_on_selector_all("#previews .preview li", "els => els.map(e => e.textContent)")
         assert labels and all(any(n in text for n in INDEX) and text[0] in "+−" for text in labels)
 
-        face_before = pixels(page, "#refine-face")
+        face_before = pixels_once(page, "#refine-face", lambda p: p.std() > 10)
         values_before = page.evaluate("Array.from(window.studio.state.values)")
         box = page.locator("#map").bounding_box()
         page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
@@ -201,8 +217,8 @@ def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser
             page.mouse.move(box["x"] + box["width"] * (0.5 - 0.02 * k), box["y"] + box["height"] * (0.5 + 0.015 * k))
         page.mouse.up()
         wait(page, "window.studio.metrics.decode.length > 0")
-        page.wait_for_timeout(500)
-        assert np.abs(pixels(page, "#refine-face") - face_before).sum(axis=2).max() > 30  # the face followed
+        followed = pixels_once(page, "#refine-face", lambda p: np.abs(p - face_before).sum(axis=2).max() > 30)
+        assert np.abs(followed - face_before).sum(axis=2).max() > 30  # the face followed
         values_after = page.evaluate("Array.from(window.studio.state.values)")
         assert np.abs(np.subtract(values_after, values_before)).max() > 0.01  # and so did the sliders
 
@@ -308,7 +324,11 @@ def test_keys_compare_projection_undo_and_bookmark_and_a_random_face(page: Any) 
     wait(page, "window.studio.state.frame.mode === 'off'")
     page.keyboard.press("p")
     wait(page, "window.studio.state.frame.mode === 'project'")
-    page.keyboard.press("z")  # back to before the last drag: jawOpen 0.2
+    page.keyboard.press("z")  # undo goes back through the mode changes first
+    wait(page, "window.studio.state.frame.mode === 'off'")
+    page.keyboard.press("z")
+    wait(page, "window.studio.state.frame.mode === 'project'")
+    page.keyboard.press("z")  # then to before the last drag: jawOpen 0.2
     wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.2) < 1e-4")
     n = page.eval_on_selector_all("#bookmarks li", "els => els.length")
     page.keyboard.press("b")

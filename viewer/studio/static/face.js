@@ -6,11 +6,12 @@
 //   face.setWeights({jawOpen: 1});            // or a Float32Array(52) in ARKIT_NAMES order
 //   const twin = face.clone(otherCanvas);     // a second face on the same download (side by side, previews)
 //
-// The page maps the bare module name "three" with an import map (see face_demo.html).
+// The page maps the bare module name "three", which three.js's add-ons import, with an import map (see
+// face_demo.html). This module and morph.js import three.js by its path instead, the same file the map names: a
+// worker, which no import map reaches, can then draw a Face on an OffscreenCanvas (face_worker.js). The loader and
+// the orbit controls, add-ons that need the map and a document, are imported by loadFace, on the page only.
 
-import * as THREE from "three";
-import { GLTFLoader } from "./vendor/three/examples/jsm/loaders/GLTFLoader.js";
-import { OrbitControls } from "./vendor/three/examples/jsm/controls/OrbitControls.js";
+import * as THREE from "./vendor/three/build/three.module.js";
 import { CpuMorph } from "./morph.js";
 
 /** The 52 ARKit blendshape names in Apple's order: onmodel/schema.py's ARKIT_NAMES (the wire's channel order). */
@@ -57,17 +58,27 @@ function wrapDiffuse(shader) {
   shader.fragmentShader = shader.fragmentShader.replace("#include <lights_phong_pars_fragment>", wrapped);
 }
 
-function phongFrom(standard) {
-  // The exported material carries the viewer's Blinn-Phong strength and exponent; three.js's Blinn-Phong BRDF is
-  // normalised (× (n/2 + 1) / 4 against the viewer's plain highlight), so the strength is divided by that.
+/** What a face's material is made from: the exported material's colour, the viewer's Blinn-Phong strength and
+ * exponent (its extras) and how it blends, as plain values (a worker is sent them). */
+function settingsOf(standard) {
   const { specular = 0.05, shininess = 16 } = standard.userData;
-  const phong = new THREE.MeshPhongMaterial({
-    name: standard.name, color: standard.color.clone(), vertexColors: true,
+  return { name: standard.name, color: standard.color.toArray(), specular, shininess,
+    transparent: standard.transparent, depthWrite: standard.depthWrite, side: standard.side };
+}
+
+/** The Phong material face.js draws with, from settingsOf's settings (kept as its userData.settings). */
+export function phong(settings) {
+  // three.js's Blinn-Phong BRDF is normalised (× (n/2 + 1) / 4 against the viewer's plain highlight), so the
+  // strength is divided by that.
+  const { name, color, specular, shininess, transparent, depthWrite, side } = settings;
+  const material = new THREE.MeshPhongMaterial({
+    name, color: new THREE.Color().fromArray(color), vertexColors: true,
     specular: new THREE.Color().setScalar(specular / (0.25 * (shininess / 2 + 1))), shininess,
-    transparent: standard.transparent, depthWrite: standard.depthWrite, side: standard.side,
+    transparent, depthWrite, side,
   });
-  phong.onBeforeCompile = wrapDiffuse;
-  return phong;
+  material.userData.settings = settings;
+  material.onBeforeCompile = wrapDiffuse;
+  return material;
 }
 
 // The same lighting per vertex (Gouraud): for the broad highlights of skin and sockets, which the dense mesh (a few
@@ -134,17 +145,20 @@ function vertexLit(phong) {
  *   scene.extras.onmodel: {channels, identities, identityPresets, frame: {centre, height, yfovDeg}}.
  */
 export async function loadFace(glbUrl, { headers = {} } = {}) {
+  const [{ GLTFLoader }, { OrbitControls }] = await Promise.all([
+    import("./vendor/three/examples/jsm/loaders/GLTFLoader.js"),
+    import("./vendor/three/examples/jsm/controls/OrbitControls.js")]);
   const gltf = await new GLTFLoader().setRequestHeader(headers).loadAsync(glbUrl);
   const info = gltf.parser.json.scenes?.[gltf.parser.json.scene ?? 0]?.extras?.onmodel;
   if (!info) throw new Error(`${glbUrl}: not a face from 'onmodel rig export' (no scene.extras.onmodel)`);
   const materials = new Map();
   gltf.scene.traverse((node) => {
     if (!node.isMesh) return;
-    if (!materials.has(node.material)) materials.set(node.material, phongFrom(node.material));
+    if (!materials.has(node.material)) materials.set(node.material, phong(settingsOf(node.material)));
     node.material = materials.get(node.material);
     node.frustumCulled = false; // morph targets move vertices outside the base's bounding sphere
   });
-  return { gltf, info, template: gltf.scene };
+  return { gltf, info, template: gltf.scene, OrbitControls };
 }
 
 let software; // whether this page's WebGL is a software rasteriser (asked once, on a throwaway context)
@@ -152,7 +166,8 @@ let software; // whether this page's WebGL is a software rasteriser (asked once,
 /** SwiftShader, llvmpipe and the like: every sample is paid for on the CPU, so MSAA and high pixel ratios cost most. */
 function softwareGL() {
   if (software === undefined) {
-    const gl = document.createElement("canvas").getContext("webgl2");
+    const probe = typeof document === "undefined" ? new OffscreenCanvas(1, 1) : document.createElement("canvas");
+    const gl = probe.getContext("webgl2");
     const info = gl?.getExtension("WEBGL_debug_renderer_info");
     const name = (info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : gl?.getParameter(gl.RENDERER)) ?? "";
     software = /swiftshader|llvmpipe|softpipe|software/i.test(name);
@@ -170,7 +185,9 @@ function choice(options, name, allowed) {
   return value;
 }
 
-class Face {
+/** A face drawn on a canvas (an HTMLCanvasElement, or an OffscreenCanvas in a worker: then without mouse controls,
+ * turned with orbit() and zoom()). */
+export class Face {
   constructor(canvas, asset, options = {}) {
     const morph = this.morph = choice(options, "morph", ["cpu", "gpu"]);
     const shading = this.shading = choice(options, "shading", ["vertex", "pixel"]);
@@ -182,7 +199,7 @@ class Face {
     this.renderer = new THREE.WebGLRenderer({
       canvas, antialias: options.antialias ?? !software, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
     });
-    this.renderer.setPixelRatio(options.pixelRatio ?? (software ? 1 : window.devicePixelRatio ?? 1));
+    this.renderer.setPixelRatio(options.pixelRatio ?? (software ? 1 : globalThis.devicePixelRatio ?? 1));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color().setRGB(...BACKGROUND, THREE.SRGBColorSpace);
     this.root = asset.template.clone(true); // shares geometry and materials; morph weights are its own
@@ -219,11 +236,18 @@ class Face {
       light.target.position.set(0, 0, 0);
       this.camera.add(light.target);
     }
-    this.controls = new OrbitControls(this.camera, canvas);
-    this.controls.target.copy(target);
-    this.controls.update();
+    this.target = target;
+    this.camera.lookAt(target);
+    this.controls = null;
+    if (asset.OrbitControls && options.controls !== false) {
+      this.controls = new asset.OrbitControls(this.camera, canvas);
+      this.controls.target.copy(target);
+      this.controls.update();
+      this.controls.addEventListener("change", () => this.requestRender());
+    }
     this.home = { position: this.camera.position.clone(), target: target.clone() };
-    this.controls.addEventListener("change", () => this.requestRender());
+    this.onDrawn = null; // called after each draw (the worker reports it to the page)
+    this.drawnWaiters = [];
 
     this.frames = 0;
     this.times = [];
@@ -293,8 +317,29 @@ class Face {
   /** Back to the viewer's front view. */
   resetView() {
     this.camera.position.copy(this.home.position);
-    this.controls.target.copy(this.home.target);
-    this.controls.update();
+    this.target.copy(this.home.target);
+    if (this.controls) { this.controls.target.copy(this.home.target); this.controls.update(); }
+    this.camera.lookAt(this.target);
+    this.requestRender();
+  }
+
+  /** Turn the camera about the face by a drag of (dx, dy) pixels, as the orbit controls do with the mouse. */
+  orbit(dx, dy) {
+    const offset = this.camera.position.clone().sub(this.target);
+    const turn = new THREE.Spherical().setFromVector3(offset);
+    const perPixel = (2 * Math.PI) / Math.max(1, this.renderer.domElement.height / this.renderer.getPixelRatio());
+    turn.theta -= dx * perPixel;
+    turn.phi = Math.min(Math.PI - 0.01, Math.max(0.01, turn.phi - dy * perPixel));
+    this.camera.position.copy(this.target).add(offset.setFromSpherical(turn));
+    this.camera.lookAt(this.target);
+    this.requestRender();
+  }
+
+  /** Move the camera towards the face (factor < 1) or away from it. */
+  zoom(factor) {
+    const offset = this.camera.position.clone().sub(this.target).multiplyScalar(factor);
+    this.camera.position.copy(this.target).add(offset);
+    this.requestRender();
   }
 
   /** Draw once on the next animation frame, however many changes came before it. */
@@ -303,11 +348,26 @@ class Face {
     this.pending = requestAnimationFrame(() => { this.pending = 0; this.render(); });
   }
 
+  /** Resolves once the newest weights given are drawn (at once if they are). */
+  whenDrawn() {
+    if (!this.pending) return Promise.resolve();
+    return new Promise((resolve) => this.drawnWaiters.push(resolve));
+  }
+
+  /** Draw `weights` now and give the canvas, to copy the picture elsewhere (remote_face.js gives an ImageBitmap). */
+  snapshot(weights) {
+    this.setWeights(Float32Array.from(weights));
+    this.render();
+    return this.canvas;
+  }
+
   /** Draw now. */
   render() {
     if (this.disposed) return;
     for (const m of this.morphs) m.update();
     this.renderer.render(this.scene, this.camera);
+    this.onDrawn?.();
+    for (const resolve of this.drawnWaiters.splice(0)) resolve();
     const now = performance.now();
     this.frames += 1;
     this.times.push(now);
@@ -334,7 +394,7 @@ class Face {
   dispose() {
     this.disposed = true;
     if (this.pending) cancelAnimationFrame(this.pending);
-    this.controls.dispose();
+    this.controls?.dispose();
     for (const m of this.morphs) m.dispose();
     this.renderer.dispose();
   }

@@ -3,7 +3,7 @@
 // that are not zero, and only when a weight changed. The GPU then draws a plain mesh: on software GL (SwiftShader)
 // three.js's morph textures, fetched per vertex for every target, cost more than the rest of the frame.
 
-import * as THREE from "three";
+import * as THREE from "./vendor/three/build/three.module.js"; // by path: face.js runs in a worker too
 
 /** One morph target's moved vertices: offsets into the xyz array and their deltas, for positions and normals. */
 function sparse(attribute) {
@@ -17,6 +17,10 @@ function sparse(attribute) {
 }
 
 const cache = new WeakMap(); // geometry → its sparse targets: worked out once, shared by every face on one download
+
+/** Give `geometry` (drawn without morph attributes: a face rebuilt in a worker) the sparse targets worked out on the
+ * page for its source. */
+export function useSparseTargets(geometry, targets) { cache.set(geometry, targets); }
 
 /** The sparse position and normal targets of a (glTF: relative) morphing geometry. */
 export function sparseTargets(geometry) {

@@ -166,23 +166,22 @@ export class RefineMap {
   }
 }
 
-// The five previews: faces drawn by one shared renderer ({face, canvas}) and copied into small canvases, each with its
-// ranked muscles and signed amounts. A face is drawn only once its card is in view (scrolled to), one an animation
-// frame: a preview nobody looks at costs nothing.
+// The five previews: faces drawn by one shared face (face.js's or remote_face.js's: its snapshot()) and copied into
+// small canvases, each with its ranked muscles and signed amounts. A face is drawn only once its card is in view
+// (scrolled to), one after another: a preview nobody looks at costs nothing.
 let observer = null;
 const toDraw = new Map();  // card canvas -> weights, waiting for the renderer
 let drawing = 0;
 
-function drawWaiting(renderer) {
+async function drawWaiting(renderer) {
+  while (toDraw.size) {
+    const [canvas, weights] = toDraw.entries().next().value;
+    toDraw.delete(canvas);
+    const picture = await renderer.snapshot(weights);
+    canvas.getContext("2d").drawImage(picture, 0, 0, canvas.width, canvas.height);
+    await new Promise((resolve) => requestAnimationFrame(resolve));  // one a frame: the page stays responsive
+  }
   drawing = 0;
-  const next = toDraw.entries().next();
-  if (next.done) return;
-  const [canvas, weights] = next.value;
-  toDraw.delete(canvas);
-  renderer.face.setWeights(weights);
-  renderer.face.render();
-  canvas.getContext("2d").drawImage(renderer.canvas, 0, 0, canvas.width, canvas.height);
-  if (toDraw.size) drawing = requestAnimationFrame(() => drawWaiting(renderer));
 }
 
 export function showPreviews(root, previews, renderer, onPick) {
@@ -197,7 +196,7 @@ export function showPreviews(root, previews, renderer, onPick) {
         observer.unobserve(e.target);
         toDraw.set(e.target, weightsOf.get(e.target));
       }
-      if (toDraw.size && !drawing) drawing = requestAnimationFrame(() => drawWaiting(renderer));
+      if (toDraw.size && !drawing) drawing = drawWaiting(renderer);
     });
   }
   previews.forEach((p, k) => {

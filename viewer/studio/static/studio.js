@@ -2,6 +2,7 @@
 // (docs/studio.md). What the page shows comes from the daemon's corrected stream; the sliders are one more source.
 import { Connection } from "./connection.js";
 import { createFace, loadFace } from "./face.js";
+import { FaceHost, canDrawInWorker } from "./remote_face.js";
 import { clear, say, sayAt, toast } from "./messages.js";
 import { RefineMap, showPreviews } from "./refine.js";
 import { Sliders } from "./sliders.js";
@@ -38,7 +39,10 @@ const ERROR_PLACES = { set: "slider-msg", face: "slider-msg", decode: "refine-ms
 
 // --- the connection
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
-const urlToken = new URLSearchParams(location.search).get("token");
+const query = new URLSearchParams(location.search);
+const urlToken = query.get("token");
+// ?main-thread draws the faces on the page's main thread, as without a worker (the benchmark's baseline)
+const facesOnMainThread = query.has("main-thread");
 if (urlToken) {
   sessionStorage.setItem(TOKEN_KEY, urlToken);
   history.replaceState(null, "", location.pathname);
@@ -112,19 +116,31 @@ function applyStatus(m) {
   for (const b of [$("refine"), $("bookmark-form").querySelector("button")]) b.disabled = !r.up;
 }
 
-// --- the faces: one download, a face for the main view, the raw side, the refined face and the preview renderer.
+// --- the faces: one download, a face for the main view, the raw side, the refined face and the preview renderer,
+// drawn in a worker where the browser can (remote_face.js: software WebGL would hold up the page's main thread).
 // They load beside the connection: sliders and bars work from the first frame, the faces join when ready.
 let faces = null;
 let previewRenderer = null;
 async function loadFaces() {
   try {
     const asset = await loadFace("/face.glb", { headers: authorized });
-    const main = await createFace($("face"), { asset });
-    faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }),
-      refine: main.clone($("refine-face")), preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
-    previewRenderer = { canvas: $("preview-renderer"), face: faces.preview };
-    buildIdentities(main.identityCount);
+    const inWorker = canDrawInWorker() && !facesOnMainThread;
+    if (inWorker) {
+      const host = FaceHost.start(asset);
+      host.onError = (message) => showError(`The face: ${message}`);
+      const main = host.face($("face"));
+      faces = { main, raw: host.face($("face-raw"), { width: 480, height: 480 }), refine: host.face($("refine-face")),
+        preview: host.face($("preview-renderer"), { width: 160, height: 160 }) };
+    } else {
+      const main = await createFace($("face"), { asset });
+      faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }), refine: main.clone($("refine-face")),
+        preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
+    }
+    faces.inWorker = inWorker;
+    previewRenderer = faces.preview;
+    buildIdentities(faces.main.identityCount);
     drawFace(faces.refine, state.refineWeights || new Float32Array(52));
+    await faces.main.whenDrawn();  // the page reports its faces once one is on screen
     window.studio.faces = faces;
     state.dirty = true;
   } catch (err) {
@@ -133,9 +149,14 @@ async function loadFaces() {
   }
 }
 
+// Give a face new weights only when they differ from what it shows: a frame that changes only the bars draws no face.
+const shownOn = new WeakMap();
 function drawFace(face, weights) {
   if (!face) return;
-  face.setWeights(Float32Array.from(weights));  // face.js draws it on the next animation frame, once however often
+  const w = Float32Array.from(weights), before = shownOn.get(face);
+  if (before && before.every((v, i) => Math.abs(v - w[i]) < 1e-5)) return;
+  shownOn.set(face, w);
+  face.setWeights(w);  // drawn on the next animation frame (face.js) or by the worker (remote_face.js), once
 }
 
 function buildIdentities(count) {
@@ -145,7 +166,7 @@ function buildIdentities(count) {
 }
 $("identity").addEventListener("change", () => {
   if (!faces) return;
-  for (const face of Object.values(faces)) face.setIdentity(Number($("identity").value));
+  for (const face of [faces.main, faces.raw, faces.refine, faces.preview]) face.setIdentity(Number($("identity").value));
   state.dirty = true;
 });
 
@@ -391,7 +412,8 @@ function decode(point) {
     drawFace(faces?.refine, r.weights);
     $("refine-caption").textContent = `refined face · d ${r.distance.toFixed(2)}${r.inside ? "" : " (outside the map)"}`;
     state.dirty = true;
-    waiting.drawn.push(["decode", t0]);
+    if (faces) faces.refine.whenDrawn().then(() => metrics.decode.push(performance.now() - t0));
+    else waiting.drawn.push(["decode", t0]);
   }).catch(sayAt($("refine-msg")));
 }
 
