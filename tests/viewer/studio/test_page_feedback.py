@@ -88,7 +88,8 @@ def test_every_error_reply_is_said_in_words_next_to_its_cause(page: Any) -> None
     page.keyboard.press("b")  # twice within a second: two bookmarks, neither lost to a name taken
     wait(page, f"document.querySelectorAll('#bookmarks li').length === {n + 2}", timeout=60_000)
 
-    item = page.locator("#bookmarks li", has_text="twice").first
+    mark = page.locator("#bookmarks li", has_text="twice").first.get_attribute("data-id")
+    item = page.locator(f"#bookmarks li[data-id='{mark}']")  # by id: once renaming, its name is in a field
     item.locator("button", has_text="rename").click()
     field = item.locator("input")
     field.fill(bookmark_names(page)[0])  # another bookmark's name
@@ -99,7 +100,7 @@ def test_every_error_reply_is_said_in_words_next_to_its_cause(page: Any) -> None
     delete = page.locator("#bookmarks li").first.locator("button.delete")
     delete.click()  # the first click only asks
     wait(page, "document.querySelector('#bookmarks li button.delete').classList.contains('confirm')")
-    assert len(bookmark_names(page)) == n + 2
+    assert page.locator("#bookmarks li").count() == n + 2
     delete.click()
     wait(page, f"document.querySelectorAll('#bookmarks li').length === {n + 1}")
     assert "deleted" in message(page, "#bookmark-msg")[0]

@@ -57,6 +57,9 @@ export class Sliders {
       for (const name of group.channels) box.append(this.row(name));
       this.root.append(box);
     }
+    // The name column as wide as the widest name in the font the browser has (fonts differ: a guess in em cuts some).
+    const widest = Math.max(...[...this.root.querySelectorAll(".name")].map((el) => el.scrollWidth));
+    if (widest > 0) this.root.parentElement.style.setProperty("--name-width", `${Math.ceil(widest) + 2}px`);
   }
 
   row(name) {
