@@ -14,7 +14,8 @@ from typing import Any, Protocol
 from onmodel import __version__, rpc
 from onmodel.daemon.config import PresetConfig, default_presets
 from onmodel.daemon.filter import FrameFilter
-from onmodel.errors import OnmodelError, RequestError
+from onmodel.daemon.response import Responses
+from onmodel.errors import ConfigError, OnmodelError, RequestError
 
 log = logging.getLogger(__name__)
 
@@ -28,13 +29,25 @@ class Controlled(Protocol):
     """What the control channel needs of the service."""
 
     filter: FrameFilter
+    responses: Responses
+
+    def response_report(self) -> dict[str, Any]: ...
 
     def stats(self) -> dict[str, Any]: ...
 
     def info(self) -> dict[str, Any]: ...
 
+    def served(self) -> dict[str, Any]:
+        """What the daemon serves: its bound ZeroMQ endpoints, whether TCP is among them, and its UDP targets."""
+
     def request_reload(self, model: str | None) -> None:
         """Start loading a model in the background; the service replies once it is swapped in (or failed)."""
+
+    def start_recording(self, path: str) -> dict[str, Any]:
+        """Record the corrected frames to a new Live Link Face CSV at ``path``."""
+
+    def stop_recording(self) -> dict[str, Any]:
+        """Stop that recording; say where it went and how many frames it holds."""
 
 
 class ControlError(RequestError):
@@ -60,11 +73,15 @@ class ControlHandler:
         self._commands: dict[str, rpc.Handler] = {
             "ping": lambda r: {"onmodel": __version__, "model": self.target.filter.manifold.version},
             "get": lambda r: {**self._state(), **self.target.info()},
+            "endpoints": lambda r: self.target.served(),
             "stats": lambda r: {**self.target.stats(), "preset": self._current_preset()},
             "set_mode": self._set_mode,
             "set_pins": self._set_pins,
             "set_smoothing": self._set_smoothing,
+            "set_response": self._set_response,
             "reload": self._reload,
+            "record_start": self._record_start,
+            "record_stop": lambda r: self.target.stop_recording(),
             # device commands forwarded by the driver host (DriverFrame.commands)
             "mode:toggle": lambda r: self._apply_mode("off" if self._mode() != "off" else self._last_on_mode),
             "smoothing:toggle": lambda r: self._smoothing(enabled=not self.target.filter.smoothing.enabled),
@@ -123,6 +140,21 @@ class ControlHandler:
         log.info("pins set: %s", pins or "none")
         return self._state()
 
+    def _set_response(self, r: dict[str, Any]) -> Reply:
+        name, table, replace = r.get("name"), r.get("response", {}), r.get("replace", False)
+        if not isinstance(name, str):
+            raise ControlError('set_response needs "name": the response to change (a [responses.NAME] table), and '
+                               '"response": {"gain": 1.2, "shapes": {"jawOpen": {"gamma": 0.8}}, ...}', "name")
+        if not isinstance(replace, bool):
+            raise ControlError('"replace" must be true (set the whole response) or false (change what it names)',
+                               "replace")
+        try:
+            self.target.responses.set(name, table, replace)
+        except ConfigError as err:
+            raise ControlError(str(err), "response") from None
+        log.info("response %s: %s", name, self.target.responses.report()[name])
+        return self.target.response_report()
+
     def _set_smoothing(self, r: dict[str, Any]) -> Reply:
         return self._smoothing(**rpc.fields(r))
 
@@ -165,6 +197,13 @@ class ControlHandler:
         log.info("preset %s: mode %s, alpha %.2f, smoothing %s", p.name, p.mode, p.alpha,
                  "on" if self.target.filter.smoothing.enabled else "off")
         return self._state()
+
+    def _record_start(self, r: dict[str, Any]) -> Reply:
+        path = r.get("path")
+        if not isinstance(path, str) or not path.startswith("/"):
+            raise ControlError('record_start needs "path": an absolute path of a new CSV file (the daemon\'s working '
+                               "directory is not the caller's)", "path")
+        return self.target.start_recording(path)
 
     def _reload(self, r: dict[str, Any]) -> None:
         model = r.get("model")

@@ -26,20 +26,32 @@ from typing import Any, cast
 import numpy as np
 import zmq
 
+from onmodel.daemon.clock import SourceClocks
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
-from onmodel.daemon.endpoints import Curve, bind_all, check_binds, resolved, start_curve
+from onmodel.daemon.endpoints import Curve, check_binds, resolved, start_curve
 from onmodel.daemon.filter import FrameFilter
 from onmodel.daemon.livelink import LiveLinkSender
 from onmodel.daemon.merge import Merger
 from onmodel.daemon.osc_out import OscSender
 from onmodel.daemon.pose_filter import SmoothedPose
 from onmodel.daemon.recorder import TakeRecorder
+from onmodel.daemon.response import Responses
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.net import bind_all
+from onmodel.paths import TCP_ONLY_WITH_FLAG
+from onmodel.peers import PeerConnections
 from onmodel.projector.manifold import Manifold
-from onmodel.wire import RAW_BYTES, RAW_POSE_BYTES, RawFrame, decode_source, encode_corrected, raw_batch_checks
+from onmodel.wire import (
+    RAW_LAYOUTS,
+    RAW_SIZES,
+    RawFrame,
+    decode_source,
+    encode_corrected,
+    raw_batch_checks,
+)
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +60,9 @@ log = logging.getLogger(__name__)
 SOCKET_MAX_MESSAGE_BYTES = 64 * 1024
 #: Poll timeout when idle: how soon a stop request is noticed at the latest.
 IDLE_POLL_MS = 50
-#: Capture times further than this from the daemon's clock are not believed (a broken or unset driver clock): the
-#: receive time stands in for them, and they are counted as ``bad_timestamps``.
+#: Capture times further than this from the daemon's clock, once the source's clock offset is taken out
+#: (:mod:`onmodel.daemon.clock`), are not believed (a broken or unset driver clock): the receive time stands in for
+#: them, and they are counted as ``bad_timestamps``.
 CLOCK_TOLERANCE_NS = 3600 * 10**9
 #: Longest a tick spends draining input before it sends a frame: under a flood a frame still goes out at least once
 #: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
@@ -57,6 +70,18 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 DRAIN_BUDGET_NS = 1_000_000
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
+#: Up to this many messages in a drain are decoded one by one; more are validated together first
+#: (:func:`raw_batch_checks`). A frame or two is what a tick holds at device rates, and decoding it directly skips the
+#: batch's dozen numpy calls, each slow on a cache gone cold between frames (300 us measured at 60 Hz, against 50).
+DECODE_EACH_UP_TO = 4
+#: How often resident memory is checked against ``endpoints.max_buffered_mib`` (a /proc read): often enough that a
+#: peer streaming hundreds of MB/s is caught before most of its oversized messages are complete (a complete one
+#: costs the loop milliseconds to drop).
+MEMORY_CHECK_S = 0.01
+#: After dropping a peer, how long libzmq's I/O thread gets to free what it held before memory is judged again.
+DROP_SETTLE_S = 0.05
+#: How long memory must stay over budget, with no peer to name, before every socket is reset.
+RESET_AFTER_NS = 500_000_000
 
 
 class RateLimitedLog:
@@ -115,9 +140,11 @@ class DaemonService:
         self.filter = FrameFilter(manifold, config.filter, config.smoothing)
         self.merger = Merger(config.merge)
         self.counters = DaemonStats()
+        self.clocks = SourceClocks(limit=2 * config.merge.max_sources, max_offset_ns=CLOCK_TOLERANCE_NS)
         self.received = RateMeter()
-        self.osc = OscSender(config.osc, len(manifold.regions))
-        self.livelink = LiveLinkSender(config.livelink)
+        self.responses = Responses(config.responses)
+        self.osc = OscSender(config.osc, len(manifold.regions), self.responses)
+        self.livelink = LiveLinkSender(config.livelink, self.responses)
         self._pose_smoothing = SmoothedPose()
         self.recorders = {kind: TakeRecorder(path) for kind, path in
                           (("corrected", config.record.corrected), ("raw", config.record.raw)) if path}
@@ -129,6 +156,8 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
+        self._peers = PeerConnections()
+        self._over_since_ns: int | None = None
         self._memory: MemoryGuard
         self._seq = 0
         self._started_ns = time.time_ns()
@@ -150,9 +179,12 @@ class DaemonService:
             self.close()
             raise
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
-        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20)
+        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20, MEMORY_CHECK_S)
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
+        if not self.served()["tcp"]:
+            log.info("no TCP endpoints: %s (clients in other languages can connect to the ipc paths above)",
+                     TCP_ONLY_WITH_FLAG)
 
     def _make_sockets(self, endpoints: dict[str, list[str]]) -> None:
         """Create, configure and bind the input, output and control sockets (registered with the poller)."""
@@ -162,10 +194,34 @@ class DaemonService:
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
         for role, sock in self._sockets.items():
+            self._peers.watch(sock)
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
         self._poller.register(self._sockets["control"], zmq.POLLIN)
+
+    def _watch_memory(self) -> None:
+        """Past the memory budget, drop the connection of the peer streaming into ZeroMQ (the others keep theirs);
+        reset every socket only when no peer can be named and the memory is still over once freed memory is handed
+        back (a peer dripping an endless message slowly: rare, as the budget takes long to fill)."""
+        verdict = self._memory.check()
+        if verdict == "ok":
+            self._over_since_ns = None
+            return
+        fd = self._peers.streaming()
+        if fd is not None and self._peers.drop(fd):
+            self.counters.peers_dropped += 1
+            self._memory.settle(DROP_SETTLE_S)
+            self._drop_log.warn("peer_dropped", "dropped the connection of a peer streaming an unfinished multipart "
+                                                "message past endpoints.max_buffered_mib "
+                                                f"({self.config.endpoints.max_buffered_mib} MiB)", time.time_ns())
+        elif verdict == "over_trimmed":
+            # what is transient (a dropped peer's memory not freed yet, a complete message not drained yet) passes
+            now = time.monotonic_ns()
+            self._over_since_ns = self._over_since_ns or now
+            if now - self._over_since_ns >= RESET_AFTER_NS:
+                self._over_since_ns = None
+                self._reset_sockets()
 
     def _reset_sockets(self) -> None:
         """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
@@ -174,6 +230,7 @@ class DaemonService:
         out), and a reload's reply, if one is pending, is not sent.
         """
         endpoints = {role: list(eps) for role, eps in self.bound.items()}
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -206,6 +263,7 @@ class DaemonService:
 
     def close(self) -> None:
         """Close sockets, then the context (never the other way round), the OSC socket and the recorders."""
+        self._peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -236,8 +294,8 @@ class DaemonService:
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
         while not self.stop.is_set():
-            if self._memory.exceeded():
-                self._reset_sockets()
+            self._peers.sample()
+            self._watch_memory()
             inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
                 self.reload.clear()
@@ -287,26 +345,29 @@ class DaemonService:
             n += 1
             if sock.getsockopt(zmq.RCVMORE):
                 while sock.getsockopt(zmq.RCVMORE):
-                    sock.recv()
+                    sock.recv(copy=False)  # dropped unread: no copy of what may be megabytes
                 self._drop("multipart", "multipart message: a frame is one single-part message", now)
-            elif len(msg) in (RAW_BYTES, RAW_POSE_BYTES):
+            elif len(msg) in RAW_SIZES:
                 batch.append(msg)
             else:
-                self._decode(msg, now)  # the wrong size for a frame: decoding names the reason
+                self._parse(msg, now)  # the wrong size for a frame: decoding names the reason
         newest = self._newest_valid(batch, now)
+        drained = time.time_ns()  # every frame of this drain had arrived by now: the clocks' receipt time
         self.received.add(n, now)
         self.counters.drained(n)
         t_capture = 0
         # known sources first: a new one may evict a stale source, never one that has just spoken again
         for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
-            if count > 1:
-                self.counters.drops["superseded"] += count - 1
+            self._clamp(frame)
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
-                                      pose=frame.pose):
+                                      pose=frame.pose, set_mask=frame.set_mask):
                 self._drop("source_cap", f"new source {frame.source!r}: {len(self.merger)} sources tracked "
-                                         "(merge.max_sources)", now)
+                                         "(merge.max_sources)", now, count)
                 continue
-            captured = self._believable(frame.t_capture_ns, now)
+            if count > 1:  # counted once the merger has taken them, so the per-source counts add up to this
+                self.counters.drops["superseded"] += count - 1
+            self.clocks.observe(frame.source, frame.t_capture_ns, drained)
+            captured = self._believable(self.clocks.to_local(frame.source, frame.t_capture_ns), now)
             t_capture = max(t_capture, captured)
             if "raw" in self.recorders:
                 self.recorders["raw"].write(frame.weights, captured, frame.pose)
@@ -317,23 +378,23 @@ class DaemonService:
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
 
-        Every message is validated (at once: a fraction of a microsecond each), each bad one counted under its own
-        reason, so only valid frames compete; only the frames kept are decoded in full. Sources the merger already
-        tracks always get in; at most ``max_sources`` new ones do.
+        Every message is validated, each bad one counted under its own reason, so only valid frames compete. A few
+        messages are decoded whole; a flood is validated at once (a fraction of a microsecond each) and only the
+        frames kept are decoded in full. Sources the merger already tracks always get in; at most ``max_sources``
+        new ones do.
         """
         if not batch:
             return {}
-        ok, sources = self._batch_checks(batch)
+        decoded: list[RawFrame | None] | None = None
+        if len(batch) <= DECODE_EACH_UP_TO:
+            decoded = [self._parse(msg, now) for msg in batch]
+            sources = [None if f is None else f.source for f in decoded]
+        else:
+            sources = self._batch_sources(batch, now)
         seen: dict[str, tuple[int, int]] = {}  # source -> (index of its newest valid frame, valid frames)
         new_sources = 0
-        for i, msg in enumerate(batch):
-            if not ok[i]:
-                self._decode(msg, now)  # decoding names the reason, and counts it
-                continue
-            try:
-                source = decode_source(sources[i])
-            except ProtocolError as err:
-                self._drop(err.reason, str(err), now)
+        for i, source in enumerate(sources):
+            if source is None:
                 continue
             got = seen.get(source)
             if got is None and source not in self.merger:
@@ -344,40 +405,52 @@ class DaemonService:
             seen[source] = (i, got[1] + 1 if got else 1)
         newest = {}
         for source, (i, count) in seen.items():
-            frame = self._decode(batch[i], now)
+            frame = decoded[i] if decoded is not None else self._parse(batch[i], now)
             if frame is not None:  # always: it passed the same checks above
                 newest[source] = (frame, count)
         return newest
 
-    @staticmethod
-    def _batch_checks(batch: list[bytes]) -> tuple[np.ndarray, list[bytes]]:
-        """(n,) bool of :func:`raw_batch_checks` for messages of either raw size (with or without a pose block),
-        checked a size at a time, and each message's padded source id; both in arrival order."""
+    def _batch_sources(self, batch: list[bytes], now: int) -> list[str | None]:
+        """Each message's source id, None for one that fails a check (counted under its reason): the checks of
+        :func:`raw_batch_checks`, a layout (with or without a pose block, a set mask) at a time."""
         ok = np.zeros(len(batch), bool)
-        sources = [b""] * len(batch)
-        for size, pose in ((RAW_BYTES, False), (RAW_POSE_BYTES, True)):
+        padded = [b""] * len(batch)
+        for size, (pose, set_mask) in RAW_LAYOUTS.items():
             at = [i for i, msg in enumerate(batch) if len(msg) == size]
             if at:
-                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose)
+                frames, good = raw_batch_checks(b"".join(batch[i] for i in at), pose=pose, set_mask=set_mask)
                 ok[at] = good
                 for i, source in zip(at, frames["source"].tolist(), strict=True):
-                    sources[i] = source
-        return ok, sources
+                    padded[i] = source
+        sources: list[str | None] = []
+        for i, msg in enumerate(batch):
+            if not ok[i]:
+                self._parse(msg, now)  # decoding names the reason, and counts it
+                sources.append(None)
+                continue
+            try:
+                sources.append(decode_source(padded[i]))
+            except ProtocolError as err:
+                self._drop(err.reason, str(err), now)
+                sources.append(None)
+        return sources
 
-    def _decode(self, msg: bytes, now: int) -> RawFrame | None:
+    def _parse(self, msg: bytes, now: int) -> RawFrame | None:
+        """The frame in ``msg``, or None (counted and logged under the reason) when it is not a valid one."""
         try:
-            frame = RawFrame.from_bytes(msg)
+            return RawFrame.from_bytes(msg)
         except ProtocolError as err:
             self._drop(err.reason, str(err), now)
-            return None
         except ValueError as err:  # a check the decoder missed: still the input's fault, never the daemon's end
             self._drop("malformed", str(err), now)
-            return None
+        return None
+
+    def _clamp(self, frame: RawFrame) -> None:
+        """Finite weights out of [0, 1] are clamped in place, the frame kept and counted."""
         w = frame.weights
-        if w.min() < 0.0 or w.max() > 1.0:  # finite but out of range: clamp, keep the frame, count it
+        if w.min() < 0.0 or w.max() > 1.0:
             np.clip(w, 0.0, 1.0, out=w)
             self.counters.clamped_frames += 1
-        return frame
 
     def _believable(self, t_capture: int, now: int) -> int:
         if abs(t_capture - now) <= CLOCK_TOLERANCE_NS:
@@ -385,18 +458,19 @@ class DaemonService:
         self.counters.bad_timestamps += 1
         return now
 
-    def _drop(self, reason: str, message: str, now: int) -> None:
-        self.counters.drops[reason] += 1
+    def _drop(self, reason: str, message: str, now: int, frames: int = 1) -> None:
+        self.counters.drops[reason] += frames
         self._drop_log.warn(reason, message, now)
 
     def _emit(self, now: int, t_in: int, t_capture: int) -> None:
-        x, mask = self.merger.merged(now)
-        c = self.filter(x, now / 1e9)
+        x, mask, set_mask = self.merger.merged_with_intent(now)
+        c = self.filter(x, now / 1e9, set_mask)
         pose = self._pose_smoothing(self.merger.merged_pose(now), self.filter.smoothing, now / 1e9)
         self._seq += 1
         t_out = time.time_ns()
         data = encode_corrected(self.config.stream, self._seq, c.raw, c.corrected, c.distance_raw,
-                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose)
+                                c.distance_corrected, c.mode, c.alpha, mask, t_capture, t_in, t_out, pose=pose,
+                                set_mask=c.set_mask)
         self._sockets["output"].send(data, zmq.NOBLOCK, copy=False)
         if self.osc.send(c.corrected, c.distance_raw, c.distance_corrected, pose, t_capture):
             self._drop_log.warn("osc", "OSC send failed (is the receiver running?)", now)
@@ -460,12 +534,43 @@ class DaemonService:
     def stats(self) -> dict[str, Any]:
         now = time.time_ns()
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
-                "rate_in_hz": round(self.received.rate(now), 1), "sources": self.merger.report(now),
-                **self.counters.report(now), "osc_errors": self.osc.errors, "model": self.filter.manifold.version,
-                "udp_targets": self.osc.report() + self.livelink.report()}
+                "rate_in_hz": round(self.received.rate(now), 1), "sources": self.clocks.report(self.merger.report(now)),
+                "forgotten_sources": dict(self.merger.forgotten),
+                **self.counters.report(now), "peers_refused": self._peers.refused, "osc_errors": self.osc.errors,
+                "model": self.filter.manifold.version,
+                "udp_targets": self.osc.report() + self.livelink.report(),
+                "curve_refused": self._curve.clients.refused if self._curve is not None else 0}
+
+    def start_recording(self, path: str) -> dict[str, Any]:
+        if "corrected" in self.recorders:
+            raise ControlError(f"already recording the corrected frames to {self.recorders['corrected'].path} "
+                               "(record_stop first)", "path", code="busy")
+        self.recorders["corrected"] = TakeRecorder(path, new_file=True)
+        log.info("recording the corrected frames to %s", path)
+        return {"record": str(path)}
+
+    def stop_recording(self) -> dict[str, Any]:
+        recorder = self.recorders.pop("corrected", None)
+        if recorder is None:
+            raise ControlError("not recording the corrected frames (record_start first)", code="not_recording")
+        recorder.close()
+        return {"record": str(recorder.path), "frames": recorder.rows}
+
+    def served(self) -> dict[str, Any]:
+        tcp = any(ep.startswith("tcp://") for eps in self.bound.values() for ep in eps)
+        return {"endpoints": self.bound, "tcp": tcp, "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
+                "livelink": [f"{t.host}:{t.port}" for t in self.config.livelink]}
 
     def info(self) -> dict[str, Any]:
+        path = self.filter.manifold.path
         return {"stream": self._stream, "endpoints": self.bound, "pid": os.getpid(),
+                "model_path": None if path is None else str(Path(path).resolve()),
                 "osc": [f"{t.host}:{t.port}" for t in self.config.osc],
                 "livelink": [f"{t.host}:{t.port} ({t.subject})" for t in self.config.livelink],
-                "record": {k: str(r.path) for k, r in self.recorders.items()}}
+                "record": {k: str(r.path) for k, r in self.recorders.items()}, **self.response_report()}
+
+    def response_report(self) -> dict[str, Any]:
+        """The responses, and which one each output target sends through (``ctl get``)."""
+        uses = {f"{kind} {t.host}:{t.port}": t.response for kind, targets in
+                (("osc", self.config.osc), ("livelink", self.config.livelink)) for t in targets}
+        return {"responses": self.responses.report(), "target_responses": uses}

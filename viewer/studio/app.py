@@ -12,13 +12,15 @@ from aiohttp import WSMsgType, web
 
 from onmodel.errors import RequestError, RequestTimeout
 from onmodel.viewer.studio.access import Access, make_middleware, valid, websocket_verdict
-from onmodel.viewer.studio.protocol import MessageError, error_message
+from onmodel.viewer.studio.protocol import MAX_WEBSOCKET_BYTES, MessageError, error_message
 from onmodel.viewer.studio.server import STATIC_DIR, Page, Studio
 
 log = logging.getLogger(__name__)
 
 #: How long a page has, once its WebSocket is open, to send the ``auth`` message with the token.
 AUTH_TIMEOUT_S = 10.0
+#: An ``auth`` message is a few dozen bytes: anything much longer is not one, and is not parsed.
+AUTH_MAX_BYTES = 1024
 
 
 def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> web.Application:
@@ -50,7 +52,7 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
         if refused is not None:
             log.warning("refused a WebSocket (origin %r): %s", request.headers.get("Origin"), refused)
             return web.Response(status=403, text=refused)
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=256 * 1024)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_WEBSOCKET_BYTES)
         await ws.prepare(request)
         if not proven and not await authenticated(ws):
             return ws
@@ -83,10 +85,10 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
             msg = await ws.receive(timeout=AUTH_TIMEOUT_S)
         except TimeoutError:
             msg = None
-        try:
-            first = json.loads(msg.data) if msg is not None and msg.type == WSMsgType.TEXT else None
-        except ValueError:
-            first = None
+        first = None
+        if msg is not None and msg.type == WSMsgType.TEXT and len(msg.data) <= AUTH_MAX_BYTES:
+            with contextlib.suppress(ValueError, RecursionError):
+                first = json.loads(msg.data)
         if isinstance(first, dict) and first.get("type") == "auth" and isinstance(first.get("token"), str) \
                 and valid(first["token"], access):
             return True
