@@ -138,10 +138,19 @@ def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio
         assert moved.max() > 0.05, "the manifold left a random face as it was"
         settle(page, name)
         width, number = bar(page, name)
-        shown = corrected_now(page, name)
-        daemon = [f.corrected[INDEX[name]] for f in (sub.next(timeout_s=5) for _ in range(10)) if f]
+        seq, shown = page.evaluate(f"[window.studio.state.frame.seq, window.studio.state.frame.corrected"
+                                   f"[{INDEX[name]}]]")
+        # the daemon's frame of the same number, read by an independent subscriber (the face may still be settling
+        # under smoothing: frames before or after it can differ)
+        daemon = None
+        for _ in range(2000):
+            f = sub.next(timeout_s=5)
+            if f is not None and f.seq >= seq:
+                daemon = f.corrected[INDEX[name]] if f.seq == seq else None
+                break
     assert width == pytest.approx(shown, abs=0.01) and number == pytest.approx(shown, abs=0.005)
-    assert shown == pytest.approx(float(np.median(daemon)), abs=1e-4)  # the daemon's value, not the thumb's
+    assert daemon is not None, f"the subscriber never saw frame {seq}"
+    assert shown == pytest.approx(float(daemon), abs=1e-4)  # the daemon's value, not the thumb's
     thumb = float(page.eval_on_selector(f".slider[data-name={name}] input", "el => el.value"))
     assert abs(thumb - shown) > 0.04, (name, thumb, shown)
 
