@@ -104,6 +104,15 @@ class RemoteFace {
     return new Promise((resolve) => this.waiters.push([seq, resolve]));
   }
 
+  /** Another face on `canvas`, drawn by the same worker from the same download, with this one's weights and identity
+   * to begin with (as face.js's clone). */
+  clone(canvas, options = {}) {
+    const twin = this.host.face(canvas, options);
+    twin.setWeights(this.weights);
+    twin.setIdentity(this.identity);
+    return twin;
+  }
+
   /** The picture of `weights` (this face's view), for a copy elsewhere: an ImageBitmap. */
   snapshot(weights) { return this.host.snapshot(this.id, weights); }
 
