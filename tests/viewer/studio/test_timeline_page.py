@@ -14,9 +14,9 @@ import pytest
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from onmodel.takes import read_take
-from tests.viewer.browser_helpers import canvas_pixels, chromium
+from tests.viewer.browser_helpers import chromium
 from tests.viewer.studio.helpers import Studio
-from tests.viewer.studio.test_page import move_slider, open_page, wait
+from tests.viewer.studio.test_page import differs, move_slider, open_page, pixels_once, wait
 from tests.viewer.studio.test_timeline import onmodel_cli
 
 pytestmark = pytest.mark.slow
@@ -51,7 +51,7 @@ def test_load_scrub_pin_and_export_equal_onmodel_project(page: Any, tmp_path: Pa
     wait(page, "window.studio.timeline.faces", timeout=60_000)
 
     # scrubbing shows that frame's raw face, as the take has it, and the faces follow
-    before = canvas_pixels(page, "#tl-face-raw").astype(np.int16)
+    before = pixels_once(page, "#tl-face-raw", lambda p: p.std() > 10)  # faces are drawn in a worker: on screen later
     page.eval_on_selector("#tl-scrub", "el => { el.value = '1630'; el.dispatchEvent(new Event('input')); }")
     shown_frame(page, 1630)
     raw = page.evaluate("window.studio.timeline.shown.raw")
@@ -59,8 +59,7 @@ def test_load_scrub_pin_and_export_equal_onmodel_project(page: Any, tmp_path: Pa
     assert page.input_value("#tl-frame") == "1630"
     wait(page, "() => { const c = document.querySelector('#tl-caption-raw').textContent; return c.includes('1630') "
                "|| c.includes('band'); }")
-    page.wait_for_function("() => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done)))")
-    after = canvas_pixels(page, "#tl-face-raw").astype(np.int16)
+    after = pixels_once(page, "#tl-face-raw", differs(before, 0.002))
     assert (np.abs(after - before).sum(axis=2) > 30).mean() > 0.002  # the raw face moved with the scrub
 
     # the worst frames are buttons that jump there
