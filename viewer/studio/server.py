@@ -424,7 +424,7 @@ class Studio:
             page.send(message)
 
     def frame_message(self, frame: CorrectedFrame) -> str:
-        """The frame as JSON text without ``input``, which :meth:`frame_for` adds per page; marks the inputs the
+        """The frame as JSON text without ``input``, which :func:`frame_for` adds per page; marks the inputs the
         frame carried as acknowledged."""
         for page, acked in self._inputs.pop(frame.t_capture_ns, {}).items():
             page.acked_input = max(page.acked_input, acked)
