@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from onmodel import rpc
@@ -68,6 +69,8 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--stale-timeout", type=float, metavar="S", help="a source silent this long is stale")
     g.add_argument("--stale-policy", choices=("hold", "ease"), help="stale channels hold or ease to neutral")
     g.add_argument("--ease", type=float, metavar="S", help="seconds to ease a stale source to neutral")
+    g.add_argument("--ease-in", type=float, metavar="S", help="seconds a source that was eased out ramps back in "
+                   "over when it returns (a cut cable; default 0: at once)")
     g.add_argument("--priority", action="append", metavar="SOURCE=N", help="per-source priority (higher wins)")
     g.add_argument("--max-sources", type=int, help="cap on tracked sources")
     g = p.add_argument_group("output")
@@ -184,6 +187,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     m.stale_policy = args.stale_policy or m.stale_policy
     if args.ease is not None:
         m.ease_s = args.ease
+    if args.ease_in is not None:
+        m.ease_in_s = args.ease_in
     m.priorities.update(_pairs(args.priority, "--priority", int))
     if args.max_sources is not None:
         m.max_sources = args.max_sources
@@ -265,7 +270,8 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     resp.add_argument("--replace", action="store_true",
                       help="set the whole response to these settings (the rest neutral) instead of changing them")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
-    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
+    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one); a "
+                   "relative path is taken from where `ctl` runs, not from the daemon's directory")
     raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"op\": \"mode:toggle\"}'")
     raw.add_argument("request")
     p.set_defaults(func=_ctl)
@@ -290,8 +296,9 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     if cmd == "response":
         return rpc.request("set_response", name=args.name, response=response_table(args.settings),
                            replace=args.replace)
-    if cmd == "reload":
-        return rpc.request("reload", **({"model": args.model} if args.model else {}))
+    if cmd == "reload":  # the daemon runs elsewhere: a relative path means the caller's directory
+        return rpc.request("reload", **({"model": str(Path(args.model).expanduser().absolute())} if args.model
+                                        else {}))
     try:
         request = json.loads(args.request)
     except json.JSONDecodeError as err:

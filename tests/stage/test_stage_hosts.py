@@ -21,6 +21,7 @@ import pytest
 from onmodel.wire import MAGIC
 from tests.stage.netns import unavailable
 from tests.stage.rig import (
+    EASE_IN_S,
     EASE_S,
     FPS,
     PERFORMERS,
@@ -188,7 +189,7 @@ def test_a_clock_ten_seconds_ahead_drops_nothing_and_the_figures_stay_true(rig: 
                 assert t_recv - t_capture < 5 * 10**9  # not ten seconds off
 
 
-def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_second(rig: Rig) -> None:
+def test_a_pulled_cable_eases_that_performer_only_and_it_ramps_back_within_a_second(rig: Rig) -> None:
     n = int(FPS * 11)
     plays = takes(rig, "cut", n)
     before = {p: rig.stats(p) for p in PERFORMERS}
@@ -203,10 +204,12 @@ def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_sec
     frames = engine_frames(record, "alice")
     rows = matched_rows(frames, plays["alice"][1])
     live_before = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] < t_cut + 10**9]
-    back = [f for f, r in zip(frames, rows, strict=True) if r >= 0 and f[0] > t_back]
+    back = [f for f in frames if f[0] > t_back and f[6]]  # its source again (a mask), ramping in from neutral
     assert live_before and back, "alice never came back"
     reconnect_s = (back[0][0] - t_back) / 1e9
     assert reconnect_s <= 1.0, reconnect_s
+    ramp = np.array([f[7] for f in back[:int(EASE_IN_S * FPS)]])
+    assert ramp[0].max() <= 0.35 and np.abs(np.diff(ramp, axis=0)).max() <= 0.35, ramp.max(axis=1)  # no jump
     # during the outage the face holds for the stale timeout, then eases to neutral at the output rate, smoothly
     last_live = max(f[0] for f in live_before)
     outage = [f for f in frames if last_live < f[0] < back[0][0]]
@@ -216,7 +219,9 @@ def test_a_pulled_cable_eases_that_performer_only_and_it_comes_back_within_a_sec
     assert gaps[0] <= STALE_S + 0.35 and (gaps[1:] <= 0.25).all(), gaps
     raw = np.array([f[7] for f in outage])
     steps = np.abs(np.diff(raw, axis=0)).max(axis=1)
-    assert steps.max() <= 1.0 / (EASE_S * FPS) * 1.5 + 1e-3, steps.max()  # a ramp, no jump
+    # a ramp, no jump: each step as large as the time between the daemon's frames allows (a late tick steps further)
+    allowed = raw.max() * np.diff([f[5] for f in outage]) / 1e9 / EASE_S * 1.5 + 5e-3
+    assert (steps <= allowed).all(), (steps, allowed)
     assert not raw[-1].any() and outage[-1][6] == 0  # ends neutral: nothing drives the face
     seen = [r for r in rows if r >= 0]
     assert seen == sorted(seen) and n - len(seen) >= 4 * FPS  # the outage's frames are gone, not replayed late

@@ -195,6 +195,22 @@ def test_refinement_embeds_decodes_and_previews_through_the_service(studio: Stud
     run(check())
 
 
+def test_each_page_sees_only_its_own_inputs_acknowledged(studio: Studio) -> None:
+    """Pages number their messages themselves: one page's ids say nothing of another's."""
+    async def check() -> None:
+        async with page(studio) as busy, page(studio) as quiet:
+            busy.next_id = 900
+            big = await busy.send("set", values={"jawOpen": 0.3})
+            assert (await busy.frame_after(big))["input"] == big
+            frame = await quiet.until(lambda m: m["type"] == "frame")
+            assert frame["input"] < big  # quiet's own newest input, not busy's
+            mine = await quiet.send("set", values={"browInnerUp": 0.2})
+            got = await quiet.frame_after(mine)
+            assert got["input"] == mine and got["raw"][INDEX["browInnerUp"]] == pytest.approx(0.2, abs=1e-4)
+            assert (await busy.until(lambda m: m["type"] == "frame"))["input"] == big
+    run(check())
+
+
 def test_takes_are_loaded_one_at_a_time_and_their_memory_comes_back(studio: Studio, tmp_path: Path) -> None:
     """Three long takes at once used to peak at 16 times their size each in the studio (2.5 GiB for three 50 MiB
     takes), stall every page's frames, and keep the memory."""
