@@ -340,8 +340,6 @@ class DaemonService:
                 self._parse(msg, now)  # the wrong size for a frame: decoding names the reason
         newest = self._newest_valid(batch, now)
         drained = time.time_ns()  # every frame of this drain had arrived by now: the clocks' receipt time
-        self.received.add(n, now)
-        self.counters.drained(n)
         t_capture = 0
         # known sources first: a new one may evict a stale source, never one that has just spoken again
         for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
@@ -361,6 +359,8 @@ class DaemonService:
         if t_capture:
             # received by the end of the drain: a frame captured while the tick drained is still "in" before t_in
             self._emit(now, max(now, t_capture, time.time_ns()), t_capture)
+        self.received.add(n, now)  # the input's stats after the frame has gone out: nothing before the send needs them
+        self.counters.drained(n)
 
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.

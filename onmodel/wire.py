@@ -190,6 +190,10 @@ def _trusted(cls: type[_T], **fields: object) -> _T:
     return obj
 
 
+#: MAX_REGIONS NaN distance slots as little-endian float32: a corrected frame fills its unused slots from these.
+_NAN_SLOTS = np.full(MAX_REGIONS, np.nan, "<f4").tobytes()
+
+
 def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarray, distance_raw: np.ndarray,
                      distance_corrected: np.ndarray, mode: Mode, alpha: float, mask: int, t_capture_ns: int,
                      t_in_ns: int, t_out_ns: int, n_regions: int | None = None, pose: Pose | None = None,
@@ -201,13 +205,13 @@ def encode_corrected(source: str, seq: int, raw: np.ndarray, corrected: np.ndarr
     ``set_mask`` the set mask (a version-3 frame).
     """
     n = distance_raw.shape[0]
-    distances = np.full(2 * MAX_REGIONS, np.nan, "<f4")
-    distances[:n] = distance_raw
-    distances[MAX_REGIONS:MAX_REGIONS + n] = distance_corrected
+    pad = _NAN_SLOTS[4 * n:]  # the unused slots as bytes: no padded array to allocate and fill per frame
     return b"".join((
         _pack_header(Kind.CORRECTED, source, seq, t_capture_ns, mask, SCHEMA_ARKIT52, set_mask),
         _CORRECTED_SCALARS.pack(int(mode), n if n_regions is None else n_regions, 0, alpha, t_in_ns, t_out_ns),
-        distances.tobytes(), raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
+        distance_raw.astype("<f4", copy=False).tobytes(), pad,
+        distance_corrected.astype("<f4", copy=False).tobytes(), pad,
+        raw.astype("<f4", copy=False).tobytes(), corrected.astype("<f4", copy=False).tobytes(),
         encode_pose(pose), encode_set_mask(set_mask),
     ))
 
