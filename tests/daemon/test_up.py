@@ -57,10 +57,43 @@ def test_connect_to_prefers_ipc_then_a_fixed_port() -> None:
     assert connect_to([]) is None
 
 
+UP = [sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio"]
+
+
 def _up(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio",
-                           *args],
-                          env=env, capture_output=True, text=True, timeout=120)
+    return subprocess.run([*UP, *args], env=env, capture_output=True, text=True, timeout=120)
+
+
+class RunningUp:
+    """``onmodel up`` as a user runs it, its output read by a thread (the pipe never fills, waits can time out)."""
+
+    def __init__(self, *args: str, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen([*UP, "--duration", "600", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, env=env, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen = ""
+        self._reader = threading.Thread(target=lambda: [self.lines.put(line) for line in self.proc.stdout or ()],
+                                        daemon=True)
+        self._reader.start()
+
+    def wait_served(self, timeout_s: float = 60.0) -> None:
+        """Until a status line shows distances: frames went driver -> daemon -> up (slow to start on a busy machine)."""
+        deadline = time.monotonic() + timeout_s
+        while "distance" not in self.seen:
+            assert self.proc.poll() is None and time.monotonic() < deadline, f"up did not serve:\n{self.seen}"
+            try:
+                self.seen += self.lines.get(timeout=1)
+            except queue.Empty:
+                pass
+
+    def stop(self) -> tuple[int, str]:
+        """Ctrl-C, as a user stops it: (exit status, everything it printed)."""
+        self.proc.send_signal(signal.SIGINT)
+        rc = self.proc.wait(timeout=60)
+        self._reader.join(timeout=30)  # the pipe is at its end once up has exited
+        while not self.lines.empty():
+            self.seen += self.lines.get_nowait()
+        return rc, self.seen
 
 
 def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Path) -> None:
@@ -81,15 +114,19 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
         assert refused.returncode == 2, refused.stdout + refused.stderr
         assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr
         # Ephemeral ports for input and output (up connects where the daemon says it bound), ipc control.
-        result = _up("--model", str(bundle), "--duration", "3", "--input-endpoint", "tcp://127.0.0.1:*",
-                     "--output-endpoint", "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
+        up = RunningUp("--model", str(bundle), "--input-endpoint", "tcp://127.0.0.1:*",
+                       "--output-endpoint", "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
+        try:
+            up.wait_served()
+        finally:
+            rc, out = up.stop()
     finally:
         holder.close()
-    assert result.returncode == 0, result.stdout + result.stderr
-    lines = result.stdout.strip().splitlines()
+    assert rc == 0, out
+    lines = out.strip().splitlines()
     assert lines[0].startswith("onmodel up: daemon ready")
-    assert any(line.startswith("in ") and "distance" in line for line in lines[1:-1]), result.stdout
-    assert lines[-1].startswith("onmodel up: stopped") and "frames seen" in lines[-1], result.stdout
+    assert any(line.startswith("in ") and "distance" in line for line in lines[1:-1]), out
+    assert lines[-1].startswith("onmodel up: stopped") and "frames seen" in lines[-1], out
 
 
 def test_up_refuses_a_control_endpoint_it_cannot_reach_first() -> None:
@@ -132,26 +169,11 @@ def _gone(pid: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
 def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
     env = child_env(short_dir())  # a private runtime dir for up's ipc paths (the default: no fixed port)
-    up = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "up", "--model", str(bundle), "--driver", "replay",
-                           "--no-osc", "--no-studio", "--duration", "60"], stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, env=env, text=True)
-    lines: queue.Queue[str] = queue.Queue()
-
-    def read() -> None:  # a thread, so the pipe never fills and the wait below can time out
-        for line in up.stdout or ():
-            lines.put(line)
-
-    threading.Thread(target=read, daemon=True).start()
+    running = RunningUp("--model", str(bundle), env=env)
+    up = running.proc
     children: dict[int, str] = {}
     try:
-        seen = ""
-        deadline = time.monotonic() + 60
-        while "distance" not in seen:  # a status line with distances: frames went driver -> daemon -> up
-            assert up.poll() is None and time.monotonic() < deadline, f"up did not serve:\n{seen}"
-            try:
-                seen += lines.get(timeout=1)
-            except queue.Empty:
-                pass
+        running.wait_served()
         children = _children(up.pid)
         assert sorted(" daemon " in c or " drive " in c for c in children.values()) == [True, True], children
         up.send_signal(signal.SIGKILL)
