@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -104,7 +105,7 @@ def cut(rig: Rig, frames: int) -> str:
                                                during=lambda rig: rig.pull_cable("alice", "alice-cut", 5.0))
     others = {p: counts[p]["frames_in"] - counts[p]["superseded"] - len(_reached(record, takes, p))
               + counts[p]["lost"] for p in ("bob", "carol")}
-    back = [f[0] for f in _reached(record, takes, "alice") if f[0] > t_back]
+    back = [f[0] for f in engine_frames(record, "alice") if f[0] > t_back and f[6]]  # its source again, ramping in
     back_s = (back[0] - t_back) / 1e9 if back else float("inf")
     return f"others lost {others}; alice back {back_s:.2f} s after the cable"
 
@@ -129,6 +130,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=10.0, help="length of each performer's take (default: 10)")
     args = p.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # so the namespaces are removed on the way out
     reason = unavailable()
     if reason:
         print(f"benchmarks/stage.py: skipped: {reason}")

@@ -375,6 +375,11 @@ def format_endpoints(reply: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _clock_text(offset_ms: float | None) -> str:
+    """How far a source's clock is off, when the daemon corrects it (a host whose clock is not in step)."""
+    return f", clock {offset_ms:+.1f} ms off (corrected)" if offset_ms else ""
+
+
 def format_stats(s: dict[str, Any]) -> str:
     """A human reading of a stats reply."""
     lines = [f"model {s['model']}  up {s['uptime_s']:.0f} s  in {s['frames_in']} ({s['rate_in_hz']:.0f}/s)  "
@@ -383,9 +388,11 @@ def format_stats(s: dict[str, Any]) -> str:
     for name, src in s["sources"].items():
         lines.append(f"  source {name}: {src['frames_in']} in ({src['rate_hz']:.0f}/s), {src['channels']} channels, "
                      f"priority {src['priority']}, lost {src['lost']}, superseded {src['superseded']}"
-                     f"{', STALE' if src['stale'] else ''}")
+                     f"{', STALE' if src['stale'] else ''}"
+                     f"{_clock_text(src.get('clock_offset_ms'))}")
     drops = ", ".join(f"{k} {v}" for k, v in sorted(s["drops"].items())) or "none"
-    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}")
+    refused = f"; CURVE clients refused {s['curve_refused']}" if s.get("curve_refused") else ""
+    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}{refused}")
     for t in s.get("udp_targets", []):
         state = "listening" if t["listening"] else "NOTHING LISTENING (connection refused)"
         lines.append(f"  {t['kind']} target {t['target']}: {t['sent']} sent, {t['refused']} refused, "

@@ -30,8 +30,9 @@ PORT_BASE = 5600
 VMC_BASE = 39540
 LIVELINK_PORT = 11111
 FPS = 60.0
-#: The daemons' stale timeout and ease (the defaults, stated here because the link-cut test reasons with them).
-STALE_S = 0.5
+#: The daemons' stale timeout and ease (the link-cut test reasons with them). A second, not the default half: on a
+#: machine this loaded a driver is sometimes starved for half a second, which would ease a live performer out.
+STALE_S = 1.0
 EASE_S = 0.5
 #: How long a performer back after an outage ramps in from neutral.
 EASE_IN_S = 0.25

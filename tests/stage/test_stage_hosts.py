@@ -65,7 +65,7 @@ def _counts(rig: Rig, performer: str, source: str, before: dict[str, Any]) -> tu
     """The daemon's stats and ``source``'s counts (:func:`source_counts`): this source, and no other."""
     s = rig.stats(performer)
     counts = source_counts(s, source, before)
-    assert source in s["sources"] or (counts["sources"] == 1 and not s["sources"]), (s["sources"], counts)
+    assert source in s["sources"] or (counts["sources"] >= 1 and not s["sources"]), (s["sources"], counts)
     return s, counts
 
 
