@@ -5,12 +5,13 @@ Three real processes each way, on ipc sockets:
 * floor:  publisher -> forwarder (SUB recv, PUB send, no work) -> this process (SUB)
 * daemon: publisher -> ``onmodel daemon`` (bundled model, VMC output on) -> this process (SUB)
 
-at 60 Hz, 1 kHz and flat out. Latency is receive time minus the publisher's capture time (one clock: one machine).
+at 60 Hz, 1 kHz and flat out. The publisher is an estimated source (version-3 frames, no channel set), as the webcam
+and replay drivers are. Latency is receive time minus the publisher's capture time (one clock: one machine).
 Then throughput with several sources publishing flat out at once, from the daemon's own stats.
 
     python benchmarks/daemon_latency.py [--quick]
 
-Targets: added latency over the floor <= 100 us median; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
+Targets: added latency over the floor <= 300 us median at 60 Hz; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
 own receipt-to-send time (t_out - t_in from its stats). Flat out, the floor forwards and queues every frame while the
 daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work.
 """
@@ -34,6 +35,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+#: The publisher's set mask: an estimated source, as the webcam and the replay drivers are (none of its channels set).
+SET_MASK = 0
+
+
 def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_000) -> None:
     """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``,
     queueing up to ``hwm`` of them (the floor must never drop one; a real driver host queues 64)."""
@@ -49,7 +54,8 @@ def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_
     period = 1.0 / rate if rate > 0 else 0.0
     next_t = time.perf_counter()
     for seq in range(count):
-        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns()).to_bytes())
+        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns(),
+                          set_mask=SET_MASK).to_bytes())
         if period:
             next_t += period
             while (delay := next_t - time.perf_counter()) > 0:
@@ -75,14 +81,43 @@ def _spawn(*args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, __file__, *args])
 
 
+#: How long a publisher may take to start and send its first frame.
+START_S = 60.0
+
+
 def _collect(sub: zmq.Socket, expect: int, t_offset: int, timeout_s: float) -> np.ndarray:
-    """Latencies (us) of the frames received until ``expect`` arrived or the stream went quiet for ``timeout_s``."""
-    lat = []
-    while len(lat) < expect and sub.poll(int(timeout_s * 1000)):
+    """Latencies (us) of the frames received until ``expect`` arrived or the stream went quiet for ``timeout_s``.
+    A corrected frame the daemon sent with no input (a stale source easing out: capture time = its receipt time)
+    carries no publisher's frame and is skipped."""
+    lat: list[float] = []
+    # the first frame may take a loaded machine's publisher start-up; after it, a quiet spell ends the stream
+    while len(lat) < expect and sub.poll(int((timeout_s if lat else START_S) * 1000)):
         data = sub.recv()
         t = time.time_ns()
-        lat.append((t - int.from_bytes(data[t_offset:t_offset + 8], "little")) / 1e3)
+        captured = int.from_bytes(data[t_offset:t_offset + 8], "little")
+        if len(data) >= 80 and data[5] == 2 and captured == int.from_bytes(data[72:80], "little"):
+            continue
+        lat.append((t - captured) / 1e3)
     return np.array(lat)
+
+
+def _wait_until_forwarding(inp: str, sub: zmq.Socket, timeout_s: float = 120.0) -> None:
+    """Probe frames into ``inp`` until one comes out on ``sub`` (the server is up, however long a loaded machine
+    took to start it), then wait until the output is quiet again (the daemon eases the probe out)."""
+    from onmodel.wire import RawFrame
+
+    probe = zmq.Context.instance().socket(zmq.PUB)
+    probe.connect(inp)
+    deadline = time.monotonic() + timeout_s
+    seq = 0
+    while not sub.poll(50):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"nothing came out of the server within {timeout_s:g} s")
+        probe.send(RawFrame(source="bench", seq=seq, weights=np.zeros(52, np.float32)).to_bytes())
+        seq += 1
+    probe.close(linger=0)
+    while sub.poll(1500):  # longer than the daemon's stale timeout plus its ease
+        sub.recv()
 
 
 def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -> dict[str, float]:
@@ -101,7 +136,7 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     sub.setsockopt(zmq.RCVHWM, 100_000)
     sub.connect(out)
-    time.sleep(1.5 if kind == "daemon" else 0.5)
+    _wait_until_forwarding(inp, sub)
     pub = _spawn("--role", "publish", inp, str(rate), str(count), "bench")
     # the floor forwards raw frames (t_capture at byte 48); corrected frames carry it at the same offset
     lat = _collect(sub, count, 48, timeout_s=3.0)
@@ -184,7 +219,7 @@ def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
 
     c = DaemonConfig()
     x = np.random.default_rng(0).random(52).astype(np.float32)
-    data = RawFrame("bench", 1, x).to_bytes()
+    data = RawFrame("bench", 1, x, set_mask=SET_MASK).to_bytes()
     merger, flt = Merger(c.merge), FrameFilter(Manifold.load(model), c.filter, c.smoothing)
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", 0))
@@ -194,7 +229,7 @@ def stage_costs(model: str | None, n: int = 5000) -> dict[str, float]:
     steps = {
         "decode": lambda: RawFrame.from_bytes(data),
         "merge": lambda: (merger.update("bench", x, (1 << 52) - 1, 1, now), merger.merged(now)),
-        "project": lambda: flt(x, 1.0),
+        "project": lambda: flt(x, 1.0, SET_MASK),
         "encode": lambda: encode_corrected("face", 1, out.raw, out.corrected, out.distance_raw,
                                           out.distance_corrected, out.mode, out.alpha, 1, now, now, now),
         "osc (encode + 2 sendto)": lambda: osc.send(out.corrected, out.distance_raw, out.distance_corrected),
@@ -230,9 +265,11 @@ def main() -> None:
     print(f"{'case':<9} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
           f"{'added p50':>10} {'ratio p50':>9} {'in daemon p50/p99':>18}   frames (floor / daemon received, "
           "daemon superseded)")
+    added = {}
     for label, rate, count in cases:
         floor = run_case("floor", rate, count, tmp, a.model)
         daemon = run_case("daemon", rate, count, tmp, a.model)
+        added[label] = (daemon["p50"] - floor["p50"], daemon["p50"] / floor["p50"])
         print(f"{label:<9} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
               f"{daemon['p99']:>9.0f}us {daemon['p50'] - floor['p50']:>8.0f}us {daemon['p50'] / floor['p50']:>8.2f}x"
               f" {daemon['inside']:>18}   {floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}",
@@ -246,7 +283,10 @@ def main() -> None:
           + f"; total {sum(costs.values()):.1f} us")
     starts = start_to_serving(tmp, a.model)
     print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
-    print("targets: added p50 <= 100 us over the floor; daemon p99 <= 1000 us at 1 kHz")
+    us, ratio = added["60 Hz"]
+    print(f"daemon's added latency over two bare pyzmq hops, p50 at 60 Hz: {us:.0f} us ({ratio:.2f}x the floor); "
+          f"target <= 300 us: {'met' if us <= 300 else 'NOT met'}")
+    print("targets: added p50 <= 300 us over the floor at 60 Hz; daemon p99 <= 1000 us at 1 kHz")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -1,4 +1,4 @@
-"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...`` and ``onmodel up``."""
+"""Subcommands of onmodel.daemon: ``onmodel daemon``, ``onmodel ctl ...``, ``onmodel up`` and ``onmodel stage``."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from onmodel import rpc
@@ -20,9 +21,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add this package's subcommands to the onmodel parser."""
     _register_daemon(sub)
     _register_ctl(sub)
+    from onmodel.daemon.stage import register as register_stage
     from onmodel.daemon.up import register as register_up
 
     register_up(sub)
+    register_stage(sub)
 
 
 # --- onmodel daemon
@@ -66,6 +69,8 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--stale-timeout", type=float, metavar="S", help="a source silent this long is stale")
     g.add_argument("--stale-policy", choices=("hold", "ease"), help="stale channels hold or ease to neutral")
     g.add_argument("--ease", type=float, metavar="S", help="seconds to ease a stale source to neutral")
+    g.add_argument("--ease-in", type=float, metavar="S", help="seconds a source that was eased out ramps back in "
+                   "over when it returns (a cut cable; default 0: at once)")
     g.add_argument("--priority", action="append", metavar="SOURCE=N", help="per-source priority (higher wins)")
     g.add_argument("--max-sources", type=int, help="cap on tracked sources")
     g = p.add_argument_group("output")
@@ -107,6 +112,11 @@ def add_engine_flags(g: argparse._ArgumentGroup, allow_remote: bool = False) -> 
                         "config's [[livelink]]; HOST defaults to 127.0.0.1, Live Link's port is 11111)")
     g.add_argument("--livelink-subject", metavar="NAME",
                    help="the subject name Unreal lists for every Live Link target (default: onmodel)")
+    g.add_argument("--osc-response", metavar="NAME",
+                   help="the per-shape response (a [responses.NAME] table of the config) every OSC target sends "
+                        "through")
+    g.add_argument("--livelink-response", metavar="NAME",
+                   help="the per-shape response every Live Link target sends through")
     g.add_argument("--vmc-names", metavar="arkit|perfectsync|FILE",
                    help="blendshape names in the VMC bundle of every OSC target: arkit (camelCase, the default), "
                         "perfectsync (PascalCase, VMagicMirror / VRM perfect sync) or a mapping file of "
@@ -118,7 +128,8 @@ def engine_flag_args(args: argparse.Namespace) -> list[str]:
     out: list[str] = ["--allow-remote"] if getattr(args, "allow_remote", False) else []
     for target in args.livelink or []:
         out += ["--livelink", target]
-    for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names)):
+    for flag, value in (("--livelink-subject", args.livelink_subject), ("--vmc-names", args.vmc_names),
+                        ("--osc-response", args.osc_response), ("--livelink-response", args.livelink_response)):
         if value is not None:
             out += [flag, value]
     return out
@@ -176,6 +187,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     m.stale_policy = args.stale_policy or m.stale_policy
     if args.ease is not None:
         m.ease_s = args.ease
+    if args.ease_in is not None:
+        m.ease_in_s = args.ease_in
     m.priorities.update(_pairs(args.priority, "--priority", int))
     if args.max_sources is not None:
         m.max_sources = args.max_sources
@@ -189,6 +202,10 @@ def config_from_args(args: argparse.Namespace) -> Any:
         c.livelink = [LiveLinkTarget(host=h, port=p) for h, p in map(livelink_host_port, args.livelink)]
     if args.livelink_subject is not None:
         c.livelink = [replace(t, subject=args.livelink_subject) for t in c.livelink]
+    if args.osc_response is not None:
+        c.osc = [replace(t, response=args.osc_response) for t in c.osc]
+    if args.livelink_response is not None:
+        c.livelink = [replace(t, response=args.livelink_response) for t in c.livelink]
     c.record = replace(c.record, corrected=args.record or c.record.corrected, raw=args.record_raw or c.record.raw)
     c.stream = args.stream or c.stream
     return c.validate()
@@ -224,6 +241,8 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     c = p.add_subparsers(dest="ctl_command", metavar="REQUEST", required=True)
     c.add_parser("ping", help="is the daemon there? (its version and model)")
     c.add_parser("get", help="the current mode, alpha, pins, smoothing, preset, model and endpoints")
+    c.add_parser("endpoints", help="what the daemon serves: its ZeroMQ endpoints (ipc, and TCP only with --tcp) and "
+                                   "its OSC and Live Link targets")
     c.add_parser("stats", help="frames in/out per source with rates, drops by reason, latency, queue depth")
     m = c.add_parser("mode", help="set the projection mode")
     m.add_argument("mode", choices=("off", "project", "blend", "pinned", "toggle"))
@@ -240,8 +259,19 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     pre = c.add_parser("preset", help="apply a preset (named filter settings): the next, the previous, or one by name")
     pre.add_argument("preset", metavar="next|prev|NAME", help="next or prev step through the daemon's list (as a "
                      "gamepad's Y/X do); a name applies that preset (`onmodel ctl get` lists them)")
+    resp = c.add_parser("response", help="change a per-shape response (gain, offset, gamma or curve, dead zone)",
+                        description="Change the named response (a [responses.NAME] table) that output targets "
+                                    "send through: SETTING=VALUE for the whole face, SHAPE.SETTING=VALUE for one "
+                                    "ARKit shape. Settings: gain, offset, gamma, dead_zone, curve (points "
+                                    "x:y,x:y,... with x rising from 0 to 1), mirror (true/false, the face only). "
+                                    "E.g. `onmodel ctl response unreal jawOpen.gain=1.3 jawOpen.gamma=0.8`.")
+    resp.add_argument("name", metavar="NAME", help="the response (`onmodel ctl get` lists them)")
+    resp.add_argument("settings", nargs="*", metavar="[SHAPE.]SETTING=VALUE")
+    resp.add_argument("--replace", action="store_true",
+                      help="set the whole response to these settings (the rest neutral) instead of changing them")
     r = c.add_parser("reload", help="reload the model (hot: no frame is dropped)")
-    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one)")
+    r.add_argument("model", nargs="?", metavar="DIR", help="another model bundle (default: the current one); a "
+                   "relative path is taken from where `ctl` runs, not from the daemon's directory")
     raw = c.add_parser("send", help="send a raw JSON request, e.g. '{\"op\": \"mode:toggle\"}'")
     raw.add_argument("request")
     p.set_defaults(func=_ctl)
@@ -250,7 +280,7 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     """The JSON request that ``onmodel ctl`` arguments stand for."""
     cmd = args.ctl_command
-    if cmd in ("ping", "get", "stats"):
+    if cmd in ("ping", "get", "stats", "endpoints"):
         return rpc.request(cmd)
     if cmd == "mode":
         if args.mode == "toggle":
@@ -263,8 +293,12 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
         return rpc.request("set_smoothing", **{k: v for k, v in fields.items() if v is not None})
     if cmd == "preset":
         return rpc.request(f"preset:{args.preset}")
-    if cmd == "reload":
-        return rpc.request("reload", **({"model": args.model} if args.model else {}))
+    if cmd == "response":
+        return rpc.request("set_response", name=args.name, response=response_table(args.settings),
+                           replace=args.replace)
+    if cmd == "reload":  # the daemon runs elsewhere: a relative path means the caller's directory
+        return rpc.request("reload", **({"model": str(Path(args.model).expanduser().absolute())} if args.model
+                                        else {}))
     try:
         request = json.loads(args.request)
     except json.JSONDecodeError as err:
@@ -272,6 +306,37 @@ def ctl_request(args: argparse.Namespace) -> dict[str, Any]:
     if not isinstance(request, dict) or not {rpc.REQUEST_KEY, rpc.LEGACY_REQUEST_KEY} & request.keys():
         raise ConfigError(f'a request is a JSON object with "{rpc.REQUEST_KEY}", e.g. \'{{"op": "stats"}}\'')
     return request
+
+
+def response_table(settings: list[str]) -> dict[str, Any]:
+    """``[SHAPE.]SETTING=VALUE`` arguments as a response table (the daemon checks names and ranges)."""
+    table: dict[str, Any] = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        if not sep or not key or not text:
+            raise ConfigError(f"response setting {item!r}: expected SETTING=VALUE or SHAPE.SETTING=VALUE")
+        shape, _, setting = key.rpartition(".")
+        value: Any
+        if setting == "mirror":
+            if text not in ("true", "false"):
+                raise ConfigError(f"response setting {item!r}: mirror is true or false")
+            value = text == "true"
+        elif setting == "curve":
+            try:
+                value = [[float(x), float(y)] for x, y in (p.split(":") for p in text.split(","))]
+            except ValueError:
+                raise ConfigError(f"response setting {item!r}: a curve is points x:y,x:y,... e.g. 0:0,0.5:0.3,1:1") \
+                    from None
+        else:
+            try:
+                value = float(text)
+            except ValueError:
+                raise ConfigError(f"response setting {item!r}: {text!r} is not a number") from None
+        if shape:
+            table.setdefault("shapes", {}).setdefault(shape, {})[setting] = value
+        else:
+            table[setting] = value
+    return table
 
 
 def _ctl(args: argparse.Namespace) -> int:
@@ -292,9 +357,27 @@ def _ctl(args: argparse.Namespace) -> int:
         print(f"error: {err.get('message', err) if isinstance(err, dict) else err}", file=sys.stderr)
     elif args.ctl_command == "stats":
         print(format_stats(reply))
+    elif args.ctl_command == "endpoints":
+        print(format_endpoints(reply))
     else:
         print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "version")}, indent=2))
     return 0 if isinstance(reply, dict) and reply.get("ok") else 1
+
+
+def format_endpoints(reply: dict[str, Any]) -> str:
+    """A human reading of an endpoints reply: one line per socket and target, and what to do for TCP."""
+    from onmodel.paths import TCP_ONLY_WITH_FLAG
+
+    lines = [f"{role:<8} {' '.join(eps)}" for role, eps in reply["endpoints"].items()]
+    lines += [f"{kind:<8} {' '.join(reply[kind])}" for kind in ("osc", "livelink") if reply.get(kind)]
+    if not reply["tcp"]:
+        lines.append(f"no TCP: {TCP_ONLY_WITH_FLAG}")
+    return "\n".join(lines)
+
+
+def _clock_text(offset_ms: float | None) -> str:
+    """How far a source's clock is off, when the daemon corrects it (a host whose clock is not in step)."""
+    return f", clock {offset_ms:+.1f} ms off (corrected)" if offset_ms else ""
 
 
 def format_stats(s: dict[str, Any]) -> str:
@@ -305,9 +388,11 @@ def format_stats(s: dict[str, Any]) -> str:
     for name, src in s["sources"].items():
         lines.append(f"  source {name}: {src['frames_in']} in ({src['rate_hz']:.0f}/s), {src['channels']} channels, "
                      f"priority {src['priority']}, lost {src['lost']}, superseded {src['superseded']}"
-                     f"{', STALE' if src['stale'] else ''}")
+                     f"{', STALE' if src['stale'] else ''}"
+                     f"{_clock_text(src.get('clock_offset_ms'))}")
     drops = ", ".join(f"{k} {v}" for k, v in sorted(s["drops"].items())) or "none"
-    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}")
+    refused = f"; CURVE clients refused {s['curve_refused']}" if s.get("curve_refused") else ""
+    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}{refused}")
     for t in s.get("udp_targets", []):
         state = "listening" if t["listening"] else "NOTHING LISTENING (connection refused)"
         lines.append(f"  {t['kind']} target {t['target']}: {t['sent']} sent, {t['refused']} refused, "

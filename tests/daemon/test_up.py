@@ -58,6 +58,8 @@ def test_connect_to_prefers_ipc_then_a_fixed_port() -> None:
 
 
 UP = [sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio"]
+#: How long up may take to show frames flowing: it starts a daemon and a driver, slow on a loaded 2-core machine.
+SERVING_WITHIN_S = 90
 
 
 def _up(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
@@ -65,20 +67,23 @@ def _up(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
 
 
 class RunningUp:
-    """``onmodel up`` as a user runs it, its output read by a thread (the pipe never fills, waits can time out)."""
+    """``onmodel up`` in the background, its output (stdout and stderr) read by a thread so the pipe never fills."""
 
     def __init__(self, *args: str, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen([*UP, "--duration", "600", *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, env=env, text=True)
+        self.proc = subprocess.Popen([*UP, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                     text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen = ""
-        self._reader = threading.Thread(target=lambda: [self.lines.put(line) for line in self.proc.stdout or ()],
-                                        daemon=True)
-        self._reader.start()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
 
-    def wait_served(self, timeout_s: float = 60.0) -> None:
-        """Until a status line shows distances: frames went driver -> daemon -> up (slow to start on a busy machine)."""
-        deadline = time.monotonic() + timeout_s
+    def _read(self) -> None:
+        for line in self.proc.stdout or ():
+            self.lines.put(line)
+
+    def until_serving(self) -> None:
+        """Wait for a status line with distances: frames went driver -> daemon -> up."""
+        deadline = time.monotonic() + SERVING_WITHIN_S
         while "distance" not in self.seen:
             assert self.proc.poll() is None and time.monotonic() < deadline, f"up did not serve:\n{self.seen}"
             try:
@@ -86,14 +91,14 @@ class RunningUp:
             except queue.Empty:
                 pass
 
-    def stop(self) -> tuple[int, str]:
-        """Ctrl-C, as a user stops it: (exit status, everything it printed)."""
+    def stop(self) -> str:
+        """Ctrl-C, as a user stops it; everything it printed."""
         self.proc.send_signal(signal.SIGINT)
-        rc = self.proc.wait(timeout=60)
-        self._reader.join(timeout=30)  # the pipe is at its end once up has exited
+        self.proc.wait(timeout=60)
+        self.reader.join(timeout=30)  # the pipe closes once up and its children are gone
         while not self.lines.empty():
             self.seen += self.lines.get_nowait()
-        return rc, self.seen
+        return self.seen
 
 
 def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Path) -> None:
@@ -114,15 +119,16 @@ def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Pa
         assert refused.returncode == 2, refused.stdout + refused.stderr
         assert f"tcp://127.0.0.1:{DEFAULT_INPUT_PORT}" in refused.stderr
         # Ephemeral ports for input and output (up connects where the daemon says it bound), ipc control.
-        up = RunningUp("--model", str(bundle), "--input-endpoint", "tcp://127.0.0.1:*",
-                       "--output-endpoint", "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
+        up = RunningUp("--model", str(bundle), "--input-endpoint", "tcp://127.0.0.1:*", "--output-endpoint",
+                       "tcp://127.0.0.1:*", "--control-endpoint", f"ipc://{sock_dir}/ctl", env=env)
         try:
-            up.wait_served()
+            up.until_serving()
+            out = up.stop()
         finally:
-            rc, out = up.stop()
+            up.proc.kill()
     finally:
         holder.close()
-    assert rc == 0, out
+    assert up.proc.returncode == 0, out
     lines = out.strip().splitlines()
     assert lines[0].startswith("onmodel up: daemon ready")
     assert any(line.startswith("in ") and "distance" in line for line in lines[1:-1]), out
@@ -173,7 +179,7 @@ def test_children_die_with_up_when_it_is_killed(bundle: Path) -> None:
     up = running.proc
     children: dict[int, str] = {}
     try:
-        running.wait_served()
+        running.until_serving()
         children = _children(up.pid)
         assert sorted(" daemon " in c or " drive " in c for c in children.values()) == [True, True], children
         up.send_signal(signal.SIGKILL)

@@ -29,6 +29,7 @@ def glb(tmp_path_factory: pytest.TempPathFactory) -> Path:
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert f"wrote {out}" in done.stdout
+    out.with_suffix(".txt").write_text(done.stdout)  # what the command said, for the report's test
     return out
 
 
@@ -77,6 +78,25 @@ def test_morph_targets_are_the_rigs_arkit_channels_then_its_identities(glb: Path
     info = gltf.scenes[gltf.scene].extras["onmodel"]
     assert info["channels"] == mapped
     assert len(info["identityPresets"]) >= 2 and info["identityPresets"][0] == [0.0] * len(rig.identity_names)
+
+
+def test_the_report_is_true_of_the_file_and_says_what_it_lacks(glb: Path, rig: Rig) -> None:
+    import pygltflib
+
+    said = glb.with_suffix(".txt").read_text()
+    gltf = pygltflib.GLTF2.load(str(glb))
+    written = sum(gltf.accessors[p.attributes.POSITION].count for p in gltf.meshes[0].primitives)
+    drawn = len(np.unique(np.concatenate(list(style_groups(rig).values()))))
+    assert drawn < rig.n_vertices  # the see-through helpers are left out
+    assert (f": {written:,} vertices ({drawn:,} of the rig's {rig.n_vertices:,}, {written - drawn:,} of them twice, "
+            f"on a seam between two materials; the other {rig.n_vertices - drawn:,} are see-through helpers") in said
+    info = gltf.scenes[gltf.scene].extras["onmodel"]
+    assert info["missingChannels"] == [n for n in ARKIT_NAMES if n not in gltf.meshes[0].extras["targetNames"]]
+    assert info["missingChannels"] == ["tongueOut"] and "51 ARKit morph targets (no tongueOut" in said
+    low, high = info["identityWeightRange"]
+    assert low < -1 and high > 1  # wider than an importer's default 0..1, and every preset lies inside it
+    assert all(low <= w <= high for preset in info["identityPresets"] for w in preset)
+    assert any(abs(w) > 1 for preset in info["identityPresets"] for w in preset)
 
 
 def test_jaw_open_target_matches_the_rig_evaluated_at_weight_one(glb: Path, rig: Rig) -> None:
@@ -128,3 +148,33 @@ def test_glb_header_and_bad_arguments(glb: Path, tmp_path: Path) -> None:
         done = subprocess.run([sys.executable, "-m", "onmodel.cli", "rig", "export", *args, "-o",
                                str(tmp_path / "x.glb")], capture_output=True, text=True, timeout=120)
         assert done.returncode != 0 and message in done.stderr and "Traceback" not in done.stderr
+
+
+def test_degenerate_triangles_get_a_unit_fallback_normal(rig: Rig) -> None:
+    """A vertex whose only triangle has no area used to export a zero-length normal (glTF requires unit normals)."""
+    import pygltflib
+
+    from onmodel.viewer.gltf_export import FALLBACK_NORMAL, build_glb
+
+    with np.load(rig.path) as data:
+        arrays = {k: data[k] for k in data.files}
+    n = len(arrays["neutral"])
+    face = list(arrays["part_names"]).index("face")
+    end = int(arrays["part_triangle_ranges"][face, 1])
+    arrays["neutral"] = np.vstack([arrays["neutral"], np.repeat(arrays["neutral"][:1], 3, axis=0)])
+    arrays["triangles"] = np.insert(arrays["triangles"], end, [n, n + 1, n + 2], axis=0)
+    ranges = arrays["part_triangle_ranges"].copy()
+    ranges[face, 1] += 1
+    ranges[face + 1:] += 1
+    arrays["part_triangle_ranges"] = ranges
+    gltf = pygltflib.GLTF2.load_from_bytes(build_glb(Rig(arrays)))
+    skin = gltf.meshes[0].primitives[0]
+    normals = _accessor(gltf, skin.attributes.NORMAL)
+    assert np.isfinite(normals).all()
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-4)
+    positions = _accessor(gltf, skin.attributes.POSITION)
+    collapsed = np.flatnonzero((positions == arrays["neutral"][n]).all(axis=1))
+    assert len(collapsed) >= 3 and (normals[collapsed[-3:]] == FALLBACK_NORMAL).all()
+    for prim in gltf.meshes[0].primitives:
+        for target in prim.targets:
+            assert np.isfinite(_accessor(gltf, target["NORMAL"])).all()

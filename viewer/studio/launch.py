@@ -25,24 +25,6 @@ from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
 
-#: Per-region distance used when the model's manifest has no calibrated natural threshold.
-FALLBACK_THRESHOLD = 0.5
-
-
-def natural_threshold(state: dict[str, Any]) -> Any:
-    """Per region, the distance up to which a face counts as natural, with where the figure comes from: the band the
-    daemon reports for the model it runs (``get``'s ``natural_band``), else :data:`FALLBACK_THRESHOLD`."""
-    from onmodel.viewer.studio.server import Threshold
-
-    regions = [str(r) for r in state.get("regions") or []]
-    band = state.get("natural_band")
-    if isinstance(band, dict) and regions and all(isinstance(band.get(r), int | float) for r in regions):
-        return Threshold({r: float(band[r]) for r in regions},
-                         f"the calibrated natural band of model {state.get('model')}")
-    return Threshold({r: FALLBACK_THRESHOLD for r in regions},
-                     f"fallback {FALLBACK_THRESHOLD:g} (model {state.get('model')} has no calibrated natural band)")
-
-
 def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tuple[str, subprocess.Popen[bytes]]]]:
     """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
     the children started, to stop at the end."""
@@ -168,8 +150,9 @@ def _listen(host: str, port: int) -> socket.socket:
 async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None:
     from onmodel.viewer.studio.access import Access, host_names, new_token
     from onmodel.viewer.studio.app import build_app
+    from onmodel.viewer.studio.http_server import runner_options
     from onmodel.viewer.studio.links import DaemonLink, RefineLink
-    from onmodel.viewer.studio.server import Studio
+    from onmodel.viewer.studio.server import Studio, natural_threshold
 
     daemon = DaemonLink(args.control, args.input, args.output)
     refine = RefineLink(args.refine)
@@ -182,7 +165,7 @@ async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None
         port = int(sock.getsockname()[1])
         access = Access(new_token(), port, host_names(args.host, port), check_host=not args.allow_remote)
         face = asyncio.ensure_future(asyncio.to_thread(face_glb, args.rig))
-        runner = web.AppRunner(build_app(studio, access, face), access_log=None)
+        runner = web.AppRunner(build_app(studio, access, face), access_log=None, **runner_options())
         await runner.setup()
         await web.SockSite(runner, sock).start()
         token = access.token
