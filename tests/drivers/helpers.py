@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -135,6 +136,9 @@ class JackServer:
     def __init__(self) -> None:
         self.name = f"onmodel-test-{os.getpid()}"
         self.proc: subprocess.Popen[bytes] | None = None
+        # jackd's log goes to a file: on a loaded machine it writes an error line for every late cycle, and a pipe
+        # nobody reads fills up and blocks the server mid-write (messages lost, port closes hanging)
+        self.log = tempfile.TemporaryFile()
 
     @staticmethod
     def missing() -> str | None:
@@ -147,7 +151,7 @@ class JackServer:
     def start(self) -> str | None:
         """Start and wait for the server; the reason when it would not run."""
         self.proc = subprocess.Popen(["jackd", "-n", self.name, "--no-realtime", "-d", "dummy", "-r", "48000",
-                                      "-p", "256"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                      "-p", "256"], stdout=subprocess.DEVNULL, stderr=self.log)
         ready = subprocess.run(["jack_wait", "-s", self.name, "-w", "-t", "10"], capture_output=True, text=True)
         if ready.returncode != 0 or self.proc.poll() is not None:
             err = self.stop()
@@ -155,6 +159,7 @@ class JackServer:
         return None
 
     def stop(self) -> str:
+        """Stop the server; the end of its log."""
         if self.proc is None:
             return ""
         if self.proc.poll() is None:
@@ -164,8 +169,8 @@ class JackServer:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        assert self.proc.stderr is not None
-        err = self.proc.stderr.read().decode(errors="replace")[-500:]
-        self.proc.stderr.close()
         self.proc = None
+        self.log.seek(0)
+        err = self.log.read().decode(errors="replace")[-500:]
+        self.log.close()
         return err

@@ -357,10 +357,12 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
         board.reopen()
         at = log.wait_for("device back", after=at, timeout=20)
         board.wait_routed()
-        # after replugging the fader must take over again: 20 is below the face's 96/127, 110 above
-        board.send(cc(0, 20), cc(0, 110), gap=0.05)
+        # after replugging the fader must take over again, once it crosses the face's 96/127 (a sweep from below:
+        # the first message after a reconnection may still be lost on a loaded machine)
+        before = len(sub.snapshot())
+        board.send(cc(0, 20), cc(0, 40), cc(0, 60), cc(0, 80), cc(0, 100), cc(0, 110), gap=0.05)
         frames = sub.wait_for(lambda fs: abs(fs[-1].weights[jaw] - 110 / 127) < 1e-6)
-        assert not any(abs(f.weights[jaw] - 20 / 127) < 1e-6 for f in frames)
+        assert all(f.weights[jaw] >= 96 / 127 - 1e-6 for f in frames[before:])  # nothing below the face published
         assert {f.source for f in frames} == {"board"}
     finally:
         proc.send_signal(signal.SIGTERM)
