@@ -55,6 +55,7 @@ def shoot(browser: Any, url: str, size: tuple[int, int], out: Path) -> None:
     page.fill("#bookmark-name", f"softer smile {size[0]}")
     page.click("#bookmark-form button[type=submit]")
     page.wait_for_function("() => document.querySelectorAll('#bookmarks li').length > 0")
+    page.evaluate("() => window.scrollTo(0, 0)")  # the top of the page (the bookmark button scrolled it)
     page.wait_for_timeout(1500)
     page.screenshot(path=str(out / f"studio_{size[0]}x{size[1]}.png"))
     page.context.close()
