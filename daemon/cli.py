@@ -69,6 +69,8 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--stale-timeout", type=float, metavar="S", help="a source silent this long is stale")
     g.add_argument("--stale-policy", choices=("hold", "ease"), help="stale channels hold or ease to neutral")
     g.add_argument("--ease", type=float, metavar="S", help="seconds to ease a stale source to neutral")
+    g.add_argument("--ease-in", type=float, metavar="S", help="seconds a source that was eased out ramps back in "
+                   "over when it returns (a cut cable; default 0: at once)")
     g.add_argument("--priority", action="append", metavar="SOURCE=N", help="per-source priority (higher wins)")
     g.add_argument("--max-sources", type=int, help="cap on tracked sources")
     g = p.add_argument_group("output")
@@ -185,6 +187,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     m.stale_policy = args.stale_policy or m.stale_policy
     if args.ease is not None:
         m.ease_s = args.ease
+    if args.ease_in is not None:
+        m.ease_in_s = args.ease_in
     m.priorities.update(_pairs(args.priority, "--priority", int))
     if args.max_sources is not None:
         m.max_sources = args.max_sources
@@ -371,6 +375,11 @@ def format_endpoints(reply: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _clock_text(offset_ms: float | None) -> str:
+    """How far a source's clock is off, when the daemon corrects it (a host whose clock is not in step)."""
+    return f", clock {offset_ms:+.1f} ms off (corrected)" if offset_ms else ""
+
+
 def format_stats(s: dict[str, Any]) -> str:
     """A human reading of a stats reply."""
     lines = [f"model {s['model']}  up {s['uptime_s']:.0f} s  in {s['frames_in']} ({s['rate_in_hz']:.0f}/s)  "
@@ -379,9 +388,11 @@ def format_stats(s: dict[str, Any]) -> str:
     for name, src in s["sources"].items():
         lines.append(f"  source {name}: {src['frames_in']} in ({src['rate_hz']:.0f}/s), {src['channels']} channels, "
                      f"priority {src['priority']}, lost {src['lost']}, superseded {src['superseded']}"
-                     f"{', STALE' if src['stale'] else ''}")
+                     f"{', STALE' if src['stale'] else ''}"
+                     f"{_clock_text(src.get('clock_offset_ms'))}")
     drops = ", ".join(f"{k} {v}" for k, v in sorted(s["drops"].items())) or "none"
-    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}")
+    refused = f"; CURVE clients refused {s['curve_refused']}" if s.get("curve_refused") else ""
+    lines.append(f"  drops: {drops}; clamped frames {s['clamped_frames']}; OSC errors {s['osc_errors']}{refused}")
     for t in s.get("udp_targets", []):
         state = "listening" if t["listening"] else "NOTHING LISTENING (connection refused)"
         lines.append(f"  {t['kind']} target {t['target']}: {t['sent']} sent, {t['refused']} refused, "
