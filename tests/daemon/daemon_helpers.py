@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -157,3 +159,43 @@ def wait_for(predicate: Any, timeout_s: float = 10.0, interval_s: float = 0.05) 
             return value
         time.sleep(interval_s)
     raise AssertionError(f"condition not met within {timeout_s} s")
+
+
+UP = [sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio"]
+#: How long up may take to show frames flowing: it starts a daemon and a driver, slow on a loaded 2-core machine.
+SERVING_WITHIN_S = 90
+
+
+class RunningUp:
+    """``onmodel up`` in the background, its output (stdout and stderr) read by a thread so the pipe never fills."""
+
+    def __init__(self, *args: str, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen([*UP, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                     text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen = ""
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout or ():
+            self.lines.put(line)
+
+    def until_serving(self) -> None:
+        """Wait for a status line with distances: frames went driver -> daemon -> up."""
+        deadline = time.monotonic() + SERVING_WITHIN_S
+        while "distance" not in self.seen:
+            assert self.proc.poll() is None and time.monotonic() < deadline, f"up did not serve:\n{self.seen}"
+            try:
+                self.seen += self.lines.get(timeout=1)
+            except queue.Empty:
+                pass
+
+    def stop(self) -> str:
+        """Ctrl-C, as a user stops it; everything it printed."""
+        self.proc.send_signal(signal.SIGINT)
+        self.proc.wait(timeout=60)
+        self.reader.join(timeout=30)  # the pipe closes once up and its children are gone
+        while not self.lines.empty():
+            self.seen += self.lines.get_nowait()
+        return self.seen

@@ -29,7 +29,7 @@ from onmodel.schema import ARKIT_NAMES, DEFAULT_REGIONS, INDEX, mask_of
 from onmodel.subscriber import FrameSubscriber
 from onmodel.takes import read_take
 from onmodel.wire import RAW_BYTES, Mode, RawFrame
-from tests.daemon.daemon_helpers import Daemon, Publisher, short_dir, wait_for
+from tests.daemon.daemon_helpers import Daemon, Publisher, RunningUp, short_dir, wait_for
 from tests.zmtp_raw import FLAG_MORE, RawPeer, frame, rss_bytes
 
 TAKE = sorted((Path(__file__).resolve().parents[2] / "onmodel" / "data" / "corpus" / "livelinkface-rom")
@@ -470,10 +470,13 @@ def test_up_runs_bounded_on_the_bundled_model_with_the_replay_driver() -> None:
     runtime = short_dir()
     env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     # the defaults: the private runtime dir's ipc paths only, never the fixed ports a user's daemon may hold
-    result = subprocess.run([sys.executable, "-m", "onmodel.cli", "up", "--duration", "4", "--driver", "replay",
-                             "--no-osc", "--no-studio"], env=env, capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stdout + result.stderr
-    lines = result.stdout.strip().splitlines()
+    up = RunningUp(env=env)
+    try:
+        up.until_serving()
+    finally:
+        out = up.stop()
+    assert up.proc.returncode == 0, out
+    lines = out.strip().splitlines()
     assert lines[0].startswith("onmodel up: daemon ready")
     assert any(line.startswith("in ") and "distance" in line and "latency" in line for line in lines[1:-1])
     final = lines[-1]

@@ -5,13 +5,11 @@ from __future__ import annotations
 import errno
 import glob
 import os
-import queue
 import signal
 import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -21,7 +19,7 @@ from onmodel.daemon.config import DEFAULT_CONTROL_PORT, DEFAULT_INPUT_PORT, DEFA
 from onmodel.daemon.endpoints import default_endpoints
 from onmodel.daemon.up import _frames_arrive, choose_driver, connect_to, daemon_argv, plan_endpoints
 from onmodel.paths import bundled_takes
-from tests.daemon.daemon_helpers import Daemon, Publisher, child_env, short_dir, wait_for
+from tests.daemon.daemon_helpers import UP, Daemon, Publisher, RunningUp, child_env, short_dir, wait_for
 
 
 def test_choose_driver() -> None:
@@ -57,48 +55,8 @@ def test_connect_to_prefers_ipc_then_a_fixed_port() -> None:
     assert connect_to([]) is None
 
 
-UP = [sys.executable, "-m", "onmodel.cli", "up", "--driver", "replay", "--no-osc", "--no-studio"]
-#: How long up may take to show frames flowing: it starts a daemon and a driver, slow on a loaded 2-core machine.
-SERVING_WITHIN_S = 90
-
-
 def _up(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*UP, *args], env=env, capture_output=True, text=True, timeout=120)
-
-
-class RunningUp:
-    """``onmodel up`` in the background, its output (stdout and stderr) read by a thread so the pipe never fills."""
-
-    def __init__(self, *args: str, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen([*UP, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                     text=True)
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen = ""
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout or ():
-            self.lines.put(line)
-
-    def until_serving(self) -> None:
-        """Wait for a status line with distances: frames went driver -> daemon -> up."""
-        deadline = time.monotonic() + SERVING_WITHIN_S
-        while "distance" not in self.seen:
-            assert self.proc.poll() is None and time.monotonic() < deadline, f"up did not serve:\n{self.seen}"
-            try:
-                self.seen += self.lines.get(timeout=1)
-            except queue.Empty:
-                pass
-
-    def stop(self) -> str:
-        """Ctrl-C, as a user stops it; everything it printed."""
-        self.proc.send_signal(signal.SIGINT)
-        self.proc.wait(timeout=60)
-        self.reader.join(timeout=30)  # the pipe closes once up and its children are gone
-        while not self.lines.empty():
-            self.seen += self.lines.get_nowait()
-        return self.seen
 
 
 def test_up_serves_while_another_program_holds_the_default_input_port(bundle: Path) -> None:
