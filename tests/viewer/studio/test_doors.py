@@ -117,7 +117,9 @@ def test_a_flood_of_requests_is_refused_past_the_bound_and_its_memory_comes_back
         raise AssertionError(f"resident memory {before >> 20} MiB before the flood, {_rss(studio) >> 20} MiB a "
                              "minute after") from None
     unread = [line for line in studio.output[logged:] if "not reading its answers" in line]
-    assert 1 <= len(unread) <= 60, f"{len(unread)} warnings for one page that does not read"  # one a second at most
+    # Whether the page's outbox fills at all depends on how fast this machine writes its answers out (an idle one
+    # keeps up and warns of nothing); when it does fill, the warning comes at most once a second.
+    assert len(unread) <= 60, f"{len(unread)} warnings for one page that does not read"
     assert not _tracebacks(studio)
 
 
