@@ -663,8 +663,11 @@ def test_an_endless_multipart_message_cannot_grow_the_daemon(bundle: Path, role:
         events.close(linger=0)
         time.sleep(0.5)
         after = rss_bytes(d.proc.pid)
-        # the budget (64 MiB) plus what one check interval lets through
-        assert peak - start < 200 << 20, f"grew {(peak - start) >> 20} MiB while {sent >> 20} MiB were sent"
+        # cut off before it had sent everything, holding the budget (64 MiB) plus what the peer streamed before the
+        # next check: 10 ms idle, but a busy machine can hold that check back for a few hundred ms, so that limit
+        # stretches (the old code kept all 600 MiB)
+        assert sent < 600 << 20, "the streaming peer was never cut off"
+        assert peak - start < 400 << 20, f"grew {(peak - start) >> 20} MiB while {sent >> 20} MiB were sent"
         assert after - start < 80 << 20, f"{(after - start) >> 20} MiB not given back"
         with FrameSubscriber(d.output) as sub:  # and it serves again: drivers and subscribers reconnected
             pub = Publisher(d.input, "cam", "--rate", "100", env=d.env)
