@@ -168,7 +168,8 @@ def test_typed_values_the_mirror_lock_reset_and_undo_of_pins_and_mode(page: Any)
     box.fill("0.42")
     box.press("Enter")
     wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.42) < 1e-4")
-    assert float(page.eval_on_selector(".slider[data-name=jawOpen] input[type=range]", "el => el.value")) == 0.42
+    # the thumb follows on the page's next drawn frame, which a loaded machine can hold back after the frame arrived
+    wait(page, "Number(document.querySelector('.slider[data-name=jawOpen] input[type=range]').value) === 0.42")
     box.fill("2")
     box.press("Enter")
     wait(page, "document.getElementById('slider-msg').textContent.includes('outside')")
