@@ -20,17 +20,11 @@ import pytest
 
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
-from tests.viewer.browser_helpers import canvas_pixels, chromium
+from tests.viewer.browser_helpers import canvas_pixels
 from tests.viewer.studio.helpers import Studio
 
 pytestmark = pytest.mark.slow
 TIMEOUT_MS = 30_000
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with chromium() as b:  # skips, saying why, without chromium or Playwright
-        yield b
 
 
 def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 950)) -> Any:

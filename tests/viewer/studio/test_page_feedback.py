@@ -20,17 +20,10 @@ import pytest
 
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
-from tests.viewer.browser_helpers import chromium
 from tests.viewer.studio.helpers import Studio
 from tests.viewer.studio.test_page import move_slider, open_page, wait
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with chromium() as b:  # skips, saying why, without chromium or Playwright
-        yield b
 
 
 @pytest.fixture()

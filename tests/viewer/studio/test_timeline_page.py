@@ -14,19 +14,12 @@ import pytest
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from onmodel.takes import read_take
-from tests.viewer.browser_helpers import chromium
 from tests.viewer.studio.helpers import Studio
 from tests.viewer.studio.test_page import differs, move_slider, open_page, pixels_once, wait
 from tests.viewer.studio.test_timeline import onmodel_cli
 
 pytestmark = pytest.mark.slow
 TAKE = bundled_takes()[0]
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    with chromium() as b:  # skips, saying why, without chromium or Playwright
-        yield b
 
 
 @pytest.fixture()
