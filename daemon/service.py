@@ -26,6 +26,7 @@ from typing import Any, cast
 import numpy as np
 import zmq
 
+from onmodel.buffer_guard import BufferGuard
 from onmodel.daemon.clock import SourceClocks
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
@@ -40,10 +41,9 @@ from onmodel.daemon.response import Responses
 from onmodel.daemon.stats import DaemonStats, RateMeter
 from onmodel.errors import ConfigError, ProtocolError
 from onmodel.logs import RateLimitedLog
-from onmodel.memory import MemoryGuard, release_freed_memory
+from onmodel.memory import release_freed_memory
 from onmodel.net import bind_all
 from onmodel.paths import TCP_ONLY_WITH_FLAG
-from onmodel.peers import PeerConnections
 from onmodel.projector.manifold import Manifold
 from onmodel.wire import (
     RAW_LAYOUTS,
@@ -75,14 +75,6 @@ EASE_TICK_HZ = 60.0
 #: (:func:`raw_batch_checks`). A frame or two is what a tick holds at device rates, and decoding it directly skips the
 #: batch's dozen numpy calls, each slow on a cache gone cold between frames (300 us measured at 60 Hz, against 50).
 DECODE_EACH_UP_TO = 4
-#: How often resident memory is checked against ``endpoints.max_buffered_mib`` (a /proc read): often enough that a
-#: peer streaming hundreds of MB/s is caught before most of its oversized messages are complete (a complete one
-#: costs the loop milliseconds to drop).
-MEMORY_CHECK_S = 0.01
-#: After dropping a peer, how long libzmq's I/O thread gets to free what it held before memory is judged again.
-DROP_SETTLE_S = 0.05
-#: How long memory must stay over budget, with no peer to name, before every socket is reset.
-RESET_AFTER_NS = 500_000_000
 
 
 #: A reload that has not finished by then is abandoned (the old model keeps serving) and its request answered.
@@ -140,9 +132,7 @@ class DaemonService:
         self._curve: Curve | None = None
         self._sockets: dict[str, zmq.Socket] = {}
         self._poller = zmq.Poller()
-        self._peers = PeerConnections()
-        self._over_since_ns: int | None = None
-        self._memory: MemoryGuard
+        self._buffers = BufferGuard(config.endpoints.max_buffered_mib << 20)
         self._seq = 0
         self._started_ns = time.time_ns()
         self._drop_log = RateLimitedLog(log, "dropped input")
@@ -163,7 +153,7 @@ class DaemonService:
             self.close()
             raise
         gc.freeze()  # what start-up allocated is permanent: keep it out of every later collection's scan (tail latency)
-        self._memory = MemoryGuard(self.config.endpoints.max_buffered_mib << 20, MEMORY_CHECK_S)
+        self._buffers.reset_done()  # what start-up allocated is the baseline
         log.info("serving model %s; input %s; output %s; control %s", self.filter.manifold.version,
                  self.bound["input"], self.bound["output"], self.bound["control"])
         if not self.served()["tcp"]:
@@ -179,7 +169,7 @@ class DaemonService:
         self._sockets["control"] = self._socket(zmq.REP)
         monitors = []
         for role, sock in self._sockets.items():
-            monitors.append(self._peers.watch(sock))
+            monitors.append(self._buffers.watch(sock))
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
@@ -188,27 +178,16 @@ class DaemonService:
             self._poller.register(monitor, zmq.POLLIN)
 
     def _watch_memory(self) -> None:
-        """Past the memory budget, drop the connection of the peer streaming into ZeroMQ (the others keep theirs);
-        reset every socket only when no peer can be named and the memory is still over once freed memory is handed
-        back (a peer dripping an endless message slowly: rare, as the budget takes long to fill)."""
-        verdict = self._memory.check()
-        if verdict == "ok":
-            self._over_since_ns = None
-            return
-        fd = self._peers.streaming()
-        if fd is not None and self._peers.drop(fd):
+        """Past the memory budget, drop the connection of the peer streaming into ZeroMQ, or reset every socket where
+        no peer can be named (:class:`BufferGuard`)."""
+        action = self._buffers.check()
+        if action == "dropped":
             self.counters.peers_dropped += 1
-            self._memory.settle(DROP_SETTLE_S)
             self._drop_log.warn("peer_dropped", "dropped the connection of a peer streaming an unfinished multipart "
                                                 "message past endpoints.max_buffered_mib "
                                                 f"({self.config.endpoints.max_buffered_mib} MiB)", time.time_ns())
-        elif verdict == "over_trimmed":
-            # what is transient (a dropped peer's memory not freed yet, a complete message not drained yet) passes
-            now = time.monotonic_ns()
-            self._over_since_ns = self._over_since_ns or now
-            if now - self._over_since_ns >= RESET_AFTER_NS:
-                self._over_since_ns = None
-                self._reset_sockets()
+        elif action == "reset":
+            self._reset_sockets()
 
     def _reset_sockets(self) -> None:
         """Close every socket (libzmq frees what peers' unfinished messages held), bind the same endpoints again.
@@ -217,7 +196,7 @@ class DaemonService:
         out), and a reload's reply, if one is pending, is not sent.
         """
         endpoints = {role: list(eps) for role, eps in self.bound.items()}
-        self._peers.forget()
+        self._buffers.peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -226,9 +205,9 @@ class DaemonService:
         self._reply_pending = False
         self._make_sockets(endpoints)
         self.counters.socket_resets += 1
-        self._memory.rebase()
+        self._buffers.reset_done()
         log.warning("sockets reset and bound again (%d so far); memory now %d MiB", self.counters.socket_resets,
-                    self._memory.baseline >> 20)
+                    self._buffers.memory.baseline >> 20)
 
     def _socket(self, kind: int, rcvhwm: int | None = None, sndhwm: int | None = None) -> zmq.Socket:
         """A socket with its options set; closed again if one is refused (a socket left open hangs ``ctx.term``)."""
@@ -250,7 +229,7 @@ class DaemonService:
 
     def close(self) -> None:
         """Close sockets, then the context (never the other way round), the OSC socket and the recorders."""
-        self._peers.forget()
+        self._buffers.peers.forget()
         for sock in self._sockets.values():
             sock.close(linger=0)
         self._sockets.clear()
@@ -281,7 +260,6 @@ class DaemonService:
     def run(self) -> None:
         """Serve until :attr:`stop` is set."""
         while not self.stop.is_set():
-            self._peers.sample()
             self._watch_memory()
             inp, ctl = self._sockets["input"], self._sockets["control"]
             if self.reload.is_set():
@@ -523,7 +501,8 @@ class DaemonService:
         return {"uptime_s": round((now - self._started_ns) / 1e9, 3), "frames_in": self.received.total,
                 "rate_in_hz": round(self.received.rate(now), 1), "sources": self.clocks.report(self.merger.report(now)),
                 "forgotten_sources": dict(self.merger.forgotten),
-                **self.counters.report(now), "peers_refused": self._peers.refused, "osc_errors": self.osc.errors,
+                **self.counters.report(now), "peers_refused": self._buffers.peers.refused,
+                "osc_errors": self.osc.errors,
                 "model": self.filter.manifold.version,
                 "udp_targets": self.osc.report() + self.livelink.report(),
                 "curve_refused": self._curve.clients.refused if self._curve is not None else 0}

@@ -28,8 +28,9 @@ import numpy as np
 
 from onmodel import rpc
 from onmodel.bookmarks import Bookmark, BookmarkError, BookmarkStore, NameTaken, StorageError, UnknownBookmark
+from onmodel.buffer_guard import CHECK_S, BufferGuard
 from onmodel.errors import RequestError
-from onmodel.memory import MemoryGuard, release_freed_memory, rss_bytes
+from onmodel.memory import release_freed_memory, rss_bytes
 from onmodel.net import bind_all
 from onmodel.projector.distances import ManifoldLike, distances
 from onmodel.refine.embedding import EmbedConfig, Embedding, embed
@@ -42,7 +43,8 @@ log = logging.getLogger(__name__)
 
 PROTOCOL = "onmodel-refine"
 #: Memory (over the service's size once answering) ZeroMQ may hold for a peer's unfinished multipart request before
-#: the socket is closed and bound again (``socket_resets`` in stats): no socket option bounds a message's parts.
+#: that peer's connection is dropped (``peers_dropped`` in stats; ``socket_resets`` where none can be named): no
+#: socket option bounds a message's parts.
 MAX_BUFFERED_BYTES = 256 << 20
 #: The socket's limit on one message part (ZMQ_MAXMSGSIZE).
 MAX_PART_BYTES = 64 << 20
@@ -176,7 +178,9 @@ class RefineService:
         self.thumbnailer = thumbnailer or Thumbnailer()
         self._sessions: OrderedDict[str, Session] = OrderedDict()
         self._ids = itertools.count(1)
-        #: Times the socket was reset because a peer's unfinished message held too much memory.
+        #: Connections dropped because their peer streamed an unfinished message past the memory budget.
+        self.peers_dropped = 0
+        #: Times the socket was reset because an unfinished message held too much memory and no peer could be named.
         self.socket_resets = 0
         self._ops: dict[str, rpc.Handler] = {
             "ping": self.op_ping, "stats": self.op_stats,
@@ -367,7 +371,7 @@ class RefineService:
     def op_stats(self, req: dict[str, Any]) -> dict[str, Any]:
         return {"requests": dict(self.requests), "errors": dict(self.errors),
                 "embeddings": list(self._sessions), "max_embeddings": self.max_embeddings,
-                "socket_resets": self.socket_resets}
+                "peers_dropped": self.peers_dropped, "socket_resets": self.socket_resets}
 
 
 def default_endpoint() -> str:
@@ -395,24 +399,34 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
         sock.setsockopt(zmq.MAXMSGSIZE, MAX_PART_BYTES)
         return sock
 
+    buffers = BufferGuard(MAX_BUFFERED_BYTES)
     sock = configured(ctx.socket(zmq.REP))
+    monitor = buffers.watch(sock)
     bound = ""
     try:
         bound = bind_all(sock, [endpoint])[0]  # ConfigError where another service answers: never take its socket
         log.info("refinement service on %s (model %s)", bound, service.manifold.version)
         if ready is not None:
             ready(bound)
-        guard = MemoryGuard(MAX_BUFFERED_BYTES)
+        buffers.reset_done()  # bound and ready: today's size is the baseline
         while not stop.is_set():
-            if guard.exceeded():  # a peer's unfinished multipart request: close the socket, which frees it
+            action = buffers.check()
+            if action == "dropped":
+                service.peers_dropped += 1
+                log.warning("dropped the connection of a peer streaming an unfinished multipart request")
+            elif action == "reset":  # no peer to name: close the socket, which frees what it held
+                buffers.peers.forget()
                 sock.close(linger=0)
                 time.sleep(0.05)
                 release_freed_memory()
                 sock = configured(ctx.socket(zmq.REP))
+                monitor = buffers.watch(sock)
                 sock.bind(bound)  # our own path, just closed
                 service.socket_resets += 1
-                guard.rebase()
-            if not sock.poll(min(poll_ms, 50)):
+                buffers.reset_done()
+            # a new connection (its monitor) wakes the loop too: a refused process is dropped at once
+            readable, _, _ = zmq.select([sock, monitor], [], [], min(poll_ms / 1e3, CHECK_S))
+            if sock not in readable:
                 continue
             before = rss_bytes()
             parts = sock.recv_multipart()
@@ -422,9 +436,10 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
             else:
                 reply = service.handle_bytes(parts[0])
             sock.send(reply)
-            guard.absorb(rss_bytes() - before)  # what answering cost is the service's own memory, not a peer's
+            buffers.memory.absorb(rss_bytes() - before)  # what answering cost is the service's own, not a peer's
             log.debug("request answered in %.1f ms", 1e3 * (time.perf_counter() - t0))
     finally:
+        buffers.peers.forget()  # a monitor socket left open hangs Context.term
         sock.close()
         ctx.term()
         service.close()

@@ -12,6 +12,7 @@ import sqlite3
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -431,19 +432,32 @@ def test_a_request_over_the_socket_limit_still_gets_too_large(server: Server) ->
 
 def test_an_endless_multipart_request_cannot_grow_the_service(tmp_path: Path) -> None:
     """Raw ZMTP: 15 MiB parts (each under the socket's part limit), the last never sent; 30 of them used to take the
-    service to 1.2 GiB. Now its memory budget resets the socket, and it answers again."""
+    service to 1.2 GiB. Now its memory budget drops that peer's connection, and it answers again."""
     srv = Server(tmp_path, f"ipc://{tmp_path / 'refine'}")
     try:
         start = peak = rss_bytes(srv.proc.pid)
         part = frame(b"x" * (15 << 20), FLAG_MORE)
+        sent = 0
         with RawPeer(srv.endpoint, "REQ", timeout_s=10) as peer:
             peer.send(frame(b"", FLAG_MORE))  # REQ's empty delimiter
-            for _ in range(30):
+            for _ in range(60):
                 if not peer.send(part):
                     break
+                sent += 1
                 peak = max(peak, rss_bytes(srv.proc.pid))
-        assert peak - start < 400 << 20, f"grew {(peak - start) >> 20} MiB"
-        with RefineClient(srv.endpoint, timeout=30.0) as c:
-            assert c.ping()["ok"] and c.stats()["socket_resets"] >= 1
+        # cut off before it had sent everything, holding the budget (256 MiB) plus what the peer streamed before the
+        # next check (10 ms idle; a busy machine holds that check back longer): the old code kept all 900 MiB
+        assert sent < 60, "the streaming peer was never cut off"
+        assert peak - start < 400 << 20, f"grew {(peak - start) >> 20} MiB while {15 * sent} MiB were sent"
+        # this process is the offender, refused for a moment (BAN_FIRST_S) after the drop: ask until it answers
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with RefineClient(srv.endpoint, timeout=3.0) as c:
+                    stats = c.stats()
+                break
+            except RequestTimeout:
+                assert time.monotonic() < deadline, "the service never answered again"
+        assert stats["peers_dropped"] >= 1 and stats["socket_resets"] == 0, stats
     finally:
         srv.stop()
