@@ -59,7 +59,7 @@ def build_app(studio: Studio, access: Access, face: asyncio.Future[bytes]) -> we
         page = Page(ws)
         studio.pages.add(page)
         pump = asyncio.create_task(page.pump())
-        page.send(studio.hello())
+        page.send(studio.hello(page))
         if studio.status["refine"]["up"]:
             with contextlib.suppress(RequestTimeout, RequestError):
                 page.send({"type": "bookmarks", "bookmarks": await studio.bookmarks()})

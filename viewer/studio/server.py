@@ -100,6 +100,9 @@ class Page:
         #: The id of this page's newest input the studio published, and of the newest a corrected frame carried.
         self.last_input = 0
         self.acked_input = 0
+        #: The id of this page's newest message taken in: messages are handled in order, so every state sent to the
+        #: page after it includes it (the page re-applies the edits it sent later on top of an older state).
+        self.seen = 0
         self.work = PageWork()
 
     def send(self, message: dict[str, Any]) -> None:
@@ -170,6 +173,7 @@ class Studio:
         except MessageError as err:
             page.send(err.reply())
             return
+        page.seen = max(page.seen, request.id or 0)
         if request.type in BACKGROUND:  # slow requests run beside the sliders, which must never wait on them
             handler = self.handlers[request.type]
             if not page.work.start(request.type, request.id, lambda: self.answer(page, request, handler),
@@ -250,7 +254,7 @@ class Studio:
         had_pins, self.pins = bool(self.pins), {}
         if had_pins:
             await self._apply_filter()
-        return self.state()
+        return self.state(page)
 
     async def _pin(self, page: Page, r: Request) -> dict[str, Any]:
         name = r.fields["name"]
@@ -265,28 +269,28 @@ class Studio:
         else:
             self.pins.pop(name, None)
         await self._apply_filter()
-        return self.state()
+        return self.state(page)
 
     async def _mode(self, page: Page, r: Request) -> dict[str, Any]:
         self.mode = r.fields["mode"]
         self.alpha = r.fields.get("alpha", self.alpha)
         await self._apply_filter()
-        return self.state()
+        return self.state(page)
 
     async def _apply_filter(self) -> None:
         """The daemon's mode from the page's: pins make ``project`` the daemon's ``pinned``."""
         await self.daemon.request("set_pins", pins=self.pins)
         mode = "pinned" if self.mode == "project" and self.pins else self.mode
         await self.daemon.request("set_mode", mode=mode, alpha=self.alpha)
-        self.broadcast({"type": "state", **self.state()})
+        self.broadcast_state()
 
     async def _preset(self, page: Page, r: Request) -> dict[str, Any]:
         state = await self.daemon.request(f"preset:{r.fields['name']}")
         self.pins = dict(state.get("pins") or {}) if state.get("mode") == "pinned" else {}
         self.mode = "project" if state.get("mode") == "pinned" else str(state.get("mode"))
         self.alpha = float(state.get("alpha", self.alpha))
-        self.broadcast({"type": "state", **self.state()})
-        return self.state()
+        self.broadcast_state()
+        return self.state(page)
 
     async def _load_take(self, page: Page, r: Request) -> dict[str, Any]:
         path, row = Path(r.fields["path"]).expanduser(), r.fields.get("row", 0)
@@ -299,7 +303,7 @@ class Studio:
         del take  # only the row is kept: the rest goes back before the face is sent
         self.refined = False
         await self.set_face(face, page, r.id)
-        return {"path": str(path), "row": row, "frames": n, **self.state()}
+        return {"path": str(path), "row": row, "frames": n, **self.state(page)}
 
     # --- refinement
     def current_face(self) -> np.ndarray:
@@ -414,10 +418,15 @@ class Studio:
         if len(self._inputs) > 256:
             self._inputs.pop(next(iter(self._inputs)))
 
-    def state(self) -> dict[str, Any]:
+    def state(self, page: Page) -> dict[str, Any]:
+        """What the page's sliders, pins and mode show now, with the newest of ``page``'s messages it includes."""
         return {"values": _round(self.values), "driven": list(names_in_mask(self.mask)), "pins": self.pins,
                 "mode": self.mode, "alpha": self.alpha,
-                "embedding": self.embedding["embedding"] if self.embedding else None}
+                "embedding": self.embedding["embedding"] if self.embedding else None, "seen": page.seen}
+
+    def broadcast_state(self) -> None:
+        for page in list(self.pages):
+            page.send({"type": "state", **self.state(page)})
 
     def broadcast(self, message: dict[str, Any]) -> None:
         for page in list(self.pages):
@@ -488,11 +497,11 @@ class Studio:
         self.bookmarks_db = str(pong.get("bookmarks_db") or self.bookmarks_db)
         return {"up": True, "model": pong.get("model_version"), "bookmarks_db": self.bookmarks_db}
 
-    def hello(self) -> dict[str, Any]:
+    def hello(self, page: Page) -> dict[str, Any]:
         return {"type": "hello", "channels": list(ARKIT_NAMES), "groups": slider_groups(),
                 "threshold": self.threshold_message(),
                 "train_command": self.train_command(), "takes": [str(p) for p in bundled_takes()],
-                **self.status, "state": self.state(),
+                **self.status, "state": self.state(page),
                 "embedding": self.embedding}
 
     def threshold_message(self) -> dict[str, Any]:

@@ -39,6 +39,7 @@ def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 9
     assert page.evaluate("window.studio.faceError || null") is None, page.evaluate("window.studio.faceError")
     page.click("#reset")
     page.check("input[name=mode][value=project]")
+    wait(page, "window.studio.state.driven.size === 0 && window.studio.state.mode === 'project'")
     return page
 
 

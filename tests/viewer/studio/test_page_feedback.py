@@ -204,6 +204,23 @@ def test_typed_values_the_mirror_lock_reset_and_undo_of_pins_and_mode(page: Any)
     assert page.locator("#no-match").is_visible()
 
 
+def test_an_answer_older_than_an_edit_does_not_undo_it(page: Any) -> None:
+    """The reply to a release sent in the same moment as a typed value leaves the server before that value arrives:
+    applied as it was, it put the slider back to nothing while the daemon held the typed value."""
+    page.evaluate("""() => {
+        document.getElementById('reset').click();
+        const box = document.querySelector('.slider[data-name=jawOpen] input.set');
+        box.value = '0.37';
+        box.dispatchEvent(new KeyboardEvent('keydown', { key: 'Enter' }));
+    }""")
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.37) < 1e-4")
+    # the server sent the release's reply before it took in the value: the page has it by now
+    row = "document.querySelector('.slider[data-name=jawOpen]')"
+    wait(page, f"window.studio.state.driven.has('jawOpen') && !{row}.classList.contains('unset') && "
+               f"{row}.querySelector('input.set').value === '0.37' && "
+               f"{row}.querySelector('input[type=range]').value === '0.37'")
+
+
 class _Recorder(BaseHTTPRequestHandler):
     seen: list[str] = []
 

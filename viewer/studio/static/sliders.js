@@ -114,7 +114,7 @@ export class Sliders {
     const other = this.on.mirrored() ? twin(name) : null;
     if (other && this.rows.has(other)) {
       values[other] = value;
-      this.rows.get(other).input.value = String(value);
+      this.moveThumb(this.rows.get(other), value);
     }
     this.on.onInput(values);
   }
@@ -129,8 +129,14 @@ export class Sliders {
     }
     box.removeAttribute("aria-invalid");
     this.on.onEdit();
-    this.rows.get(name).input.value = String(weight);
+    this.moveThumb(this.rows.get(name), weight);
     this.set(name, weight);
+  }
+
+  // `thumb` remembers where the thumb was put, so an update moves it only when the value differs from that
+  moveThumb(row, value) {
+    row.input.value = String(value);
+    row.thumb = value;
   }
 
   filter(text) {
@@ -155,10 +161,7 @@ export class Sliders {
       if (!row) return;
       const held = driven.has(name), pinned = name in pins;
       const thumb = held ? set[i] : 0;
-      if (name !== this.dragging && Math.abs(row.thumb - thumb) > 1e-4) {
-        row.input.value = String(thumb);
-        row.thumb = thumb;
-      }
+      if (name !== this.dragging && Math.abs(row.thumb - thumb) > 1e-4) this.moveThumb(row, thumb);
       const text = held ? Number(set[i]).toFixed(2) : "";
       if (row.typed.dataset.shown !== text && document.activeElement !== row.typed) {
         row.typed.value = text;

@@ -62,6 +62,7 @@ function wireMessages() {
     $("train-command").textContent = m.train_command;
     $("takes").replaceChildren(...(m.takes || []).map((t) => Object.assign(document.createElement("option"), { value: t })));
     timeline.setChoices(m.takes || [], m.channels);
+    unseen = [];  // a new connection: what the server holds now is all there is
     applyState(m.state);
     applyStatus(m);
     if (m.embedding && m.embedding.map) showEmbedding(m.embedding);
@@ -79,10 +80,23 @@ function wireMessages() {
   });
 }
 
+// Edits sent that no state from the server includes yet (its `seen` is older): a state made before them, such as the
+// reply to a `release` sent just before a typed value, must not undo them on the page, so they apply again on top.
+let unseen = [];
+function sendEdit(type, fields, apply) {
+  apply();
+  const id = conn.send(type, fields);
+  unseen.push({ id, apply });
+  state.dirty = true;
+  return id;
+}
+
 function applyState(s) {
   state.values = Float32Array.from(s.values);
   state.driven = new Set(s.driven);
   state.pins = s.pins;
+  unseen = unseen.filter((edit) => edit.id > (s.seen ?? 0));
+  for (const edit of unseen) edit.apply();
   state.mode = s.mode;
   state.alpha = s.alpha;
   for (const el of document.querySelectorAll("input[name=mode]")) el.checked = el.value === s.mode;
@@ -252,12 +266,13 @@ function remember() {
 const sliders = new Sliders($("sliders"), $("search"), $("no-match"), {
   onEdit: remember,
   onInput: (values) => {
-    for (const [name, value] of Object.entries(values)) {
-      state.values[state.index.get(name)] = value;
-      state.driven.add(name);
-      if (name in state.pins) state.pins[name] = value;
-    }
-    const id = conn.send("set", { values });
+    const id = sendEdit("set", { values }, () => {
+      for (const [name, value] of Object.entries(values)) {
+        state.values[state.index.get(name)] = value;
+        state.driven.add(name);
+        if (name in state.pins) state.pins[name] = value;
+      }
+    });
     state.lastInput = id;  // the frames' `input` acknowledges it once the daemon's answer carries it
     waiting.slider.set(id, performance.now());
     clear($("slider-msg"));
@@ -275,7 +290,14 @@ const sliders = new Sliders($("sliders"), $("search"), $("no-match"), {
 // Hold exactly `driven` at `values` (the others back to the devices); no channel held releases all.
 function holdExactly(values, driven) {
   const held = Object.fromEntries([...driven].map((n) => [n, values[state.index.get(n)]]));
-  if (driven.size) { conn.send("set", { values: held, replace: true }); return Promise.resolve(); }
+  if (driven.size) {
+    const kept = Float32Array.from(values), keptDriven = new Set(driven);
+    sendEdit("set", { values: held, replace: true }, () => {
+      state.values = Float32Array.from(kept);
+      state.driven = new Set(keptDriven);
+    });
+    return Promise.resolve();
+  }
   return conn.request("release").then(applyState);
 }
 
@@ -293,10 +315,12 @@ async function resetChannel(name) {
 
 function setFace(weights) {
   remember();
-  state.values = Float32Array.from(weights);
-  state.driven = new Set(state.channels);
-  state.dirty = true;
-  return conn.send("face", { face: Array.from(weights, (v) => Math.round(v * 1e4) / 1e4) });
+  const face = Array.from(weights, (v) => Math.round(v * 1e4) / 1e4);
+  return sendEdit("face", { face }, () => {
+    state.values = Float32Array.from(face);
+    state.driven = new Set(state.channels);
+    for (const name of Object.keys(state.pins)) state.pins[name] = face[state.index.get(name)];  // as the server does
+  });
 }
 
 async function undo() {
