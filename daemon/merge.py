@@ -130,8 +130,9 @@ class Merger:
         that win those channels (None when no winning source says which channels it sets)."""
         out = np.zeros(N_CHANNELS, np.float32)
         mask = set_bits = declared = 0
-        ranked = sorted(self._sources.values(),
-                        key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns))
+        ranked = tuple(self._sources.values())  # a copy: a source may be forgotten on the way
+        if len(ranked) > 1:
+            ranked = tuple(sorted(ranked, key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns)))
         for src in ranked:  # lowest precedence first: later sources overwrite
             gain = self._gain(src, now_ns)
             if gain <= 0.0 and self._is_stale(src, now_ns):  # (a returning source starts its ramp at 0)

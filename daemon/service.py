@@ -320,7 +320,10 @@ class DaemonService:
         drained = time.time_ns()  # every frame of this drain had arrived by now: the clocks' receipt time
         t_capture = 0
         # known sources first: a new one may evict a stale source, never one that has just spoken again
-        for frame, count in sorted(newest.values(), key=lambda fc: fc[0].source not in self.merger):
+        arrived = list(newest.values())
+        if len(arrived) > 1:
+            arrived.sort(key=lambda fc: fc[0].source not in self.merger)
+        for frame, count in arrived:
             self._clamp(frame)
             if not self.merger.update(frame.source, frame.weights, frame.mask, frame.seq, now, received=count,
                                       pose=frame.pose, set_mask=frame.set_mask):

@@ -266,7 +266,7 @@ class Manifold:
         if set_channels is not None:
             x = _as_faces(x)
             mask = _check_set(set_channels, x)
-            if mode == "project" and not pins and not mask.any():  # a model's face: estimated, nothing guessed
+            if mode == "project" and not pins and _none_set(mask):  # a model's face: estimated, nothing guessed
                 return self._operate(self._workspace(x), x, guess=False)[0]
             return self._correct(x, mode, alpha, pins, mask)[0]
         if mode == "project" and not pins:
@@ -323,10 +323,10 @@ class Manifold:
                 d = d.reshape(2, len(x), len(self.regions))
             return y, d[0], d[1]
         mask = None if set_channels is None else _check_set(set_channels, x)
-        if mode == "project" and not pins and (mask is None or not mask.any()):
+        if mode == "project" and not pins and (mask is None or _none_set(mask)):
             corrected, d_in, moved = self._operate(ws, x, guess=mask is None)
             # A natural frame passes through untouched (every gate 0): its distance is the input's.
-            return corrected, d_in, (self.distance(corrected) if moved else d_in.copy())
+            return corrected, d_in, (self._distance(ws, ws.run(corrected)) if moved else d_in.copy())
         corrected, d_known = self._correct(x, mode, alpha, pins, mask)
         d_in = d_known if d_known is not None else self.distance(x)
         if mode == "off" and not pins:
@@ -462,19 +462,20 @@ class Manifold:
     def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True
                     ) -> tuple[np.ndarray, np.ndarray, bool] | None:
         """:meth:`_operate` for one estimated frame, given ``p = ws.run(x)`` just run, with the per-region
-        arithmetic on Python floats (a frame has 2 regions: numpy's per-call overhead would be most of the cost);
-        None for a face beyond the far distance or (with ``partial``, the unknown-intent guess) with a partial
-        region, which take the general path."""
+        arithmetic on Python floats (a frame has 2 regions: numpy's per-call overhead, several times larger on the
+        caches a 60 Hz daemon finds cold between frames, would be most of the cost); None (with ``partial``, the
+        unknown-intent guess) for a face with a partial region, which takes the general path. Leaves clip(x) in
+        ``ws.x``."""
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
         d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
         d = np.sqrt(d2, out=d2)
         dl = d.tolist()
-        if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
-            return None
         if partial and trust.sparse is not None:
             many = trust.sparse[1]
             if any(c < many for c in np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()):
                 return None
+        if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
+            dl = self._slide_to_far_target(ws, p, trust, dl)
         gate = ws.gate
         moved = False
         for j, dj in enumerate(dl):
@@ -483,6 +484,25 @@ class Manifold:
         if not moved:
             return xc.copy(), d, False
         return np.add(xc, np.multiply(np.dot(gate, self._membership_t, out=ws.spread), move, out=ws.spread)), d, True
+
+    def _slide_to_far_target(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, d: list[float]
+                             ) -> list[float]:
+        """For one frame beyond the far distance (per-region distances ``d``), :meth:`_estimate`'s far target on
+        Python floats: ``ws.move`` (``P(x) − x``) slides toward ``P`` applied ``far_passes`` times; returns the
+        per-region lengths of the new move. ``ws.x`` still holds clip(x) afterwards."""
+        np.copyto(ws.xc, ws.x)  # the passes run in the same workspace
+        target = p
+        for _ in range(trust.far_passes - 1):
+            target = ws.run(target)
+        np.copyto(ws.x, ws.xc)
+        # The target slides from P(x) to the last pass over FAR_BLEND·far, so the output stays continuous.
+        share = ws.gate
+        for j, (dj, far) in enumerate(zip(d, trust.far_list, strict=True)):
+            share[j] = min(max((dj - far) / (FAR_BLEND * far), 0.0), 1.0)
+        step = np.subtract(target, p, out=ws.sq)
+        np.add(ws.move, np.multiply(np.dot(share, self._membership_t, out=ws.spread), step, out=step), out=ws.move)
+        d2 = np.dot(np.multiply(ws.move, ws.move, out=ws.sq), self._membership)
+        return np.sqrt(d2, out=d2).tolist()
 
     def _guess_held(self, xc: np.ndarray, trust: TrustRegion) -> tuple[np.ndarray, np.ndarray]:
         """What is taken as set when nobody says: (per channel, how much it holds (…, 52) in [0, 1]; per region,
@@ -650,6 +670,12 @@ def _check_set(set_channels: Any, x: Any) -> np.ndarray:
     if mask.ndim > len(shape):
         raise ValueError(f"set_channels of shape {mask.shape} has more dimensions than faces of shape {shape}")
     return mask
+
+
+def _none_set(mask: np.ndarray) -> bool:
+    """Whether the bool array ``mask`` is all False: ``not mask.any()``, for a quarter of the reduction's cost on the
+    caches a 60 Hz daemon finds cold (any nonzero byte is a True)."""
+    return int.from_bytes(mask.tobytes(), "little") == 0
 
 
 def _check_pins(pins: Mapping[str, float] | None) -> tuple[np.ndarray, np.ndarray]:

@@ -253,6 +253,13 @@ def test_trust_region_frames_equal_batch_rows(model, faces, gate):
         np.testing.assert_allclose(y, batch[i], atol=1e-6)
         np.testing.assert_allclose(d_in, d_batch[i], atol=1e-6)
         np.testing.assert_allclose(d_after, d_out[i], atol=1e-5)
+    estimated = np.zeros(N_CHANNELS, bool)  # said to be a model's face: every region estimated, near or far
+    batch, d_batch, d_out = trusted.project_with_distance(x, set_channels=estimated)
+    for i in range(len(x)):
+        y, d_in, d_after = trusted.project_with_distance(x[i], set_channels=estimated)
+        np.testing.assert_allclose(y, batch[i], atol=1e-6)
+        np.testing.assert_allclose(d_in, d_batch[i], atol=1e-6)
+        np.testing.assert_allclose(d_after, d_out[i], atol=1e-5)
     far = np.array(list(section["far"].values()))
     assert (model.distance(x) > far).any() and (model.distance(x) <= far).all(axis=1).any()  # both paths taken
 
