@@ -8,10 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
-from collections.abc import Callable, Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -20,66 +16,18 @@ import pytest
 
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
-from tests.viewer.browser_helpers import canvas_pixels
 from tests.viewer.studio.helpers import Studio
+from tests.viewer.studio.page_helpers import (
+    differs,
+    move_slider,
+    open_page,
+    other_local_server,
+    pixels,
+    pixels_once,
+    wait,
+)
 
 pytestmark = pytest.mark.slow
-TIMEOUT_MS = 30_000
-
-
-def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 950)) -> Any:
-    page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
-    page.set_default_timeout(TIMEOUT_MS)
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.errors = errors
-    page.goto(studio.url)
-    wait(page, "window.studio && window.studio.state.channels.length === 52 && window.studio.state.connected")
-    wait(page, "window.studio.faces || window.studio.faceError", timeout=60_000)
-    assert page.evaluate("window.studio.faceError || null") is None, page.evaluate("window.studio.faceError")
-    page.click("#reset")
-    page.check("input[name=mode][value=project]")
-    wait(page, "window.studio.state.driven.size === 0 && window.studio.state.mode === 'project'")
-    return page
-
-
-@pytest.fixture()
-def page(browser: Any, studio: Studio) -> Iterator[Any]:
-    p = open_page(browser, studio)
-    yield p
-    assert not p.errors, p.errors
-    p.context.close()
-
-
-def wait(page: Any, condition: str, timeout: float = TIMEOUT_MS) -> None:
-    """Wait until a JavaScript condition holds (as a function: the page's CSP forbids evaluating strings)."""
-    body = condition if condition.lstrip().startswith("()") else f"() => ({condition})"
-    page.wait_for_function(f"() => {{ try {{ return ({body})(); }} catch (e) {{ return false; }} }}", timeout=timeout)
-
-
-def pixels(page: Any, selector: str) -> np.ndarray:
-    """What the browser shows of an element, as an (h, w, 3) array (signed, for differences)."""
-    return canvas_pixels(page, selector).astype(np.int16)
-
-
-def pixels_once(page: Any, selector: str, shown: Callable[[np.ndarray], bool], timeout_s: float = 30.0
-                ) -> np.ndarray:
-    """What the browser shows of an element once ``shown`` holds for it (the faces are drawn in a worker and reach
-    the screen a frame or more after the page gave their weights), or what it shows at the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        seen = pixels(page, selector)
-        if shown(seen) or time.monotonic() > deadline:
-            return seen
-
-
-def move_slider(page: Any, name: str, value: float) -> None:
-    page.eval_on_selector(f".slider[data-name={name}] input", """(el, v) => {
-        el.dispatchEvent(new PointerEvent("pointerdown")); el.value = String(v);
-        el.dispatchEvent(new Event("input", {bubbles: true})); el.dispatchEvent(new PointerEvent("pointerup")); }""",
-                          value)
-
-
 def bar(page: Any, name: str) -> tuple[float, float]:
     """The red bar of a slider: its width as a fraction of the track, and the number beside it."""
     return page.eval_on_selector(f".slider[data-name={name}]", """el => [
@@ -101,10 +49,6 @@ def settle(page: Any, name: str) -> None:
         return Math.abs(Number(el.dataset.corrected) - c) < 1e-6
             && el.querySelector('.value').textContent === c.toFixed(2);
     }}""")
-
-
-def differs(before: np.ndarray, share: float = 0.005) -> Callable[[np.ndarray], bool]:
-    return lambda now: now.shape == before.shape and (np.abs(now - before).sum(axis=2) > 30).mean() > share
 
 
 def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -> None:
@@ -249,19 +193,6 @@ def test_a_malformed_message_gets_an_error_in_words_and_the_page_keeps_working(p
     settle(page, "browInnerUp")
 
 
-class _Foreign(BaseHTTPRequestHandler):
-    def do_GET(self) -> None:
-        body = b"<!doctype html><title>another site</title>"
-        self.send_response(200)
-        self.send_header("Content-Type", "text/html")
-        self.send_header("Content-Length", str(len(body)))
-        self.end_headers()
-        self.wfile.write(body)
-
-    def log_message(self, *args: object) -> None:
-        pass
-
-
 def test_a_page_of_another_origin_cannot_open_the_websocket(page: Any, studio: Studio, browser: Any) -> None:
     """Another port on 127.0.0.1 is the same *site*, so the browser sends the SameSite cookie along: only the
     Origin check keeps that page out."""
@@ -269,16 +200,12 @@ def test_a_page_of_another_origin_cannot_open_the_websocket(page: Any, studio: S
         ws.onopen = () => { ws.close(); done("open"); }; ws.onclose = () => done("refused"); })"""
     ws_url = studio.base.replace("http://", "ws://") + "/ws"
     assert page.evaluate(probe, ws_url) == "open"  # the studio's own page, with its cookie
-    server = ThreadingHTTPServer(("127.0.0.1", 0), _Foreign)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
+    with other_local_server() as (base, _):
         other = page.context.new_page()
-        other.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+        other.goto(f"{base}/")
         assert other.evaluate(probe, ws_url) == "refused"
         assert other.evaluate(probe, f"{ws_url}?token=wrong") == "refused"
         other.close()
-    finally:
-        server.shutdown()
 
 
 def _child_daemon(studio: Studio) -> int:

@@ -10,9 +10,6 @@ import os
 import shlex
 import subprocess
 import sys
-import threading
-from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -21,17 +18,11 @@ import pytest
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from tests.viewer.studio.helpers import Studio
-from tests.viewer.studio.test_page import move_slider, open_page, wait
+from tests.viewer.studio.page_helpers import move_slider, open_page, other_local_server, wait
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture()
-def page(browser: Any, studio: Studio) -> Iterator[Any]:
-    p = open_page(browser, studio, viewport=(1280, 800))
-    yield p
-    assert not p.errors, p.errors
-    p.context.close()
+#: The page fixture's window: the smaller of the two screens the page is laid out for.
+VIEWPORT = (1280, 800)
 
 
 def message(page: Any, selector: str) -> tuple[str, str]:
@@ -221,37 +212,17 @@ def test_an_answer_older_than_an_edit_does_not_undo_it(page: Any) -> None:
                f"{row}.querySelector('input[type=range]').value === '0.37'")
 
 
-class _Recorder(BaseHTTPRequestHandler):
-    seen: list[str] = []
-
-    def do_GET(self) -> None:
-        self.seen.append(f"{self.path}\n{self.headers}")
-        body = b"<!doctype html><title>another local server</title>"
-        self.send_response(200)
-        self.send_header("Content-Type", "text/html")
-        self.send_header("Content-Length", str(len(body)))
-        self.end_headers()
-        self.wfile.write(body)
-
-    def log_message(self, *args: object) -> None:
-        pass
-
-
 def test_the_token_stays_with_the_page(page: Any, studio: Studio) -> None:
     assert page.evaluate("document.cookie") == "" and page.context.cookies() == []
     assert studio.token not in page.url  # taken out of the address bar
-    server = ThreadingHTTPServer(("127.0.0.1", 0), _Recorder)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
+    with other_local_server() as (base, seen):
         other = page.context.new_page()
-        other.goto(f"http://127.0.0.1:{server.server_address[1]}/page")
-        other.goto(f"http://127.0.0.1:{server.server_address[1]}/again")
-        assert len(_Recorder.seen) >= 2
-        assert not [r for r in _Recorder.seen if studio.token in r]
+        other.goto(f"{base}/page")
+        other.goto(f"{base}/again")
+        assert len(seen) >= 2
+        assert not [r for r in seen if studio.token in r]
         assert other.evaluate("sessionStorage.length") == 0  # another origin: the tab's storage is not shared
         other.close()
-    finally:
-        server.shutdown()
     page.reload()  # the tab keeps its token: the page reconnects without it in the URL
     wait(page, "window.studio && window.studio.state.connected && window.studio.state.channels.length === 52")
     move_slider(page, "jawOpen", 0.33)

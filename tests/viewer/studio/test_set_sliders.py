@@ -16,7 +16,7 @@ from onmodel.schema import INDEX
 from onmodel.subscriber import FrameSubscriber
 from tests.viewer.browser_helpers import chromium
 from tests.viewer.studio.helpers import Studio
-from tests.viewer.studio.test_page import move_slider, open_page, wait
+from tests.viewer.studio.page_helpers import move_slider, open_page, wait
 
 pytestmark = pytest.mark.slow
 #: How far the corrected value may sit from the thumb of a set slider.

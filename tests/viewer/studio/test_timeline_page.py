@@ -4,7 +4,6 @@ downloaded and equal to what the real `onmodel project` writes with the same pin
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,19 +14,11 @@ from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from onmodel.takes import read_take
 from tests.viewer.studio.helpers import Studio
-from tests.viewer.studio.test_page import differs, move_slider, open_page, pixels_once, wait
+from tests.viewer.studio.page_helpers import differs, move_slider, pixels_once, wait
 from tests.viewer.studio.test_timeline import onmodel_cli
 
 pytestmark = pytest.mark.slow
 TAKE = bundled_takes()[0]
-
-
-@pytest.fixture()
-def page(browser: Any, studio: Studio) -> Iterator[Any]:
-    p = open_page(browser, studio)
-    yield p
-    assert not p.errors, p.errors
-    p.context.close()
 
 
 def shown_frame(page: Any, frame: int) -> None:
