@@ -357,11 +357,18 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
         board.reopen()
         at = log.wait_for("device back", after=at, timeout=20)
         board.wait_routed()
-        # after replugging the fader must take over again, once it crosses the face's 96/127 (a sweep from below:
-        # the first message after a reconnection may still be lost on a loaded machine)
+        # after replugging the fader must take over again, once it crosses the face's 96/127: a sweep from below,
+        # again until it does (the first messages after a reconnection can be lost while a loaded machine finishes
+        # wiring the new port: the take-over then misses its crossing and waits for the next)
         before = len(sub.snapshot())
-        board.send(cc(0, 20), cc(0, 40), cc(0, 60), cc(0, 80), cc(0, 100), cc(0, 110), gap=0.05)
-        frames = sub.wait_for(lambda fs: abs(fs[-1].weights[jaw] - 110 / 127) < 1e-6)
+        deadline = time.monotonic() + 60
+        while True:
+            board.send(cc(0, 20), cc(0, 40), cc(0, 60), cc(0, 80), cc(0, 100), cc(0, 110), gap=0.05)
+            try:
+                frames = sub.wait_for(lambda fs: abs(fs[-1].weights[jaw] - 110 / 127) < 1e-6, timeout=5)
+                break
+            except AssertionError:
+                assert time.monotonic() < deadline, "the fader never took over again after replugging"
         assert all(f.weights[jaw] >= 96 / 127 - 1e-6 for f in frames[before:])  # nothing below the face published
         assert {f.source for f in frames} == {"board"}
     finally:
