@@ -263,7 +263,8 @@ def _register_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
                         description="Change the named response (a [responses.NAME] table) that output targets "
                                     "send through: SETTING=VALUE for the whole face, SHAPE.SETTING=VALUE for one "
                                     "ARKit shape. Settings: gain, offset, gamma, dead_zone, curve (points "
-                                    "x:y,x:y,... with x rising from 0 to 1), mirror (true/false, the face only). "
+                                    "x:y,x:y,... with x rising from 0 to 1), mirror (true/false: the whole face "
+                                    "and its pose). "
                                     "E.g. `onmodel ctl response unreal jawOpen.gain=1.3 jawOpen.gamma=0.8`.")
     resp.add_argument("name", metavar="NAME", help="the response (`onmodel ctl get` lists them)")
     resp.add_argument("settings", nargs="*", metavar="[SHAPE.]SETTING=VALUE")

@@ -83,7 +83,8 @@ class LiveLinkSender:
 
     def send(self, values: np.ndarray, pose: Pose | None, t_ns: int) -> int:
         """Send one frame to every target; returns the number of datagrams not sent."""
-        return sum(not udp.send(enc.encode(self.responses.shaped(response, values), pose, t_ns))
+        return sum(not udp.send(enc.encode(self.responses.shaped(response, values),
+                                           self.responses.shaped_pose(response, pose), t_ns))
                    for enc, udp, response in self.targets)
 
     def report(self) -> list[dict[str, object]]:

@@ -97,7 +97,8 @@ class OscSender:
             if face is None:
                 face = shaped[target.response] = self.responses.shaped(target.response, values)
             if target.vmc:
-                for datagram in self._vmc[self._vmc_key(target)].encode(face, pose, t_s):
+                target_pose = self.responses.shaped_pose(target.response, pose)
+                for datagram in self._vmc[self._vmc_key(target)].encode(face, target_pose, t_s):
                     udp.send(datagram)
             if target.face and self._face is not None:
                 udp.send(self._face.encode(face, distance_raw, distance_corrected))

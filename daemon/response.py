@@ -5,7 +5,8 @@ want different curves), so a named response, referred to by any number of ``[[os
 maps each channel ``x`` (the manifold's corrected value, in [0, 1]) through, in this order:
 
 1. ``mirror`` (the whole face): every ``…Left`` channel takes its ``…Right`` twin's value and back (a mirrored
-   avatar, or a selfie-view set-up); the head and eye pose are not mirrored;
+   avatar, or a selfie-view set-up), and the head and eye pose are mirrored with it (yaw and roll change sign, the
+   eyes trade places: :meth:`onmodel.pose.Pose.mirrored`);
 2. ``dead_zone`` d: values up to d become 0, the rest is stretched back over [0, 1]: ``(x - d) / (1 - d)``;
 3. the curve: ``gamma`` g (``x ** g``: below 1 lifts small values, above 1 holds them down) or ``curve``, a
    piecewise-linear map given as points ``[[x0, y0], [x1, y1], …]`` with x rising from 0 to 1 (one or the other);
@@ -39,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from onmodel.errors import ConfigError
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX, N_CHANNELS
 
 #: The settings a response, or one shape of it, may name, with their neutral values.
@@ -237,6 +239,12 @@ class Responses:
     def shaped(self, name: str | None, values: np.ndarray) -> np.ndarray:
         """``values`` through the response ``name`` (None: unchanged)."""
         return values if name is None else self._compiled[name].apply(values)
+
+    def shaped_pose(self, name: str | None, pose: Pose | None) -> Pose | None:
+        """``pose`` as the response ``name`` sends it: mirrored with the face when it mirrors the face."""
+        if pose is None or name is None or not self._compiled[name].spec.mirror:
+            return pose
+        return pose.mirrored()
 
     def set(self, name: str, table: Any, replace: bool = False) -> dict[str, Any]:
         """Change (or, with ``replace`` or for a new name, set whole) the response ``name`` from a table of the

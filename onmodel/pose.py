@@ -118,6 +118,11 @@ def slerp(a: Quaternion, b: Quaternion, t: float) -> Quaternion:
     return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
 
 
+def _reflected(q: Quaternion) -> Quaternion:
+    """The rotation ``M R M`` for the reflection ``M`` = diag(-1, 1, 1): the same turn seen in a mirror."""
+    return (q[0], -q[1], -q[2], q[3])
+
+
 def _unit(q: Quaternion, name: str) -> Quaternion:
     values = [float(v) for v in q]
     if len(values) != 4 or not all(math.isfinite(v) for v in values):
@@ -158,6 +163,12 @@ class Pose:
 
     def head_euler(self) -> tuple[float, float, float]:
         return euler_from_quaternion(self.head_rotation)
+
+    def mirrored(self) -> Pose:
+        """The pose seen in a mirror (the subject's left and right swapped, reflected through the x = 0 plane):
+        yaw and roll change sign, pitch stays, the position's x changes sign, and the eyes trade places."""
+        x, y, z = self.head_position
+        return Pose(_reflected(self.head_rotation), (-x, y, z), _reflected(self.right_eye), _reflected(self.left_eye))
 
     def eye_euler(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         return euler_from_quaternion(self.left_eye), euler_from_quaternion(self.right_eye)

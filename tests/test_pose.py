@@ -75,3 +75,18 @@ def test_slerp_follows_the_shorter_arc_at_constant_speed() -> None:
         assert angle_between(slerp(a, b, t), a) == pytest.approx(1.2 * t)
         assert angle_between(slerp(a, negated, t), a) == pytest.approx(1.2 * t)  # -q is the same rotation
     assert angle_between(slerp(b, b, 0.5), b) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_a_mirrored_pose_is_the_reflection_of_the_head_and_swaps_the_eyes() -> None:
+    pose = Pose.from_euler((0.3, 0.2, -0.1), left_eye=(0.25, 0.1, 0.0), right_eye=(-0.05, 0.15, 0.0),
+                           head_position=(0.02, -0.01, 0.4))
+    mirrored = pose.mirrored()
+    assert mirrored.head_euler() == pytest.approx((-0.3, 0.2, 0.1))  # yaw and roll change sign, pitch stays
+    assert mirrored.head_position == pytest.approx((-0.02, -0.01, 0.4))
+    left, right = mirrored.eye_euler()
+    assert left == pytest.approx((0.05, 0.15, 0.0)) and right == pytest.approx((-0.25, 0.1, 0.0))
+    # it is the reflection M R M of the rotation matrix (M = diag(-1, 1, 1)), and twice is the pose itself
+    m = np.diag([-1.0, 1.0, 1.0])
+    np.testing.assert_allclose(rotation_matrix(mirrored.head_rotation), m @ rotation_matrix(pose.head_rotation) @ m,
+                               atol=1e-12)
+    assert mirrored.mirrored() == pose

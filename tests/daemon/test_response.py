@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from pylivelinkface.pylivelinkface import FaceBlendShape, PyLiveLinkFace
 
-from onmodel.daemon.config import load_config
+from onmodel.daemon.config import LiveLinkTarget, load_config
+from onmodel.daemon.livelink import LiveLinkSender
 from onmodel.daemon.response import Responses, ResponseSpec, ShapeResponse, mirror_order
 from onmodel.errors import ConfigError
+from onmodel.pose import Pose
 from onmodel.schema import ARKIT_NAMES, INDEX
 from onmodel.subscriber import FrameSubscriber
 from tests.daemon.daemon_helpers import Daemon, Publisher, wait_for
@@ -127,10 +129,11 @@ class OscDump:
         self.proc.wait(10)
 
 
-def _livelink_values(sock: socket.socket) -> np.ndarray:
+def _livelink_values(sock: socket.socket, all_values: bool = False) -> np.ndarray:
+    """The 52 blendshapes of the next packet (all 61 values, the nine angles after them, with ``all_values``)."""
     found, face = PyLiveLinkFace.decode(sock.recv(4096))
     assert found
-    return np.array([face.get_blendshape(FaceBlendShape(i)) for i in range(52)], np.float32)
+    return np.array([face.get_blendshape(FaceBlendShape(i)) for i in range(61 if all_values else 52)], np.float32)
 
 
 def test_vmc_and_live_link_get_each_its_response_live(bundle: Path, tmp_path: Path) -> None:
@@ -184,3 +187,30 @@ def test_vmc_and_live_link_get_each_its_response_live(bundle: Path, tmp_path: Pa
     finally:
         vmc.close()
         livelink.close()
+
+
+def test_a_mirroring_response_mirrors_the_pose_it_sends_too() -> None:
+    """A mirrored avatar turning its face the other way from its blendshapes would look broken: with ``mirror``
+    the head's yaw and roll change sign and the eyes trade places, as pylivelinkface reads the packets."""
+    receivers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for r in receivers:
+        r.bind(("127.0.0.1", 0))
+        r.settimeout(10)
+    responses = Responses({"selfie": ResponseSpec.parse({"mirror": True}, "responses.selfie")})
+    sender = LiveLinkSender([LiveLinkTarget(port=receivers[0].getsockname()[1]),
+                             LiveLinkTarget(port=receivers[1].getsockname()[1], response="selfie")], responses)
+    pose = Pose.from_euler((0.3, 0.2, -0.1), left_eye=(0.25, 0.1, 0.0), right_eye=(-0.05, 0.15, 0.0))
+    face = np.zeros(52, np.float32)
+    face[BL] = 0.8
+    try:
+        assert sender.send(face, pose, 1_000_000_000) == 0
+        plain, mirrored = (_livelink_values(r, all_values=True) for r in receivers)
+    finally:
+        for r in receivers:
+            r.close()
+    assert (plain[BL], plain[BR], mirrored[BL], mirrored[BR]) == pytest.approx((0.8, 0.0, 0.0, 0.8))
+    head, left_eye, right_eye = slice(52, 55), slice(55, 58), slice(58, 61)  # yaw, pitch, roll each
+    np.testing.assert_allclose(mirrored[head], plain[head] * [-1, 1, -1], atol=1e-6)
+    np.testing.assert_allclose(mirrored[left_eye], plain[right_eye] * [-1, 1, -1], atol=1e-6)
+    np.testing.assert_allclose(mirrored[right_eye], plain[left_eye] * [-1, 1, -1], atol=1e-6)
+    assert abs(plain[52]) > 0.2 and abs(plain[55]) > 0.2  # the angles are really there to compare
