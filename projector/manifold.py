@@ -105,6 +105,11 @@ class TrustRegion:
     def _lists(self) -> tuple[list[float], list[float]]:
         return self.band.tolist(), self.far.tolist()
 
+    @functools.cached_property
+    def active_ramp(self) -> tuple[np.ndarray, np.ndarray]:
+        """``active`` as ``np.interp``'s (xp, fp) arrays, built once: converting the tuples is a third of the call."""
+        return np.array(self.active, np.float64), np.array((0.0, 1.0))
+
     @classmethod
     def from_manifest(cls, section: Mapping[str, Any] | None, regions: tuple[str, ...]) -> TrustRegion | None:
         """The trust region of a checked manifest's ``projection`` section; None for ``P`` alone."""
@@ -472,7 +477,7 @@ class Manifold:
         dl = d.tolist()
         if partial and trust.sparse is not None:
             many = trust.sparse[1]
-            if any(c < many for c in np.dot(np.interp(xc, trust.active, (0.0, 1.0)), self._membership64).tolist()):
+            if any(c < many for c in np.dot(np.interp(xc, *trust.active_ramp), self._membership64).tolist()):
                 return None
         if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
             dl = self._slide_to_far_target(ws, p, trust, dl)
@@ -509,9 +514,8 @@ class Manifold:
         how much of a partial face it is (…, n_regions)). A region with a few active channels (at least one) is a
         device's partial face whose active channels are set; soft counts and soft activity keep the output
         continuous."""
-        lo, hi = trust.active
         few, many = trust.sparse  # type: ignore[misc]
-        active = np.interp(xc, (lo, hi), (0.0, 1.0)).astype(_F32)
+        active = np.interp(xc, *trust.active_ramp).astype(_F32)
         count = np.dot(active, self._membership)
         # A region with nothing active is no device's partial face: it is estimated (a neutral region stays).
         share = (np.clip((many - count) / (many - few), 0.0, 1.0) * np.fmin(count, 1.0)).astype(_F32)
