@@ -3,9 +3,9 @@ export time, load time (fetch + parse, and to the first frame drawn), and frames
 bundled take's frames (the best of five interleaved passes) with face.js's defaults (CPU morphing), against
 baselines in the same run: three.js's GPU morph targets (`morph: "gpu"`), the same meshes with nothing moving (what
 the morphing costs), the defaults before (GPU morphing, MSAA, Phong per pixel), and pyrender offscreen at the same
-size (the desktop viewer, viewer/render.py); then what each setting costs (shading, MSAA, preserveDrawingBuffer,
-pixel ratio, cheaper materials, canvas size). Writes docs/images/face.png (neutral | jawOpen 1 | a take's frame)
-unless --no-image.
+size (the desktop viewer, viewer/render.py); then what each setting costs (shading, FXAA, MSAA,
+preserveDrawingBuffer, pixel ratio, cheaper materials, canvas size). Writes docs/images/face.png (neutral | jawOpen 1
+| a take's frame) unless --no-image.
 
     python benchmarks/studio_face.py [--seconds S] [--size WxH] [--no-knobs] [--no-image]
 """
@@ -44,11 +44,12 @@ VARIANTS: list[Variant] = [
     ("static", {}, "", 1, False),
     ("before", {"morph": "gpu", "antialias": True, "shading": "pixel"}, "", 1, True),  # the defaults before
 ]
-# What each renderer setting costs against the defaults (software GL: no MSAA, pixel ratio 1, skin and sockets lit
-# per vertex).
+# What each renderer setting costs against the defaults (software GL: no MSAA but FXAA, pixel ratio 1, skin and
+# sockets lit per vertex).
 KNOBS: list[Variant] = [
     ("shading: 'pixel' (all Phong)", {"shading": "pixel"}, "", 1, True),
-    ("antialias (MSAA)", {"antialias": True}, "", 1, True),
+    ("fxaa: false (no edge smoothing)", {"fxaa": False}, "", 1, True),
+    ("antialias (MSAA instead of FXAA)", {"antialias": True}, "", 1, True),
     ("preserveDrawingBuffer", {"preserveDrawingBuffer": True}, "", 1, True),
     ("pixelRatio 2", {"pixelRatio": 2}, "", 1, True),
     ("MeshLambert", {}, "lambert", 1, True),
@@ -217,7 +218,7 @@ def main() -> None:
     print(f"pyrender offscreen, viewer/render.py (baseline):        {fps_pyrender:6.1f} fps "
           f"-> browser / pyrender {cpu / fps_pyrender:.2f}x")
     for name, *_ in KNOBS if args.knobs else []:
-        print(f"  with {name + ',':33} CPU morphing: {b['fps ' + name]:6.1f} fps -> {b['fps ' + name] / cpu:.2f}x "
+        print(f"  with {name + ',':36} CPU morphing: {b['fps ' + name]:6.1f} fps -> {b['fps ' + name] / cpu:.2f}x "
               "the default")
     if image is not None:
         print(f"wrote {image.relative_to(REPO)}")

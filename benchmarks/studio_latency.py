@@ -8,8 +8,9 @@ long until the page shows what the user did.
 - "Refine" click -> the distance map drawn; target <= 1 s;
 - the face while a replay drives the daemon: faces drawn a second in the main view; target >= 20.
 
-Two pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), and the same page with
-its faces on the main thread (``?main-thread``), the way it drew before, as the baseline. Baselines within each page:
+Three pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), the same page with
+its faces on the main thread (``?main-thread``), the way it drew before, as the baseline, and the page without its
+faces' FXAA pass (``?no-fxaa``: what the edge smoothing costs, printed as a ratio). Baselines within each page:
 the bare WebSocket round trip (a ``ping``) for the slider and the drag, the corrected frames a second the page
 receives for the face, and the refinement service's own ``embed`` round trip (REQ/REP from Python, same face and
 options) for the Refine click.
@@ -38,8 +39,10 @@ import numpy as np  # noqa: E402
 from onmodel.net import JsonRequester  # noqa: E402
 
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
-#: The page as it is, and the baseline: its faces drawn on the main thread.
-PAGES = {"faces in a worker": "", "faces on the main thread (baseline)": "&main-thread=1"}
+#: The page as it is, the baseline (its faces drawn on the main thread), and the page without its faces' edge
+#: smoothing (what the FXAA pass costs); each with whether its main face says it smooths.
+PAGES = {"faces in a worker": ("", True), "faces on the main thread (baseline)": ("&main-thread=1", True),
+         "faces in a worker, no FXAA": ("&no-fxaa=1", False)}
 
 # In the page: move a slider `n` times, 20-40 ms apart, each time waiting until the page has drawn its answer.
 SLIDERS_JS = """async n => {
@@ -127,9 +130,10 @@ def bare_embed_s(endpoint: str, face: list[float], repeats: int) -> list[float]:
     return times
 
 
-def measure(p: Any, chromium: str, flags: list[str], url: str, folder: Path, args: argparse.Namespace
+def measure(p: Any, chromium: str, flags: list[str], url: str, fxaa: bool, folder: Path, args: argparse.Namespace
             ) -> dict[str, Any]:
-    """One browser with ``flags`` on the page at ``url``: every figure of the page, in ms (rates a second)."""
+    """One browser with ``flags`` on the page at ``url`` (whose face smooths its edges if ``fxaa``): every figure of
+    the page, in ms (rates a second)."""
     browser = p.chromium.launch(executable_path=chromium, args=flags)
     page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
     page.goto(url)
@@ -138,6 +142,8 @@ def measure(p: Any, chromium: str, flags: list[str], url: str, folder: Path, arg
     page.wait_for_function("() => window.studio.faces || window.studio.faceError", timeout=120_000)
     if page.evaluate("() => window.studio.faceError || null"):
         raise SystemExit(f"the page drew no face: {page.evaluate('() => window.studio.faceError')}")
+    if page.evaluate("() => Boolean(window.studio.faces.main.fxaa)") != fxaa:
+        raise SystemExit(f"{url}: the face should {'' if fxaa else 'not '}smooth its edges (FXAA)")
     out: dict[str, Any] = {"echo": page.evaluate(ECHO_JS, args.moves)}
     out["slider"] = page.evaluate(SLIDERS_JS, args.moves)
     out["arrived"] = page.evaluate("() => window.studio.metrics.sliderArrived.slice()")
@@ -206,7 +212,8 @@ def main() -> int:
     proc, url = start_studio(folder)
     try:
         with sync_playwright() as p:
-            runs = {name: measure(p, chromium, flags, url + query, folder, args) for name, query in PAGES.items()}
+            runs = {name: measure(p, chromium, flags, url + query, fxaa, folder, args)
+                    for name, (query, fxaa) in PAGES.items()}
         face = next(iter(runs.values()))["face"]
         embed = [1000 * s for s in bare_embed_s(f"ipc://{folder}/refine", face, args.refines)]
     finally:
@@ -217,6 +224,13 @@ def main() -> int:
     print(f"Chromium flags: {' '.join(flags)}")
     for name, m in runs.items():
         report(name, m, embed)
+    smooth, sharp = runs["faces in a worker"], runs["faces in a worker, no FXAA"]
+    fps_on, fps_off = smooth["rates"]["face"], sharp["rates"]["face"]
+    print(f"FXAA on / off (faces in a worker): face under a replay {fps_on:.1f} / {fps_off:.1f} frames/s "
+          f"({fps_on / max(fps_off, 1e-9):.2f}x), "
+          + ", ".join(f"{label} p95 {np.percentile(smooth[k], 95):.0f} / {np.percentile(sharp[k], 95):.0f} ms "
+                      f"({np.percentile(smooth[k], 95) / np.percentile(sharp[k], 95):.2f}x)"
+                      for label, k in (("slider", "slider"), ("drag", "drag"))))
     print(f"load average while measured: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 

@@ -100,3 +100,45 @@ def wait_for_face(page: Any, timeout_ms: float = 30_000) -> None:
     error = page.evaluate("window.faceError")
     if error:
         pytest.fail(f"the page failed to load the face: {error}")
+
+
+def png_pixels(data_url: str) -> np.ndarray:
+    """A ``data:image/png;base64,...`` URL (a canvas's toDataURL) as an (H, W, 3) uint8 array."""
+    import base64
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(data_url.split(",", 1)[1]))).convert("RGB"))
+
+
+def _local_contrast(image: np.ndarray) -> np.ndarray:
+    """Per pixel, the range of luma (0..255) over it and its 8 neighbours."""
+    luma = image.astype(float) @ np.array([0.299, 0.587, 0.114])
+    padded = np.pad(luma, 1, mode="edge")
+    h, w = luma.shape
+    shifted = np.stack([padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)])
+    return shifted.max(axis=0) - shifted.min(axis=0)
+
+
+def edges_compared(sharp: np.ndarray, smooth: np.ndarray) -> dict[str, float]:
+    """How a picture drawn with FXAA (``smooth``) differs from the same picture without (``sharp``).
+
+    - ``flat_changed``: the largest change where the sharp picture has no edge (FXAA leaves those pixels alone);
+    - ``silhouette_blended``: of the background pixels touching the face in the sharp picture (which are exactly
+      the background colour there), the share that became a colour between background and face;
+    - ``edge_contrast``: the mean local contrast along the edges, smooth / sharp (below 1: the steps are softer).
+    """
+    contrast = _local_contrast(sharp)
+    # face.js's FXAA acts where the luma range of a pixel's neighbourhood is at least 1/24 (less one level for the
+    # rounding of 8-bit values): elsewhere a pixel is passed through as it was.
+    edge = contrast >= 255 / 24 - 1
+    differ = np.abs(smooth.astype(int) - sharp.astype(int)).max(axis=2)
+    background = np.all(sharp == sharp[0, 0], axis=2)
+    face = ~background
+    padded = np.pad(face, 1)
+    h, w = face.shape
+    touches_face = np.any([padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)], axis=0)
+    silhouette = background & touches_face
+    return {"flat_changed": float(differ[~edge].max(initial=0)),
+            "silhouette_blended": float((differ[silhouette] > 8).mean()),
+            "edge_contrast": float(_local_contrast(smooth)[edge].mean() / contrast[edge].mean())}

@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 
 from onmodel.schema import ARKIT_NAMES
-from tests.viewer.browser_helpers import STATIC_DIR, canvas_pixels, chromium, static_server, wait_for_face
+from tests.viewer.browser_helpers import (
+    STATIC_DIR,
+    canvas_pixels,
+    chromium,
+    edges_compared,
+    png_pixels,
+    static_server,
+    wait_for_face,
+)
 
 BACKGROUND = np.array([0.32, 0.35, 0.40]) * 255
 
@@ -132,13 +140,7 @@ def test_draws_only_on_change_coalesced_and_orbits_with_the_mouse(page) -> None:
 
 def _data_url_pixels(page, script: str) -> np.ndarray:
     """Run ``script`` (it returns a canvas's data URL) and decode the PNG."""
-    import base64
-    import io
-
-    from PIL import Image
-
-    url = page.evaluate(script)
-    return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB"))
+    return png_pixels(page.evaluate(script))
 
 
 @pytest.mark.parametrize(("option", "other"), [("morph", "gpu"), ("shading", "pixel")])
@@ -181,12 +183,36 @@ def test_software_gl_draws_without_msaa_at_css_pixels_unless_asked(page) -> None
     settings = page.evaluate("""() => {
         const asked = window.face.clone(document.createElement("canvas"), {antialias: true, pixelRatio: 2,
                                                                            width: 64, height: 48});
-        const of = (f) => [f.renderer.getContext().getContextAttributes().antialias, f.renderer.getPixelRatio()];
+        const of = (f) => [f.renderer.getContext().getContextAttributes().antialias, f.renderer.getPixelRatio(),
+                           f.fxaa !== null];
         const result = {default: of(window.face), asked: of(asked)};
         asked.dispose();
         return result; }""")
-    assert settings == {"default": [False, 1], "asked": [True, 2]}
+    # Without MSAA the edges are smoothed by FXAA; with it, not twice.
+    assert settings == {"default": [False, 1, True], "asked": [True, 2, False]}
     for option, allowed in (("morph", '"cpu" or "gpu"'), ("shading", '"vertex" or "pixel"')):
         message = page.evaluate(f"""() => {{ try {{ window.face.clone(document.createElement("canvas"),
             {{{option}: "x"}}); }} catch (e) {{ return e.message; }} }}""")
         assert message == f"createFace: {option} must be {allowed}, got x"
+
+
+def test_fxaa_blends_the_faces_edges_and_leaves_the_rest_as_it_was(page) -> None:
+    """The default face (FXAA, software GL) against a clone asked for none, same weights, size and view."""
+    shots = page.evaluate("""() => {
+        const canvas = Object.assign(document.createElement("canvas"), {width: 640, height: 480});
+        const sharp = window.face.clone(canvas, {fxaa: false, width: 640, height: 480});
+        const sharper = sharp.clone(document.createElement("canvas"), {width: 64, height: 48});
+        const out = {fxaa: [window.face.fxaa !== null, sharp.fxaa !== null, sharper.fxaa !== null]};
+        for (const [name, f] of [["smooth", window.face], ["sharp", sharp]]) {
+            f.resetView(); f.setWeights(new Float32Array(52)); f.setWeights({jawOpen: 0.4, mouthSmileLeft: 0.6});
+            f.setIdentity(0); f.render();
+            out[name] = f.canvas.toDataURL("image/png");
+        }
+        sharp.dispose(); sharper.dispose();
+        return out; }""")
+    assert shots["fxaa"] == [True, False, False]  # a clone keeps its original's fxaa
+    sharp, smooth = png_pixels(shots["sharp"]), png_pixels(shots["smooth"])
+    compared = edges_compared(sharp, smooth)
+    assert compared["flat_changed"] <= 1, compared
+    assert compared["silhouette_blended"] > 0.2, compared  # without FXAA: 0 (each is background or face)
+    assert compared["edge_contrast"] < 0.95, compared

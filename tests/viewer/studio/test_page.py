@@ -20,7 +20,7 @@ import pytest
 
 from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
-from tests.viewer.browser_helpers import canvas_pixels
+from tests.viewer.browser_helpers import canvas_pixels, edges_compared, png_pixels
 from tests.viewer.studio.helpers import Studio
 
 pytestmark = pytest.mark.slow
@@ -117,6 +117,30 @@ def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -
     after = pixels_once(page, "#face", differs(before))
     changed = np.abs(after - before).sum(axis=2) > 30
     assert changed.mean() > 0.005, changed.mean()
+
+
+def test_the_worker_smooths_the_faces_edges_unless_asked_not_to(page: Any) -> None:
+    """Two faces drawn by the page's worker, its default and one asked for no FXAA (what ?no-fxaa gives every face):
+    same weights, size and view, their pictures sent back."""
+    assert page.evaluate("window.studio.faces.inWorker")
+    shots = page.evaluate("""async () => {
+        const host = window.studio.faces.main.host, weights = new Float32Array(52), out = {};
+        weights[17] = 0.4;  // jawOpen
+        for (const [name, options] of [["smooth", {}], ["sharp", {fxaa: false}]]) {
+            const canvas = Object.assign(document.createElement("canvas"), {width: 400, height: 400});
+            const face = host.face(canvas, {width: 400, height: 400, ...options});
+            const bitmap = await face.snapshot(weights);  // after its first draw, which says whether it smoothed
+            const copy = Object.assign(document.createElement("canvas"), {width: bitmap.width, height: bitmap.height});
+            copy.getContext("2d").drawImage(bitmap, 0, 0);
+            out[name] = copy.toDataURL("image/png");
+            out[name + " fxaa"] = face.fxaa;
+        }
+        return out; }""")
+    assert [shots["smooth fxaa"], shots["sharp fxaa"]] == [True, False]
+    compared = edges_compared(png_pixels(shots["sharp"]), png_pixels(shots["smooth"]))
+    assert compared["flat_changed"] <= 1, compared
+    assert compared["silhouette_blended"] > 0.2, compared
+    assert compared["edge_contrast"] < 0.95, compared
 
 
 def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio) -> None:

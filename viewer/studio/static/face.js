@@ -12,6 +12,7 @@
 // the orbit controls, add-ons that need the map and a document, are imported by loadFace, on the page only.
 
 import * as THREE from "./vendor/three/build/three.module.js";
+import { Fxaa } from "./fxaa.js";
 import { CpuMorph } from "./morph.js";
 
 /** The 52 ARKit blendshape names in Apple's order: onmodel/schema.py's ARKIT_NAMES (the wire's channel order). */
@@ -193,12 +194,15 @@ export class Face {
     const shading = this.shading = choice(options, "shading", ["vertex", "pixel"]);
     this.canvas = canvas;
     this.asset = asset;
-    // Software GL gets no MSAA and CSS-pixel resolution unless asked (the pyrender viewer's live frames have no
-    // MSAA either): on SwiftShader MSAA alone costs more than half of a frame.
+    // Software GL gets no MSAA and CSS-pixel resolution unless asked: on SwiftShader MSAA alone costs more than half
+    // of a frame. Without MSAA the edges are smoothed by one FXAA pass (fxaa.js) unless `fxaa: false`.
     const software = softwareGL();
+    const antialias = options.antialias ?? !software;
     this.renderer = new THREE.WebGLRenderer({
-      canvas, antialias: options.antialias ?? !software, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
+      canvas, antialias, preserveDrawingBuffer: options.preserveDrawingBuffer ?? false,
     });
+    this.fxaaAsked = options.fxaa; // what clones are given
+    this.fxaa = (options.fxaa ?? !antialias) ? new Fxaa(this.renderer) : null;
     this.renderer.setPixelRatio(options.pixelRatio ?? (software ? 1 : globalThis.devicePixelRatio ?? 1));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color().setRGB(...BACKGROUND, THREE.SRGBColorSpace);
@@ -365,7 +369,8 @@ export class Face {
   render() {
     if (this.disposed) return;
     for (const m of this.morphs) m.update();
-    this.renderer.render(this.scene, this.camera);
+    if (this.fxaa) this.fxaa.render(this.scene, this.camera);
+    else this.renderer.render(this.scene, this.camera);
     this.onDrawn?.();
     for (const resolve of this.drawnWaiters.splice(0)) resolve();
     const now = performance.now();
@@ -384,7 +389,8 @@ export class Face {
 
   /** Another face on `canvas` sharing this one's download, with its own weights, identity and view. */
   clone(canvas, options = {}) {
-    const twin = new Face(canvas, this.asset, { morph: this.morph, shading: this.shading, ...options });
+    const twin = new Face(canvas, this.asset, { morph: this.morph, shading: this.shading, fxaa: this.fxaaAsked,
+      ...options });
     twin.setWeights(this.weights);
     twin.setIdentity(this.identity);
     return twin;
@@ -395,6 +401,7 @@ export class Face {
     this.disposed = true;
     if (this.pending) cancelAnimationFrame(this.pending);
     this.controls?.dispose();
+    this.fxaa?.dispose();
     for (const m of this.morphs) m.dispose();
     this.renderer.dispose();
   }
@@ -403,9 +410,11 @@ export class Face {
 /**
  * A face drawn on `canvas`.
  * @param {HTMLCanvasElement} canvas
- * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean,
+ * @param {{glbUrl?: string, asset?: object, width?: number, height?: number, antialias?: boolean, fxaa?: boolean,
  *          pixelRatio?: number, preserveDrawingBuffer?: boolean, morph?: "cpu" | "gpu", shading?: "vertex" | "pixel"}}
- *   options `asset` (from loadFace) or `glbUrl`; `morph`: move the vertices in JS from the sparse deltas (default) or
+ *   options `asset` (from loadFace) or `glbUrl`; `antialias`: MSAA (default: on a GPU, not on software GL); `fxaa`:
+ *   smooth the edges with one FXAA pass (default: where there is no MSAA); `morph`: move the vertices in JS from the
+ *   sparse deltas (default) or
  *   with three.js's morph targets in the vertex shader; `shading`: light skin and sockets per vertex (default) or
  *   everything per pixel (three.js's Phong).
  * @returns {Promise<Face>}

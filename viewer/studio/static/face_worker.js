@@ -5,8 +5,8 @@
 // Messages from the page: {type: "asset", parts} once (face_parts.js), then per face {type: "face", id, canvas,
 // options}, {type: "weights", id, seq, weights}, {type: "identity", id, identity}, {type: "resize", id, width,
 // height}, {type: "orbit", id, dx, dy}, {type: "zoom", id, factor}, {type: "home", id}, {type: "snapshot", id, key,
-// weights} (draw these weights now and send the picture back). To the page: {type: "drawn", id, seq, t} after each
-// draw, {type: "snapshot", key, bitmap}, {type: "failed", id, message}.
+// weights} (draw these weights now and send the picture back). To the page: {type: "drawn", id, seq, t, fxaa} after
+// each draw (fxaa: whether its edges were smoothed), {type: "snapshot", key, bitmap}, {type: "failed", id, message}.
 
 import { Face } from "./face.js";
 import { assetFromParts } from "./face_parts.js";
@@ -20,7 +20,8 @@ const handlers = {
     const face = new Face(m.canvas, asset, { ...m.options, controls: false });
     face.setIdentity(0);
     face.seq = 0;
-    face.onDrawn = () => self.postMessage({ type: "drawn", id: m.id, seq: face.seq, t: performance.now() });
+    face.onDrawn = () => self.postMessage({ type: "drawn", id: m.id, seq: face.seq, t: performance.now(),
+      fxaa: face.fxaa !== null });
     faces.set(m.id, face);
   },
   weights: (m, face) => { face.seq = m.seq; face.setWeights(m.weights); },

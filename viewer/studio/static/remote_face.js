@@ -33,7 +33,7 @@ export class FaceHost {
     this.nextKey = 1;
     this.onError = (message) => console.error(`face worker: ${message}`);
     worker.onmessage = ({ data: m }) => {
-      if (m.type === "drawn") this.faces.get(m.id)?.drawn(m.seq, m.t);
+      if (m.type === "drawn") this.faces.get(m.id)?.drawn(m.seq, m.t, m.fxaa);
       else if (m.type === "snapshot") { this.snapshots.get(m.key)?.(m.bitmap); this.snapshots.delete(m.key); }
       else if (m.type === "failed") this.onError(m.message);
     };
@@ -47,7 +47,7 @@ export class FaceHost {
     const offscreen = canvas.transferControlToOffscreen();
     this.worker.postMessage({ type: "face", id, canvas: offscreen, options: { ...options, width, height } },
       [offscreen]);
-    const face = new RemoteFace(this, id, canvas);
+    const face = new RemoteFace(this, id, canvas, options);
     this.faces.set(id, face);
     return face;
   }
@@ -64,10 +64,12 @@ export class FaceHost {
 }
 
 class RemoteFace {
-  constructor(host, id, canvas) {
+  constructor(host, id, canvas, options) {
     this.host = host;
     this.id = id;
     this.canvas = canvas;
+    this.options = options; // face.js's options but the size, which clones are given too
+    this.fxaa = null; // whether the worker smooths its edges, known from its first draw
     this.seq = 0;
     this.shownSeq = 0;
     this.frames = 0;
@@ -107,7 +109,7 @@ class RemoteFace {
   /** Another face on `canvas`, drawn by the same worker from the same download, with this one's weights and identity
    * to begin with (as face.js's clone). */
   clone(canvas, options = {}) {
-    const twin = this.host.face(canvas, options);
+    const twin = this.host.face(canvas, { ...this.options, ...options });
     twin.setWeights(this.weights);
     twin.setIdentity(this.identity);
     return twin;
@@ -116,7 +118,8 @@ class RemoteFace {
   /** The picture of `weights` (this face's view), for a copy elsewhere: an ImageBitmap. */
   snapshot(weights) { return this.host.snapshot(this.id, weights); }
 
-  drawn(seq, t) {
+  drawn(seq, t, fxaa) {
+    this.fxaa = fxaa; // as the worker's face drew it (face.js's face.fxaa is its FXAA pass, or null)
     this.shownSeq = Math.max(this.shownSeq, seq);
     this.frames += 1;
     this.times.push(t);

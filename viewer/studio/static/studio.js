@@ -44,6 +44,8 @@ const query = new URLSearchParams(location.search);
 const urlToken = query.get("token");
 // ?main-thread draws the faces on the page's main thread, as without a worker (the benchmark's baseline)
 const facesOnMainThread = query.has("main-thread");
+// ?no-fxaa draws the faces without their edge smoothing (face.js's `fxaa`), to compare the look and the cost
+const faceOptions = query.has("no-fxaa") ? { fxaa: false } : {};
 if (urlToken) {
   sessionStorage.setItem(TOKEN_KEY, urlToken);
   history.replaceState(null, "", location.pathname);
@@ -144,11 +146,12 @@ async function loadFaces() {
     if (inWorker) {
       const host = FaceHost.start(asset);
       host.onError = (message) => showError(`The face: ${message}`);
-      const main = host.face($("face"));
-      faces = { main, raw: host.face($("face-raw"), { width: 480, height: 480 }), refine: host.face($("refine-face")),
-        preview: host.face($("preview-renderer"), { width: 160, height: 160 }) };
+      const main = host.face($("face"), faceOptions);
+      const other = (id, size) => host.face($(id), { ...faceOptions, ...size });
+      faces = { main, raw: other("face-raw", { width: 480, height: 480 }), refine: other("refine-face"),
+        preview: other("preview-renderer", { width: 160, height: 160 }) };
     } else {
-      const main = await createFace($("face"), { asset });
+      const main = await createFace($("face"), { asset, ...faceOptions });
       faces = { main, raw: main.clone($("face-raw"), { width: 480, height: 480 }), refine: main.clone($("refine-face")),
         preview: main.clone($("preview-renderer"), { width: 160, height: 160 }) };
     }
