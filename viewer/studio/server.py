@@ -22,6 +22,7 @@ from aiohttp import web
 from onmodel.bookmarks import EXPORT_NAME_COLUMN
 from onmodel.errors import OnmodelError, RequestError, RequestTimeout
 from onmodel.logs import RateLimitedLog
+from onmodel.memory import release_freed_memory
 from onmodel.paths import bundled_takes
 from onmodel.schema import ALL_CHANNELS_MASK, ARKIT_NAMES, INDEX, N_CHANNELS, mask_of, names_in_mask
 from onmodel.takes import Take, take_csv
@@ -301,6 +302,8 @@ class Studio:
                                             f"0..{n - 1}, or negative from the end)", "row", r.id)
         face = np.clip(take.weights[row], 0, 1)
         del take  # only the row is kept: the rest goes back before the face is sent
+        # the read ran in a worker thread, whose malloc arena keeps what it freed unless told to hand it back
+        await asyncio.to_thread(release_freed_memory)
         self.refined = False
         await self.set_face(face, page, r.id)
         return {"path": str(path), "row": row, "frames": n, **self.state(page)}
