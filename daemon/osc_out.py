@@ -91,13 +91,14 @@ class OscSender:
             self._t0_ns = t_ns
         t_s = (t_ns - self._t0_ns) / 1e9
         errors_before = sum(udp.errors for _, udp in self.targets)
-        shaped: dict[str | None, np.ndarray] = {}  # per response: the face it makes, once per frame
+        # per response: the face and pose it makes, once per frame
+        shaped: dict[str | None, tuple[np.ndarray, Pose | None]] = {}
         for target, udp in self.targets:
-            face = shaped.get(target.response)
-            if face is None:
-                face = shaped[target.response] = self.responses.shaped(target.response, values)
+            if target.response not in shaped:
+                shaped[target.response] = (self.responses.shaped(target.response, values),
+                                           self.responses.shaped_pose(target.response, pose))
+            face, target_pose = shaped[target.response]
             if target.vmc:
-                target_pose = self.responses.shaped_pose(target.response, pose)
                 for datagram in self._vmc[self._vmc_key(target)].encode(face, target_pose, t_s):
                     udp.send(datagram)
             if target.face and self._face is not None:

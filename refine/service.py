@@ -382,7 +382,7 @@ def default_endpoint() -> str:
 
 
 def serve(service: RefineService, endpoint: str, stop: threading.Event | None = None,
-          ready: Callable[[str], None] | None = None, poll_ms: int = 200) -> None:
+          ready: Callable[[str], None] | None = None) -> None:
     """Answer requests on a REP socket bound at ``endpoint`` until ``stop`` is set.
 
     ``ready(endpoint)`` is called once the socket is bound (with the port filled in for ``tcp://...:*``).
@@ -425,7 +425,7 @@ def serve(service: RefineService, endpoint: str, stop: threading.Event | None = 
                 service.socket_resets += 1
                 buffers.reset_done()
             # a new connection (its monitor) wakes the loop too: a refused process is dropped at once
-            readable, _, _ = zmq.select([sock, monitor], [], [], min(poll_ms / 1e3, CHECK_S))
+            readable, _, _ = zmq.select([sock, monitor], [], [], CHECK_S)
             if sock not in readable:
                 continue
             before = rss_bytes()
