@@ -6,7 +6,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+
+from onmodel.paths import bundled_takes
 
 ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
@@ -43,6 +48,19 @@ class Studio:
                 self.proc.kill()
                 self.proc.wait()
         return self.proc.returncode
+
+    @contextmanager
+    def replaying(self) -> Iterator[subprocess.Popen[bytes]]:
+        """The first bundled take replayed in a loop into the studio's daemon while the block runs."""
+        replay = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(bundled_takes()[0]),
+                                   "--loop", "--input", self.endpoints["input"], "--control",
+                                   self.endpoints["control"]], env=self.env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        try:
+            yield replay
+        finally:
+            replay.terminate()
+            replay.wait(timeout=10)
 
     def __enter__(self) -> Studio:
         return self.start()

@@ -127,11 +127,7 @@ CLIPPED_JS = """() => {
 
 
 def test_nothing_is_clipped_at_1280x800_after_refine_and_a_drag(page: Any, studio: Studio) -> None:
-    replay = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(bundled_takes()[0]),
-                               "--loop", "--input", studio.endpoints["input"], "--control",
-                               studio.endpoints["control"]], env=studio.env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
-    try:
+    with studio.replaying():
         wait(page, "document.getElementById('sources').textContent.includes('Hz')", timeout=60_000)
         page.keyboard.press("r")
         wait(page, "window.studio.metrics.refine.length > 0", timeout=60_000)
@@ -142,9 +138,6 @@ def test_nothing_is_clipped_at_1280x800_after_refine_and_a_drag(page: Any, studi
         assert page.evaluate(CLIPPED_JS) == []
         width = page.eval_on_selector(".slider[data-name=jawOpen] .track", "el => el.getBoundingClientRect().width")
         assert width >= 150, width  # a track long enough to set a value to the hundredth
-    finally:
-        replay.terminate()
-        replay.wait(timeout=10)
 
 
 def test_typed_values_the_mirror_lock_reset_and_undo_of_pins_and_mode(page: Any) -> None:

@@ -4,14 +4,11 @@ A real browser (Debian's chromium through Playwright), studio, daemon and replay
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 
-from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from onmodel.subscriber import FrameSubscriber
 from tests.viewer.browser_helpers import chromium
@@ -32,12 +29,8 @@ def page(studio: Studio) -> Iterator[Any]:
 
 
 def test_sliders_set_over_a_live_replay_hold_within_005_of_the_thumb(page: Any, studio: Studio) -> None:
-    replay = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(bundled_takes()[0]),
-                               "--loop", "--input", studio.endpoints["input"], "--control",
-                               studio.endpoints["control"]], env=studio.env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
     set_values = {"jawOpen": 0.62, "mouthSmileLeft": 0.86}
-    try:
+    with studio.replaying():
         wait(page, "window.studio.state.frame.mask.length === 52", timeout=60_000)  # the replay drives the face
         for name, value in set_values.items():
             move_slider(page, name, value)
@@ -47,9 +40,6 @@ def test_sliders_set_over_a_live_replay_hold_within_005_of_the_thumb(page: Any, 
         with FrameSubscriber(studio.endpoints["output"]) as sub:
             frames = [f for f in (sub.next(timeout_s=5) for _ in range(40)) if f is not None]
         shown = {n: float(page.evaluate(f"window.studio.state.frame.corrected[{INDEX[n]}]")) for n in set_values}
-    finally:
-        replay.terminate()
-        replay.wait(timeout=10)
     assert len(frames) >= 30, "the replay did not keep the daemon sending"
     assert len({round(float(f.raw[INDEX["browInnerUp"]]), 4) for f in frames}) > 1, "the replay's face did not move"
     for name, value in set_values.items():
