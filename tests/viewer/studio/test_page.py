@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from onmodel.paths import bundled_takes
 from onmodel.schema import INDEX
 from tests.viewer.browser_helpers import edges_compared, png_pixels
 from tests.viewer.studio.helpers import Studio
 from tests.viewer.studio.page_helpers import (
+    TIMEOUT_MS,
     differs,
     move_slider,
     open_page,
@@ -29,6 +29,8 @@ from tests.viewer.studio.page_helpers import (
 )
 
 pytestmark = pytest.mark.slow
+
+
 def bar(page: Any, name: str) -> tuple[float, float]:
     """The red bar of a slider: its width as a fraction of the track, and the number beside it."""
     return page.eval_on_selector(f".slider[data-name={name}]", """el => [
@@ -41,15 +43,24 @@ def corrected_now(page: Any, name: str) -> float:
     return float(page.evaluate(f"window.studio.state.frame.corrected[{INDEX[name]}]"))
 
 
-def settle(page: Any, name: str) -> None:
-    """Wait until the bar of ``name`` shows the newest frame's corrected value."""
+def settle(page: Any, name: str) -> tuple[float, float, int, float]:
+    """Wait until the bar of ``name`` shows the newest frame's corrected value; what it showed then, read in the same
+    turn of the page as the frame (a frame arriving later cannot come between them): (bar width as a fraction of the
+    track, the number beside it, the frame's seq, its corrected value)."""
     i = INDEX[name]
-    wait(page, f"""() => {{
-        const el = document.querySelector('.slider[data-name={name}]');
-        const c = window.studio.state.frame.corrected[{i}];
-        return Math.abs(Number(el.dataset.corrected) - c) < 1e-6
-            && el.querySelector('.value').textContent === c.toFixed(2);
-    }}""")
+    shown = page.wait_for_function(f"""() => {{
+        try {{
+            const el = document.querySelector('.slider[data-name={name}]');
+            const f = window.studio.state.frame, c = f.corrected[{i}];
+            const text = el.querySelector('.value').textContent;
+            if (Math.abs(Number(el.dataset.corrected) - c) >= 1e-6 || text !== c.toFixed(2)) return null;
+            return [el.querySelector(".bar").getBoundingClientRect().width
+                        / el.querySelector(".track").getBoundingClientRect().width,
+                    Number(text), f.seq, c];
+        }} catch (e) {{ return null; }}
+    }}""", timeout=TIMEOUT_MS)
+    width, number, seq, corrected = shown.json_value()
+    return float(width), float(number), int(seq), float(corrected)
 
 
 def test_the_page_draws_the_face_and_it_changes_when_a_slider_moves(page: Any) -> None:
@@ -100,10 +111,7 @@ def test_the_red_bar_shows_the_daemons_corrected_value(page: Any, studio: Studio
         moved = np.abs(np.subtract(frame["corrected"], frame["raw"]))
         name = ARKIT_NAMES[int(np.argmax(moved))]
         assert moved.max() > 0.05, "the manifold left a random face as it was"
-        settle(page, name)
-        width, number = bar(page, name)
-        seq, shown = page.evaluate(f"[window.studio.state.frame.seq, window.studio.state.frame.corrected"
-                                   f"[{INDEX[name]}]]")
+        width, number, seq, shown = settle(page, name)
         # the daemon's frame of the same number, read by an independent subscriber (the face may still be settling
         # under smoothing: frames before or after it can differ)
         daemon = None
@@ -143,11 +151,7 @@ def test_a_pinned_slider_comes_back_exactly_and_mode_off_makes_bars_equal_thumbs
 
 
 def test_a_replay_driving_the_daemon_moves_face_and_bars_without_page_input(page: Any, studio: Studio) -> None:
-    replay = subprocess.Popen([sys.executable, "-m", "onmodel.cli", "drive", "replay", str(bundled_takes()[0]),
-                               "--loop", "--input", studio.endpoints["input"], "--control",
-                               studio.endpoints["control"]], env=studio.env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
-    try:
+    with studio.replaying():
         wait(page, "window.studio.state.frame.mask.length > 40", timeout=60_000)
         wait(page, "document.getElementById('sources').textContent.includes('Hz')")
         seen_bars, seen_faces = [], []
@@ -159,9 +163,6 @@ def test_a_replay_driving_the_daemon_moves_face_and_bars_without_page_input(page
         assert max(np.abs(f - seen_faces[0]).sum(axis=2).max() for f in seen_faces[1:]) > 30, "the face did not move"
         sources = page.inner_text("#sources")
         assert "replay" in sources or "take" in sources or "Hz" in sources
-    finally:
-        replay.terminate()
-        replay.wait(timeout=10)
 
 
 def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser: Any, tmp_path: Path) -> None:
