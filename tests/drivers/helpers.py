@@ -158,6 +158,17 @@ class JackServer:
             return f"jackd -d dummy did not start: {ready.stdout.strip()} {err}".strip()
         return None
 
+    def log_size(self) -> int:
+        """How much jackd has logged so far (a mark for :meth:`graph_failed_since`)."""
+        return os.fstat(self.log.fileno()).st_size
+
+    def graph_failed_since(self, mark: int) -> bool:
+        """Whether jackd has said since ``mark`` that its process graph failed (a client stuck in its cycle): then
+        no MIDI reaches any client, whatever the clients do. Read with pread: jackd writes through the same open
+        file, so moving its offset would make it overwrite its own log."""
+        size = self.log_size()
+        return b"Process error" in os.pread(self.log.fileno(), max(0, size - mark), mark)
+
     def stop(self) -> str:
         """Stop the server; the end of its log."""
         if self.proc is None:

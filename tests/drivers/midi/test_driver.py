@@ -196,7 +196,7 @@ def test_buttons_send_commands_on_press():
 # -- real MIDI through JACK ------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def jack():
+def jack_server():
     """A private ``jackd -d dummy``; the tests and their subprocesses find it through JACK_DEFAULT_SERVER."""
     server = JackServer()
     reason = server.missing() or server.start()
@@ -204,12 +204,18 @@ def jack():
         pytest.skip(f"real MIDI tests need JACK: {reason}")
     previous = os.environ.get("JACK_DEFAULT_SERVER")
     os.environ["JACK_DEFAULT_SERVER"] = server.name
-    yield mido.Backend("mido.backends.rtmidi/UNIX_JACK")
+    yield server
     if previous is None:
         del os.environ["JACK_DEFAULT_SERVER"]
     else:
         os.environ["JACK_DEFAULT_SERVER"] = previous
     server.stop()
+
+
+@pytest.fixture(scope="module")
+def jack(jack_server):
+    """mido on the private JACK server."""
+    return mido.Backend("mido.backends.rtmidi/UNIX_JACK")
 
 
 _names = itertools.count()
@@ -323,7 +329,7 @@ def test_an_absent_port_and_an_unplugged_one_are_device_errors(board, tmp_path):
         assert _frames_until(driver, 1)
 
 
-def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
+def test_host_publishes_midi_and_survives_replugging(board, jack_server, tmp_path):
     path = _mapping(tmp_path, JAW + "[[button]]\ncc = 46\ncommand = 'mode:toggle'\n")
     ctx = zmq.Context.instance()
     rep = ctx.socket(zmq.REP)
@@ -352,6 +358,7 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
         board.send(cc(46, 127), cc(46, 0))
         server.join(timeout=20)
         assert commands == [{"op": "mode:toggle"}]
+        mark = jack_server.log_size()
         board.unplug()
         at = log.wait_for("device lost", after=at)
         board.reopen()
@@ -368,7 +375,11 @@ def test_host_publishes_midi_and_survives_replugging(board, tmp_path):
                 frames = sub.wait_for(lambda fs: abs(fs[-1].weights[jaw] - 110 / 127) < 1e-6, timeout=5)
                 break
             except AssertionError:
-                assert time.monotonic() < deadline, "the fader never took over again after replugging"
+                if time.monotonic() < deadline:
+                    continue
+                if jack_server.graph_failed_since(mark):  # seen here: a client opened then received nothing either
+                    pytest.skip("jackd's process graph failed after the replug: no MIDI reached any client")
+                raise AssertionError("the fader never took over again after replugging") from None
         assert all(f.weights[jaw] >= 96 / 127 - 1e-6 for f in frames[before:])  # nothing below the face published
         assert {f.source for f in frames} == {"board"}
     finally:
