@@ -5,9 +5,12 @@ Three real processes each way, on ipc sockets:
 * floor:  publisher -> forwarder (SUB recv, PUB send, no work) -> this process (SUB)
 * daemon: publisher -> ``onmodel daemon`` (bundled model, VMC output on) -> this process (SUB)
 
-at 60 Hz, 1 kHz and flat out. The publisher is an estimated source (version-3 frames, no channel set), as the webcam
-and replay drivers are. Latency is receive time minus the publisher's capture time (one clock: one machine).
-Then throughput with several sources publishing flat out at once, from the daemon's own stats.
+at 60 Hz, 1 kHz and flat out, the daemon with its default settings and, at 60 Hz and 1 kHz, also with
+``--no-prewarm`` (no rehearsal of the frame path before a steady input's next frame), each against the floor measured
+just before it. The publisher is an estimated source (version-3 frames, no channel set), as the webcam and replay
+drivers are. Latency is receive time minus the publisher's capture time (one clock: one machine). "cpu/frame" is the
+server's CPU time (all its threads, from /proc) per frame received, over the first 90 % of the frames. Then throughput
+with several sources publishing flat out at once, from the daemon's own stats.
 
     python benchmarks/daemon_latency.py [--quick]
 
@@ -27,6 +30,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zmq
@@ -85,11 +89,14 @@ def _spawn(*args: str) -> subprocess.Popen[bytes]:
 START_S = 60.0
 
 
-def _collect(sub: zmq.Socket, expect: int, t_offset: int, timeout_s: float) -> np.ndarray:
-    """Latencies (us) of the frames received until ``expect`` arrived or the stream went quiet for ``timeout_s``.
+def _collect(sub: zmq.Socket, expect: int, t_offset: int, timeout_s: float, pid: int) -> tuple[np.ndarray, float]:
+    """Latencies (us) of the frames received until ``expect`` arrived or the stream went quiet for ``timeout_s``, and
+    the CPU time (us) process ``pid`` spent per frame from the first frame received to the 90 % mark of ``expect``
+    (NaN when fewer came: flat out, where the daemon keeps only the newest).
     A corrected frame the daemon sent with no input (a stale source easing out: capture time = its receipt time)
     carries no publisher's frame and is skipped."""
     lat: list[float] = []
+    cpu, last = [0, 0], max(2, expect * 9 // 10)
     # the first frame may take a loaded machine's publisher start-up; after it, a quiet spell ends the stream
     while len(lat) < expect and sub.poll(int((timeout_s if lat else START_S) * 1000)):
         data = sub.recv()
@@ -98,7 +105,10 @@ def _collect(sub: zmq.Socket, expect: int, t_offset: int, timeout_s: float) -> n
         if len(data) >= 80 and data[5] == 2 and captured == int.from_bytes(data[72:80], "little"):
             continue
         lat.append((t - captured) / 1e3)
-    return np.array(lat)
+        if len(lat) in (1, last):  # read after the frame's time was taken: the reading is not in its latency
+            cpu[len(lat) > 1] = _cpu_ns(pid)
+    per_frame = (cpu[1] - cpu[0]) / 1e3 / (last - 1) if cpu[1] else float("nan")
+    return np.array(lat), per_frame
 
 
 def _wait_until_forwarding(inp: str, sub: zmq.Socket, timeout_s: float = 120.0) -> None:
@@ -106,7 +116,7 @@ def _wait_until_forwarding(inp: str, sub: zmq.Socket, timeout_s: float = 120.0) 
     took to start it), then wait until the output is quiet again (the daemon eases the probe out)."""
     from onmodel.wire import RawFrame
 
-    probe = zmq.Context.instance().socket(zmq.PUB)
+    probe: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.PUB)
     probe.connect(inp)
     deadline = time.monotonic() + timeout_s
     seq = 0
@@ -120,7 +130,19 @@ def _wait_until_forwarding(inp: str, sub: zmq.Socket, timeout_s: float = 120.0) 
         sub.recv()
 
 
-def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -> dict[str, float]:
+def _cpu_ns(pid: int) -> int:
+    """CPU time so far of every thread of process ``pid`` (nanoseconds, from /proc/PID/task/*/schedstat)."""
+    total = 0
+    for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+        try:
+            total += int(stat.read_text().split()[0])
+        except (OSError, IndexError, ValueError):  # a thread that ended meanwhile
+            continue
+    return total
+
+
+def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None,
+             flags: tuple[str, ...] = ()) -> dict[str, Any]:
     inp, out, ctl = (f"ipc://{tmp}/{kind}-{n}" for n in ("in", "out", "ctl"))
     if kind == "floor":
         server = _spawn("--role", "forward", inp, out)
@@ -129,9 +151,9 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
         udp.bind(("127.0.0.1", 0))
         cmd = [sys.executable, "-m", "onmodel.cli", "daemon", "--input-endpoint", inp, "--output-endpoint", out,
                "--control-endpoint", ctl,
-               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "-q"]
+               "--osc", f"127.0.0.1:{udp.getsockname()[1]}", "-q", *flags]
         server = subprocess.Popen(cmd + (["--model", model] if model else []))
-    ctx = zmq.Context.instance()
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     sub.setsockopt(zmq.RCVHWM, 100_000)
@@ -139,7 +161,7 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     _wait_until_forwarding(inp, sub)
     pub = _spawn("--role", "publish", inp, str(rate), str(count), "bench")
     # the floor forwards raw frames (t_capture at byte 48); corrected frames carry it at the same offset
-    lat = _collect(sub, count, 48, timeout_s=3.0)
+    lat, cpu_us = _collect(sub, count, 48, timeout_s=3.0, pid=server.pid)
     pub.wait()
     stats = _daemon_stats(ctl) if kind == "daemon" else {}
     server.terminate()
@@ -148,7 +170,8 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None) -
     inside = stats.get("latency_processing", {})
     return {"n": lat.size, "p50": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
             "dropped": count - lat.size, "superseded": stats.get("drops", {}).get("superseded", 0),
-            "inside": f"{inside.get('p50_us', float('nan')):.0f}/{inside.get('p99_us', float('nan')):.0f}us"}
+            "inside": f"{inside.get('p50_us', float('nan')):.0f}/{inside.get('p99_us', float('nan')):.0f}us",
+            "cpu_us": cpu_us, "prewarmed": stats.get("prewarmed", 0)}
 
 
 def _daemon_stats(ctl: str) -> dict:
@@ -259,21 +282,25 @@ def main() -> None:
     if a.role == "forward":
         return forward(a.args[0], a.args[1])
     scale = 0.2 if a.quick else 1.0
-    cases = [("60 Hz", 60.0, int(600 * scale)), ("1 kHz", 1000.0, int(5000 * scale)),
-             ("flat out", 0.0, int(20000 * scale))]
+    off = ("--no-prewarm",)
+    cases = [("60 Hz", 60.0, int(600 * scale), ()), ("60 Hz off", 60.0, int(600 * scale), off),
+             ("1 kHz", 1000.0, int(5000 * scale), ()), ("1 kHz off", 1000.0, int(5000 * scale), off),
+             ("flat out", 0.0, int(20000 * scale), ())]
     tmp = Path(tempfile.mkdtemp(prefix="ombench", dir="/tmp"))
+    print("('off': --no-prewarm)")
     print(f"{'case':<9} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
-          f"{'added p50':>10} {'ratio p50':>9} {'in daemon p50/p99':>18}   frames (floor / daemon received, "
-          "daemon superseded)")
-    added = {}
-    for label, rate, count in cases:
+          f"{'added p50':>10} {'ratio p50':>9} {'in daemon p50/p99':>18} {'cpu/frame':>10} {'prewarmed':>9}   "
+          "frames (floor / daemon received, daemon superseded)")
+    added, cpu = {}, {}
+    for label, rate, count, flags in cases:
         floor = run_case("floor", rate, count, tmp, a.model)
-        daemon = run_case("daemon", rate, count, tmp, a.model)
+        daemon = run_case("daemon", rate, count, tmp, a.model, flags)
         added[label] = (daemon["p50"] - floor["p50"], daemon["p50"] / floor["p50"])
+        cpu[label] = daemon["cpu_us"]
         print(f"{label:<9} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
               f"{daemon['p99']:>9.0f}us {daemon['p50'] - floor['p50']:>8.0f}us {daemon['p50'] / floor['p50']:>8.2f}x"
-              f" {daemon['inside']:>18}   {floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}",
-              flush=True)
+              f" {daemon['inside']:>18} {daemon['cpu_us']:>8.0f}us {daemon['prewarmed']:>9}   "
+              f"{floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}", flush=True)
     for n in (1, 4):
         fin, fout = throughput(n, 2.0 if a.quick else 4.0, tmp, a.model)
         print(f"throughput, {n} source(s) flat out: {fin:,.0f} frames/s in, {fout:,.0f} frames/s out "
@@ -284,8 +311,14 @@ def main() -> None:
     starts = start_to_serving(tmp, a.model)
     print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
     us, ratio = added["60 Hz"]
+    us_off = added["60 Hz off"][0]
     print(f"daemon's added latency over two bare pyzmq hops, p50 at 60 Hz: {us:.0f} us ({ratio:.2f}x the floor); "
           f"target <= 300 us: {'met' if us <= 300 else 'NOT met'}")
+    extra = cpu["60 Hz"] - cpu["60 Hz off"]
+    vs = f"{us / us_off:.2f}x" if us_off > 0 else "a ratio needs added > 0 off"
+    print(f"prewarm at 60 Hz: added p50 {us:.0f} us on vs {us_off:.0f} us off ({vs}); daemon CPU per frame "
+          f"{cpu['60 Hz']:.0f} us on vs {cpu['60 Hz off']:.0f} us off ({extra:+.0f} us a frame, "
+          f"{extra * 60 / 1e4:+.2f} % of a core at 60 Hz)")
     print("targets: added p50 <= 300 us over the floor at 60 Hz; daemon p99 <= 1000 us at 1 kHz")
     shutil.rmtree(tmp, ignore_errors=True)
 

@@ -82,6 +82,9 @@ def _register_daemon(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     g.add_argument("--record-raw", metavar="FILE.csv", help="record the raw input frames too")
     g.add_argument("--stream-name", dest="stream", metavar="NAME",
                    help="source name of the corrected frames on the wire (default: face)")
+    g.add_argument("--prewarm", action=argparse.BooleanOptionalAction, default=None,
+                   help="while frames arrive at a steady rate, rehearse the frame path on the last frame just before "
+                        "the next is due (lower latency for about one more frame's CPU per frame; default: on)")
     # The daemon logs at info by default (-v/-q move it); --log-level is the former spelling.
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help=argparse.SUPPRESS)
     p.set_defaults(func=_daemon, log_default=logging.INFO)
@@ -208,6 +211,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         c.livelink = [replace(t, response=args.livelink_response) for t in c.livelink]
     c.record = replace(c.record, corrected=args.record or c.record.corrected, raw=args.record_raw or c.record.raw)
     c.stream = args.stream or c.stream
+    c.prewarm = c.prewarm if args.prewarm is None else args.prewarm
     return c.validate()
 
 

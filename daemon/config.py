@@ -3,6 +3,7 @@
 A config file mirrors the dataclasses section by section (see ``docs/protocol.md`` and ``systemd/README.md``)::
 
     model = "/path/to/bundle"          # omitted: the bundled default model
+    prewarm = true                     # rehearse the frame path just before a steady input's next frame
 
     [endpoints]
     input = ["ipc:///run/user/1000/onmodel/input", "tcp://127.0.0.1:5560"]
@@ -243,6 +244,9 @@ class DaemonConfig:
     responses: dict[str, ResponseSpec] = field(default_factory=dict)
     #: Name of the merged output stream (the ``source`` of every corrected frame).
     stream: str = "face"
+    #: While frames arrive at a steady rate (4-250 Hz), rehearse the frame path on the last frame shortly before the
+    #: next is due, so it finds the caches warm: lower latency for about one more frame's CPU per frame.
+    prewarm: bool = True
 
     def validate(self) -> DaemonConfig:
         """Check every value, types included (flags and control requests bypass the file's type checks); ConfigError
@@ -291,6 +295,8 @@ class DaemonConfig:
         for name in ("input_hwm", "output_hwm"):
             _check_int(f"endpoints.{name}", getattr(self.endpoints, name), 1, MAX_HWM)
         _check_int("endpoints.max_buffered_mib", self.endpoints.max_buffered_mib, 8, 1 << 20)
+        if not isinstance(self.prewarm, bool):
+            raise ConfigError(f"prewarm must be true or false, got {self.prewarm!r}")
         if not isinstance(self.stream, str) or not self.stream or len(self.stream.encode()) > 32:
             raise ConfigError(f"stream name must be 1..32 bytes, got {self.stream!r}")
         return self

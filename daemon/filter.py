@@ -109,12 +109,12 @@ class FrameFilter:
                 "natural_band": None if band is None else dict(zip(self.manifold.regions, band.tolist(), strict=True))}
 
     # --- the frame path
-    def __call__(self, x: np.ndarray, t_s: float, set_mask: int | None = None) -> Corrected:
+    def __call__(self, x: np.ndarray, t_s: float, set_mask: int | None = None, keep: bool = True) -> Corrected:
         """Correct the merged face ``x`` (52,) float32 observed at ``t_s`` seconds; ``set_mask``: its channels a
-        person sets (None: unknown)."""
+        person sets (None: unknown). ``keep=False`` leaves the smoothing state as it was (a rehearsal)."""
         euro, stage = self._euro, self.smoothing.stage
         if euro is not None and stage == "before":
-            x = euro(x, t_s)
+            x = euro(x, t_s, keep)
         cfg = self.config
         pins = cfg.pins if cfg.mode == "pinned" and cfg.pins else None
         manifold_mode = "project" if cfg.mode == "pinned" else cfg.mode
@@ -125,7 +125,7 @@ class FrameFilter:
         corrected, d_raw, d_corr = self.manifold.project_with_distance(x, mode=manifold_mode, alpha=cfg.alpha,
                                                                        pins=pins, set_channels=set_channels)
         if euro is not None and stage == "after":
-            corrected = euro(corrected, t_s)
+            corrected = euro(corrected, t_s, keep)
             d_corr = self.manifold.distance(corrected)  # what goes out is the smoothed face: measure that
         return Corrected(raw=x, corrected=corrected, distance_raw=d_raw, distance_corrected=d_corr,
                          mode=_WIRE_MODE[cfg.mode], alpha=cfg.alpha, set_mask=held)

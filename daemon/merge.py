@@ -125,20 +125,24 @@ class Merger:
         out, mask, _ = self.merged_with_intent(now_ns)
         return out, mask
 
-    def merged_with_intent(self, now_ns: int) -> tuple[np.ndarray, int, int | None]:
+    def merged_with_intent(self, now_ns: int, keep: bool = True) -> tuple[np.ndarray, int, int | None]:
         """:meth:`merged`, and the mask of its channels a person sets: the union of the set channels of the sources
-        that win those channels (None when no winning source says which channels it sets)."""
+        that win those channels (None when no winning source says which channels it sets).
+
+        ``keep=False`` computes the same face and leaves every source as it was: none is forgotten, no ramp ends
+        (a rehearsal of the frame path)."""
         out = np.zeros(N_CHANNELS, np.float32)
         mask = set_bits = declared = 0
         ranked = tuple(self._sources.values())  # a copy: a source may be forgotten on the way
         if len(ranked) > 1:
             ranked = tuple(sorted(ranked, key=lambda s: (not self._is_stale(s, now_ns), s.priority, s.t_last_ns)))
         for src in ranked:  # lowest precedence first: later sources overwrite
-            gain = self._gain(src, now_ns)
+            gain = self._gain(src, now_ns, keep)
             if gain <= 0.0 and self._is_stale(src, now_ns):  # (a returning source starts its ramp at 0)
-                log.info("source %r stale for %.1f s: eased to neutral, forgotten", src.name,
-                         (now_ns - src.t_last_ns) / 1e9)
-                self._forget(src)
+                if keep:
+                    log.info("source %r stale for %.1f s: eased to neutral, forgotten", src.name,
+                             (now_ns - src.t_last_ns) / 1e9)
+                    self._forget(src)
                 continue
             values = src.values if gain == 1.0 else src.values * np.float32(gain)
             if src.mask == ALL_CHANNELS_MASK:
@@ -181,12 +185,13 @@ class Merger:
     def _is_stale(self, src: Source, now_ns: int) -> bool:
         return now_ns - src.t_last_ns > self._timeout_ns
 
-    def _gain(self, src: Source, now_ns: int) -> float:
+    def _gain(self, src: Source, now_ns: int, keep: bool = True) -> float:
         if src.returned_ns is not None:
             ramp = (now_ns - src.returned_ns) / self._ease_in_ns
             if ramp < 1.0:
                 return min(ramp, self._ease_out(src, now_ns))
-            src.returned_ns = None
+            if keep:
+                src.returned_ns = None
         return self._ease_out(src, now_ns)
 
     def _ease_out(self, src: Source, now_ns: int) -> float:

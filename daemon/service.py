@@ -8,6 +8,10 @@ One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
 2. merge, filter and send one corrected frame (ZeroMQ PUB, then OSC, then the recorders);
 3. answer at most one control request.
 
+While frames arrive at a steady rate (:mod:`onmodel.daemon.cadence`), the poll also wakes shortly before the next
+one is due and, if it has not come, rehearses the frame path on the last frame (``prewarm``): decode, merge, filter
+and encode into scratch, nothing kept, nothing sent, so the frame that follows finds the caches warm.
+
 Malformed input is counted by reason and dropped, with a rate-limited log line; the loop never dies of input.
 Signal handlers (installed by the CLI) only set :attr:`DaemonService.stop` or :attr:`DaemonService.reload`.
 A model reload loads in a background thread and is swapped in between two frames, so no frame is dropped.
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import os
 import threading
 import time
@@ -27,6 +32,7 @@ import numpy as np
 import zmq
 
 from onmodel.buffer_guard import BufferGuard
+from onmodel.daemon.cadence import Cadence
 from onmodel.daemon.clock import SourceClocks
 from onmodel.daemon.config import DaemonConfig
 from onmodel.daemon.control import ControlError, ControlHandler
@@ -79,6 +85,11 @@ DECODE_EACH_UP_TO = 4
 
 #: A reload that has not finished by then is abandoned (the old model keeps serving) and its request answered.
 RELOAD_TIMEOUT_S = 30.0
+
+
+def _out_of_range(w: np.ndarray) -> bool:
+    """Some weight outside [0, 1] (they are finite: the decoder refuses NaN and infinities)."""
+    return bool(w.min() < 0.0 or w.max() > 1.0)
 
 
 class Reload:
@@ -139,6 +150,8 @@ class DaemonService:
         self._loading: Reload | None = None
         self._reply_pending = False
         self._stream = config.stream
+        self._cadence = Cadence() if config.prewarm else None
+        self._last_frame: bytes | None = None  # the newest valid message: what a rehearsal decodes
 
     # --- lifecycle
     def open(self) -> None:
@@ -270,12 +283,18 @@ class DaemonService:
                     log.warning("reload requested while one is in progress: ignored")
             if self._loading is not None and self._loading.settled():
                 self._finish_reload()
-            events = dict(self._poller.poll(int(self._poll_timeout_ms())))
+            timeout = self._poll_timeout_ms()
+            rehearse_ns = None if self._cadence is None else self._cadence.due_ns()
+            if rehearse_ns is not None:  # whole milliseconds, rounded up: never a busy loop before it
+                timeout = min(timeout, max(0, math.ceil((rehearse_ns - time.time_ns()) / 1e6)))
+            events = dict(self._poller.poll(int(timeout)))
             now = time.time_ns()
             if inp in events:
                 self._tick(now)
             elif self.merger.easing(now):
                 self._emit(now, now, now)
+            elif rehearse_ns is not None and now >= rehearse_ns:
+                self._rehearse(now)
             if ctl in events and not self._reply_pending:
                 self._serve_control(ctl)
         log.info("stopping: %d frames in, %d out", self.received.total, self.counters.frames_out.total)
@@ -342,6 +361,8 @@ class DaemonService:
             self._emit(now, max(now, t_capture, time.time_ns()), t_capture)
         self.received.add(n, now)  # the input's stats after the frame has gone out: nothing before the send needs them
         self.counters.drained(n)
+        if t_capture and self._cadence is not None:
+            self._cadence.arrived(now)
 
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.
@@ -376,6 +397,7 @@ class DaemonService:
             frame = decoded[i] if decoded is not None else self._parse(batch[i], now)
             if frame is not None:  # always: it passed the same checks above
                 newest[source] = (frame, count)
+                self._last_frame = batch[i]
         return newest
 
     def _batch_sources(self, batch: list[bytes], now: int) -> list[str | None]:
@@ -416,7 +438,7 @@ class DaemonService:
     def _clamp(self, frame: RawFrame) -> None:
         """Finite weights out of [0, 1] are clamped in place, the frame kept and counted."""
         w = frame.weights
-        if w.min() < 0.0 or w.max() > 1.0:
+        if _out_of_range(w):
             np.clip(w, 0.0, 1.0, out=w)
             self.counters.clamped_frames += 1
 
@@ -451,6 +473,21 @@ class DaemonService:
         self.counters.frames_out.add(1, t_out)
         self.counters.processing.add(t_out - t_in)
         self.counters.end_to_end.add(t_out - t_capture)
+
+    def _rehearse(self, now: int) -> None:
+        """The frame path on the last frame received, into scratch: the drain's socket check, decode, range check,
+        merge, filter and encode, as :meth:`_tick` runs them, with every result dropped and no state touched (sources,
+        smoothing, sequence numbers, counters other than ``prewarmed``, recorders, outputs). The pose is left out:
+        its smoothing keeps state, and most sources send none."""
+        assert self._cadence is not None and self._last_frame is not None  # due only after a frame went out
+        self._cadence.rehearsed()
+        self._sockets["input"].getsockopt(zmq.EVENTS)
+        _out_of_range(RawFrame.from_bytes(self._last_frame).weights)
+        x, mask, set_mask = self.merger.merged_with_intent(now, keep=False)
+        c = self.filter(x, now / 1e9, set_mask, keep=False)
+        encode_corrected(self.config.stream, self._seq + 1, c.raw, c.corrected, c.distance_raw, c.distance_corrected,
+                         c.mode, c.alpha, mask, now, now, now, set_mask=c.set_mask)
+        self.counters.prewarmed += 1
 
     def _serve_control(self, sock: zmq.Socket) -> None:
         try:

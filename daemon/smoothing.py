@@ -32,18 +32,23 @@ class OneEuroFilter:
     def reset(self) -> None:
         self._x = self._dx = self._t = None
 
-    def __call__(self, x: np.ndarray, t: float) -> np.ndarray:
-        """The filtered value of ``x`` (n,) observed at time ``t`` seconds; a new array, same dtype."""
+    def __call__(self, x: np.ndarray, t: float, keep: bool = True) -> np.ndarray:
+        """The filtered value of ``x`` (n,) observed at time ``t`` seconds; a new array, same dtype.
+
+        ``keep=False`` computes the same value and leaves the filter as it was (a rehearsal of the frame path).
+        """
         x = np.asarray(x)
         if self._x is None or self._t is None or self._dx is None or self._x.shape != x.shape:
-            self._x, self._dx, self._t = x.astype(np.float64), np.zeros(x.shape), t
+            if keep:
+                self._x, self._dx, self._t = x.astype(np.float64), np.zeros(x.shape), t
             return x.copy()
         dt = t - self._t
         if dt <= 0:  # same or earlier timestamp (a repeated frame): nothing new to filter in
             return self._x.astype(x.dtype)
         dx = (x - self._x) / dt
-        self._dx += smoothing_factor(dt, self.d_cutoff) * (dx - self._dx)
-        cutoff = self.min_cutoff + self.beta * np.abs(self._dx)
-        self._x += smoothing_factor(dt, cutoff) * (x - self._x)
-        self._t = t
-        return self._x.astype(x.dtype)
+        d_smooth = self._dx + smoothing_factor(dt, self.d_cutoff) * (dx - self._dx)
+        cutoff = self.min_cutoff + self.beta * np.abs(d_smooth)
+        smooth = self._x + smoothing_factor(dt, cutoff) * (x - self._x)
+        if keep:
+            self._x, self._dx, self._t = smooth, d_smooth, t
+        return smooth.astype(x.dtype)

@@ -97,6 +97,8 @@ class DaemonStats:
         self.peers_dropped = 0
         #: Natural share of recent frames; stays empty for a model without a natural band.
         self.natural = NaturalShare()
+        #: Rehearsals of the frame path before a steady input's next frame (``prewarm``).
+        self.prewarmed = 0
 
     def drained(self, n: int) -> None:
         self.queue_depth = n
@@ -116,4 +118,5 @@ class DaemonStats:
             "socket_resets": self.socket_resets,
             "peers_dropped": self.peers_dropped,
             "natural": self.natural.summary(),
+            "prewarmed": self.prewarmed,
         }

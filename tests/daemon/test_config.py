@@ -17,6 +17,7 @@ from tests.daemon.daemon_helpers import assert_bad_config
 TOML = """
 model = "/models/alice"
 stream = "alice"
+prewarm = false
 
 [endpoints]
 input = ["tcp://127.0.0.1:7000"]
@@ -48,7 +49,7 @@ def test_file_over_defaults(tmp_path: Path) -> None:
     path = tmp_path / "d.toml"
     path.write_text(TOML)
     c = load_config(path)
-    assert c.model == "/models/alice" and c.stream == "alice"
+    assert c.model == "/models/alice" and c.stream == "alice" and c.prewarm is False and DaemonConfig().prewarm
     assert c.endpoints.input == ["tcp://127.0.0.1:7000"] and c.endpoints.output == []
     assert c.merge.stale_timeout_s == 1.0 and isinstance(c.merge.stale_timeout_s, float)
     assert c.merge.stale_policy == "hold" and c.merge.priorities == {"pad": 3}
@@ -63,13 +64,13 @@ def test_flags_over_file(tmp_path: Path) -> None:
     path.write_text(TOML)
     args = build_parser().parse_args(["daemon", "--config", str(path), "--mode", "pinned", "--pin", "jawOpen=0.3",
                                       "--osc", "10.0.0.5:39539", "--allow-remote", "--priority", "cam=1",
-                                      "--no-smooth",
+                                      "--no-smooth", "--prewarm",
                                       "--input-endpoint", "ipc:///tmp/x"])
     c = config_from_args(args)
     assert c.filter.mode == "pinned" and c.filter.pins == {"jawOpen": 0.3} and c.filter.alpha == 0.5
     assert [(t.host, t.port) for t in c.osc] == [("10.0.0.5", 39539)]
     assert c.merge.priorities == {"pad": 3, "cam": 1} and not c.smoothing.enabled
-    assert c.endpoints.input == ["ipc:///tmp/x"] and c.model == "/models/alice"
+    assert c.endpoints.input == ["ipc:///tmp/x"] and c.model == "/models/alice" and c.prewarm
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -81,6 +82,7 @@ def test_flags_over_file(tmp_path: Path) -> None:
     ("[filter]\npins = { notAShape = 0.1 }", "not an ARKit blendshape name"),
     ("[smoothing]\nbeta = -1", "smoothing.beta must be >= 0"),
     ("[smoothing]\nenabled = 1", "smoothing.enabled must be true or false"),
+    ("prewarm = 'yes'", "prewarm must be true or false"),
     ("[[osc]]\nport = 70000", "osc[0].port (127.0.0.1) must be an integer in [1, 65535]"),
     ("[endpoints]\ninput = 'tcp://x'", "endpoints.input must be a list of strings"),
     ("osc = 3", "osc must be an array of tables"),
