@@ -110,6 +110,11 @@ class TrustRegion:
         """``active`` as ``np.interp``'s (xp, fp) arrays, built once: converting the tuples is a third of the call."""
         return np.array(self.active, np.float64), np.array((0.0, 1.0))
 
+    @functools.cached_property
+    def active_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``active`` as two (52,) float32 arrays: a ufunc takes them faster than Python floats."""
+        return np.full(N_CHANNELS, self.active[0], _F32), np.full(N_CHANNELS, self.active[1], _F32)
+
     @classmethod
     def from_manifest(cls, section: Mapping[str, Any] | None, regions: tuple[str, ...]) -> TrustRegion | None:
         """The trust region of a checked manifest's ``projection`` section; None for ``P`` alone."""
@@ -178,6 +183,9 @@ class _Workspace:
         self.xc, self.move, self.sq, self.spread = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(4))
         self.gate = np.empty(lead + (r,), _F32)
         self.far = np.empty(lead + (r,), bool)  # beyond the far distance
+        # One frame's squared move and its channels' clamped activity (the partial-face test): one matmul's rows.
+        self.sq_active = np.empty((2, N_CHANNELS), _F32)
+        self.sq_row, self.active_row = self.sq_active
 
 
 class Manifold:
@@ -404,7 +412,7 @@ class Manifold:
         for j, reg in enumerate(self._regions.values()):
             self._membership[reg.index, j] = 1.0
         self._membership_t = np.ascontiguousarray(self._membership.T)
-        self._membership64 = self._membership.astype(np.float64)
+        self._region_sizes = [len(reg.index) for reg in self._regions.values()]
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
@@ -472,15 +480,29 @@ class Manifold:
         unknown-intent guess) for a face with a partial region, which takes the general path. Leaves clip(x) in
         ``ws.x``."""
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
-        d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
+        np.multiply(move, move, out=ws.sq_row)
+        if partial and trust.sparse is not None:
+            # Channels clamped to the activity ramp [lo, hi] sum, per region of n channels, to lo·n + (hi − lo)·(its
+            # active count): the count rides along the distance's matmul as a second row (each numpy call is a
+            # good part of a frame's cost).
+            lo, hi = trust.active_bounds
+            np.fmin(np.fmax(xc, lo, out=ws.active_row), hi, out=ws.active_row)
+            sums = np.dot(ws.sq_active, self._membership)
+            low, high = trust.active
+            least = trust.sparse[1] * (high - low)
+            for total, n in zip(sums[1].tolist(), self._region_sizes, strict=True):
+                if total - low * n < least:
+                    return None
+            d2 = sums[0]
+        else:
+            d2 = np.dot(ws.sq_row, self._membership)
         d = np.sqrt(d2, out=d2)
         dl = d.tolist()
-        if partial and trust.sparse is not None:
-            many = trust.sparse[1]
-            if any(c < many for c in np.dot(np.interp(xc, *trust.active_ramp), self._membership64).tolist()):
-                return None
-        if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
-            dl = self._slide_to_far_target(ws, p, trust, dl)
+        if trust.far_passes > 1:
+            for dj, far in zip(dl, trust.far_list, strict=True):
+                if dj > far:
+                    dl = self._slide_to_far_target(ws, p, trust, dl)
+                    break
         gate = ws.gate
         moved = False
         for j, dj in enumerate(dl):

@@ -246,6 +246,12 @@ def test_trust_region_frames_equal_batch_rows(model, faces, gate):
     trusted = trusted.with_projection(section)
     x = faces.copy()
     x[:20] *= np.random.default_rng(3).uniform(0, 1, (20, N_CHANNELS)) < 0.08  # partial faces
+    # A bottom with 3.5 active channels (three up, one halfway up the activity ramp): between the partial face
+    # (at most 2) and the estimated one (4 or more), where the frame's count must agree with the batch's.
+    bottom = model.region_indices("bottom")
+    x[20:30, bottom] = 0.0
+    x[20:30, bottom[:3]] = 0.6
+    x[20:30, bottom[3]] = 0.05
     batch, d_batch, d_out = trusted.project_with_distance(x)
     for i in range(len(x)):
         np.testing.assert_allclose(trusted.project(x[i]), batch[i], atol=1e-6)
