@@ -205,6 +205,24 @@ def test_an_answer_older_than_an_edit_does_not_undo_it(page: Any) -> None:
                f"{row}.querySelector('input[type=range]').value === '0.37'")
 
 
+def test_a_typed_value_the_box_still_shows_after_a_reset_is_set_again(page: Any) -> None:
+    """A box with focus is not rewritten by updates: after a reset it still shows the old value, which, typed
+    again, must be an edit (the state no longer holds it), not "nothing typed"."""
+    box = page.locator(".slider[data-name=jawOpen] input.set")
+    box.fill("0.55")
+    box.press("Enter")
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.55) < 1e-4")
+    page.focus("#search")  # away, so the box is rewritten with the value held ...
+    wait(page, "document.querySelector('.slider[data-name=jawOpen] input.set').dataset.shown === '0.55'")
+    box.focus()  # ... and back, as a user about to type over it
+    page.evaluate("() => document.getElementById('reset').click()")  # a click that leaves the focus in the box
+    wait(page, f"!window.studio.state.driven.has('jawOpen') && window.studio.state.frame.raw[{INDEX['jawOpen']}] === 0")
+    assert page.evaluate("document.activeElement === document.querySelector('.slider[data-name=jawOpen] input.set') "
+                         "&& document.activeElement.value === '0.55'")
+    box.press("Enter")
+    wait(page, f"Math.abs(window.studio.state.frame.raw[{INDEX['jawOpen']}] - 0.55) < 1e-4")
+
+
 def test_the_token_stays_with_the_page(page: Any, studio: Studio) -> None:
     assert page.evaluate("document.cookie") == "" and page.context.cookies() == []
     assert studio.token not in page.url  # taken out of the address bar

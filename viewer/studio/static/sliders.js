@@ -32,7 +32,8 @@ export class Sliders {
    * @param {HTMLElement} empty shown, saying so, when the filter matches nothing
    * @param {{onInput: (values: object) => void, onPin: (name: string, pinned: boolean) => void,
    *          onReset: (name: string) => void, onEdit: () => void, onTypo: (error: Error) => void,
-   *          mirrored: () => boolean}} handlers onEdit: an edit begins (undo remembers the face before it)
+   *          mirrored: () => boolean, held: (name: string) => number | null}} handlers onEdit: an edit begins
+   *          (undo remembers the face before it); held: the value the state holds `name` at (null: not held)
    */
   constructor(root, search, empty, handlers) {
     this.root = root;
@@ -99,7 +100,7 @@ export class Sliders {
     input.addEventListener("input", () => this.set(name, Number(input.value)));
     typed.addEventListener("keydown", (e) => {
       if (e.key === "Enter") { e.preventDefault(); this.type(name, typed); }
-      if (e.key === "Escape") { typed.value = typed.dataset.shown ?? ""; typed.blur(); }
+      if (e.key === "Escape") { typed.value = this.heldText(name); typed.blur(); }
     });
     typed.addEventListener("change", () => this.type(name, typed));
     pin.addEventListener("click", () => this.on.onPin(name, pin.getAttribute("aria-pressed") !== "true"));
@@ -120,7 +121,9 @@ export class Sliders {
   }
 
   type(name, box) {
-    if (box.value.trim() === (box.dataset.shown ?? "")) return;  // nothing typed (a blur, or the same value)
+    // Nothing typed (a blur, or the value the state holds). Compared with the state, not with the box: a box with
+    // focus is not rewritten, so after a reset it may still show the old value, and typing that value is an edit.
+    if (box.value.trim() === this.heldText(name)) return;
     const weight = typedWeight(box.value, name);
     if (weight instanceof Error) {
       box.setAttribute("aria-invalid", "true");
@@ -131,6 +134,12 @@ export class Sliders {
     this.on.onEdit();
     this.moveThumb(this.rows.get(name), weight);
     this.set(name, weight);
+  }
+
+  /** The state's value of `name` as its box shows it ("" when nothing holds it). */
+  heldText(name) {
+    const value = this.on.held(name);
+    return value === null ? "" : Number(value).toFixed(2);
   }
 
   // `thumb` remembers where the thumb was put, so an update moves it only when the value differs from that

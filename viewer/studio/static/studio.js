@@ -288,6 +288,7 @@ const sliders = new Sliders($("sliders"), $("search"), $("no-match"), {
   onReset: (name) => resetChannel(name),
   onTypo: (err) => say($("slider-msg"), err.message),
   mirrored: () => $("mirror").checked,
+  held: (name) => (state.driven.has(name) ? state.values[state.index.get(name)] : null),
 });
 
 // Hold exactly `driven` at `values` (the others back to the devices); no channel held releases all.
