@@ -55,7 +55,7 @@ import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,6 +72,8 @@ COMPLETE_PASSES = 3
 FAR_BLEND = 0.25
 
 _F32 = np.float32
+#: One frame through the gate: (the corrected face, the input's distance per region, whether it moved).
+_Gated = tuple[np.ndarray, np.ndarray, bool]
 
 
 @dataclass(frozen=True)
@@ -431,22 +433,22 @@ class Manifold:
         region is an estimated face."""
         trust = self.trust
         p = ws.run(x)
-        frame = None
         if trust is not None and x.ndim == 1:
             done = self._gate_frame(ws, p, trust, partial=guess)
             if done is not None:
                 return done
-            frame = self._gate_frame(ws, p, trust, partial=False) if guess else None  # a partial frame's estimate
-        if frame is not None:
-            y, d_in = frame[0], frame[1]
+            # A partial face (the guess): held and weights first, so the estimate skips what the completion replaces.
             xc = ws.x.copy()
+            held, weight = self._guess_held(xc, trust)
+            y, d_in, _ = cast(_Gated, self._gate_frame(ws, p, trust, partial=False, settled=weight))
         else:
             y, d_in = self._estimate(ws, p)
+            if not (guess and trust is not None and trust.sparse is not None):
+                return y, d_in, True
             xc = ws.xc.copy()
-        if guess and trust is not None and trust.sparse is not None:
             held, weight = self._guess_held(xc, trust)
-            if weight.any():
-                y = self._blend_completion(ws, xc, y, held, weight, p)
+        if weight.any():
+            y = self._blend_completion(ws, xc, y, held, weight, p)
         return y, d_in, True
 
     def _estimate(self, ws: _Workspace, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -472,13 +474,14 @@ class Manifold:
         gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
         return np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread)), d_in
 
-    def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True
-                    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True,
+                    settled: np.ndarray | None = None) -> _Gated | None:
         """:meth:`_operate` for one estimated frame, given ``p = ws.run(x)`` just run, with the per-region
         arithmetic on Python floats (a frame has 2 regions: numpy's per-call overhead, several times larger on the
         caches a 60 Hz daemon finds cold between frames, would be most of the cost); None (with ``partial``, the
-        unknown-intent guess) for a face with a partial region, which takes the general path. Leaves clip(x) in
-        ``ws.x``."""
+        unknown-intent guess) for a face with a partial region, which takes the general path. ``settled``: per
+        region, the weight of a completion that will replace this estimate (a region at 1 needs no far target).
+        Leaves clip(x) in ``ws.x``."""
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
         np.multiply(move, move, out=ws.sq_row)
         if partial and trust.sparse is not None:
@@ -500,8 +503,10 @@ class Manifold:
         dl = d.tolist()
         if trust.far_passes > 1:
             for dj, far in zip(dl, trust.far_list, strict=True):
-                if dj > far:
-                    dl = self._slide_to_far_target(ws, p, trust, dl)
+                if dj > far:  # the common case (nothing far) pays for this loop only
+                    if settled is None or any(a > b and w < 1.0 for a, b, w in
+                                              zip(dl, trust.far_list, settled.tolist(), strict=True)):
+                        dl = self._slide_to_far_target(ws, p, trust, dl)
                     break
         gate = ws.gate
         moved = False
@@ -587,8 +592,6 @@ class Manifold:
         else:
             p = ws.run(xc)
             trust = self.trust
-            frame = self._gate_frame(ws, p, trust, partial=False) if trust is not None and xc.ndim == 1 else None
-            estimated, d_in = frame[:2] if frame is not None else self._estimate(ws, p)
             if set_mask is not None:
                 held = np.broadcast_to(set_mask, xc.shape).astype(_F32)
                 weight = (np.dot(held, self._membership) > 0.0).astype(_F32)
@@ -599,6 +602,11 @@ class Manifold:
             if pin_index.size:
                 np.fmax(held, pinned, out=held)
                 np.fmax(weight, (np.dot(pinned, self._membership) > 0.0).astype(_F32), out=weight)
+            # The estimate of a region the completion replaces whole needs no far target (frames: not computed).
+            frame = None
+            if trust is not None and xc.ndim == 1:
+                frame = self._gate_frame(ws, p, trust, partial=False, settled=weight)
+            estimated, d_in = frame[:2] if frame is not None else self._estimate(ws, p)
             projected = self._blend_completion(ws, xc, estimated, held, weight, p)
         d_known = None if pin_index.size else d_in
         if mode == "project":

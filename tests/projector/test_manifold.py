@@ -247,8 +247,11 @@ def test_trust_region_frames_equal_batch_rows(model, faces, gate):
     x = faces.copy()
     x[:20] *= np.random.default_rng(3).uniform(0, 1, (20, N_CHANNELS)) < 0.08  # partial faces
     # A bottom with 3.5 active channels (three up, one halfway up the activity ramp): between the partial face
-    # (at most 2) and the estimated one (4 or more), where the frame's count must agree with the batch's.
+    # (at most 2) and the estimated one (4 or more), where the frame's count must agree with the batch's; under a
+    # natural top, so the bottom alone is beyond the far distance and its estimate needs its own far target.
+    far = np.array(list(section["far"].values()))
     bottom = model.region_indices("bottom")
+    x[20:30] = faces[np.flatnonzero(model.distance(faces)[:, 0] <= far[0])[:10]]
     x[20:30, bottom] = 0.0
     x[20:30, bottom[:3]] = 0.6
     x[20:30, bottom[3]] = 0.05
@@ -266,8 +269,8 @@ def test_trust_region_frames_equal_batch_rows(model, faces, gate):
         np.testing.assert_allclose(y, batch[i], atol=1e-6)
         np.testing.assert_allclose(d_in, d_batch[i], atol=1e-6)
         np.testing.assert_allclose(d_after, d_out[i], atol=1e-5)
-    far = np.array(list(section["far"].values()))
     assert (model.distance(x) > far).any() and (model.distance(x) <= far).all(axis=1).any()  # both paths taken
+    assert (model.distance(x[20:30])[:, 1] > far[1]).all()
 
 
 def test_trust_region_pins_and_distances(model, faces):
@@ -580,3 +583,23 @@ def test_a_face_with_every_channel_estimated_guesses_nothing(model, faces):
         np.testing.assert_allclose(y, batch[i], atol=1e-6)
         np.testing.assert_allclose(d_in, trusted.distance(x[i]), atol=1e-6)
         np.testing.assert_allclose(d_out, trusted.distance(y), atol=1e-5)
+
+
+@needs_default
+def test_default_model_frames_equal_batch_rows_where_a_completion_replaces_part_of_a_far_estimate(
+        default_model, held_out):
+    """A frame skips the far target of a region its completion replaces whole; where the completion weighs less
+    than 1 the far target counts, as in the batch. Real weights: a random model's P barely moves (P∘P ≈ P)."""
+    m, far = default_model, default_model.trust.far
+    bottom = m.region_indices("bottom")
+    x = held_out[np.flatnonzero(m.distance(held_out)[:, 0] <= far[0])[::97][:12]].copy()
+    x[:, bottom] = 0.0
+    x[:, [INDEX["mouthSmileLeft"], INDEX["mouthFrownLeft"], INDEX["mouthPucker"]]] = 0.9  # conflicting: far
+    x[:, INDEX["jawOpen"]] = 0.05  # halfway up the activity ramp: 3.5 active, a completion weighing 0.25
+    assert (m.distance(x)[:, 1] > far[1]).all() and (m.distance(x)[:, 0] <= far[0]).all()
+    jaw = np.zeros(N_CHANNELS, bool)
+    jaw[INDEX["mouthPucker"]] = True
+    for kwargs in ({}, {"pins": {"browInnerUp": 0.7}}, {"set_channels": jaw}):
+        batch = m.project(x, **kwargs)
+        for i in range(len(x)):
+            np.testing.assert_allclose(m.project(x[i], **kwargs), batch[i], atol=1e-6)
