@@ -39,13 +39,18 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+#: The bundled take whose natural faces the "take" cases publish.
+TAKE = "alex_rom_3"
 #: The publisher's set mask: an estimated source, as the webcam and the replay drivers are (none of its channels set).
 SET_MASK = 0
 
 
-def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_000) -> None:
+def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_000, faces: str = "random") -> None:
     """Role: a driver. Connects, waits for the subscription to settle, publishes ``count`` frames at ``rate``,
-    queueing up to ``hwm`` of them (the floor must never drop one; a real driver host queues 64)."""
+    queueing up to ``hwm`` of them (the floor must never drop one; a real driver host queues 64). ``faces``:
+    ``random`` (uniform: beyond the model's far distance, its costliest correction) or a bundled take's name (natural
+    faces, as a replay sends)."""
+    from onmodel.takes import read_take
     from onmodel.wire import RawFrame
 
     ctx = zmq.Context()
@@ -54,11 +59,11 @@ def publish(endpoint: str, rate: float, count: int, source: str, hwm: int = 100_
     pub.connect(endpoint)
     time.sleep(0.5)
     rng = np.random.default_rng(0)
-    faces = rng.random((256, 52)).astype(np.float32)
+    frames = rng.random((256, 52)).astype(np.float32) if faces == "random" else read_take(faces).weights
     period = 1.0 / rate if rate > 0 else 0.0
     next_t = time.perf_counter()
     for seq in range(count):
-        pub.send(RawFrame(source=source, seq=seq, weights=faces[seq % 256], t_capture_ns=time.time_ns(),
+        pub.send(RawFrame(source=source, seq=seq, weights=frames[seq % len(frames)], t_capture_ns=time.time_ns(),
                           set_mask=SET_MASK).to_bytes())
         if period:
             next_t += period
@@ -142,7 +147,7 @@ def _cpu_ns(pid: int) -> int:
 
 
 def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None,
-             flags: tuple[str, ...] = ()) -> dict[str, Any]:
+             flags: tuple[str, ...] = (), faces: str = "random") -> dict[str, Any]:
     inp, out, ctl = (f"ipc://{tmp}/{kind}-{n}" for n in ("in", "out", "ctl"))
     if kind == "floor":
         server = _spawn("--role", "forward", inp, out)
@@ -159,7 +164,7 @@ def run_case(kind: str, rate: float, count: int, tmp: Path, model: str | None,
     sub.setsockopt(zmq.RCVHWM, 100_000)
     sub.connect(out)
     _wait_until_forwarding(inp, sub)
-    pub = _spawn("--role", "publish", inp, str(rate), str(count), "bench")
+    pub = _spawn("--role", "publish", inp, str(rate), str(count), "bench", "--faces", faces)
     # the floor forwards raw frames (t_capture at byte 48); corrected frames carry it at the same offset
     lat, cpu_us = _collect(sub, count, 48, timeout_s=3.0, pid=server.pid)
     pub.wait()
@@ -276,28 +281,32 @@ def main() -> None:
     p.add_argument("args", nargs="*")
     p.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
     p.add_argument("--model", help="model bundle (default: the bundled model)")
+    p.add_argument("--faces", default="random", help=argparse.SUPPRESS)  # the publisher role's faces
     a = p.parse_args()
     if a.role == "publish":
-        return publish(a.args[0], float(a.args[1]), int(a.args[2]), a.args[3], *map(int, a.args[4:5]))
+        hwm = int(a.args[4]) if len(a.args) > 4 else 100_000
+        return publish(a.args[0], float(a.args[1]), int(a.args[2]), a.args[3], hwm, a.faces)
     if a.role == "forward":
         return forward(a.args[0], a.args[1])
     scale = 0.2 if a.quick else 1.0
     off = ("--no-prewarm",)
-    cases = [("60 Hz", 60.0, int(600 * scale), ()), ("60 Hz off", 60.0, int(600 * scale), off),
-             ("1 kHz", 1000.0, int(5000 * scale), ()), ("1 kHz off", 1000.0, int(5000 * scale), off),
-             ("flat out", 0.0, int(20000 * scale), ())]
+    n60, n1k = int(600 * scale), int(5000 * scale)
+    cases = [("60 Hz", 60.0, n60, (), "random"), ("60 Hz off", 60.0, n60, off, "random"),
+             ("60 Hz take", 60.0, n60, (), TAKE), ("60 Hz take off", 60.0, n60, off, TAKE),
+             ("1 kHz", 1000.0, n1k, (), "random"), ("1 kHz off", 1000.0, n1k, off, "random"),
+             ("flat out", 0.0, int(20000 * scale), (), "random")]
     tmp = Path(tempfile.mkdtemp(prefix="ombench", dir="/tmp"))
-    print("('off': --no-prewarm)")
-    print(f"{'case':<9} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
+    print(f"('off': --no-prewarm; 'take': the natural faces of the bundled take {TAKE}, the others uniform random)")
+    print(f"{'case':<14} {'floor p50':>10} {'floor p99':>10} {'daemon p50':>11} {'daemon p99':>11} "
           f"{'added p50':>10} {'ratio p50':>9} {'in daemon p50/p99':>18} {'cpu/frame':>10} {'prewarmed':>9}   "
           "frames (floor / daemon received, daemon superseded)")
-    added, cpu = {}, {}
-    for label, rate, count, flags in cases:
-        floor = run_case("floor", rate, count, tmp, a.model)
-        daemon = run_case("daemon", rate, count, tmp, a.model, flags)
+    added, cpu, p50 = {}, {}, {}
+    for label, rate, count, flags, faces in cases:
+        floor = run_case("floor", rate, count, tmp, a.model, faces=faces)
+        daemon = run_case("daemon", rate, count, tmp, a.model, flags, faces)
         added[label] = (daemon["p50"] - floor["p50"], daemon["p50"] / floor["p50"])
-        cpu[label] = daemon["cpu_us"]
-        print(f"{label:<9} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
+        cpu[label], p50[label] = daemon["cpu_us"], daemon["p50"]
+        print(f"{label:<14} {floor['p50']:>8.0f}us {floor['p99']:>8.0f}us {daemon['p50']:>9.0f}us "
               f"{daemon['p99']:>9.0f}us {daemon['p50'] - floor['p50']:>8.0f}us {daemon['p50'] / floor['p50']:>8.2f}x"
               f" {daemon['inside']:>18} {daemon['cpu_us']:>8.0f}us {daemon['prewarmed']:>9}   "
               f"{floor['n']}/{count} / {daemon['n']}/{count}, {daemon['superseded']}", flush=True)
@@ -311,14 +320,16 @@ def main() -> None:
     starts = start_to_serving(tmp, a.model)
     print(f"start to serving after kill -9 (stale sockets left): {', '.join(f'{t:.2f}' for t in starts)} s")
     us, ratio = added["60 Hz"]
-    us_off = added["60 Hz off"][0]
     print(f"daemon's added latency over two bare pyzmq hops, p50 at 60 Hz: {us:.0f} us ({ratio:.2f}x the floor); "
           f"target <= 300 us: {'met' if us <= 300 else 'NOT met'}")
-    extra = cpu["60 Hz"] - cpu["60 Hz off"]
-    vs = f"{us / us_off:.2f}x" if us_off > 0 else "a ratio needs added > 0 off"
-    print(f"prewarm at 60 Hz: added p50 {us:.0f} us on vs {us_off:.0f} us off ({vs}); daemon CPU per frame "
-          f"{cpu['60 Hz']:.0f} us on vs {cpu['60 Hz off']:.0f} us off ({extra:+.0f} us a frame, "
-          f"{extra * 60 / 1e4:+.2f} % of a core at 60 Hz)")
+    for case, faces in (("60 Hz", "random faces"), ("60 Hz take", f"{TAKE}'s natural faces")):
+        on, off_us = added[case][0], added[f"{case} off"][0]
+        extra = cpu[case] - cpu[f"{case} off"]
+        vs = f"{on / off_us:.2f}x" if off_us > 0 else "no ratio: added <= 0 off"
+        print(f"prewarm at 60 Hz, {faces}: added p50 {on:.0f} us on vs {off_us:.0f} us off ({vs}); daemon p50 "
+              f"{p50[case]:.0f} vs {p50[f'{case} off']:.0f} us ({p50[case] / p50[f'{case} off']:.2f}x); CPU per "
+              f"frame {cpu[case]:.0f} us on vs {cpu[f'{case} off']:.0f} us off ({extra:+.0f} us a frame, "
+              f"{extra * 60 / 1e4:+.2f} % of a core)")
     print("targets: added p50 <= 300 us over the floor at 60 Hz; daemon p99 <= 1000 us at 1 kHz")
     shutil.rmtree(tmp, ignore_errors=True)
 

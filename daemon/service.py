@@ -10,7 +10,8 @@ One thread does all the frame work; nothing blocks it but ``poll``. Each tick:
 
 While frames arrive at a steady rate (:mod:`onmodel.daemon.cadence`), the poll also wakes shortly before the next
 one is due and, if it has not come, rehearses the frame path on the last frame (``prewarm``): decode, merge, filter
-and encode into scratch, nothing kept, nothing sent, so the frame that follows finds the caches warm.
+and encode into scratch, nothing kept, nothing sent, so the frame that follows finds the caches warm. It then waits
+for that frame in a receive on the input socket alone, which wakes sooner than the poll.
 
 Malformed input is counted by reason and dropped, with a rate-limited log line; the loop never dies of input.
 Signal handlers (installed by the CLI) only set :attr:`DaemonService.stop` or :attr:`DaemonService.reload`.
@@ -75,6 +76,10 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 #: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
 #: overload it follows how the ticks fall (docs/protocol.md, "Overload"), not a fixed clock.
 DRAIN_BUDGET_NS = 1_000_000
+#: After a rehearsal the loop waits for the expected frame in a blocking receive on the input socket alone, for at
+#: most this long (ms): the rehearsal runs 2-3 ms before the frame is due, and a receive wakes faster than a poll
+#: over every socket (about 0.1 ms less at 60 Hz, measured on two bare hops). Control requests wait as long at most.
+AWAIT_FRAME_MS = 6
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
 #: Up to this many messages in a drain are decoded one by one; more are validated together first
@@ -178,6 +183,7 @@ class DaemonService:
         ep = self.config.endpoints
         self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
         self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
+        self._sockets["input"].setsockopt(zmq.RCVTIMEO, AWAIT_FRAME_MS)  # only the wait after a rehearsal blocks
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
         monitors = []
@@ -295,6 +301,7 @@ class DaemonService:
                 self._emit(now, now, now)
             elif rehearse_ns is not None and now >= rehearse_ns:
                 self._rehearse(now)
+                self._await_frame(inp)
             if ctl in events and not self._reply_pending:
                 self._serve_control(ctl)
         log.info("stopping: %d frames in, %d out", self.received.total, self.counters.frames_out.total)
@@ -310,8 +317,16 @@ class DaemonService:
             timeout = min(timeout, max(0.0, (t - now) / 1e6) + 1.0)
         return timeout
 
-    def _tick(self, now: int) -> None:
-        """Drain the input socket and send one frame for what it held.
+    def _await_frame(self, inp: zmq.Socket) -> None:
+        """Wait for the frame a rehearsal expects (at most :data:`AWAIT_FRAME_MS`) and serve it at once."""
+        try:
+            first = inp.recv()
+        except zmq.Again:
+            return  # it did not come: back to the poll over every socket
+        self._tick(time.time_ns(), first)
+
+    def _tick(self, now: int, first: bytes | None = None) -> None:
+        """Drain the input socket (after ``first``, a message already received) and send one frame for what it held.
 
         Every message is validated first (:meth:`_newest_valid`), so each bad one is counted under its own reason
         and only valid frames compete: the newest valid frame of each source wins (older valid ones are
@@ -321,20 +336,16 @@ class DaemonService:
         batch: list[bytes] = []  # messages the size of a raw frame, validated together below
         n = 0
         cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
+        if first is not None:
+            n = 1
+            self._take(sock, first, batch, now)
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
         while n < cap and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
             if n & 15 == 15 and time.perf_counter_ns() > deadline:
                 break  # a flood: send what we have now, drain the rest next tick (output keeps its rate)
             msg = sock.recv()
             n += 1
-            if sock.getsockopt(zmq.RCVMORE):
-                while sock.getsockopt(zmq.RCVMORE):
-                    sock.recv(copy=False)  # dropped unread: no copy of what may be megabytes
-                self._drop("multipart", "multipart message: a frame is one single-part message", now)
-            elif len(msg) in RAW_SIZES:
-                batch.append(msg)
-            else:
-                self._parse(msg, now)  # the wrong size for a frame: decoding names the reason
+            self._take(sock, msg, batch, now)
         newest = self._newest_valid(batch, now)
         drained = time.time_ns()  # every frame of this drain had arrived by now: the clocks' receipt time
         t_capture = 0
@@ -363,6 +374,18 @@ class DaemonService:
         self.counters.drained(n)
         if t_capture and self._cadence is not None:
             self._cadence.arrived(now)
+
+    def _take(self, sock: zmq.Socket, msg: bytes, batch: list[bytes], now: int) -> None:
+        """One received message: a frame-sized one joins ``batch``; the rest of a multipart message is dropped unread,
+        a message of the wrong size counted under the reason decoding names."""
+        if sock.getsockopt(zmq.RCVMORE):
+            while sock.getsockopt(zmq.RCVMORE):
+                sock.recv(copy=False)  # dropped unread: no copy of what may be megabytes
+            self._drop("multipart", "multipart message: a frame is one single-part message", now)
+        elif len(msg) in RAW_SIZES:
+            batch.append(msg)
+        else:
+            self._parse(msg, now)  # the wrong size for a frame: decoding names the reason
 
     def _newest_valid(self, batch: list[bytes], now: int) -> dict[str, tuple[RawFrame, int]]:
         """Source -> (its newest valid frame, how many valid frames it sent) among ``batch``, in arrival order.

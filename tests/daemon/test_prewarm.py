@@ -178,18 +178,20 @@ def _prewarmed(d: Daemon) -> int:
 
 
 def test_a_steady_source_is_rehearsed_once_per_frame_at_most_and_an_idle_one_not(bundle: Path) -> None:
-    with Daemon(bundle) as d:
-        pub = Publisher(d.input, "cam", "--rate", "60")
-        try:
-            wait_for(lambda: _prewarmed(d) >= 10, timeout_s=60)
-        finally:
-            pub.stop()
-        wait_for(lambda: not d.ctl("stats")["sources"], timeout_s=30)  # eased out and forgotten: idle
-        stats = d.ctl("stats")
-        idle = stats["prewarmed"]
-        assert idle <= stats["frames_in"]  # at most one per frame
+    with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
+        pub = Publisher(d.input, "cam", "--rate", "60", "--count", "300")
+        sent = pub.wait()
+        seqs = set()
+        while (frame := sub.next(timeout_s=0.2)) is not None or len(d.ctl("stats")["sources"]) > 0:
+            if frame is not None:
+                seqs.add(frame.seq)
+        stats = d.ctl("stats")  # the source eased out and was forgotten: the daemon is idle
+        assert stats["prewarmed"] >= 10, stats
+        assert stats["prewarmed"] <= stats["frames_in"] == sent  # at most one per frame, every frame taken in
+        assert stats["forgotten_sources"]["lost"] == 0 and set(stats["drops"]) <= {"superseded"}
+        assert seqs == set(range(1, stats["frames_out"] + 1))  # every corrected frame reached the subscriber
         time.sleep(0.5)  # thirty expected frames that never come
-        assert _prewarmed(d) == idle
+        assert _prewarmed(d) == stats["prewarmed"]
 
 
 def test_an_irregular_source_is_not_rehearsed(bundle: Path) -> None:
