@@ -8,9 +8,11 @@ long until the page shows what the user did.
 - "Refine" click -> the distance map drawn; target <= 1 s;
 - the face while a replay drives the daemon: faces drawn a second in the main view; target >= 20.
 
-Three pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), the same page with
-its faces on the main thread (``?main-thread``), the way it drew before, as the baseline, and the page without its
-faces' FXAA pass (``?no-fxaa``: what the edge smoothing costs, printed as a ratio). Baselines within each page:
+Four pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), the same page with
+its faces on the main thread (``?main-thread``), the way it drew before, as the baseline, the page without its
+faces' FXAA pass (``?no-fxaa``: what the edge smoothing costs, printed as a ratio), and the page drawing the main
+face during a drag over the map too (``?all-faces-while-dragging``, as it did before it let that face wait: the drag's
+baseline, printed as a ratio). Baselines within each page:
 the bare WebSocket round trip (a ``ping``) for the slider and the drag, the corrected frames a second the page
 receives for the face, and the refinement service's own ``embed`` round trip (REQ/REP from Python, same face and
 options) for the Refine click.
@@ -39,10 +41,12 @@ import numpy as np  # noqa: E402
 from onmodel.net import JsonRequester  # noqa: E402
 
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
-#: The page as it is, the baseline (its faces drawn on the main thread), and the page without its faces' edge
-#: smoothing (what the FXAA pass costs); each with whether its main face says it smooths.
+#: The page as it is, the baseline (its faces drawn on the main thread), the page without its faces' edge smoothing
+#: (what the FXAA pass costs), and the page drawing every face during a map drag; each with whether its main face
+#: says it smooths.
 PAGES = {"faces in a worker": ("", True), "faces on the main thread (baseline)": ("&main-thread=1", True),
-         "faces in a worker, no FXAA": ("&no-fxaa=1", False)}
+         "faces in a worker, no FXAA": ("&no-fxaa=1", False),
+         "faces in a worker, every face drawn during a drag": ("&all-faces-while-dragging=1", True)}
 
 # In the page: move a slider `n` times, 20-40 ms apart, each time waiting until the page has drawn its answer.
 SLIDERS_JS = """async n => {
@@ -231,6 +235,10 @@ def main() -> int:
           + ", ".join(f"{label} p95 {np.percentile(smooth[k], 95):.0f} / {np.percentile(sharp[k], 95):.0f} ms "
                       f"({np.percentile(smooth[k], 95) / np.percentile(sharp[k], 95):.2f}x)"
                       for label, k in (("slider", "slider"), ("drag", "drag"))))
+    every = runs["faces in a worker, every face drawn during a drag"]["drag"]
+    print(f"main face waiting during a map drag / drawn too: drag -> face p95 {np.percentile(smooth['drag'], 95):.0f}"
+          f" / {np.percentile(every, 95):.0f} ms ({np.percentile(smooth['drag'], 95) / np.percentile(every, 95):.2f}x)"
+          f", p50 {np.percentile(smooth['drag'], 50):.0f} / {np.percentile(every, 50):.0f} ms")
     print(f"load average while measured: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 

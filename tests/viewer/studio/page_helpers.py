@@ -18,14 +18,15 @@ from tests.viewer.studio.helpers import Studio
 TIMEOUT_MS = 30_000
 
 
-def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 950)) -> Any:
-    """A new page on the studio, connected, its face loaded, with every channel released and the mode `project`."""
+def open_page(browser: Any, studio: Studio, viewport: tuple[int, int] = (1500, 950), query: str = "") -> Any:
+    """A new page on the studio (its URL with ``query`` appended, e.g. ``"&no-fxaa"``), connected, its face loaded,
+    with every channel released and the mode `project`."""
     page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
     page.set_default_timeout(TIMEOUT_MS)
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.errors = errors
-    page.goto(studio.url)
+    page.goto(studio.url + query)
     wait(page, "window.studio && window.studio.state.channels.length === 52 && window.studio.state.connected")
     wait(page, "window.studio.faces || window.studio.faceError", timeout=60_000)
     assert page.evaluate("window.studio.faceError || null") is None, page.evaluate("window.studio.faceError")

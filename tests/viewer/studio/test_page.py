@@ -209,6 +209,52 @@ def test_refine_map_drag_previews_and_a_bookmark_that_survives_a_restart(browser
         page.context.close()
 
 
+# How many times the page's faces were drawn, and whether the page gave the main face the newest corrected frame.
+FACES_DRAWN_JS = """async () => { const f = window.studio.faces, c = window.studio.state.frame.corrected;
+    await new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)));  // the page's draw has run
+    return {main: f.main.stats().frames, refine: f.refine.stats().frames,
+            mainGivenNewest: f.main.weights.every((w, i) => Math.abs(w - c[i]) < 1e-5)}; }"""
+MAIN_SHOWS_NEWEST = ("() => { const f = window.studio.faces.main, c = window.studio.state.frame.corrected; "
+                     "return f.weights.every((w, i) => Math.abs(w - c[i]) < 1e-5) && f.frames > 0 "
+                     "&& f.shownSeq >= f.seq; }")
+
+
+@pytest.mark.parametrize("query", ["", "&all-faces-while-dragging"])
+def test_while_the_map_is_dragged_only_the_refined_face_is_drawn(browser: Any, studio: Studio, query: str) -> None:
+    """Every decoded point the daemon answers with a new corrected face; while the pointer is down on the map the
+    main face is not given it (unless the page is asked to draw every face), and shows the newest once it is up."""
+    page = open_page(browser, studio, query=query)
+    move_slider(page, "jawOpen", 0.5)
+    page.keyboard.press("r")
+    wait(page, "window.studio.metrics.refine.length > 0", timeout=60_000)
+    wait(page, MAIN_SHOWS_NEWEST)
+    box = page.locator("#map").bounding_box()
+    points = [(box["x"] + box["width"] * (0.3 + 0.04 * k), box["y"] + box["height"] * (0.35 + 0.03 * k))
+              for k in range(10)]
+    before = page.evaluate(FACES_DRAWN_JS)
+    page.mouse.move(*points[0])
+    page.mouse.down()
+    for k, point in enumerate(points[1:], start=2):
+        page.mouse.move(*point)
+        wait(page, f"window.studio.metrics.decode.length >= {k}")
+    # the daemon's answer to the last point: its raw face is the decoded one the page holds
+    wait(page, "() => { const s = window.studio.state; "
+               "return s.frame.raw.every((v, i) => Math.abs(v - s.values[i]) < 1e-3); }")
+    during = page.evaluate(FACES_DRAWN_JS)
+    assert during["refine"] > before["refine"]  # the dragged face followed
+    if query:
+        wait(page, MAIN_SHOWS_NEWEST)
+        assert page.evaluate("window.studio.faces.main.stats().frames") > before["main"]
+        page.mouse.up()
+    else:
+        assert during["main"] == before["main"] and not during["mainGivenNewest"], (before, during)
+        page.mouse.up()
+        wait(page, MAIN_SHOWS_NEWEST)
+        assert page.evaluate("window.studio.faces.main.stats().frames") > during["main"]
+    assert not page.errors, page.errors
+    page.context.close()
+
+
 def test_a_malformed_message_gets_an_error_in_words_and_the_page_keeps_working(page: Any) -> None:
     page.evaluate("window.studio.sendRaw('{\"type\": \"set\", \"values\": {\"jawOpen\": 5}}')")
     wait(page, "document.getElementById('errors').textContent.includes('[0, 1]')")

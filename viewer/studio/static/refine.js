@@ -46,6 +46,9 @@ export class RefineMap {
     canvas.addEventListener("pointercancel", end);
   }
 
+  /** Whether a drag over the map is under way (the pointer went down on it and is not up yet). */
+  get dragging() { return this.pressed; }
+
   toPoint(event) {
     const r = this.canvas.getBoundingClientRect();
     const x = (event.clientX - r.left) / r.width, y = (event.clientY - r.top) / r.height;

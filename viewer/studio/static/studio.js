@@ -46,6 +46,8 @@ const urlToken = query.get("token");
 const facesOnMainThread = query.has("main-thread");
 // ?no-fxaa draws the faces without their edge smoothing (face.js's `fxaa`), to compare the look and the cost
 const faceOptions = query.has("no-fxaa") ? { fxaa: false } : {};
+// ?all-faces-while-dragging draws the main and raw faces during a drag over the map too (the benchmark's baseline)
+const allFacesWhileDragging = query.has("all-faces-while-dragging");
 if (urlToken) {
   sessionStorage.setItem(TOKEN_KEY, urlToken);
   history.replaceState(null, "", location.pathname);
@@ -210,9 +212,13 @@ function draw() {
     const corrected = f ? f.corrected : Array.from(state.values);
     const raw = f ? f.raw : Array.from(state.values);
     sliders.update(state.channels, state.values, corrected, state.driven, state.pins);
-    drawFace(faces?.main, state.compare ? raw : corrected);
+    // While the map is dragged only the refined face follows (decode draws it): software GL draws one face after
+    // another, so the main and raw faces wait and show the newest weights once the drag ends.
+    if (!map.dragging || allFacesWhileDragging) {
+      drawFace(faces?.main, state.compare ? raw : corrected);
+      if (state.sideBySide) drawFace(faces?.raw, raw);
+    }
     $("face-caption").textContent = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
-    if (state.sideBySide) drawFace(faces?.raw, raw);
     if (f) updateDistances(f);
     if (metrics.draw.push(performance.now() - start) > 1000) metrics.draw.shift();
   }
@@ -395,7 +401,7 @@ $("take-form").addEventListener("submit", (e) => {
 // --- refinement
 const map = new RefineMap($("map"), $("map-scale"), {
   onDrag: (point) => decode(point),
-  onDragEnd: (point) => { decode(point); loadPreviews(point); },
+  onDragEnd: (point) => { decode(point); loadPreviews(point); state.dirty = true; },  // the waiting faces draw
 });
 map.draw();
 let dragRemembered = false;
