@@ -55,7 +55,7 @@ import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,6 +72,8 @@ COMPLETE_PASSES = 3
 FAR_BLEND = 0.25
 
 _F32 = np.float32
+#: One frame through the gate: (the corrected face, the input's distance per region, whether it moved).
+_Gated = tuple[np.ndarray, np.ndarray, bool]
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,11 @@ class TrustRegion:
     def active_ramp(self) -> tuple[np.ndarray, np.ndarray]:
         """``active`` as ``np.interp``'s (xp, fp) arrays, built once: converting the tuples is a third of the call."""
         return np.array(self.active, np.float64), np.array((0.0, 1.0))
+
+    @functools.cached_property
+    def active_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``active`` as two (52,) float32 arrays: a ufunc takes them faster than Python floats."""
+        return np.full(N_CHANNELS, self.active[0], _F32), np.full(N_CHANNELS, self.active[1], _F32)
 
     @classmethod
     def from_manifest(cls, section: Mapping[str, Any] | None, regions: tuple[str, ...]) -> TrustRegion | None:
@@ -178,6 +185,9 @@ class _Workspace:
         self.xc, self.move, self.sq, self.spread = (np.empty(lead + (N_CHANNELS,), _F32) for _ in range(4))
         self.gate = np.empty(lead + (r,), _F32)
         self.far = np.empty(lead + (r,), bool)  # beyond the far distance
+        # One frame's squared move and its channels' clamped activity (the partial-face test): one matmul's rows.
+        self.sq_active = np.empty((2, N_CHANNELS), _F32)
+        self.sq_row, self.active_row = self.sq_active
 
 
 class Manifold:
@@ -404,7 +414,7 @@ class Manifold:
         for j, reg in enumerate(self._regions.values()):
             self._membership[reg.index, j] = 1.0
         self._membership_t = np.ascontiguousarray(self._membership.T)
-        self._membership64 = self._membership.astype(np.float64)
+        self._region_sizes = [len(reg.index) for reg in self._regions.values()]
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
@@ -423,22 +433,22 @@ class Manifold:
         region is an estimated face."""
         trust = self.trust
         p = ws.run(x)
-        frame = None
         if trust is not None and x.ndim == 1:
             done = self._gate_frame(ws, p, trust, partial=guess)
             if done is not None:
                 return done
-            frame = self._gate_frame(ws, p, trust, partial=False) if guess else None  # a partial frame's estimate
-        if frame is not None:
-            y, d_in = frame[0], frame[1]
+            # A partial face (the guess): held and weights first, so the estimate skips what the completion replaces.
             xc = ws.x.copy()
+            held, weight = self._guess_held(xc, trust)
+            y, d_in, _ = cast(_Gated, self._gate_frame(ws, p, trust, partial=False, settled=weight))
         else:
             y, d_in = self._estimate(ws, p)
+            if not (guess and trust is not None and trust.sparse is not None):
+                return y, d_in, True
             xc = ws.xc.copy()
-        if guess and trust is not None and trust.sparse is not None:
             held, weight = self._guess_held(xc, trust)
-            if weight.any():
-                y = self._blend_completion(ws, xc, y, held, weight, p)
+        if weight.any():
+            y = self._blend_completion(ws, xc, y, held, weight, p)
         return y, d_in, True
 
     def _estimate(self, ws: _Workspace, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -464,23 +474,40 @@ class Manifold:
         gate = _gate(trust.gate, d, trust.band, trust.full, ws.gate)
         return np.add(xc, np.multiply(np.dot(gate, mt, out=ws.spread), move, out=ws.spread)), d_in
 
-    def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True
-                    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    def _gate_frame(self, ws: _Workspace, p: np.ndarray, trust: TrustRegion, partial: bool = True,
+                    settled: np.ndarray | None = None) -> _Gated | None:
         """:meth:`_operate` for one estimated frame, given ``p = ws.run(x)`` just run, with the per-region
         arithmetic on Python floats (a frame has 2 regions: numpy's per-call overhead, several times larger on the
         caches a 60 Hz daemon finds cold between frames, would be most of the cost); None (with ``partial``, the
-        unknown-intent guess) for a face with a partial region, which takes the general path. Leaves clip(x) in
-        ``ws.x``."""
+        unknown-intent guess) for a face with a partial region, which takes the general path. ``settled``: per
+        region, the weight of a completion that will replace this estimate (a region at 1 needs no far target).
+        Leaves clip(x) in ``ws.x``."""
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
-        d2 = np.dot(np.multiply(move, move, out=ws.sq), self._membership)
+        np.multiply(move, move, out=ws.sq_row)
+        if partial and trust.sparse is not None:
+            # Channels clamped to the activity ramp [lo, hi] sum, per region of n channels, to lo·n + (hi − lo)·(its
+            # active count): the count rides along the distance's matmul as a second row (each numpy call is a
+            # good part of a frame's cost).
+            lo, hi = trust.active_bounds
+            np.fmin(np.fmax(xc, lo, out=ws.active_row), hi, out=ws.active_row)
+            sums = np.dot(ws.sq_active, self._membership)
+            low, high = trust.active
+            least = trust.sparse[1] * (high - low)
+            for total, n in zip(sums[1].tolist(), self._region_sizes, strict=True):
+                if total - low * n < least:
+                    return None
+            d2 = sums[0]
+        else:
+            d2 = np.dot(ws.sq_row, self._membership)
         d = np.sqrt(d2, out=d2)
         dl = d.tolist()
-        if partial and trust.sparse is not None:
-            many = trust.sparse[1]
-            if any(c < many for c in np.dot(np.interp(xc, *trust.active_ramp), self._membership64).tolist()):
-                return None
-        if trust.far_passes > 1 and any(a > b for a, b in zip(dl, trust.far_list, strict=True)):
-            dl = self._slide_to_far_target(ws, p, trust, dl)
+        if trust.far_passes > 1:
+            for dj, far in zip(dl, trust.far_list, strict=True):
+                if dj > far:  # the common case (nothing far) pays for this loop only
+                    if settled is None or any(a > b and w < 1.0 for a, b, w in
+                                              zip(dl, trust.far_list, settled.tolist(), strict=True)):
+                        dl = self._slide_to_far_target(ws, p, trust, dl)
+                    break
         gate = ws.gate
         moved = False
         for j, dj in enumerate(dl):
@@ -565,8 +592,6 @@ class Manifold:
         else:
             p = ws.run(xc)
             trust = self.trust
-            frame = self._gate_frame(ws, p, trust, partial=False) if trust is not None and xc.ndim == 1 else None
-            estimated, d_in = frame[:2] if frame is not None else self._estimate(ws, p)
             if set_mask is not None:
                 held = np.broadcast_to(set_mask, xc.shape).astype(_F32)
                 weight = (np.dot(held, self._membership) > 0.0).astype(_F32)
@@ -577,6 +602,11 @@ class Manifold:
             if pin_index.size:
                 np.fmax(held, pinned, out=held)
                 np.fmax(weight, (np.dot(pinned, self._membership) > 0.0).astype(_F32), out=weight)
+            # The estimate of a region the completion replaces whole needs no far target (frames: not computed).
+            frame = None
+            if trust is not None and xc.ndim == 1:
+                frame = self._gate_frame(ws, p, trust, partial=False, settled=weight)
+            estimated, d_in = frame[:2] if frame is not None else self._estimate(ws, p)
             projected = self._blend_completion(ws, xc, estimated, held, weight, p)
         d_known = None if pin_index.size else d_in
         if mode == "project":
