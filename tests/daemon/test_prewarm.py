@@ -179,9 +179,18 @@ def _prewarmed(d: Daemon) -> int:
 
 def test_a_steady_source_is_rehearsed_once_per_frame_at_most_and_an_idle_one_not(bundle: Path) -> None:
     with Daemon(bundle) as d, FrameSubscriber(d.output) as sub:
-        pub = Publisher(d.input, "cam", "--rate", "60", "--count", "300")
-        sent = pub.wait()
-        seqs = set()
+        seqs: set[int] = set()
+
+        def warm() -> bool:  # reading the output meanwhile, so the subscriber's queue never fills
+            while (frame := sub.next(timeout_s=0)) is not None:
+                seqs.add(frame.seq)
+            return _prewarmed(d) >= 10
+
+        pub = Publisher(d.input, "cam", "--rate", "60")
+        try:  # a loaded machine may jitter the publisher past the cadence's tolerance for a while: wait on state
+            wait_for(warm, timeout_s=90)
+        finally:
+            sent = pub.stop()
         while (frame := sub.next(timeout_s=0.2)) is not None or len(d.ctl("stats")["sources"]) > 0:
             if frame is not None:
                 seqs.add(frame.seq)
