@@ -414,7 +414,12 @@ class Manifold:
         for j, reg in enumerate(self._regions.values()):
             self._membership[reg.index, j] = 1.0
         self._membership_t = np.ascontiguousarray(self._membership.T)
-        self._region_sizes = [len(reg.index) for reg in self._regions.values()]
+        # A frame's partial-face test sums its channels clamped to the activity ramp [lo, hi] per region: a region of
+        # n channels with `many` active ones sums to lo·n + (hi − lo)·many, below which it is partial.
+        self._partial_below: list[float] = []
+        if self.trust is not None and self.trust.sparse is not None:
+            (lo, hi), many = self.trust.active, self.trust.sparse[1]
+            self._partial_below = [lo * len(reg.index) + (hi - lo) * many for reg in self._regions.values()]
 
     def _forward(self, ws: _Workspace, x: np.ndarray) -> np.ndarray:
         """P(clip(x)) into a fresh array; leaves clip(x) in ``ws.x``."""
@@ -485,16 +490,13 @@ class Manifold:
         xc, move = ws.x, np.subtract(p, ws.x, out=ws.move)
         np.multiply(move, move, out=ws.sq_row)
         if partial and trust.sparse is not None:
-            # Channels clamped to the activity ramp [lo, hi] sum, per region of n channels, to lo·n + (hi − lo)·(its
-            # active count): the count rides along the distance's matmul as a second row (each numpy call is a
-            # good part of a frame's cost).
+            # The clamped activity (see _partial_below) rides along the distance's matmul as a second row (each
+            # numpy call is a good part of a frame's cost).
             lo, hi = trust.active_bounds
             np.fmin(np.fmax(xc, lo, out=ws.active_row), hi, out=ws.active_row)
             sums = np.dot(ws.sq_active, self._membership)
-            low, high = trust.active
-            least = trust.sparse[1] * (high - low)
-            for total, n in zip(sums[1].tolist(), self._region_sizes, strict=True):
-                if total - low * n < least:
+            for total, below in zip(sums[1].tolist(), self._partial_below, strict=True):
+                if total < below:
                     return None
             d2 = sums[0]
         else:

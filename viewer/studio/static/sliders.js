@@ -136,11 +136,8 @@ export class Sliders {
     this.set(name, weight);
   }
 
-  /** The state's value of `name` as its box shows it ("" when nothing holds it). */
-  heldText(name) {
-    const value = this.on.held(name);
-    return value === null ? "" : Number(value).toFixed(2);
-  }
+  /** The state's value of `name` as its box shows it. */
+  heldText(name) { return boxText(this.on.held(name)); }
 
   // `thumb` remembers where the thumb was put, so an update moves it only when the value differs from that
   moveThumb(row, value) {
@@ -171,7 +168,7 @@ export class Sliders {
       const held = driven.has(name), pinned = name in pins;
       const thumb = held ? set[i] : 0;
       if (name !== this.dragging && Math.abs(row.thumb - thumb) > 1e-4) this.moveThumb(row, thumb);
-      const text = held ? Number(set[i]).toFixed(2) : "";
+      const text = boxText(held ? set[i] : null);
       if (row.typed.dataset.shown !== text && document.activeElement !== row.typed) {
         row.typed.value = text;
         row.typed.dataset.shown = text;
@@ -194,6 +191,9 @@ export class Sliders {
     });
   }
 }
+
+/** A set value as its box shows it ("" for a channel nothing holds). */
+function boxText(value) { return value === null ? "" : Number(value).toFixed(2); }
 
 function button(className, text, title) {
   const b = Object.assign(document.createElement("button"), { className, textContent: text, title, type: "button" });
