@@ -177,7 +177,8 @@ export class Sliders {
       const c = corrected[i] ?? 0;
       if (Math.abs(row.shown - c) > 1e-4) {
         row.bar.style.transform = `scaleX(${Math.max(0, Math.min(1, c)).toFixed(4)})`;  // compositor only: no layout
-        row.value.textContent = c.toFixed(2);
+        const shown = c.toFixed(2);
+        if (row.value.textContent !== shown) row.value.textContent = shown;  // the same text repaints nothing
         row.shown = c;
         row.el.dataset.corrected = String(c);
       }

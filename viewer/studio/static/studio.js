@@ -218,7 +218,8 @@ function draw() {
       drawFace(faces?.main, state.compare ? raw : corrected);
       if (state.sideBySide) drawFace(faces?.raw, raw);
     }
-    $("face-caption").textContent = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
+    const caption = state.compare ? "raw (space: corrected)" : "corrected (space: raw)";
+    if ($("face-caption").textContent !== caption) $("face-caption").textContent = caption;  // unchanged: no repaint
     if (f) updateDistances(f);
     if (metrics.draw.push(performance.now() - start) > 1000) metrics.draw.shift();
   }
