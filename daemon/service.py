@@ -24,6 +24,7 @@ import gc
 import logging
 import math
 import os
+import select
 import threading
 import time
 from pathlib import Path
@@ -76,10 +77,14 @@ CLOCK_TOLERANCE_NS = 3600 * 10**9
 #: per budget plus one frame's work, whatever the input holds. The output rate is one frame per tick, so under
 #: overload it follows how the ticks fall (docs/protocol.md, "Overload"), not a fixed clock.
 DRAIN_BUDGET_NS = 1_000_000
-#: After a rehearsal the loop waits for the expected frame in a blocking receive on the input socket alone, for at
-#: most this long (ms): the rehearsal runs 2-3 ms before the frame is due, and a receive wakes faster than a poll
-#: over every socket (about 0.1 ms less at 60 Hz, measured on two bare hops). Control requests wait as long at most.
+#: After a rehearsal the loop waits for the expected frame on the input socket alone, for at most this long (ms): the
+#: rehearsal runs 2-3 ms before the frame is due, and a wait on one descriptor wakes faster than a poll over every
+#: socket (about 0.1 ms less at 60 Hz, measured on two bare hops). Control requests wait as long at most.
 AWAIT_FRAME_MS = 6
+#: That wait is made of naps of at most this long (s), each followed, when it ends with no frame, by another
+#: rehearsal: the frame path costs 1.3-1.4x its warm CPU after half a millisecond off the CPU, 3x after one and 5-8x
+#: after two or more (measured on the 2-core benchmark machine), so a rehearsal 2-3 ms ahead alone leaves it cold.
+NAP_S = 0.0004
 #: Output rate while a stale source eases to neutral without input.
 EASE_TICK_HZ = 60.0
 #: Up to this many messages in a drain are decoded one by one; more are validated together first
@@ -157,6 +162,7 @@ class DaemonService:
         self._stream = config.stream
         self._cadence = Cadence() if config.prewarm else None
         self._last_frame: bytes | None = None  # the newest valid message: what a rehearsal decodes
+        self._input_fd = -1  # the input socket's descriptor (zmq.FD), set with the socket
 
     # --- lifecycle
     def open(self) -> None:
@@ -183,7 +189,6 @@ class DaemonService:
         ep = self.config.endpoints
         self._sockets["input"] = self._socket(zmq.SUB, rcvhwm=ep.input_hwm)
         self._sockets["input"].setsockopt(zmq.SUBSCRIBE, b"")
-        self._sockets["input"].setsockopt(zmq.RCVTIMEO, AWAIT_FRAME_MS)  # only the wait after a rehearsal blocks
         self._sockets["output"] = self._socket(zmq.PUB, sndhwm=ep.output_hwm)
         self._sockets["control"] = self._socket(zmq.REP)
         monitors = []
@@ -192,6 +197,7 @@ class DaemonService:
             self.bound[role] = bind_all(sock, endpoints[role])
         self._poller = zmq.Poller()
         self._poller.register(self._sockets["input"], zmq.POLLIN)
+        self._input_fd = cast(int, self._sockets["input"].getsockopt(zmq.FD))
         self._poller.register(self._sockets["control"], zmq.POLLIN)
         for monitor in monitors:  # a new connection wakes the loop: one from a refused process is dropped at once
             self._poller.register(monitor, zmq.POLLIN)
@@ -300,8 +306,7 @@ class DaemonService:
             elif self.merger.easing(now):
                 self._emit(now, now, now)
             elif rehearse_ns is not None and now >= rehearse_ns:
-                self._rehearse(now)
-                self._await_frame(inp)
+                self._prewarm(inp, now)
             if ctl in events and not self._reply_pending:
                 self._serve_control(ctl)
         log.info("stopping: %d frames in, %d out", self.received.total, self.counters.frames_out.total)
@@ -317,13 +322,32 @@ class DaemonService:
             timeout = min(timeout, max(0.0, (t - now) / 1e6) + 1.0)
         return timeout
 
+    def _prewarm(self, inp: zmq.Socket, now: int) -> None:
+        """Rehearse for the expected frame, then wait for it: counted once per expected frame in ``prewarmed``,
+        however often the wait rehearses again."""
+        assert self._cadence is not None  # due only with prewarm on
+        self._cadence.rehearsed()
+        self.counters.prewarmed += 1
+        self._rehearse(now)
+        self._await_frame(inp)
+
     def _await_frame(self, inp: zmq.Socket) -> None:
-        """Wait for the frame a rehearsal expects (at most :data:`AWAIT_FRAME_MS`) and serve it at once."""
-        try:
-            first = inp.recv()
-        except zmq.Again:
-            return  # it did not come: back to the poll over every socket
-        self._tick(time.time_ns(), first)
+        """Wait for the frame a rehearsal expects (at most :data:`AWAIT_FRAME_MS`) and serve it at once; the wait naps
+        at most :data:`NAP_S` at a time on the input socket's descriptor and rehearses again after each nap that
+        brought no frame, so the frame path is never long off the CPU.
+
+        ZeroMQ's descriptor only signals that the socket's state may have changed: ``EVENTS`` says whether a message
+        is there, and reading it re-arms the descriptor, so it is read before every nap."""
+        deadline = time.monotonic_ns() + AWAIT_FRAME_MS * 1_000_000
+        while True:
+            if cast(int, inp.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
+                self._tick(time.time_ns())
+                return
+            left = deadline - time.monotonic_ns()
+            if left <= 0:
+                return  # it did not come: back to the poll over every socket
+            if not select.select((self._input_fd,), (), (), min(NAP_S, left / 1e9))[0]:
+                self._rehearse(time.time_ns())
 
     def _tick(self, now: int, first: bytes | None = None) -> None:
         """Drain the input socket (after ``first``, a message already received) and send one frame for what it held.
@@ -500,17 +524,15 @@ class DaemonService:
     def _rehearse(self, now: int) -> None:
         """The frame path on the last frame received, into scratch: the drain's socket check, decode, range check,
         merge, filter and encode, as :meth:`_tick` runs them, with every result dropped and no state touched (sources,
-        smoothing, sequence numbers, counters other than ``prewarmed``, recorders, outputs). The pose is left out:
+        smoothing, sequence numbers, counters, recorders, outputs). The pose is left out:
         its smoothing keeps state, and most sources send none."""
-        assert self._cadence is not None and self._last_frame is not None  # due only after a frame went out
-        self._cadence.rehearsed()
+        assert self._last_frame is not None  # due only after a frame went out
         self._sockets["input"].getsockopt(zmq.EVENTS)
         _out_of_range(RawFrame.from_bytes(self._last_frame).weights)
         x, mask, set_mask = self.merger.merged_with_intent(now, keep=False)
         c = self.filter(x, now / 1e9, set_mask, keep=False)
         encode_corrected(self.config.stream, self._seq + 1, c.raw, c.corrected, c.distance_raw, c.distance_corrected,
                          c.mode, c.alpha, mask, now, now, now, set_mask=c.set_mask)
-        self.counters.prewarmed += 1
 
     def _serve_control(self, sock: zmq.Socket) -> None:
         try:

@@ -3,6 +3,7 @@ it runs only while arrivals are steady."""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -12,9 +13,10 @@ import numpy as np
 import pytest
 import zmq
 
+from onmodel.daemon import service as service_module
 from onmodel.daemon.cadence import INTERVALS, LEAD_NS, MAX_PERIOD_NS, MIN_PERIOD_NS, Cadence
 from onmodel.daemon.config import DaemonConfig, EndpointsConfig, MergeConfig, SmoothingConfig
-from onmodel.daemon.service import DaemonService
+from onmodel.daemon.service import AWAIT_FRAME_MS, DaemonService
 from onmodel.projector.manifold import Manifold
 from onmodel.schema import N_CHANNELS, mask_of
 from onmodel.subscriber import FrameSubscriber
@@ -102,9 +104,9 @@ def _sent(service: DaemonService, sub: FrameSubscriber) -> tuple[object, ...]:
 
 
 def _comparable(service: DaemonService, now: int) -> dict[str, object]:
-    """What the service knows and reports, less what depends on the wall clock or counts rehearsals."""
+    """What the service knows and reports, less what depends on the wall clock."""
     counters = service.counters.report(now)
-    for key in ("latency_processing", "latency_end_to_end", "rate_out_hz", "prewarmed"):  # wall clock, rehearsals
+    for key in ("latency_processing", "latency_end_to_end", "rate_out_hz"):
         counters.pop(key)
     euro = service.filter._euro
     sources = {name: (s.values.tobytes(), s.mask, s.priority, s.t_last_ns, s.last_seq, s.lost, s.superseded,
@@ -167,9 +169,74 @@ def test_rehearsals_change_no_output_and_no_state(bundle: Path, stage: str | Non
             assert _comparable(on[0], now) == before
             assert before == _comparable(off[0], now)
         assert got[0] == got[1]  # bit for bit (the distances' unused slots are NaN: compared as bytes)
-        assert on[0].counters.prewarmed == len(got[0]) and off[0].counters.prewarmed == 0
         assert on[0].merger.forgotten["sources"] >= 1  # the studio source went stale and was forgotten meanwhile
         assert on[0].counters.clamped_frames > 0
+
+
+# --- the wait for the expected frame: naps on the input's descriptor, a rehearsal after each that brought nothing
+def _counting_rehearsals(service: DaemonService, monkeypatch: pytest.MonkeyPatch) -> tuple[list[int], threading.Event]:
+    """Each rehearsal the service runs from now on appends its time to the list returned; the event is set after the
+    first."""
+    times: list[int] = []
+    rehearsed = threading.Event()
+    rehearse = service._rehearse
+
+    def counted(now: int) -> None:
+        times.append(now)
+        rehearse(now)
+        rehearsed.set()
+
+    monkeypatch.setattr(service, "_rehearse", counted)
+    return times, rehearsed
+
+
+def test_a_wait_that_brings_no_frame_rehearses_after_each_nap_and_sends_nothing(bundle: Path,
+                                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    with _service(bundle, True, SmoothingConfig()) as (service, pub, sub):
+        t0 = time.time_ns()
+        _settled(service, pub, sub, t0)
+        before, seq = _comparable(service, t0), service._seq
+        rehearsals, _ = _counting_rehearsals(service, monkeypatch)
+        t_wait = time.monotonic_ns()
+        service._await_frame(service._sockets["input"])
+        waited = time.monotonic_ns() - t_wait
+        assert waited >= AWAIT_FRAME_MS * 1_000_000  # the whole wait, then back to the loop
+        # a rehearsal after each nap, naps of NAP_S at most: however the machine slows the naps, several fit
+        assert len(rehearsals) >= 2, rehearsals
+        assert service._seq == seq and sub.next(timeout_s=0.05) is None
+        assert _comparable(service, t0) == before
+
+
+def test_a_frame_already_waiting_is_served_at_once(bundle: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    with _service(bundle, True, SmoothingConfig()) as (service, pub, sub):
+        t0 = time.time_ns()
+        _settled(service, pub, sub, t0)
+        rehearsals, _ = _counting_rehearsals(service, monkeypatch)
+        pub.send(_sequence(1)[0])
+        deadline = time.monotonic() + 30
+        while not service._sockets["input"].poll(10):  # arrived; the poll leaves the descriptor unarmed
+            assert time.monotonic() < deadline, "the frame never reached the service's input"
+        service._await_frame(service._sockets["input"])
+        assert rehearsals == []
+        assert _sent(service, sub)[0] == service._seq
+
+
+def test_a_frame_that_comes_during_the_wait_ends_it_and_is_served(bundle: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(service_module, "AWAIT_FRAME_MS", 60_000)  # only the frame can end the wait in time
+    with _service(bundle, True, SmoothingConfig()) as (service, pub, sub):
+        t0 = time.time_ns()
+        _settled(service, pub, sub, t0)
+        rehearsals, rehearsed = _counting_rehearsals(service, monkeypatch)
+        seq = service._seq
+        sender = threading.Thread(target=lambda: rehearsed.wait(30) and pub.send(_sequence(1)[0]))
+        sender.start()  # the frame goes out once the wait has napped and rehearsed: it must wake a nap
+        t_wait = time.monotonic()
+        service._await_frame(service._sockets["input"])
+        sender.join()
+        assert time.monotonic() - t_wait < 30, "the frame did not end the wait"
+        assert rehearsals and service._seq == seq + 1
+        assert _sent(service, sub)[0] == service._seq
 
 
 # --- the running daemon: rehearsals at a steady rate, none for an irregular or idle input
