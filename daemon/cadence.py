@@ -17,7 +17,10 @@ from itertools import islice
 LEAD_NS = 3_000_000
 #: Intervals the prediction is judged on.
 INTERVALS = 8
-#: Arrivals are steady when every one of those intervals is within this share of their median.
+#: Arrivals are steady when every one of those intervals is within this share of their median, but for the longest
+#: and the shortest: one frame late (a long interval, then a short one as the source keeps its clock) or one wake-up
+#: of the daemon delayed by a loaded machine would otherwise leave the next eight frames unrehearsed (17 such
+#: intervals in 600 frames on the loaded 2-core benchmark machine cost a quarter of the rehearsals).
 JITTER = 0.25
 #: Periods the rehearsal serves: above 250 Hz the frames come too close together to go cold (and a rehearsal
 #: 2 ms early would fall on the previous frame); below 4 Hz a second of frame work per frame buys nothing visible.
@@ -40,8 +43,9 @@ class Cadence:
         self._due_ns = None if period is None else t_ns + period - self.lead_ns
 
     def period_ns(self) -> int | None:
-        """The median interval of the last :data:`INTERVALS`, when all are within :data:`JITTER` of it and it lies
-        in the served range; None otherwise (too few arrivals, irregular, too fast or too slow)."""
+        """The median interval of the last :data:`INTERVALS`, when all but the longest and the shortest are within
+        :data:`JITTER` of it and it lies in the served range; None otherwise (too few arrivals, irregular, too fast or
+        too slow)."""
         t = self._arrivals
         if len(t) <= INTERVALS:
             return None
@@ -49,7 +53,7 @@ class Cadence:
         period = gaps[len(gaps) // 2]
         if not MIN_PERIOD_NS <= period <= MAX_PERIOD_NS:
             return None
-        if gaps[0] < period * (1.0 - JITTER) or gaps[-1] > period * (1.0 + JITTER):
+        if gaps[1] < period * (1.0 - JITTER) or gaps[-2] > period * (1.0 + JITTER):
             return None
         return period
 

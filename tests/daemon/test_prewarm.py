@@ -51,9 +51,15 @@ def test_a_steady_rate_is_due_one_period_after_the_last_frame_less_the_lead() ->
     assert c.due_ns() is None  # once per expected frame
 
 
+def test_one_late_or_early_frame_keeps_the_cadence() -> None:
+    for gaps in ([16.7] * 6 + [30.0, 3.4], [16.7] * 7 + [30.0], [16.7] * 7 + [9.0], [16.7, 30.0, 3.4] + [16.7] * 5):
+        assert _fed(gaps).period_ns() == 16_700_000, gaps
+
+
 def test_too_few_irregular_too_fast_or_too_slow_arrivals_are_not_rehearsed() -> None:
     assert _fed([16.7] * (INTERVALS - 1)).due_ns() is None
-    assert _fed([16.7] * 7 + [30.0]).due_ns() is None  # one late frame breaks the cadence
+    assert _fed([16.7] * 4 + [30.0, 3.4, 30.0, 3.4]).due_ns() is None  # two late frames break the cadence
+    assert _fed([16.7] * 6 + [8.0, 8.0]).due_ns() is None  # as do two frames early
     assert _fed([5.0, 50.0] * 4).due_ns() is None
     assert _fed([MIN_PERIOD_NS / 1e6 * 0.9] * INTERVALS).due_ns() is None
     assert _fed([MAX_PERIOD_NS / 1e6 * 1.1] * INTERVALS).due_ns() is None
