@@ -16,7 +16,10 @@ with several sources publishing flat out at once, from the daemon's own stats.
 
 Targets: added latency over the floor <= 300 us median at 60 Hz; p99 <= 1 ms at 1 kHz. "in daemon" is the daemon's
 own receipt-to-send time (t_out - t_in from its stats). Flat out, the floor forwards and queues every frame while the
-daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work.
+daemon keeps only the newest per source (latest wins), so there the ratio measures queueing, not work. With the
+rehearsal on, the added latency at 60 Hz can be below the daemon's own work, even negative: the daemon naps on its
+input just before the frame is due and wakes for it sooner than the floor's forwarder, asleep in a receive since
+the frame before (docs/protocol.md, "Prewarm").
 """
 
 from __future__ import annotations
