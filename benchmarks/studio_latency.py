@@ -8,12 +8,11 @@ long until the page shows what the user did.
 - "Refine" click -> the distance map drawn; target <= 1 s;
 - the face while a replay drives the daemon: faces drawn a second in the main view; target >= 20.
 
-Five pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), the same page with
+Four pages in the same run: the studio as it is (faces drawn in a worker on OffscreenCanvases), the same page with
 its faces on the main thread (``?main-thread``), the way it drew before, as the baseline, the page without its
-faces' FXAA pass (``?no-fxaa``: what the edge smoothing costs, printed as a ratio), the page drawing the main
+faces' FXAA pass (``?no-fxaa``: what the edge smoothing costs, printed as a ratio), and the page drawing the main
 face during a drag over the map too (``?all-faces-while-dragging``, as it did before it let that face wait: the drag's
-baseline, printed as a ratio), and the page of a second studio serving every triangle of the rig (``--full-face``:
-what the lighter inner mouth and eyes save, a ratio). Baselines within each page:
+baseline, printed as a ratio). Baselines within each page:
 the bare WebSocket round trip (a ``ping``) for the slider and the drag, the corrected frames a second the page
 receives for the face, and the refinement service's own ``embed`` round trip (REQ/REP from Python, same face and
 options) for the Refine click.
@@ -48,9 +47,6 @@ CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ig
 PAGES = {"faces in a worker": ("", True), "faces on the main thread (baseline)": ("&main-thread=1", True),
          "faces in a worker, no FXAA": ("&no-fxaa=1", False),
          "faces in a worker, every face drawn during a drag": ("&all-faces-while-dragging=1", True)}
-#: The page as it is, from a second studio that serves the rig's every triangle (``--full-face``): what the lighter
-#: inner mouth and eyes of the default face save.
-FULL_FACE_PAGE = "faces in a worker, every triangle of the rig (--full-face)"
 
 # In the page: move a slider `n` times, 20-40 ms apart, each time waiting until the page has drawn its answer.
 SLIDERS_JS = """async n => {
@@ -102,12 +98,11 @@ def endpoints(folder: Path) -> dict[str, str]:
     return {role: f"ipc://{folder}/{role}" for role in ("control", "input", "output", "refine")}
 
 
-def start_studio(folder: Path, *options: str) -> tuple[subprocess.Popen[str], str]:
-    """``onmodel studio`` on private endpoints (the first starts the daemon and the refinement service, a second
-    uses them); its URL."""
+def start_studio(folder: Path) -> tuple[subprocess.Popen[str], str]:
+    """``onmodel studio`` (which starts the daemon and the refinement service) on private endpoints; its URL."""
     from onmodel.viewer.studio.launch import start_child
 
-    return start_child(["--port", "0", "--db", str(folder / "bm.sqlite"), *options,
+    return start_child(["--port", "0", "--db", str(folder / "bm.sqlite"),
                         *[a for role, ep in endpoints(folder).items() for a in (f"--{role}", ep)]],
                        dict(os.environ, XDG_RUNTIME_DIR=str(folder)))
 
@@ -219,18 +214,15 @@ def main() -> int:
 
     folder = Path(tempfile.mkdtemp(prefix="omb", dir="/tmp"))
     proc, url = start_studio(folder)
-    full_proc, full_url = start_studio(folder, "--full-face")
     try:
         with sync_playwright() as p:
             runs = {name: measure(p, chromium, flags, url + query, fxaa, folder, args)
                     for name, (query, fxaa) in PAGES.items()}
-            runs[FULL_FACE_PAGE] = measure(p, chromium, flags, full_url, True, folder, args)
         face = next(iter(runs.values()))["face"]
         embed = [1000 * s for s in bare_embed_s(f"ipc://{folder}/refine", face, args.refines)]
     finally:
-        for studio in (full_proc, proc):  # the first studio's services last
-            studio.send_signal(signal.SIGTERM)
-            studio.wait(timeout=30)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
         shutil.rmtree(folder, ignore_errors=True)
     print(f"refine service embed (baseline)    {stats(embed)}  (REQ/REP from Python, same face and options)")
     print(f"Chromium flags: {' '.join(flags)}")
@@ -247,12 +239,6 @@ def main() -> int:
     print(f"main face waiting during a map drag / drawn too: drag -> face p95 {np.percentile(smooth['drag'], 95):.0f}"
           f" / {np.percentile(every, 95):.0f} ms ({np.percentile(smooth['drag'], 95) / np.percentile(every, 95):.2f}x)"
           f", p50 {np.percentile(smooth['drag'], 50):.0f} / {np.percentile(every, 50):.0f} ms")
-    full = runs[FULL_FACE_PAGE]
-    print(f"lighter inner mouth and eyes / every triangle: face under a replay {fps_on:.1f} / "
-          f"{full['rates']['face']:.1f} frames/s ({fps_on / max(full['rates']['face'], 1e-9):.2f}x), "
-          + ", ".join(f"{label} p95 {np.percentile(smooth[k], 95):.0f} / {np.percentile(full[k], 95):.0f} ms "
-                      f"({np.percentile(smooth[k], 95) / np.percentile(full[k], 95):.2f}x)"
-                      for label, k in (("slider", "slider"), ("drag", "drag"))))
     print(f"load average while measured: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
