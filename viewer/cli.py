@@ -99,8 +99,6 @@ def _register_studio(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--db", metavar="FILE", type=Path, help="bookmark database of a refinement service the studio "
                    "starts (default: the service's default)")
     p.add_argument("--rig", metavar="RIG.npz", type=Path, help="the face the page draws (default: the ICT rig)")
-    p.add_argument("--full-face", action="store_true", help="draw every triangle of the rig's inner mouth and eyes "
-                   "(default: a lighter mesh of those parts, which software GL draws faster; the skin is always whole)")
     p.add_argument("--control", metavar="ENDPOINT", help="the daemon's control endpoint (default: its ipc path); "
                    "with --input/--output, where a daemon the studio starts binds")
     p.add_argument("--input", metavar="ENDPOINT", help="the daemon's input endpoint (default: its ipc path)")

@@ -28,7 +28,6 @@ so one file serves every face, and side-by-side views of different faces share o
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +35,6 @@ import numpy as np
 import pygltflib
 
 from onmodel.schema import ARKIT_NAMES
-from onmodel.viewer.lod import LevelOfDetail
 from onmodel.viewer.paint import PartStyle, style_groups, vertex_alpha, vertex_colours, vertex_occlusion
 from onmodel.viewer.render import face_frame
 from onmodel.viewer.rig import Rig, VertexNormals, identity_preset
@@ -162,18 +160,10 @@ def _material(gltf: pygltflib.GLTF2, style: PartStyle) -> int:
     return len(gltf.materials) - 1
 
 
-def build_glb(rig: Rig, identity: np.ndarray | None = None, detail: Mapping[str, float] | None = None) -> bytes:
-    """The GLB bytes of ``rig`` on the base face ``identity`` (identity coefficients; None: the neutral).
-
-    ``detail`` maps material groups (:class:`~onmodel.viewer.paint.PartStyle` names) to the share of their triangles
-    kept (:class:`~onmodel.viewer.lod.LevelOfDetail`, every vertex quantity carried over from the full mesh); a group
-    it does not name keeps all of them. A lighter face for renderers that pay per triangle (software GL)."""
-    detail = detail or {}
-    groups = style_groups(rig)
-    unknown = sorted(set(detail) - {style.name for style in groups})
-    if unknown:
-        raise ValueError(f"detail names no material group of this rig: {', '.join(unknown)}")
+def build_glb(rig: Rig, identity: np.ndarray | None = None) -> bytes:
+    """The GLB bytes of ``rig`` on the base face ``identity`` (identity coefficients; None: the neutral)."""
     base = rig.identity_base(identity)
+    groups = style_groups(rig)
     vertex_normals = VertexNormals(np.concatenate(list(groups.values())), rig.n_vertices)
 
     def normals_of(vertices: np.ndarray) -> np.ndarray:
@@ -190,25 +180,22 @@ def build_glb(rig: Rig, identity: np.ndarray | None = None, detail: Mapping[str,
     blob = _Blob()
     primitives = []
     for style, triangles in groups.items():
-        local, take, normal_of = _part_vertices(base, triangles, detail.get(style.name, 1.0))
-        n_verts = len(take(base))
-        rgba = np.ones((n_verts, 4))
-        rgba[:, :3] = (take(painted) if style.painted else 1.0) * take(occlusion)[:, None]
-        rgba[:, 3] = take(alpha)
+        verts, local = np.unique(triangles, return_inverse=True)
+        rgba = np.ones((len(verts), 4))
+        rgba[:, :3] = (painted[verts] if style.painted else 1.0) * occlusion[verts, None]
+        rgba[:, 3] = alpha[verts]
         colour = blob.add(np.round(np.clip(rgba, 0, 1) * 65535).astype(np.uint16), gltf, _ARRAY_BUFFER)
-        index_dtype, index_type = (np.uint16, _USHORT) if n_verts <= 65535 else (np.uint32, _UINT)
-        part_normals = normal_of(base_normals)
+        index_dtype, index_type = (np.uint16, _USHORT) if len(verts) <= 65535 else (np.uint32, _UINT)
         attributes = pygltflib.Attributes(
-            POSITION=_dense(gltf, blob, take(base), with_bounds=True),
-            NORMAL=_dense(gltf, blob, part_normals),
-            COLOR_0=_accessor(gltf, bufferView=colour, componentType=_USHORT, normalized=True, count=n_verts,
+            POSITION=_dense(gltf, blob, base[verts], with_bounds=True),
+            NORMAL=_dense(gltf, blob, base_normals[verts]),
+            COLOR_0=_accessor(gltf, bufferView=colour, componentType=_USHORT, normalized=True, count=len(verts),
                               type="VEC4"))
         indices = _accessor(gltf, bufferView=blob.add(local.reshape(-1).astype(index_dtype), gltf,
                                                       _ELEMENT_ARRAY_BUFFER),
                             componentType=index_type, count=local.size, type="SCALAR")
-        morphs = [pygltflib.Attributes(POSITION=_sparse(gltf, blob, take(t.deltas), POSITION_TOLERANCE_CM),
-                                       NORMAL=_sparse(gltf, blob, normal_of(base_normals + n) - part_normals,
-                                                      NORMAL_TOLERANCE))
+        morphs = [pygltflib.Attributes(POSITION=_sparse(gltf, blob, t.deltas[verts], POSITION_TOLERANCE_CM),
+                                       NORMAL=_sparse(gltf, blob, n[verts], NORMAL_TOLERANCE))
                   for t, n in zip(targets, target_normals, strict=True)]
         primitives.append(pygltflib.Primitive(attributes=attributes, indices=indices, material=_material(gltf, style),
                                               targets=morphs))
@@ -232,27 +219,6 @@ def build_glb(rig: Rig, identity: np.ndarray | None = None, detail: Mapping[str,
     gltf.buffers.append(pygltflib.Buffer(byteLength=len(data)))
     gltf.set_binary_blob(data)
     return b"".join(gltf.save_to_bytes())
-
-
-def _part_vertices(base: np.ndarray, triangles: np.ndarray, keep: float
-                   ) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]:
-    """A part's triangles over its own vertices, how a per-vertex array of the rig becomes one of those vertices, and
-    how the rig's unit normals do: the part's rows of the rig, or at ``keep`` < 1 its lighter level of detail's
-    (whose normals, blends of unit normals, are made unit again)."""
-    if keep >= 1:
-        verts, local = np.unique(triangles, return_inverse=True)
-
-        def rows(values: np.ndarray) -> np.ndarray:
-            return values[verts]
-
-        return local.reshape(-1, 3), rows, rows
-    lod = LevelOfDetail.of(base, triangles, keep)
-
-    def unit(normals: np.ndarray) -> np.ndarray:
-        blended = lod.apply(normals)
-        return unit_normals(blended / np.maximum(np.linalg.norm(blended, axis=1, keepdims=True), 1e-12))
-
-    return lod.triangles, lod.apply, unit
 
 
 def identity_presets(rig: Rig, identity: np.ndarray | None) -> list[list[float]]:

@@ -25,13 +25,6 @@ from onmodel.paths import local_endpoint
 
 log = logging.getLogger(__name__)
 
-#: The share of each material group's triangles the page's face keeps. The mouth's and eyes' inner parts (teeth, gums,
-#: sockets, eyeballs, lashes) are small on screen and keep a third to a half of theirs, which software GL draws in
-#: about two thirds of the full face's time; the skin keeps all of its own, as its painted brows and lips need.
-PAGE_FACE_DETAIL = {"teeth": 0.4, "gums_tongue": 0.3, "mouth_socket": 0.3, "eye_socket": 0.3, "sclera": 0.35,
-                    "iris": 0.35, "lashes": 0.5}
-
-
 def ensure_services(args: argparse.Namespace) -> tuple[dict[str, Any], list[tuple[str, subprocess.Popen[bytes]]]]:
     """The daemon's ``get`` reply, after starting the daemon and the refinement service where none answers; and
     the children started, to stop at the end."""
@@ -130,18 +123,13 @@ def start_child(args: list[str], env: dict[str, str] | None = None, timeout_s: f
     raise DeviceError("the studio did not start:\n" + "".join(kept))
 
 
-def face_glb(rig: Path | None, full: bool = False) -> bytes:
-    """The rig (default: the bundled ICT head) as the GLB ``onmodel rig export`` writes, for the page's face: with
-    the parts of :data:`PAGE_FACE_DETAIL` lighter unless ``full``."""
+def face_glb(rig: Path | None) -> bytes:
+    """The rig (default: the bundled ICT head) as the GLB ``onmodel rig export`` writes, for the page's face."""
     from onmodel.viewer.gltf_export import build_glb
-    from onmodel.viewer.paint import style_groups
     from onmodel.viewer.rig import Rig
 
     started = time.perf_counter()
-    loaded = Rig.load(rig)
-    groups = {style.name for style in style_groups(loaded)}
-    detail = {} if full else {name: keep for name, keep in PAGE_FACE_DETAIL.items() if name in groups}
-    data = build_glb(loaded, detail=detail)
+    data = build_glb(Rig.load(rig))
     log.info("face: %.1f MB of GLB built in %.2f s", len(data) / 1e6, time.perf_counter() - started)
     return data
 
@@ -176,7 +164,7 @@ async def _serve(args: argparse.Namespace, daemon_state: dict[str, Any]) -> None
         sock = _listen(args.host, args.port)  # bound first: Access needs the port, and 0 picks a free one
         port = int(sock.getsockname()[1])
         access = Access(new_token(), port, host_names(args.host, port), check_host=not args.allow_remote)
-        face = asyncio.ensure_future(asyncio.to_thread(face_glb, args.rig, args.full_face))
+        face = asyncio.ensure_future(asyncio.to_thread(face_glb, args.rig))
         runner = web.AppRunner(build_app(studio, access, face), access_log=None, **runner_options())
         await runner.setup()
         await web.SockSite(runner, sock).start()
