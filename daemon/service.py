@@ -349,8 +349,8 @@ class DaemonService:
             if not select.select((self._input_fd,), (), (), min(NAP_S, left / 1e9))[0]:
                 self._rehearse(time.time_ns())
 
-    def _tick(self, now: int, first: bytes | None = None) -> None:
-        """Drain the input socket (after ``first``, a message already received) and send one frame for what it held.
+    def _tick(self, now: int) -> None:
+        """Drain the input socket and send one frame for what it held.
 
         Every message is validated first (:meth:`_newest_valid`), so each bad one is counted under its own reason
         and only valid frames compete: the newest valid frame of each source wins (older valid ones are
@@ -360,9 +360,6 @@ class DaemonService:
         batch: list[bytes] = []  # messages the size of a raw frame, validated together below
         n = 0
         cap, deadline = self.config.endpoints.input_hwm, time.perf_counter_ns() + DRAIN_BUDGET_NS
-        if first is not None:
-            n = 1
-            self._take(sock, first, batch, now)
         # EVENTS before each recv: an empty socket answers a flag, where recv(NOBLOCK) would raise (several us)
         while n < cap and cast(int, sock.getsockopt(zmq.EVENTS)) & zmq.POLLIN:
             if n & 15 == 15 and time.perf_counter_ns() > deadline:
