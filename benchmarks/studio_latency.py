@@ -216,6 +216,9 @@ def main() -> int:
     proc, url = start_studio(folder)
     try:
         with sync_playwright() as p:
+            # A short pass first, its figures dropped: the services' first requests (imports, the first fits) are
+            # slow and would otherwise fall on whichever page comes first.
+            measure(p, chromium, flags, url, True, folder, argparse.Namespace(moves=20, refines=1, replay_s=1.0))
             runs = {name: measure(p, chromium, flags, url + query, fxaa, folder, args)
                     for name, (query, fxaa) in PAGES.items()}
         face = next(iter(runs.values()))["face"]
