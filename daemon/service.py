@@ -521,8 +521,8 @@ class DaemonService:
     def _rehearse(self, now: int) -> None:
         """The frame path on the last frame received, into scratch: the drain's socket check, decode, range check,
         merge, filter and encode, as :meth:`_tick` runs them, with every result dropped and no state touched (sources,
-        smoothing, sequence numbers, counters, recorders, outputs). The pose is left out:
-        its smoothing keeps state, and most sources send none."""
+        smoothing, sequence numbers, counters, recorders, outputs). The pose is left out: its smoothing keeps state,
+        and most sources send none."""
         assert self._last_frame is not None  # due only after a frame went out
         self._sockets["input"].getsockopt(zmq.EVENTS)
         _out_of_range(RawFrame.from_bytes(self._last_frame).weights)
